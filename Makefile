@@ -1,0 +1,31 @@
+# Set-up and run targets: `make demo` runs the main job, `make test` runs the whole test suite.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+OUT ?= demo-out
+
+.PHONY: demo test install venv firmware-check bench clean
+
+$(VENV)/.created:
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "scikit-build-core>=0.10"
+	touch $@
+
+venv: $(VENV)/.created
+
+install: venv
+	$(PY) -m pip install -q --no-build-isolation ".[test]"
+
+demo: install
+	$(VENV)/bin/lensmotion demo --out $(OUT)
+
+test: install
+	bash scripts/firmware-check.sh
+	$(PY) -m pytest -q
+
+bench: install
+	$(PY) benchmarks/bench_richardson_lucy.py
+
+clean:
+	rm -rf build $(VENV) $(OUT)
