@@ -1,0 +1,478 @@
+"""Designers: pure functions that build motion programs (parabolic, linear, hold, cross, star, circle, polyline, from_kernel).
+
+Every designer returns a :class:`~lensmotion.program.MotionProgram` whose first segment holds the start
+point for ``settle_s`` (the pre-roll that lets the controller settle after the jump to the start, theory
+reference 3.7), followed by the exposure. Segment boundaries are snapped to whole 1 kHz ticks by rounding
+the cumulative times, so equal-duration segments differ by at most one tick when ``exposure_s / n`` is not
+a whole number of ticks; waypoints are placed on the ideal curve at the snapped times.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lensmotion import units
+from lensmotion.program import MotionProgram, ProgramError, Segment
+
+__all__ = [
+    "DEFAULT_SETTLE_S",
+    "parabolic",
+    "linear",
+    "hold",
+    "cross",
+    "star",
+    "circle",
+    "polyline",
+    "from_kernel",
+    "eq3_v_max_positions_per_s",
+]
+
+#: Default pre-roll hold at the start point before the exposure (s).
+DEFAULT_SETTLE_S = 0.2
+
+_CENTRE = (float(units.CENTRE_POSITION), float(units.CENTRE_POSITION))
+
+
+def eq3_v_max_positions_per_s(exposure_s, displacement_positions, n_segments):
+    """Peak lens speed of the N_s-segment parabola, the paper's eq. 3: v_max = 4d/T (1 - 1/N_s).
+
+    Parameters
+    ----------
+    exposure_s : float or ndarray
+        Exposure time T (s).
+    displacement_positions : float or ndarray
+        Displacement d (positions).
+    n_segments : int or ndarray
+        Number of constant-velocity segments N_s.
+
+    Returns
+    -------
+    float or ndarray
+        v_max in positions/s.
+    """
+    return 4.0 * np.asarray(displacement_positions, float) / np.asarray(exposure_s, float) * (
+        1.0 - 1.0 / np.asarray(n_segments, float)
+    )
+
+
+def _check_positive(value, name):
+    if not (isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value) and value > 0):
+        raise ProgramError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _snapped_boundaries_s(start_s, duration_s, count):
+    """``count + 1`` tick-aligned times splitting ``[start_s, start_s + duration_s]`` into near-equal parts."""
+    start_ticks = units.seconds_to_ticks(start_s)
+    total_ticks = units.seconds_to_ticks(duration_s)
+    if total_ticks < count:
+        raise ProgramError(
+            f"{count} segments do not fit in {duration_s * 1e3:g} ms: each needs at least one "
+            f"{units.TICK_S * 1e3:g} ms control tick"
+        )
+    ticks = np.floor(np.arange(count + 1) * total_ticks / count + 0.5).astype(np.int64)
+    return units.ticks_to_seconds(start_ticks + ticks)
+
+
+def _check_timing(exposure_s, settle_s):
+    _check_positive(exposure_s, "exposure_s")
+    if not (math.isfinite(settle_s) and settle_s >= units.TICK_S):
+        raise ProgramError(f"settle_s must be at least one control tick, got {settle_s!r}")
+    for name, value in (("exposure_s", exposure_s), ("settle_s", settle_s)):
+        if not units.is_tick_aligned(value):
+            raise ProgramError(f"{name} = {value:g} s is not a whole number of {units.TICK_S * 1e3:g} ms ticks")
+
+
+def _build(name, design, times_s, points, exposure_start_s, exposure_s, limits):
+    """Program from absolute waypoint times (first = 0) and points; drops zero-length pieces."""
+    points = np.asarray(points, dtype=float)
+    segments = []
+    for index in range(1, len(times_s)):
+        duration_s = round(times_s[index] - times_s[index - 1], 9)
+        if duration_s > 0:
+            segments.append(Segment(tuple(points[index]), duration_s))
+    program = MotionProgram(
+        start_positions=tuple(points[0]),
+        segments=tuple(segments),
+        exposure_start_s=exposure_start_s,
+        exposure_s=exposure_s,
+        name=name,
+        design=design,
+    )
+    return program.check_feasible(limits)
+
+
+def _axis_vector(axis):
+    if axis not in ("x", "y"):
+        raise ProgramError(f"axis must be 'x' or 'y', got {axis!r}")
+    return np.array([1.0, 0.0]) if axis == "x" else np.array([0.0, 1.0])
+
+
+def parabolic(
+    exposure_s,
+    displacement_positions,
+    n_segments,
+    *,
+    axis="x",
+    direction=1,
+    centre_positions=_CENTRE,
+    settle_s=DEFAULT_SETTLE_S,
+    limits=None,
+):
+    """Motion-invariant parabola x(t) = X0 + (4d/T^2)(t - T/2)^2 in N_s constant-velocity segments.
+
+    Waypoints are ``x_k = X0 + d (2 t_k / T - 1)^2`` at the (tick-snapped) times ``t_k ~ k T / N_s``: the lens
+    starts at X0 + d, stops at the vertex X0 at mid-exposure and returns to X0 + d (paper, section 3).
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time T (s), whole ticks.
+    displacement_positions : float
+        Displacement d between the vertex and the ends (positions), > 0.
+    n_segments : int
+        Number of segments N_s >= 2.
+    axis : {'x', 'y'}, optional
+        Lens axis to move along.
+    direction : {1, -1}, optional
+        Side of the vertex the path lies on: +1 puts the ends at X0 + d (initial velocity towards -),
+        -1 at X0 - d.
+    centre_positions : tuple of float, optional
+        ``(x, y)`` centre of the path's extent (default the lens centre); the vertex sits d/2 from it.
+    settle_s : float, optional
+        Pre-roll hold at the start point before the exposure (s).
+    limits : ActuatorLimits, optional
+        Actuator limits to check (default ``ActuatorLimits()``).
+
+    Returns
+    -------
+    MotionProgram
+    """
+    _check_timing(exposure_s, settle_s)
+    _check_positive(displacement_positions, "displacement_positions")
+    if not (isinstance(n_segments, (int, np.integer)) and n_segments >= 2):
+        raise ProgramError(f"n_segments must be an integer >= 2, got {n_segments!r}")
+    if direction not in (1, -1):
+        raise ProgramError(f"direction must be +1 or -1, got {direction!r}")
+    unit = _axis_vector(axis) * direction
+    centre = np.asarray(centre_positions, dtype=float)
+    vertex = centre - unit * displacement_positions / 2.0
+    boundaries_s = _snapped_boundaries_s(settle_s, exposure_s, int(n_segments))
+    phase = (boundaries_s - settle_s) / exposure_s
+    points = vertex + unit * (displacement_positions * (2.0 * phase - 1.0) ** 2)[:, None]
+    times_s = np.concatenate([[0.0], boundaries_s])
+    points = np.vstack([points[:1], points])
+    design = {
+        "designer": "parabolic",
+        "exposure_s": exposure_s,
+        "displacement_positions": float(displacement_positions),
+        "n_segments": int(n_segments),
+        "axis": axis,
+        "direction": direction,
+        "centre_positions": list(map(float, centre)),
+        "vertex_positions": list(map(float, vertex)),
+        "settle_s": settle_s,
+    }
+    return _build("parabolic", design, times_s, points, settle_s, exposure_s, limits)
+
+
+def linear(exposure_s, start_positions, end_positions, *, settle_s=DEFAULT_SETTLE_S, limits=None):
+    """Constant-velocity motion from ``start_positions`` to ``end_positions`` over the exposure.
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time (s), whole ticks.
+    start_positions, end_positions : tuple of float
+        ``(x, y)`` lens counts.
+    settle_s : float, optional
+        Pre-roll hold (s).
+    limits : ActuatorLimits, optional
+        Actuator limits to check.
+
+    Returns
+    -------
+    MotionProgram
+    """
+    _check_timing(exposure_s, settle_s)
+    points = [start_positions, start_positions, end_positions]
+    times_s = [0.0, settle_s, settle_s + exposure_s]
+    design = {"designer": "linear", "exposure_s": exposure_s, "start_positions": list(map(float, start_positions)),
+              "end_positions": list(map(float, end_positions)), "settle_s": settle_s}
+    return _build("linear", design, times_s, points, settle_s, exposure_s, limits)
+
+
+def hold(exposure_s, position=_CENTRE, *, settle_s=DEFAULT_SETTLE_S):
+    """A stationary lens at ``position`` for the whole exposure (the reference capture).
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time (s), whole ticks.
+    position : tuple of float, optional
+        ``(x, y)`` lens counts (default the centre).
+    settle_s : float, optional
+        Pre-roll hold (s).
+
+    Returns
+    -------
+    MotionProgram
+    """
+    _check_timing(exposure_s, settle_s)
+    points = [position, position]
+    times_s = [0.0, settle_s + exposure_s]
+    design = {"designer": "hold", "exposure_s": exposure_s, "position": list(map(float, position)), "settle_s": settle_s}
+    return _build("hold", design, times_s, points, settle_s, exposure_s, None)
+
+
+def _radial_burst(name, directions, exposure_s, arm_length_positions, fraction, centre_positions, motion_start_fraction,
+                  settle_s, limits, design_extra):
+    """Stationary at the centre except for out-and-back legs along ``directions`` during ``fraction`` of T."""
+    _check_timing(exposure_s, settle_s)
+    _check_positive(arm_length_positions, "arm_length_positions")
+    if not 0 < fraction <= 1:
+        raise ProgramError(f"fraction must be in (0, 1], got {fraction!r}")
+    if not 0 <= motion_start_fraction <= 1 - fraction:
+        raise ProgramError(f"motion_start_fraction must be in [0, 1 - fraction], got {motion_start_fraction!r}")
+    centre = np.asarray(centre_positions, dtype=float)
+    motion_s = units.ticks_to_seconds(units.seconds_to_ticks(fraction * exposure_s, strict=False))
+    offset_s = units.ticks_to_seconds(units.seconds_to_ticks(motion_start_fraction * exposure_s, strict=False))
+    legs = []
+    for direction in directions:
+        tip = centre + arm_length_positions * np.asarray(direction, dtype=float)
+        legs += [tip, centre]
+    boundaries_s = _snapped_boundaries_s(settle_s + offset_s, motion_s, len(legs))
+    times_s = np.concatenate([[0.0], boundaries_s, [settle_s + exposure_s]])
+    points = [centre, centre] + legs + [centre]
+    design = {"designer": name, "exposure_s": exposure_s, "arm_length_positions": float(arm_length_positions),
+              "fraction": fraction, "centre_positions": list(map(float, centre)),
+              "motion_start_fraction": motion_start_fraction, "settle_s": settle_s, **design_extra}
+    return _build(name, design, times_s, points, settle_s, exposure_s, limits)
+
+
+def cross(exposure_s, arm_length_positions, *, fraction=0.1, centre_positions=_CENTRE, motion_start_fraction=0.45,
+          settle_s=DEFAULT_SETTLE_S, limits=None):
+    """The cross-screen emulation: '+' arms traced out and back during ``fraction`` of the exposure.
+
+    The lens rests at the centre for the other ``1 - fraction`` of the exposure (paper, section 6: 10%). The
+    legs run +x, -x, +y, -y, each out and back at constant speed.
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time (s), whole ticks.
+    arm_length_positions : float
+        Length of each arm (positions).
+    fraction : float, optional
+        Share of the exposure spent moving (default 0.1).
+    centre_positions : tuple of float, optional
+        ``(x, y)`` resting point.
+    motion_start_fraction : float, optional
+        When the burst starts, as a fraction of the exposure (default 0.45: centred).
+    settle_s : float, optional
+        Pre-roll hold (s).
+    limits : ActuatorLimits, optional
+        Actuator limits to check.
+
+    Returns
+    -------
+    MotionProgram
+    """
+    directions = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+    return _radial_burst("cross", directions, exposure_s, arm_length_positions, fraction, centre_positions,
+                         motion_start_fraction, settle_s, limits, {})
+
+
+def star(exposure_s, arm_length_positions, n_arms, *, fraction=0.1, angle_deg=0.0, centre_positions=_CENTRE,
+         motion_start_fraction=0.45, settle_s=DEFAULT_SETTLE_S, limits=None):
+    """A star of ``n_arms`` arms at equal angles, traced out and back during ``fraction`` of the exposure.
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time (s), whole ticks.
+    arm_length_positions : float
+        Length of each arm (positions).
+    n_arms : int
+        Number of arms (>= 1); 4 with ``angle_deg=0`` is the cross.
+    fraction, centre_positions, motion_start_fraction, settle_s, limits
+        As for :func:`cross`.
+    angle_deg : float, optional
+        Direction of the first arm, degrees counter-clockwise from +x.
+
+    Returns
+    -------
+    MotionProgram
+    """
+    if not (isinstance(n_arms, (int, np.integer)) and n_arms >= 1):
+        raise ProgramError(f"n_arms must be a positive integer, got {n_arms!r}")
+    angles = np.deg2rad(angle_deg) + 2 * np.pi * np.arange(n_arms) / n_arms
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    return _radial_burst("star", directions, exposure_s, arm_length_positions, fraction, centre_positions,
+                         motion_start_fraction, settle_s, limits, {"n_arms": int(n_arms), "angle_deg": angle_deg})
+
+
+def circle(exposure_s, radius_positions, *, n_vertices=64, revolutions=1, centre_positions=_CENTRE,
+           settle_s=DEFAULT_SETTLE_S, limits=None):
+    """A circle traced at constant speed during the whole exposure (a ring PSF), as an inscribed polygon.
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time (s), whole ticks.
+    radius_positions : float
+        Radius (positions).
+    n_vertices : int, optional
+        Polygon vertices per revolution.
+    revolutions : int, optional
+        Number of turns.
+    centre_positions : tuple of float, optional
+        ``(x, y)`` centre.
+    settle_s : float, optional
+        Pre-roll hold (s) at the first vertex.
+    limits : ActuatorLimits, optional
+        Actuator limits to check.
+
+    Returns
+    -------
+    MotionProgram
+    """
+    _check_timing(exposure_s, settle_s)
+    _check_positive(radius_positions, "radius_positions")
+    count = int(n_vertices) * int(revolutions)
+    if count < 3:
+        raise ProgramError("a circle needs at least 3 vertices")
+    boundaries_s = _snapped_boundaries_s(settle_s, exposure_s, count)
+    angles = 2 * np.pi * np.arange(count + 1) / n_vertices
+    centre = np.asarray(centre_positions, dtype=float)
+    points = centre + radius_positions * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    times_s = np.concatenate([[0.0], boundaries_s])
+    points = np.vstack([points[:1], points])
+    design = {"designer": "circle", "exposure_s": exposure_s, "radius_positions": float(radius_positions),
+              "n_vertices": int(n_vertices), "revolutions": int(revolutions),
+              "centre_positions": list(map(float, centre)), "settle_s": settle_s}
+    return _build("circle", design, times_s, points, settle_s, exposure_s, limits)
+
+
+def polyline(points_positions, times_s, *, settle_s=DEFAULT_SETTLE_S, limits=None):
+    """An arbitrary path through points reached at given times.
+
+    Parameters
+    ----------
+    points_positions : array_like, shape (n, 2)
+        ``(x, y)`` lens counts; the first is the start point.
+    times_s : array_like, shape (n,)
+        Time at which each point is reached, relative to the start of the exposure; the first must be 0
+        and the last is the exposure time. Every time must be a whole number of ticks, strictly increasing.
+    settle_s : float, optional
+        Pre-roll hold (s).
+    limits : ActuatorLimits, optional
+        Actuator limits to check.
+
+    Returns
+    -------
+    MotionProgram
+    """
+    points = np.asarray(points_positions, dtype=float)
+    times = np.asarray(times_s, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        raise ProgramError(f"points_positions must have shape (n >= 2, 2), got {points.shape}")
+    if times.shape != (len(points),):
+        raise ProgramError(f"times_s must have one time per point ({len(points)}), got shape {times.shape}")
+    if not np.all(np.isfinite(times)) or not np.all(np.isfinite(points)):
+        raise ProgramError("points_positions and times_s must be finite")
+    if times[0] != 0:
+        raise ProgramError(f"the first time must be 0 (the start of the exposure), got {times[0]:g}")
+    if np.any(np.diff(times) <= 0):
+        raise ProgramError("times_s must be strictly increasing")
+    for value in times:
+        if not units.is_tick_aligned(value):
+            raise ProgramError(f"time {value:g} s is not a whole number of {units.TICK_S * 1e3:g} ms ticks")
+    exposure_s = float(times[-1])
+    _check_timing(exposure_s, settle_s)
+    all_times = np.concatenate([[0.0], settle_s + times])
+    all_points = np.vstack([points[:1], points])
+    design = {"designer": "polyline", "points_positions": points.tolist(), "times_s": times.tolist(), "settle_s": settle_s}
+    return _build("polyline", design, all_times, all_points, settle_s, exposure_s, limits)
+
+
+def _greedy_tour(points):
+    """Order points by a nearest-neighbour tour starting from the point nearest the centroid."""
+    remaining = list(range(len(points)))
+    centroid = points.mean(axis=0)
+    current = remaining.pop(int(np.argmin(np.linalg.norm(points - centroid, axis=1))))
+    order = [current]
+    while remaining:
+        candidates = points[remaining]
+        nearest = int(np.argmin(np.sum((candidates - points[current]) ** 2, axis=1)))
+        current = remaining.pop(nearest)
+        order.append(current)
+    return points[order]
+
+
+def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positions=_CENTRE,
+                settle_s=DEFAULT_SETTLE_S, limits=None, rng=None):
+    """A path whose dwell-time density approximates a grayscale kernel image (custom blur).
+
+    The kernel is treated as a probability density over image pixels. ``n_points`` points are drawn from it
+    by systematic (low-discrepancy) sampling with jitter inside each pixel, ordered by a nearest-neighbour
+    tour and visited by equal-time straight segments; with dense enough points the time spent near each
+    pixel is proportional to the kernel's value there.
+
+    Parameters
+    ----------
+    kernel : array_like, shape (rows, cols)
+        Non-negative kernel image; its centre pixel ``((rows - 1) / 2, (cols - 1) / 2)`` maps to
+        ``centre_positions``. Pixels are image pixels.
+    exposure_s : float
+        Exposure time (s), whole ticks.
+    optics : Optics, optional
+        Converts image pixels to lens positions (default ``Optics()``, g = 0.178 px/position).
+    n_points : int, optional
+        Number of waypoints (default: as many as there are ticks in the exposure, at most 2000).
+    centre_positions : tuple of float, optional
+        ``(x, y)`` lens counts of the kernel centre.
+    settle_s : float, optional
+        Pre-roll hold (s).
+    limits : ActuatorLimits, optional
+        Actuator limits to check (kernels with isolated islands need fast jumps between them).
+    rng : {numpy.random.Generator, int}, optional
+        Randomness for the in-pixel jitter.
+
+    Returns
+    -------
+    MotionProgram
+    """
+    optics = optics or units.Optics()
+    kernel = np.asarray(kernel, dtype=float)
+    if kernel.ndim != 2 or kernel.size < 2:
+        raise ProgramError(f"kernel must be a 2D image, got shape {kernel.shape}")
+    if not np.all(np.isfinite(kernel)) or np.any(kernel < 0):
+        raise ProgramError("kernel must be finite and non-negative")
+    total = kernel.sum()
+    if total <= 0:
+        raise ProgramError("kernel is all zero")
+    _check_timing(exposure_s, settle_s)
+    exposure_ticks = units.seconds_to_ticks(exposure_s)
+    if n_points is None:
+        n_points = min(exposure_ticks, 2000)
+    if not 2 <= n_points <= exposure_ticks:
+        raise ProgramError(f"n_points must be between 2 and the {exposure_ticks} ticks of the exposure, got {n_points}")
+    rng = np.random.default_rng(rng)
+    cumulative = np.cumsum(kernel.ravel() / total)
+    quantiles = (np.arange(n_points) + rng.uniform(0, 1)) / n_points
+    indices = np.minimum(np.searchsorted(cumulative, quantiles, side="right"), kernel.size - 1)
+    rows, cols = np.unravel_index(indices, kernel.shape)
+    jitter = rng.uniform(-0.5, 0.5, size=(n_points, 2))
+    offsets_px = np.stack([cols - (kernel.shape[1] - 1) / 2, rows - (kernel.shape[0] - 1) / 2], axis=1) + jitter
+    tour_px = _greedy_tour(offsets_px)
+    points = np.asarray(centre_positions, dtype=float) + optics.px_to_positions(tour_px)
+    boundaries_s = _snapped_boundaries_s(settle_s, exposure_s, n_points - 1)
+    times_s = np.concatenate([[0.0], boundaries_s])
+    points = np.vstack([points[:1], points])
+    design = {"designer": "from_kernel", "exposure_s": exposure_s, "kernel_shape": list(kernel.shape),
+              "n_points": int(n_points), "px_per_position": optics.px_per_position,
+              "centre_positions": list(map(float, centre_positions)), "settle_s": settle_s}
+    return _build("from_kernel", design, times_s, points, settle_s, exposure_s, limits)
+
