@@ -1,0 +1,661 @@
+"""Deconvolution of lens-motion blur: Richardson-Lucy (plain, accelerated, total-variation) and Wiener.
+
+The paper (section 5) deblurs its captures with Richardson-Lucy. This module reproduces
+``skimage.restoration.richardson_lucy`` (same signature style and dtype policy) and adds what
+full-sensor captures need:
+
+* **Boundaries that do not ring.** The blur is evaluated on an FFT grid that is larger than the
+  image, so the circular wrap of the FFT never touches the image. ``boundary`` selects how the
+  region outside the image is modelled:
+
+  - ``"reflect"`` (default): the data are extended by symmetric (mirror) padding of at least the
+    PSF length on every blurred axis, and Richardson-Lucy runs on the padded grid; the circular
+    seam lies in the padding, further from the image than the PSF reaches in one iteration.
+  - ``"valid"``: the non-circulant model of Bertero and Boccacci: the observed image is the
+    *valid* part of the blur of an unknown, larger scene (the image grown by the PSF support).
+    The data term covers the observed pixels only and the update is divided by ``H^T 1`` (the
+    sensitivity of each scene pixel), so the scene outside the image is estimated, not assumed.
+  - ``"zero"``: the scene is zero outside the image: the model of ``scipy.signal.convolve(...,
+    mode="same")`` that scikit-image uses.
+  - ``"periodic"``: the image itself is one period (circulant blur, no padding).
+
+* **A fast path for 1D PSFs** (shape ``(1, L)``, ``(L,)`` or ``(L, 1)``): rows are independent
+  problems, so only real FFTs along the motion axis are taken (ducc0, scipy.fft if ducc0 is
+  absent), row block by row block so that the working set stays in cache, with a precomputed
+  transfer function, preallocated buffers, float32 throughout and an FFT length that has only small
+  prime factors and a row pitch away from multiples of 4 KiB. A vertical PSF is handled by
+  transposing the image once.
+
+Dtype policy (as scikit-image's ``_supported_float_type``): float16 and float32 images are processed
+and returned as float32, float64 as float64, integer and boolean images as float64. The PSF is cast
+to the image's working type.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+try:
+    import ducc0.fft as _ducc_fft
+except ImportError:  # pragma: no cover - exercised only where ducc0 is not installed
+    _ducc_fft = None
+import scipy.fft
+
+__all__ = ["BOUNDARIES", "richardson_lucy", "richardson_lucy_tv", "wiener", "working_dtype", "fft_length"]
+
+#: Boundary models accepted by the deconvolution functions.
+BOUNDARIES = ("reflect", "valid", "zero", "periodic")
+
+#: Rows per block of the 1D fast path: 16 rows of about 5000 floats keep the block's real and
+#: complex buffers (about 0.6 MB) inside a Zen 4 core's 1 MB L2 cache.
+_ROWS_PER_BLOCK = 16
+#: Guard against division by a vanishing blurred estimate (the value scikit-image adds).
+_DIVISION_EPS = 1e-12
+
+
+def working_dtype(dtype):
+    """Return the floating type images of ``dtype`` are processed in (scikit-image's policy).
+
+    Parameters
+    ----------
+    dtype : numpy dtype
+        Input image dtype.
+
+    Returns
+    -------
+    numpy dtype
+        float32 for float16/float32 input, float64 for float64, integer and boolean input.
+    """
+    dtype = np.dtype(dtype)
+    if dtype in (np.float16, np.float32):
+        return np.dtype(np.float32)
+    if dtype == np.float64:
+        return np.dtype(np.float64)
+    if dtype.kind in "iub":
+        return np.dtype(np.float64)
+    raise ValueError(f"unsupported image dtype {dtype}; use a real integer or floating type")
+
+
+def fft_length(minimum):
+    """Return the smallest FFT length >= ``minimum`` that is cheap and cache friendly.
+
+    The length has no prime factor above 7 (4872 and 3248 both contain 29) and neither the real row
+    (``4 * n`` bytes in float32) nor the half-spectrum row (``4 * (n + 2)`` bytes) is a multiple of
+    4 KiB, which would make rows alias in the cache.
+
+    Parameters
+    ----------
+    minimum : int
+        Required length.
+
+    Returns
+    -------
+    int
+    """
+    minimum = int(minimum)
+    if minimum < 1:
+        raise ValueError(f"FFT length must be positive, got {minimum}")
+    n = minimum
+    while True:
+        if n % 2 == 0 and n % 1024 != 0 and (n + 2) % 1024 != 0 and _is_7_smooth(n):
+            return n
+        if n < 16 and _is_7_smooth(n):
+            return n
+        n += 1
+
+
+def _is_7_smooth(n):
+    for prime in (2, 3, 5, 7):
+        while n % prime == 0:
+            n //= prime
+    return n == 1
+
+
+def _check_image(image):
+    image = np.asarray(image)
+    if image.ndim not in (2, 3):
+        raise ValueError(f"image must be 2D (M, N) or 3D (P, M, N), got shape {image.shape}")
+    if min(image.shape) < 1:
+        raise ValueError(f"image has an empty axis: shape {image.shape}")
+    float_type = working_dtype(image.dtype)
+    image = image.astype(float_type, copy=False)
+    if not np.all(np.isfinite(image)):
+        raise ValueError("image contains NaN or infinite values")
+    return image, float_type
+
+
+def _check_psf(psf, float_type, flux_preserving):
+    psf = np.asarray(psf, dtype=np.float64)
+    if psf.ndim == 1:
+        psf = psf[np.newaxis, :]
+    if psf.ndim != 2 or psf.size == 0:
+        raise ValueError(f"psf must be 1D (L,) or 2D (K, L), got shape {psf.shape}")
+    if not np.all(np.isfinite(psf)):
+        raise ValueError("psf contains NaN or infinite values")
+    if np.any(psf < 0):
+        raise ValueError("psf has negative entries; a blur kernel must be non-negative")
+    total = psf.sum()
+    if total <= 0:
+        raise ValueError("psf sums to zero")
+    if flux_preserving:
+        psf = psf / total
+    return psf.astype(float_type)
+
+
+def _check_boundary(boundary, allowed=BOUNDARIES):
+    if boundary not in allowed:
+        raise ValueError(f"unknown boundary {boundary!r}; choose one of {', '.join(allowed)}")
+
+
+def _workers(workers):
+    if workers is None:
+        return max(1, min(os.cpu_count() or 1, 8))
+    workers = int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    return workers
+
+
+class _Axis:
+    """Geometry of one blurred axis: image length, grid length, data region and estimate support."""
+
+    def __init__(self, length, taps, boundary):
+        self.length = length
+        self.taps = taps
+        self.centre = (taps - 1) // 2
+        if boundary == "periodic" or taps == 1:
+            self.grid = length
+            self.offset = 0
+            self.support = (0, length)
+        else:
+            self.grid = fft_length(length + 2 * taps)
+            self.offset = taps
+            if boundary == "valid":
+                self.support = (self.offset + self.centre - taps + 1, self.offset + length + self.centre)
+            else:
+                self.support = (0, self.grid) if boundary == "reflect" else (self.offset, self.offset + length)
+
+    @property
+    def data(self):
+        return slice(self.offset, self.offset + self.length)
+
+    def pad_widths(self):
+        return (self.offset, self.grid - self.length - self.offset)
+
+
+def _kernel_on_grid(psf, axes, float_type):
+    """Place ``psf`` on the FFT grid so that circular convolution equals scipy's ``mode='same'``."""
+    grid = np.zeros(tuple(axis.grid for axis in axes), dtype=np.float64)
+    index = np.ix_(*[(np.arange(axis.taps) - axis.centre) % axis.grid for axis in axes])
+    np.add.at(grid, index, psf.astype(np.float64))
+    return grid
+
+
+class _Fft:
+    """Real FFTs along the trailing ``ndim`` axes with ducc0 (or scipy.fft), writing into given buffers."""
+
+    def __init__(self, grid_shape, threads):
+        self.grid_shape = tuple(grid_shape)
+        self.axes = tuple(range(-len(grid_shape), 0))
+        self.threads = threads
+
+    def forward(self, real, out):
+        if _ducc_fft is not None:
+            return _ducc_fft.r2c(real, axes=self.axes, forward=True, out=out, nthreads=self.threads)
+        out[...] = scipy.fft.rfftn(real, axes=self.axes, workers=self.threads)
+        return out
+
+    def inverse(self, spectrum, out):
+        if _ducc_fft is not None:
+            return _ducc_fft.c2r(spectrum, axes=self.axes, lastsize=self.grid_shape[-1], forward=False,
+                                 inorm=2, out=out, nthreads=self.threads)
+        out[...] = scipy.fft.irfftn(spectrum, s=self.grid_shape, axes=self.axes, workers=self.threads)
+        return out
+
+    def spectrum_shape(self, leading):
+        return tuple(leading) + self.grid_shape[:-1] + (self.grid_shape[-1] // 2 + 1,)
+
+
+class _Problem:
+    """A Richardson-Lucy problem on its FFT grid: padded data, transfer function, masks and buffers.
+
+    ``items`` are independent sub-problems stacked on axis 0: image rows for a 1D PSF (grid shape
+    ``(P,)``) or image planes for a 2D PSF (grid shape ``(Pm, Pn)``).
+    """
+
+    def __init__(self, stack, psf_grid_axes, psf, boundary, flux_preserving, float_type, workers, initial):
+        self.boundary = boundary
+        self.axes = psf_grid_axes
+        self.float_type = float_type
+        self.complex_type = np.complex64 if float_type == np.float32 else np.complex128
+        self.grid_shape = tuple(axis.grid for axis in self.axes)
+        self.items = stack.shape[0]
+        self.one_d = len(self.axes) == 1
+        self.workers = workers
+        self.fft = _Fft(self.grid_shape, 1 if self.one_d else workers)
+
+        kernel = _kernel_on_grid(psf, self.axes, float_type)
+        transfer = scipy.fft.rfftn(kernel, axes=tuple(range(kernel.ndim)))
+        self.transfer = transfer.astype(self.complex_type)
+        self.transfer_conj = np.conj(self.transfer)
+
+        pad = [(0, 0)] + [axis.pad_widths() for axis in self.axes]
+        mode = "symmetric" if boundary == "reflect" else "constant"
+        self.data = np.pad(stack, pad, mode=mode) if any(sum(p) for p in pad) else np.array(stack, copy=True)
+        self.masked = boundary in ("valid", "zero")
+        self.data_region = tuple(axis.data for axis in self.axes)
+        support = tuple(slice(*axis.support) for axis in self.axes)
+
+        self.inverse_norm = None
+        if self.masked:
+            norm = self._sensitivity(kernel) if flux_preserving else np.ones(self.grid_shape)
+            inverse = np.zeros(self.grid_shape, dtype=np.float64)
+            inside = norm[support]
+            inverse[support] = np.where(inside > 1e-6, 1.0 / np.maximum(inside, 1e-6), 0.0)
+            self.inverse_norm = inverse.astype(float_type)
+
+        self.estimate = np.zeros_like(self.data)
+        if initial is None:
+            level = float(np.mean(stack, dtype=np.float64))
+            start = max(level, np.finfo(float_type).tiny)
+        else:
+            start = float(initial)
+            if not math.isfinite(start) or start <= 0:
+                raise ValueError(f"initial estimate must be a positive finite value, got {initial!r}")
+        self.estimate[(slice(None),) + support] = start
+        self.previous = None
+        self.gradient = None
+
+    def _sensitivity(self, kernel):
+        """``H^T 1_D``: how much of each grid pixel's light lands on observed pixels."""
+        indicator = np.zeros(self.grid_shape)
+        indicator[self.data_region] = 1.0
+        axes = tuple(range(indicator.ndim))
+        spectrum = scipy.fft.rfftn(indicator, axes=axes) * np.conj(scipy.fft.rfftn(kernel, axes=axes))
+        return scipy.fft.irfftn(spectrum, s=self.grid_shape, axes=axes)
+
+    def enable_acceleration(self):
+        self.previous = self.estimate.copy()
+        self.gradient = np.zeros_like(self.estimate)
+
+    def blocks(self):
+        """Split the item axis into contiguous ranges, one list of blocks per worker."""
+        step = _ROWS_PER_BLOCK if self.one_d else 1
+        starts = list(range(0, self.items, step))
+        blocks = [(start, min(start + step, self.items)) for start in starts]
+        threads = self.workers if self.one_d else 1
+        per_thread = math.ceil(len(blocks) / threads)
+        return [blocks[i:i + per_thread] for i in range(0, len(blocks), per_thread)]
+
+    def correction(self, estimate, spectrum, out):
+        """Write ``H^T(y / H x)`` (masked and normalised as the boundary model needs) into ``out``."""
+        self.fft.forward(estimate, spectrum)
+        spectrum *= self.transfer
+        self.fft.inverse(spectrum, out)
+        np.maximum(out, _DIVISION_EPS, out=out)
+        np.divide(self.data_block, out, out=out)
+        if self.masked:
+            _zero_outside(out, self.data_region)
+        self.fft.forward(out, spectrum)
+        spectrum *= self.transfer_conj
+        self.fft.inverse(spectrum, out)
+        if self.inverse_norm is not None:
+            out *= self.inverse_norm
+        return out
+
+
+def _zero_outside(array, region):
+    """Zero ``array[:, ...]`` outside the trailing-axis slices ``region`` (in place)."""
+    for axis, keep in enumerate(region, start=1):
+        index = [slice(None)] * array.ndim
+        index[axis] = slice(0, keep.start)
+        array[tuple(index)] = 0
+        index[axis] = slice(keep.stop, None)
+        array[tuple(index)] = 0
+
+
+def _run_worker(problem, blocks, alpha, want_change, regularized):
+    """Apply one (accelerated) Richardson-Lucy step to ``blocks``; return partial sums."""
+    sums = np.zeros(4)
+    if not blocks:
+        return sums
+    largest = max(stop - start for start, stop in blocks)
+    real = np.empty((largest,) + problem.grid_shape, dtype=problem.float_type)
+    spectrum = np.empty(problem.fft.spectrum_shape((largest,)), dtype=problem.complex_type)
+    scratch = np.empty_like(real) if (problem.gradient is not None or want_change) else None
+    view = _ProblemView(problem)
+    for start, stop in blocks:
+        rows = slice(start, stop)
+        count = stop - start
+        x = problem.estimate[rows]
+        out = real[:count]
+        if problem.gradient is not None and alpha > 0:
+            step = scratch[:count]
+            np.subtract(x, problem.previous[rows], out=step)
+            problem.previous[rows] = x
+            step *= alpha
+            x += step
+            np.maximum(x, 0, out=x)
+        elif problem.gradient is not None:
+            problem.previous[rows] = x
+        view.data_block = problem.data[rows]
+        view.correction(x, spectrum[:count], out)
+        if regularized is not None:
+            out *= regularized[rows]
+        if problem.gradient is not None:
+            grad = scratch[:count]
+            np.subtract(out, 1, out=grad)
+            grad *= x
+            old = problem.gradient[rows]
+            sums[0] += float(np.vdot(grad.ravel(), old.ravel()))
+            sums[1] += float(np.vdot(old.ravel(), old.ravel()))
+            old[...] = grad
+        elif want_change:
+            change = scratch[:count]
+            np.subtract(out, 1, out=change)
+            change *= x
+        x *= out
+        np.maximum(x, 0, out=x)
+        if want_change:
+            inner = (slice(None),) + problem.data_region
+            sums[2] += float(np.sum(np.square(scratch[:count][inner], dtype=np.float64)))
+            sums[3] += float(np.sum(np.square(x[inner], dtype=np.float64)))
+    return sums
+
+
+class _ProblemView:
+    """A per-thread handle on a shared problem, carrying the thread's current data block."""
+
+    def __init__(self, problem):
+        self.__dict__.update(problem.__dict__)
+        self.data_block = None
+
+    correction = _Problem.correction
+
+
+def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
+    """Run the iterations; return (iterations done, last relative change)."""
+    if accelerate:
+        problem.enable_acceleration()
+    groups = problem.blocks()
+    want_change = tol is not None
+    alpha = 0.0
+    relative_change = float("nan")
+    done = 0
+    pool = ThreadPoolExecutor(len(groups)) if len(groups) > 1 else None
+    try:
+        for iteration in range(num_iter):
+            regularized = _tv_factor(problem, tv_weight) if tv_weight else None
+            if pool is None:
+                sums = _run_worker(problem, groups[0], alpha, want_change, regularized)
+            else:
+                futures = [pool.submit(_run_worker, problem, group, alpha, want_change, regularized)
+                           for group in groups]
+                sums = sum(future.result() for future in futures)
+            done = iteration + 1
+            if accelerate:
+                alpha = float(np.clip(sums[0] / sums[1], 0.0, 1.0)) if sums[1] > 0 else 0.0
+            if want_change:
+                relative_change = math.sqrt(sums[2] / sums[3]) if sums[3] > 0 else 0.0
+            if progress is not None:
+                progress(done, num_iter)
+            if want_change and relative_change < tol:
+                break
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return done, relative_change
+
+
+def _tv_factor(problem, weight):
+    """Dey et al. (2006) total-variation factor ``1 / (1 - weight * div(grad x / |grad x|))``.
+
+    Evaluated on the image planes (both image axes, whatever the PSF), with forward differences for
+    the gradient and backward differences for the divergence (its adjoint).
+    """
+    estimate = problem.image_view(problem.estimate)
+    gradients = [np.diff(estimate, axis=axis, append=estimate.take([-1], axis=axis)) for axis in (-2, -1)]
+    magnitude = np.sqrt(gradients[0] ** 2 + gradients[1] ** 2) + 1e-6 * max(float(estimate.mean()), 1e-12)
+    divergence = np.zeros_like(estimate)
+    for axis, gradient in zip((-2, -1), gradients):
+        unit = gradient / magnitude
+        divergence += np.diff(unit, axis=axis, prepend=np.zeros_like(unit.take([0], axis=axis)))
+    denominator = 1.0 - weight * divergence
+    factor = np.where(denominator > 0.1, 1.0 / np.maximum(denominator, 0.1), 10.0).astype(problem.float_type)
+    return problem.stack_view(factor)
+
+
+def _prepare(image, psf, boundary, flux_preserving, workers, initial):
+    """Build the problem for the fast 1D path or the 2D path; return (problem, finish) with finish(out)."""
+    image, float_type = _check_image(image)
+    psf = _check_psf(psf, float_type, flux_preserving)
+    planes = image if image.ndim == 3 else image[np.newaxis]
+    if psf.shape[0] > planes.shape[1] or psf.shape[1] > planes.shape[2]:
+        raise ValueError(f"psf shape {psf.shape} is larger than the image plane {planes.shape[1:]}")
+    workers = _workers(workers)
+    squeeze = image.ndim == 2
+    if psf.shape[0] == 1 or psf.shape[1] == 1:
+        vertical = psf.shape[1] == 1 and psf.shape[0] > 1
+        kernel = psf[:, 0] if vertical else psf[0]
+        oriented = np.swapaxes(planes, 1, 2) if vertical else planes
+        count, rows, cols = oriented.shape
+        stack = np.ascontiguousarray(oriented).reshape(count * rows, cols)
+        axis = _Axis(cols, kernel.size, boundary)
+        problem = _Problem(stack, [axis], kernel, boundary, flux_preserving, float_type, workers, initial)
+
+        def to_planes(array):
+            shaped = array.reshape(count, rows, -1)
+            return np.swapaxes(shaped, 1, 2) if vertical else shaped
+
+        def from_planes(array):
+            oriented_array = np.swapaxes(array, 1, 2) if vertical else array
+            return np.ascontiguousarray(oriented_array).reshape(count * rows, -1)
+
+        problem.image_view = lambda stacked: to_planes(stacked[:, axis.data])
+        problem.stack_view = lambda planar: np.pad(from_planes(planar), ((0, 0), axis.pad_widths()), mode="edge")
+
+        def finish(stacked):
+            result = np.ascontiguousarray(to_planes(stacked[:, axis.data]))
+            return result[0] if squeeze else result
+    else:
+        axes = [_Axis(planes.shape[1], psf.shape[0], boundary), _Axis(planes.shape[2], psf.shape[1], boundary)]
+        problem = _Problem(planes, axes, psf, boundary, flux_preserving, float_type, workers, initial)
+        problem.image_view = lambda stacked: stacked[(slice(None),) + problem.data_region]
+        problem.stack_view = lambda planar: np.pad(planar, [(0, 0)] + [a.pad_widths() for a in axes], mode="edge")
+
+        def finish(stacked):
+            result = np.ascontiguousarray(stacked[(slice(None),) + problem.data_region])
+            return result[0] if squeeze else result
+    return problem, finish
+
+
+def _check_iterations(num_iter, tol):
+    if int(num_iter) != num_iter or num_iter < 1:
+        raise ValueError(f"num_iter must be a positive integer, got {num_iter!r}")
+    if tol is not None and not (tol > 0):
+        raise ValueError(f"tol must be positive, got {tol!r}")
+    return int(num_iter)
+
+
+def richardson_lucy(image, psf, num_iter=30, *, boundary="reflect", clip=False, accelerate=False, tol=None,
+                    flux_preserving=True, initial=None, workers=None, progress=None, return_info=False):
+    """Richardson-Lucy deconvolution with edge-safe boundaries and a fast path for 1D motion PSFs.
+
+    Parameters
+    ----------
+    image : ([P, ]M, N) ndarray
+        Blurred, non-negative, linear image (a stack of P planes is deconvolved plane by plane).
+    psf : (L,), (1, L), (L, 1) or (K, L) ndarray
+        Point spread function in pixels, non-negative; ``(L,)``/``(1, L)`` blur along x (columns),
+        ``(L, 1)`` along y (rows). Centred as ``scipy.signal.convolve(mode='same')``: tap
+        ``(L - 1) // 2`` is the origin.
+    num_iter : int, optional
+        Maximum number of iterations (default 30).
+    boundary : {'reflect', 'valid', 'zero', 'periodic'}, optional
+        Model of the scene outside the image (see the module docstring). ``'reflect'`` (default)
+        pads symmetrically by the PSF length; ``'valid'`` estimates the unseen border (no ringing,
+        no padding assumption); ``'zero'`` is scikit-image's model; ``'periodic'`` is circulant.
+    clip : bool, optional
+        If True, values above 1 are clipped to 1 (scikit-image's behaviour for data in [0, 1]).
+    accelerate : bool, optional
+        Biggs-Andrews vector extrapolation (Applied Optics 36(8), 1997): each step is extrapolated
+        along the previous step by ``alpha = <g_k, g_{k-1}> / <g_{k-1}, g_{k-1}>`` clipped to [0, 1],
+        reaching a given quality in several times fewer iterations. Needs two more grid buffers.
+    tol : float, optional
+        Stop when ``||x_{k+1} - x_k|| / ||x_{k+1}||`` over the image pixels falls below ``tol``.
+    flux_preserving : bool, optional
+        If True (default), the PSF is normalised to unit sum and, for ``'valid'`` and ``'zero'``,
+        the update is divided by ``H^T 1`` so that the estimate keeps the observed flux (the exact
+        EM algorithm for that model). False reproduces scikit-image (PSF used as given, no
+        normalisation).
+    initial : float, optional
+        Constant starting estimate; default the mean of the image (scikit-image starts at 0.5).
+    workers : int, optional
+        Threads (default: the CPU count, at most 8).
+    progress : callable, optional
+        Called as ``progress(iteration, num_iter)`` after every iteration.
+    return_info : bool, optional
+        If True, also return a dict with ``iterations`` (done) and ``relative_change`` (last one;
+        NaN unless ``tol`` is set).
+
+    Returns
+    -------
+    deconvolved : ([P, ]M, N) ndarray
+        Estimate of the sharp image, non-negative, float32 for float16/float32 input and float64
+        otherwise.
+    info : dict
+        Only if ``return_info``.
+
+    Notes
+    -----
+    Memory: the padded data, the estimate and the output (plus, with ``accelerate``, the previous
+    estimate and step) are grid sized; per-thread block buffers are small for 1D PSFs and one plane
+    (real and half-spectrum) for 2D PSFs.
+
+    References
+    ----------
+    .. [1] W. H. Richardson, "Bayesian-based iterative method of image restoration", JOSA 62, 1972.
+    .. [2] L. B. Lucy, "An iterative technique for the rectification of observed distributions", AJ 79, 1974.
+    .. [3] M. Bertero, P. Boccacci, "A simple method for the reduction of boundary effects in the
+       Richardson-Lucy approach to image deconvolution", A&A 437, 2005.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scipy.ndimage import convolve1d
+    >>> sharp = np.zeros((32, 64), np.float32); sharp[:, 30] = 1
+    >>> psf = 1 / np.sqrt(np.arange(1, 10)); psf /= psf.sum()
+    >>> blurred = convolve1d(sharp, psf, axis=1, mode="reflect", origin=0)
+    >>> richardson_lucy(blurred, psf, 50).argmax(axis=1)[0]
+    30
+    """
+    _check_boundary(boundary)
+    num_iter = _check_iterations(num_iter, tol)
+    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial)
+    if np.any(problem.data < 0):
+        raise ValueError("image has negative values; Richardson-Lucy needs non-negative (e.g. dark-subtracted "
+                         "and clipped) data")
+    iterations, change = _iterate(problem, num_iter, accelerate, tol, progress)
+    problem.data = None
+    problem.previous = problem.gradient = None
+    result = finish(problem.estimate)
+    if clip:
+        np.minimum(result, 1, out=result)
+    if return_info:
+        return result, {"iterations": iterations, "relative_change": change}
+    return result
+
+
+def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundary="reflect", tol=None,
+                       flux_preserving=True, initial=None, workers=None, progress=None, return_info=False):
+    """Total-variation regularised Richardson-Lucy (Dey et al. 2006): edge-preserving, less noise.
+
+    Each multiplicative update is divided by ``1 - regularization * div(grad x / |grad x|)`` (the
+    derivative of the TV prior), which damps the noise RL amplifies while keeping edges. The
+    gradient is taken along both image axes whatever the PSF.
+
+    Parameters
+    ----------
+    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress, return_info
+        As in :func:`richardson_lucy`.
+    regularization : float, optional
+        TV weight lambda (default 0.002, the order Dey et al. use for data in [0, 1]); 0 gives
+        plain Richardson-Lucy. Must satisfy ``0 <= regularization < 0.5`` (larger values make the
+        denominator change sign).
+
+    Returns
+    -------
+    deconvolved : ([P, ]M, N) ndarray
+        As in :func:`richardson_lucy`.
+
+    References
+    ----------
+    .. [1] N. Dey et al., "Richardson-Lucy algorithm with total variation regularization for 3D
+       confocal microscope deconvolution", Microscopy Research and Technique 69, 2006.
+    """
+    _check_boundary(boundary)
+    num_iter = _check_iterations(num_iter, tol)
+    if not (0 <= regularization < 0.5):
+        raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
+    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial)
+    if np.any(problem.data < 0):
+        raise ValueError("image has negative values; Richardson-Lucy needs non-negative data")
+    iterations, change = _iterate(problem, num_iter, False, tol, progress, tv_weight=regularization)
+    result = finish(problem.estimate)
+    if return_info:
+        return result, {"iterations": iterations, "relative_change": change}
+    return result
+
+
+def wiener(image, psf, balance=0.01, *, boundary="reflect", flux_preserving=True, workers=None):
+    """Wiener deconvolution ``X = conj(H) Y / (|H|^2 + balance)`` with the same boundary treatment.
+
+    Parameters
+    ----------
+    image : ([P, ]M, N) ndarray
+        Blurred image (any sign; linear).
+    psf : (L,), (1, L), (L, 1) or (K, L) ndarray
+        Point spread function, centred as in :func:`richardson_lucy`.
+    balance : float, optional
+        Noise-to-signal power ratio (regularisation), > 0. Default 0.01.
+    boundary : {'reflect', 'zero', 'periodic'}, optional
+        Padding before the FFT: mirror (default), zeros, or none (circulant). ``'valid'`` has no
+        closed-form Wiener solution and is refused.
+    flux_preserving : bool, optional
+        Normalise the PSF to unit sum (default True).
+    workers : int, optional
+        FFT threads.
+
+    Returns
+    -------
+    deconvolved : ([P, ]M, N) ndarray
+        Same dtype policy as :func:`richardson_lucy`.
+    """
+    _check_boundary(boundary, ("reflect", "zero", "periodic"))
+    if not (balance > 0 and math.isfinite(balance)):
+        raise ValueError(f"balance must be a positive number, got {balance!r}")
+    image, float_type = _check_image(image)
+    psf = _check_psf(psf, float_type, flux_preserving)
+    planes = image if image.ndim == 3 else image[np.newaxis]
+    if psf.shape[0] > planes.shape[1] or psf.shape[1] > planes.shape[2]:
+        raise ValueError(f"psf shape {psf.shape} is larger than the image plane {planes.shape[1:]}")
+    workers = _workers(workers)
+    axes = [_Axis(planes.shape[1], psf.shape[0], boundary), _Axis(planes.shape[2], psf.shape[1], boundary)]
+    blurred_axes = tuple(i + 1 for i, axis in enumerate(axes) if axis.taps > 1) or (2,)
+    pad = [(0, 0)] + [axis.pad_widths() for axis in axes]
+    padded = np.pad(planes, pad, mode="symmetric" if boundary == "reflect" else "constant")
+    kernel = _kernel_on_grid(psf, axes, float_type)
+    fft_axes = tuple(a - 1 for a in blurred_axes)
+    if len(fft_axes) == 1:
+        kernel = kernel.take([0], axis=1 - fft_axes[0])
+    transfer = scipy.fft.rfftn(kernel, axes=fft_axes)
+    spectrum = scipy.fft.rfftn(padded, axes=blurred_axes, workers=workers)
+    spectrum *= (np.conj(transfer) / (np.abs(transfer) ** 2 + balance)).astype(spectrum.dtype)
+    shape = [padded.shape[a] for a in blurred_axes]
+    restored = scipy.fft.irfftn(spectrum, s=shape, axes=blurred_axes, workers=workers).astype(float_type)
+    result = np.ascontiguousarray(restored[(slice(None),) + tuple(axis.data for axis in axes)])
+    return result[0] if image.ndim == 2 else result
