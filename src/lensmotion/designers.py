@@ -397,18 +397,11 @@ def polyline(points_positions, times_s, *, settle_s=DEFAULT_SETTLE_S, limits=Non
     return _build("polyline", design, all_times, all_points, settle_s, exposure_s, limits)
 
 
-def _greedy_tour(points):
-    """Order points by a nearest-neighbour tour starting from the point nearest the centroid."""
-    remaining = list(range(len(points)))
-    centroid = points.mean(axis=0)
-    current = remaining.pop(int(np.argmin(np.linalg.norm(points - centroid, axis=1))))
-    order = [current]
-    while remaining:
-        candidates = points[remaining]
-        nearest = int(np.argmin(np.sum((candidates - points[current]) ** 2, axis=1)))
-        current = remaining.pop(nearest)
-        order.append(current)
-    return points[order]
+def _serpentine_order(points_px, band_px):
+    """Order points in horizontal bands of height ``band_px``, alternating left-to-right and right-to-left."""
+    bands = np.floor((points_px[:, 1] - points_px[:, 1].min()) / band_px).astype(np.int64)
+    keys = np.where(bands % 2 == 0, points_px[:, 0], -points_px[:, 0])
+    return points_px[np.lexsort((keys, bands))]
 
 
 def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positions=_CENTRE,
@@ -416,9 +409,9 @@ def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positi
     """A path whose dwell-time density approximates a grayscale kernel image (custom blur).
 
     The kernel is treated as a probability density over image pixels. ``n_points`` points are drawn from it
-    by systematic (low-discrepancy) sampling with jitter inside each pixel, ordered by a nearest-neighbour
-    tour and visited by equal-time straight segments; with dense enough points the time spent near each
-    pixel is proportional to the kernel's value there.
+    by systematic (low-discrepancy) sampling with jitter inside each pixel, ordered in a serpentine raster
+    (bands about one sample spacing high) and visited by equal-time straight segments; with dense enough
+    points the time spent near each pixel is proportional to the kernel's value there.
 
     Parameters
     ----------
@@ -430,7 +423,7 @@ def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positi
     optics : Optics, optional
         Converts image pixels to lens positions (default ``Optics()``, g = 0.178 px/position).
     n_points : int, optional
-        Number of waypoints (default: as many as there are ticks in the exposure, at most 2000).
+        Number of waypoints (default: one per 3 ticks of the exposure, at most 1000).
     centre_positions : tuple of float, optional
         ``(x, y)`` lens counts of the kernel centre.
     settle_s : float, optional
@@ -456,7 +449,7 @@ def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positi
     _check_timing(exposure_s, settle_s)
     exposure_ticks = units.seconds_to_ticks(exposure_s)
     if n_points is None:
-        n_points = min(exposure_ticks, 2000)
+        n_points = max(2, min(exposure_ticks // 3, 1000))
     if not 2 <= n_points <= exposure_ticks:
         raise ProgramError(f"n_points must be between 2 and the {exposure_ticks} ticks of the exposure, got {n_points}")
     rng = np.random.default_rng(rng)
@@ -466,7 +459,8 @@ def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positi
     rows, cols = np.unravel_index(indices, kernel.shape)
     jitter = rng.uniform(-0.5, 0.5, size=(n_points, 2))
     offsets_px = np.stack([cols - (kernel.shape[1] - 1) / 2, rows - (kernel.shape[0] - 1) / 2], axis=1) + jitter
-    tour_px = _greedy_tour(offsets_px)
+    support_px = np.count_nonzero(kernel > 0)
+    tour_px = _serpentine_order(offsets_px, band_px=max(1.0, math.sqrt(support_px / n_points)))
     points = np.asarray(centre_positions, dtype=float) + optics.px_to_positions(tour_px)
     boundaries_s = _snapped_boundaries_s(settle_s, exposure_s, n_points - 1)
     times_s = np.concatenate([[0.0], boundaries_s])
