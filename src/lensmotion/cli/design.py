@@ -1,0 +1,163 @@
+"""`lensmotion design`: build a motion program, print its design figures, plot it, and save the program file."""
+
+from __future__ import annotations
+
+import json
+
+from lensmotion import designers, units
+from lensmotion.invariance import summarize_program
+
+__all__ = ["register", "add_optics_arguments", "optics_from_args"]
+
+
+def add_optics_arguments(parser):
+    """Add the lens-to-image geometry options shared by several sub-commands."""
+    group = parser.add_argument_group("optics")
+    defaults = units.Optics()
+    group.add_argument("--px-per-position", type=float, default=defaults.px_per_position,
+                       help="image shift per lens position g, with sign (px/position, default %(default)s)")
+    group.add_argument("--focal-length-mm", type=float, default=defaults.focal_length_mm,
+                       help="focal length (mm, default %(default)s)")
+    group.add_argument("--subject-distance-m", type=float, default=defaults.subject_distance_m,
+                       help="distance to the moving subject (m, default %(default)s)")
+
+
+def optics_from_args(args):
+    """Build an :class:`~lensmotion.units.Optics` from parsed optics options."""
+    return units.Optics(px_per_position=args.px_per_position, focal_length_mm=args.focal_length_mm,
+                        subject_distance_m=args.subject_distance_m)
+
+
+def _parse_pair(text):
+    try:
+        x_text, y_text = text.split(",")
+        return float(x_text), float(y_text)
+    except ValueError as error:
+        raise ValueError(f"expected X,Y (two numbers separated by a comma), got {text!r}") from error
+
+
+def _common(parser):
+    parser.add_argument("--exposure-s", type=float, default=0.3, help="exposure time T (s, default %(default)s)")
+    parser.add_argument("--settle-s", type=float, default=designers.DEFAULT_SETTLE_S,
+                        help="pre-roll hold at the start point before the exposure (s, default %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument("--plot", metavar="FILE.png", help="draw the path, PSFs and MTFs to this file")
+    parser.add_argument("--save", metavar="PROGRAM.json", help="write the program file")
+    parser.add_argument("--commands", action="store_true", help="also print the firmware command list")
+    add_optics_arguments(parser)
+
+
+def register(subparsers):
+    """Add the ``design`` sub-command and its designers."""
+    parser = subparsers.add_parser("design", help="design a lens motion program and analyse it",
+                                   description="Design a lens motion program, print v_max, PSF length and the "
+                                               "invariance range, and optionally plot and save it.")
+    designer_parsers = parser.add_subparsers(dest="designer", metavar="DESIGNER", required=True)
+
+    parabolic = designer_parsers.add_parser("parabolic", help="motion-invariant parabola in N_s segments")
+    parabolic.add_argument("--displacement", type=float, default=1000.0,
+                           help="displacement d (positions, default %(default)s)")
+    parabolic.add_argument("--segments", type=int, default=20, help="number of segments N_s (default %(default)s)")
+    parabolic.add_argument("--axis", choices=("x", "y"), default="x")
+    parabolic.add_argument("--direction", type=int, choices=(1, -1), default=1)
+    parabolic.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre of the path")
+    _common(parabolic)
+
+    linear = designer_parsers.add_parser("linear", help="constant velocity from START to END")
+    linear.add_argument("--start", type=_parse_pair, required=True, help="X,Y start position (counts)")
+    linear.add_argument("--end", type=_parse_pair, required=True, help="X,Y end position (counts)")
+    _common(linear)
+
+    hold = designer_parsers.add_parser("hold", help="stationary lens (reference capture)")
+    hold.add_argument("--position", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y position (counts)")
+    _common(hold)
+
+    for name, help_text in (("cross", "cross-screen '+' burst"), ("star", "star burst of k arms")):
+        burst = designer_parsers.add_parser(name, help=help_text)
+        burst.add_argument("--arm-length", type=float, default=250.0, help="arm length (positions, default %(default)s)")
+        burst.add_argument("--fraction", type=float, default=0.1, help="share of the exposure moving (default %(default)s)")
+        burst.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
+        if name == "star":
+            burst.add_argument("--arms", type=int, default=6, help="number of arms (default %(default)s)")
+            burst.add_argument("--angle-deg", type=float, default=0.0, help="direction of the first arm (degrees)")
+        _common(burst)
+
+    circle = designer_parsers.add_parser("circle", help="constant-speed circle (ring PSF)")
+    circle.add_argument("--radius", type=float, default=100.0, help="radius (positions, default %(default)s)")
+    circle.add_argument("--vertices", type=int, default=64, help="polygon vertices per turn")
+    circle.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
+    _common(circle)
+
+    parser.set_defaults(handler=run)
+
+
+def build_program(args):
+    """Build the program that the parsed ``design`` arguments describe."""
+    if args.designer == "parabolic":
+        return designers.parabolic(args.exposure_s, args.displacement, args.segments, axis=args.axis,
+                                   direction=args.direction, centre_positions=args.centre, settle_s=args.settle_s)
+    if args.designer == "linear":
+        return designers.linear(args.exposure_s, args.start, args.end, settle_s=args.settle_s)
+    if args.designer == "hold":
+        return designers.hold(args.exposure_s, args.position, settle_s=args.settle_s)
+    if args.designer == "cross":
+        return designers.cross(args.exposure_s, args.arm_length, fraction=args.fraction, centre_positions=args.centre,
+                               settle_s=args.settle_s)
+    if args.designer == "star":
+        return designers.star(args.exposure_s, args.arm_length, args.arms, fraction=args.fraction,
+                              angle_deg=args.angle_deg, centre_positions=args.centre, settle_s=args.settle_s)
+    return designers.circle(args.exposure_s, args.radius, n_vertices=args.vertices, centre_positions=args.centre,
+                            settle_s=args.settle_s)
+
+
+def format_summary(summary, program):
+    """Human-readable table of a :class:`~lensmotion.invariance.DesignSummary`."""
+    low, high = summary.invariant_velocity_range_px_per_s
+    low_m, high_m = summary.invariant_velocity_range_m_per_s
+    optics = summary.optics
+    rows = [
+        ("designer", summary.designer),
+        ("exposure T", f"{summary.exposure_s * 1e3:.0f} ms (starts {program.exposure_start_s * 1e3:.0f} ms after the trigger)"),
+        ("segments", f"{len(program.segments)} (incl. pre-roll hold)"),
+        ("v_max (lens)", f"{summary.v_max_positions_per_s:.1f} positions/s = "
+                         f"{units.positions_to_microns(summary.v_max_positions_per_s) / 1e3:.2f} mm/s"),
+    ]
+    if summary.v_max_eq3_positions_per_s is not None:
+        rows.append(("v_max, paper eq. 3", f"{summary.v_max_eq3_positions_per_s:.1f} positions/s = 4d/T (1 - 1/N_s)"))
+    rows += [
+        ("v_max (image)", f"{summary.v_max_px_per_s:.1f} px/s"),
+        ("v_max (object)", f"{summary.v_max_m_per_s:.3f} m/s at f = {optics['focal_length_mm']:g} mm, "
+                           f"Z = {optics['subject_distance_m']:g} m"),
+        ("PSF length N", f"{summary.psf_length_px:.1f} px (g = {optics['px_per_position']:g} px/position)"),
+        ("invariance range", f"[{low:.1f}, {high:.1f}] px/s along {summary.axis} = [{low_m:.3f}, {high_m:.3f}] m/s"),
+    ]
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def run(args):
+    """Handle ``lensmotion design``."""
+    optics = optics_from_args(args)
+    program = build_program(args)
+    summary = summarize_program(program, optics=optics)
+    if args.save:
+        program.save(args.save)
+    if args.plot:
+        from lensmotion.plots import design_figure, save_figure
+
+        save_figure(design_figure(program, optics=optics), args.plot)
+    if args.json:
+        data = summary.to_dict()
+        if args.commands:
+            data["commands"] = [str(command) for command in program.to_commands()]
+        print(json.dumps(data))
+        return 0
+    print(format_summary(summary, program))
+    if args.commands:
+        print("\nfirmware commands:")
+        print(program.format_commands())
+    if args.save:
+        print(f"\nprogram written to {args.save}")
+    if args.plot:
+        print(f"plot written to {args.plot}")
+    return 0
