@@ -225,8 +225,11 @@ def write_image(path, image, *, metadata=None, dtype=None):
         raise ValueError(f"{path}: {suffix[1:].upper()} cannot store {target}; it stores "
                          f"{', '.join(str(d) for d in allowed)}{hint}")
     data = _convert(image, target, path)
-    text = json.dumps({} if metadata is None else metadata, indent=2, sort_keys=True, default=_json_default,
-                      allow_nan=False)
+    try:
+        text = json.dumps({} if metadata is None else metadata, indent=2, sort_keys=True, default=_json_default,
+                          allow_nan=False)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: metadata cannot be written as JSON ({error})") from None
     with atomic_path(path) as temporary_image, atomic_path(sidecar_path(path)) as temporary_sidecar:
         if suffix == ".png":
             import imageio.v3 as iio

@@ -384,7 +384,7 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
     groups = problem.blocks()
     want_change = tol is not None
     alpha = 0.0
-    relative_change = float("nan")
+    relative_change = None
     done = 0
     pool = ThreadPoolExecutor(len(groups)) if len(groups) > 1 else None
     try:
@@ -519,8 +519,8 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="reflect", clip=False, 
     progress : callable, optional
         Called as ``progress(iteration, num_iter)`` after every iteration.
     return_info : bool, optional
-        If True, also return a dict with ``iterations`` (done) and ``relative_change`` (last one;
-        NaN unless ``tol`` is set).
+        If True, also return a dict with ``iterations`` (done) and ``relative_change`` (the last
+        one; None unless ``tol`` is set).
 
     Returns
     -------

@@ -1,0 +1,144 @@
+"""The ``lensmotion deblur`` sub-command: deconvolve an image file with a known PSF."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lensmotion.cli import CliError
+
+METHODS = ("rl", "wiener", "tv")
+
+
+def register(subparsers):
+    """Add the ``deblur`` sub-parser."""
+    parser = subparsers.add_parser(
+        "deblur", help="deblur an image with a known PSF (Richardson-Lucy, Wiener or TV-RL)",
+        description="Deblur INPUT (PNG/TIFF, monochrome, linear) and write OUTPUT with a JSON sidecar "
+                    "recording the parameters and the input's metadata.")
+    parser.add_argument("input", metavar="INPUT", help="blurred image (.png, .tif, .tiff)")
+    parser.add_argument("--out", required=True, metavar="OUTPUT", help="result image (.tif keeps float32; "
+                        ".png needs --dtype uint8/uint16)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--psf", metavar="PSF_FILE", help="PSF as .npy, float .tif/.tiff or .json (a kernel list, "
+                        "or an object with a 'kernel' list)")
+    source.add_argument("--psf-length", type=int, metavar="N", help="the paper's 1/sqrt(i) PSF of N pixels (eq. 2)")
+    parser.add_argument("--axis", choices=("x", "y"), default="x",
+                        help="motion axis of a 1D PSF: x = along rows (default), y = along columns")
+    parser.add_argument("--method", choices=METHODS, default="rl", help="rl (default), wiener or tv (TV-RL)")
+    parser.add_argument("--iterations", type=int, default=30, metavar="K", help="RL/TV iterations (default 30)")
+    parser.add_argument("--boundary", default="reflect", choices=("reflect", "valid", "zero", "periodic"),
+                        help="model of the scene beyond the image edges (default reflect)")
+    parser.add_argument("--accelerate", action="store_true", help="Biggs-Andrews acceleration (rl only)")
+    parser.add_argument("--tol", type=float, default=None, help="stop when the relative change is below this")
+    parser.add_argument("--balance", type=float, default=0.01, help="Wiener noise-to-signal ratio (default 0.01)")
+    parser.add_argument("--regularization", type=float, default=0.002, help="TV weight (default 0.002)")
+    parser.add_argument("--dtype", choices=("float32", "uint16", "uint8"), default=None,
+                        help="output file dtype (default float32; integer types round and refuse out-of-range)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object describing the run")
+    parser.set_defaults(handler=run)
+
+
+def load_psf_file(path):
+    """Read a PSF from ``.npy``, ``.tif``/``.tiff`` or ``.json``; return a float64 1D or 2D array."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such PSF file")
+    if suffix == ".npy":
+        try:
+            kernel = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as error:
+            raise CliError(f"{path}: cannot read the .npy PSF ({error})") from None
+    elif suffix in (".tif", ".tiff"):
+        from lensmotion.image_io import read_image
+
+        kernel, _ = read_image(path)
+    elif suffix == ".json":
+        try:
+            content = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise CliError(f"{path}: PSF file is not valid JSON ({error})") from None
+        if isinstance(content, dict):
+            if "kernel" not in content:
+                raise CliError(f"{path}: a JSON PSF object needs a 'kernel' list")
+            content = content["kernel"]
+        try:
+            kernel = np.array(content, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise CliError(f"{path}: the JSON kernel must be a list of numbers or a list of equal-length rows") from None
+    else:
+        raise CliError(f"{path}: unknown PSF file type {suffix or '(none)'!r}; use .npy, .tif, .tiff or .json")
+    kernel = np.asarray(kernel, dtype=np.float64)
+    if kernel.ndim not in (1, 2) or kernel.size == 0:
+        raise CliError(f"{path}: PSF must be a non-empty 1D or 2D array, got shape {kernel.shape}")
+    return kernel
+
+
+def resolve_psf(args):
+    """Return ``(psf, description)`` from the command's PSF options; 1D kernels are oriented by ``--axis``."""
+    if args.psf_length is not None:
+        from lensmotion.psf import sqrt_psf
+
+        if args.psf_length < 1:
+            raise CliError(f"--psf-length must be >= 1, got {args.psf_length}")
+        kernel = sqrt_psf(args.psf_length)
+        description = {"source": "sqrt_psf", "length_px": args.psf_length}
+    else:
+        kernel = load_psf_file(args.psf)
+        description = {"source": "file", "path": str(Path(args.psf).resolve())}
+    if kernel.ndim == 1:
+        kernel = kernel[np.newaxis, :] if args.axis == "x" else kernel[:, np.newaxis]
+        description["axis"] = args.axis
+    description["shape"] = list(kernel.shape)
+    return kernel, description
+
+
+def _deconvolve(args, image, psf, progress):
+    from lensmotion import restoration
+
+    if args.method == "wiener":
+        return restoration.wiener(image, psf, args.balance, boundary=args.boundary), {"balance": args.balance}
+    if args.iterations < 1:
+        raise CliError(f"--iterations must be >= 1, got {args.iterations}")
+    common = {"boundary": args.boundary, "tol": args.tol, "progress": progress, "return_info": True}
+    if args.method == "tv":
+        result, info = restoration.richardson_lucy_tv(image, psf, args.iterations,
+                                                      regularization=args.regularization, **common)
+        return result, {"iterations_requested": args.iterations, "regularization": args.regularization, **info}
+    result, info = restoration.richardson_lucy(image, psf, args.iterations, accelerate=args.accelerate, **common)
+    return result, {"iterations_requested": args.iterations, "accelerate": args.accelerate, **info}
+
+
+def run(args):
+    """Handler of ``lensmotion deblur``: read, deconvolve, write atomically with a sidecar."""
+    from tqdm import tqdm
+
+    from lensmotion.image_io import read_image, write_image
+
+    if args.method == "wiener" and args.boundary == "valid":
+        raise CliError("--boundary valid has no closed-form Wiener solution; use reflect, zero or periodic")
+    psf, psf_description = resolve_psf(args)
+    image, input_metadata = read_image(args.input)
+    if image.dtype.kind in "ui":
+        image = image.astype(np.float32)
+    start = time.perf_counter()
+    with tqdm(total=args.iterations if args.method != "wiener" else 1, desc="deblur", unit="it",
+              file=sys.stderr, disable=None) as bar:
+        result, details = _deconvolve(args, image, psf, lambda done, total: bar.update(1))
+        bar.n = bar.total
+        bar.refresh()
+    elapsed_s = time.perf_counter() - start
+    output_dtype = args.dtype or "float32"
+    parameters = {"method": args.method, "boundary": args.boundary, "psf": psf_description,
+                  "input": str(Path(args.input).resolve()), "elapsed_s": elapsed_s,
+                  "output_dtype": output_dtype, **details}
+    metadata = {**input_metadata, "deblur": parameters}
+    write_image(args.out, result, metadata=metadata, dtype=output_dtype)
+    if args.json:
+        print(json.dumps({"output": str(Path(args.out).resolve()), **parameters}))
+    return 0
