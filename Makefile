@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= demo-out
 
-.PHONY: demo test install venv firmware-check bench clean
+.PHONY: demo test install venv toolchains bench clean
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +20,10 @@ install: venv
 demo: install
 	$(VENV)/bin/lensmotion demo --out $(OUT)
 
-test: install
+toolchains:
+	bash scripts/install-toolchains.sh
+
+test: install toolchains
 	bash scripts/firmware-check.sh
 	$(PY) -m pytest -q
 
