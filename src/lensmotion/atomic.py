@@ -10,6 +10,13 @@ from pathlib import Path
 __all__ = ["atomic_path", "write_bytes_atomic", "write_text_atomic"]
 
 
+def _current_umask():
+    """The process umask (read by setting and restoring it), so atomic files get ordinary permissions."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path in the target's folder; on success rename it to ``path``, on failure delete it.
@@ -34,6 +41,7 @@ def atomic_path(path):
     temporary = Path(temporary)
     try:
         yield temporary
+        os.chmod(temporary, 0o666 & ~_current_umask())
         os.replace(temporary, path)
     finally:
         if temporary.exists():
