@@ -8,13 +8,18 @@ full-sensor captures need:
   image, so the circular wrap of the FFT never touches the image. ``boundary`` selects how the
   region outside the image is modelled:
 
-  - ``"reflect"`` (default): the data are extended by symmetric (mirror) padding of at least the
-    PSF length on every blurred axis, and Richardson-Lucy runs on the padded grid; the circular
-    seam lies in the padding, further from the image than the PSF reaches in one iteration.
-  - ``"valid"``: the non-circulant model of Bertero and Boccacci: the observed image is the
-    *valid* part of the blur of an unknown, larger scene (the image grown by the PSF support).
-    The data term covers the observed pixels only and the update is divided by ``H^T 1`` (the
-    sensitivity of each scene pixel), so the scene outside the image is estimated, not assumed.
+  - ``"valid"`` (default of the Richardson-Lucy functions): the non-circulant model of Bertero
+    and Boccacci: the observed image is the *valid* part of the blur of an unknown, larger scene
+    (the image grown by the PSF support). The data term covers the observed pixels only and the
+    update is divided by ``H^T 1`` (the sensitivity of each scene pixel), so the scene outside the
+    image is estimated, not assumed. This is the only model that is exact for a real capture, and
+    the one-sided 1/sqrt motion PSF needs it most: mirroring a blurred image is not the blur of a
+    mirrored scene when the PSF is asymmetric.
+  - ``"reflect"`` (default of :func:`wiener`): the data are extended by symmetric (mirror) padding
+    of at least the PSF length on every blurred axis, and the deconvolution runs on the padded
+    grid; the circular seam lies in the padding, further from the image than the PSF reaches in
+    one iteration. Exact for symmetric PSFs and mirror-symmetric scenes; otherwise a residual error
+    about the PSF length wide remains at the edges (much smaller than circulant ringing).
   - ``"zero"``: the scene is zero outside the image: the model of ``scipy.signal.convolve(...,
     mode="same")`` that scikit-image uses.
   - ``"periodic"``: the image itself is one period (circulant blur, no padding).
@@ -481,7 +486,7 @@ def _check_iterations(num_iter, tol):
     return int(num_iter)
 
 
-def richardson_lucy(image, psf, num_iter=30, *, boundary="reflect", clip=False, accelerate=False, tol=None,
+def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, accelerate=False, tol=None,
                     flux_preserving=True, initial=None, workers=None, progress=None, return_info=False):
     """Richardson-Lucy deconvolution with edge-safe boundaries and a fast path for 1D motion PSFs.
 
@@ -495,10 +500,11 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="reflect", clip=False, 
         ``(L - 1) // 2`` is the origin.
     num_iter : int, optional
         Maximum number of iterations (default 30).
-    boundary : {'reflect', 'valid', 'zero', 'periodic'}, optional
-        Model of the scene outside the image (see the module docstring). ``'reflect'`` (default)
-        pads symmetrically by the PSF length; ``'valid'`` estimates the unseen border (no ringing,
-        no padding assumption); ``'zero'`` is scikit-image's model; ``'periodic'`` is circulant.
+    boundary : {'valid', 'reflect', 'zero', 'periodic'}, optional
+        Model of the scene outside the image (see the module docstring). ``'valid'`` (default)
+        estimates the unseen border (no ringing, no assumption about the outside); ``'reflect'``
+        pads symmetrically by the PSF length; ``'zero'`` is scikit-image's model; ``'periodic'``
+        is circulant.
     clip : bool, optional
         If True, values above 1 are clipped to 1 (scikit-image's behaviour for data in [0, 1]).
     accelerate : bool, optional
@@ -570,7 +576,7 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="reflect", clip=False, 
     return result
 
 
-def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundary="reflect", tol=None,
+def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundary="valid", tol=None,
                        flux_preserving=True, initial=None, workers=None, progress=None, return_info=False):
     """Total-variation regularised Richardson-Lucy (Dey et al. 2006): edge-preserving, less noise.
 

@@ -31,8 +31,9 @@ def register(subparsers):
                         help="motion axis of a 1D PSF: x = along rows (default), y = along columns")
     parser.add_argument("--method", choices=METHODS, default="rl", help="rl (default), wiener or tv (TV-RL)")
     parser.add_argument("--iterations", type=int, default=30, metavar="K", help="RL/TV iterations (default 30)")
-    parser.add_argument("--boundary", default="reflect", choices=("reflect", "valid", "zero", "periodic"),
-                        help="model of the scene beyond the image edges (default reflect)")
+    parser.add_argument("--boundary", default=None, choices=("valid", "reflect", "zero", "periodic"),
+                        help="model of the scene beyond the image edges (default: valid for rl/tv, reflect "
+                             "for wiener)")
     parser.add_argument("--accelerate", action="store_true", help="Biggs-Andrews acceleration (rl only)")
     parser.add_argument("--tol", type=float, default=None, help="stop when the relative change is below this")
     parser.add_argument("--balance", type=float, default=0.01, help="Wiener noise-to-signal ratio (default 0.01)")
@@ -120,6 +121,8 @@ def run(args):
 
     from lensmotion.image_io import read_image, write_image
 
+    if args.boundary is None:
+        args.boundary = "reflect" if args.method == "wiener" else "valid"
     if args.method == "wiener" and args.boundary == "valid":
         raise CliError("--boundary valid has no closed-form Wiener solution; use reflect, zero or periodic")
     psf, psf_description = resolve_psf(args)
