@@ -1,0 +1,694 @@
+"""Hardware-in-the-loop simulation: the compiled lens firmware drives the physical lens model in simulated time.
+
+The host side talks to the firmware only through the serial protocol: a motion program becomes protocol frames
+(``protocol.program_frames``) that arrive through ``Firmware.receive``; acknowledgements, telemetry and
+completion reports come back through ``Firmware.transmit`` and are decoded with ``protocol.FrameDecoder``. In
+each 1 kHz tick the firmware reads the ADC counts the lens model sampled at the end of the previous tick and
+returns the PWM duty the model applies during this tick::
+
+    sensor = lens.reset(centre)
+    every tick n:   drive, trigger = firmware.tick(sensor)     # firmware reference r_n, PID, sequencer
+                    sensor = lens.step(drive)                  # physics over [n, n + 1) ms at 20 kHz
+
+Time 0 of a ``HilResult`` is the first simulated tick. The firmware first holds the element at the centre for
+``idle_s`` (the integrator settles), then the program is loaded and started; the program's first command runs
+at ``program_start_tick`` and the camera exposure is the firmware's trigger output (``exposure_trigger_tick``
+onwards), which the program's ``exposure_start_s`` places after its pre-roll hold.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lensmotion import protocol, units
+from lensmotion.atomic import atomic_path, write_text_atomic
+from lensmotion.lens_model import LensModel, LensParams
+
+__all__ = [
+    "HilError",
+    "Telemetry",
+    "HilSession",
+    "HilResult",
+    "simulate_program",
+    "repeatability",
+]
+
+
+class HilError(RuntimeError):
+    """The simulation could not run the program (firmware refused it, or it never completed)."""
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """The firmware's 1 kHz telemetry, decoded from its ``telemetry`` messages.
+
+    Attributes
+    ----------
+    tick : ndarray of int64, shape (n,)
+        Simulation tick of each sample (0 = the first simulated tick).
+    firmware_tick : ndarray of int64, shape (n,)
+        The firmware's own tick counter.
+    reference : ndarray, shape (n, 2)
+        Controller reference (X, Y) in counts (from Q.8).
+    measured : ndarray of int64, shape (n, 2)
+        ADC counts the controller used.
+    drive : ndarray of int64, shape (n, 2)
+        Duty the controller output.
+    flags : ndarray of int64, shape (n,)
+        The telemetry flags byte (see docs/protocol.md).
+    """
+
+    tick: np.ndarray
+    firmware_tick: np.ndarray
+    reference: np.ndarray
+    measured: np.ndarray
+    drive: np.ndarray
+    flags: np.ndarray
+
+
+class HilSession:
+    """One firmware instance and one lens model, stepped together tick by tick.
+
+    Parameters
+    ----------
+    lens : LensParams, optional
+        Physical parameters of the lens model.
+    seed : int or numpy.random.Generator, optional
+        Randomness of the lens model (friction draw, sensor noise, jitter).
+    firmware : lensmotion.firmware.Firmware, optional
+        A firmware instance to use (default: a new one from the host library); it is reset.
+    start_positions : tuple of float, optional
+        Where the element rests when the simulation starts (default the centre, where the idle firmware
+        holds it).
+
+    Notes
+    -----
+    Frames the host sends are delivered to the firmware before the next tick. Everything the firmware
+    transmits is decoded after every tick and kept in :attr:`replies` (acks, naks, status, program_done,
+    fault_report, identify_response) and :attr:`telemetry_samples`.
+    """
+
+    def __init__(self, lens=None, seed=None, firmware=None, start_positions=None):
+        from lensmotion.firmware import Firmware
+
+        self.lens = LensModel(LensParams() if lens is None else lens, rng=seed)
+        self.firmware = Firmware() if firmware is None else firmware
+        self.firmware.reset()
+        centre = float(units.CENTRE_POSITION)
+        start = (centre, centre) if start_positions is None else start_positions
+        self.sensor_counts = self.lens.reset(start)
+        self.tick = 0
+        self._seq = 0
+        self._decoder = protocol.FrameDecoder()
+        self._pending = bytearray()
+        #: Decoded non-telemetry frames from the firmware as (simulation tick, Frame).
+        self.replies = []
+        #: Malformed frames from the firmware as (simulation tick, FrameError).
+        self.frame_errors = []
+        #: Telemetry as (simulation tick, fields dict).
+        self.telemetry_samples = []
+        self.trigger = []
+        self.drive = []
+        self.references = None
+
+    # ------------------------------------------------------------------ host -> firmware
+    def next_seq(self):
+        """Sequence number the next host frame gets (uint8, wraps)."""
+        return self._seq
+
+    def send(self, name, **fields):
+        """Encode one host message with the next sequence number and queue it for the firmware.
+
+        Returns
+        -------
+        int
+            The sequence number used.
+        """
+        seq = self._seq
+        self._pending += protocol.encode_frame(name, seq, **fields)
+        self._seq = (seq + 1) & 0xFF
+        return seq
+
+    def send_frames(self, frames, count):
+        """Queue already encoded frames (``count`` of them, numbered from :meth:`next_seq`)."""
+        for frame in frames:
+            self._pending += frame
+        self._seq = (self._seq + count) & 0xFF
+
+    # ------------------------------------------------------------------ time
+    def run_ticks(self, n_ticks, *, until=None, heartbeat_ticks=100):
+        """Advance the firmware and the lens by ``n_ticks`` control ticks.
+
+        Parameters
+        ----------
+        n_ticks : int
+            Maximum number of ticks to run.
+        until : callable, optional
+            ``until(session) -> bool``, checked after each tick; stop early when it returns True.
+        heartbeat_ticks : int, optional
+            Send a ``heartbeat`` this often so the firmware's link watchdog stays quiet (0: never).
+
+        Returns
+        -------
+        int
+            Ticks actually run.
+        """
+        firmware, lens = self.firmware, self.lens
+        for done in range(int(n_ticks)):
+            if heartbeat_ticks and self.tick % heartbeat_ticks == 0 and self.tick > 0:
+                self.send("heartbeat")
+            if self._pending:
+                firmware.receive(bytes(self._pending))
+                self._pending.clear()
+            output = firmware.tick(self.sensor_counts)
+            drive = output.drive_duty
+            self.sensor_counts = lens.step(drive)
+            self.drive.append((int(drive[0]), int(drive[1])))
+            self.trigger.append(bool(output.trigger))
+            self._collect()
+            self.tick += 1
+            if until is not None and until(self):
+                return done + 1
+        return int(n_ticks)
+
+    def _collect(self):
+        data = self.firmware.transmit()
+        if not data:
+            return
+        for event in self._decoder.feed(data):
+            if isinstance(event, protocol.FrameError):
+                self.frame_errors.append((self.tick, event))
+            elif event.name == "telemetry":
+                self.telemetry_samples.append((self.tick, event.fields))
+            else:
+                self.replies.append((self.tick, event))
+
+    # ------------------------------------------------------------------ queries
+    def replies_named(self, name):
+        """Decoded replies with the given message name, as (simulation tick, Frame)."""
+        return [(tick, frame) for tick, frame in self.replies if frame.name == name]
+
+    def result_for(self, seq):
+        """The firmware's answer to host frame ``seq``: ``"ok"``, an error enum name, or None if none yet."""
+        for _, frame in self.replies:
+            if frame.name in ("ack", "nak") and frame["seq"] == seq:
+                value = frame["result"] if frame.name == "ack" else frame["error"]
+                return protocol.SPEC.enum_name("result", value)
+        return None
+
+    def telemetry(self):
+        """All telemetry received so far as a :class:`Telemetry`."""
+        samples = self.telemetry_samples
+        n = len(samples)
+
+        def column(*names, dtype=np.int64):
+            return np.array([[fields[name] for name in names] for _, fields in samples], dtype=dtype).reshape(n, -1)
+
+        reference = column("ref_x_counts_q8", "ref_y_counts_q8", dtype=float)
+        return Telemetry(
+            tick=np.array([tick for tick, _ in samples], dtype=np.int64),
+            firmware_tick=column("tick")[:, 0],
+            reference=units.fixed_to_positions(reference).reshape(n, 2),
+            measured=column("pos_x_counts", "pos_y_counts"),
+            drive=column("drive_x_duty", "drive_y_duty"),
+            flags=column("flags")[:, 0],
+        )
+
+    def faults(self):
+        """Names of the faults the firmware reported (``fault_report`` / faulted ``program_done``), in order."""
+        names = []
+        for _, frame in self.replies:
+            if frame.name in ("fault_report", "program_done") and frame["fault"]:
+                name = protocol.SPEC.enum_name("fault", frame["fault"])
+                if name not in names:
+                    names.append(name)
+        return names
+
+
+def _trigger_window(trigger):
+    """First asserted tick and the number of consecutive asserted ticks (None, 0 if never asserted)."""
+    trigger = np.asarray(trigger, dtype=bool)
+    asserted = np.flatnonzero(trigger)
+    if asserted.size == 0:
+        return None, 0
+    start = int(asserted[0])
+    falls = np.flatnonzero(~trigger[start:])
+    length = int(falls[0]) if falls.size else int(trigger.size - start)
+    return start, length
+
+
+@dataclass(frozen=True)
+class HilResult:
+    """Outcome of a firmware-in-the-loop run of a motion program (python-control style result object).
+
+    Attributes
+    ----------
+    times_s : ndarray, shape (n,)
+        Physics time of each sample (20 kHz by default), 0 = first simulated tick.
+    true_positions : ndarray, shape (n, 2)
+        True lens position (X, Y) in fractional counts.
+    commanded_positions : ndarray, shape (n, 2)
+        The firmware's reference at the same times: linear between the per-tick references, which the
+        sequencer computes as the program's waypoints interpolated to the tick; the idle hold before.
+    telemetry : Telemetry
+        The firmware's 1 kHz telemetry (tick, reference, measured, drive per axis).
+    drive_duty : ndarray of int64, shape (m, 2)
+        Duty the firmware output in every simulated tick.
+    trigger : ndarray of bool, shape (m,)
+        The exposure trigger output in every tick.
+    program_start_tick : int
+        Tick on which the program's first command ran.
+    exposure_trigger_tick : int or None
+        First tick with the trigger asserted (the start of the exposure), None if it never asserted.
+    exposure_ticks : int
+        Ticks the trigger stayed asserted.
+    exposure_times_s : ndarray, shape (k,)
+        Times of the exposure samples relative to the exposure start (mid-sub-step, equal weights).
+    exposure_true_positions, exposure_ideal_positions : ndarray, shape (k, 2)
+        True path and ideal program path at those times.
+    rms_tracking_error_positions, max_tracking_error_positions : dict
+        Over the exposure, true minus ideal path: keys ``"x"``, ``"y"`` and ``"overall"`` (the norm of the
+        2D error), in positions.
+    mean_tracking_error_positions : dict
+        Mean (bias) of the error per axis (``"x"``, ``"y"``).
+    faults : list of str
+        Fault names the firmware reported (empty when none).
+    refusals : list of tuple
+        ``(message, result)`` for every host frame the firmware did not accept.
+    completed : bool
+        Whether the firmware reported ``program_done`` with reason ``completed``.
+    saturated_ticks : ndarray of int64, shape (2,)
+        Ticks in which the requested duty exceeded the driver's range, per axis.
+    seed : int or None
+        Seed of the lens model, when one was given.
+    """
+
+    times_s: np.ndarray
+    true_positions: np.ndarray
+    commanded_positions: np.ndarray
+    telemetry: Telemetry
+    drive_duty: np.ndarray
+    trigger: np.ndarray
+    program_start_tick: int
+    exposure_trigger_tick: object
+    exposure_ticks: int
+    exposure_times_s: np.ndarray
+    exposure_true_positions: np.ndarray
+    exposure_ideal_positions: np.ndarray
+    rms_tracking_error_positions: dict
+    max_tracking_error_positions: dict
+    mean_tracking_error_positions: dict
+    faults: list
+    refusals: list
+    completed: bool
+    saturated_ticks: np.ndarray
+    seed: object = None
+    program_name: str = ""
+    metadata: dict = field(default_factory=dict)
+
+    def exposure_path(self):
+        """The true lens path during the exposure, for the imaging pipeline.
+
+        Returns
+        -------
+        times_s : ndarray, shape (k,)
+            Times relative to the exposure start, mid-sample (equal time weights), in (0, exposure).
+        positions : ndarray, shape (k, 2)
+            True (X, Y) lens position in counts.
+        """
+        return self.exposure_times_s.copy(), self.exposure_true_positions.copy()
+
+    @property
+    def exposure_s(self):
+        """Exposure duration given by the trigger output (s)."""
+        return units.ticks_to_seconds(self.exposure_ticks)
+
+    @property
+    def tracking_error_positions(self):
+        """True minus ideal path over the exposure, shape (k, 2), positions."""
+        return self.exposure_true_positions - self.exposure_ideal_positions
+
+    def summary(self):
+        """The tracking figures and run facts as a JSON-ready dict (no arrays)."""
+        return {
+            "program": self.program_name,
+            "seed": self.seed,
+            "completed": self.completed,
+            "faults": list(self.faults),
+            "refusals": [list(item) for item in self.refusals],
+            "program_start_tick": self.program_start_tick,
+            "exposure_trigger_tick": self.exposure_trigger_tick,
+            "exposure_ticks": self.exposure_ticks,
+            "rms_tracking_error_positions": dict(self.rms_tracking_error_positions),
+            "max_tracking_error_positions": dict(self.max_tracking_error_positions),
+            "mean_tracking_error_positions": dict(self.mean_tracking_error_positions),
+            "saturated_ticks": {"x": int(self.saturated_ticks[0]), "y": int(self.saturated_ticks[1])},
+            "simulated_s": float(self.times_s[-1]) if self.times_s.size else 0.0,
+            **self.metadata,
+        }
+
+    def to_dict(self):
+        """Everything, arrays as lists (JSON-ready)."""
+        data = self.summary()
+        data.update(
+            times_s=self.times_s.tolist(),
+            true_positions=self.true_positions.tolist(),
+            commanded_positions=self.commanded_positions.tolist(),
+            drive_duty=self.drive_duty.tolist(),
+            trigger=self.trigger.astype(int).tolist(),
+            telemetry={
+                "tick": self.telemetry.tick.tolist(),
+                "reference": self.telemetry.reference.tolist(),
+                "measured": self.telemetry.measured.tolist(),
+                "drive": self.telemetry.drive.tolist(),
+            },
+            exposure_times_s=self.exposure_times_s.tolist(),
+            exposure_true_positions=self.exposure_true_positions.tolist(),
+        )
+        return data
+
+    def save(self, path):
+        """Write the trace atomically: ``.npz`` (all arrays + summary JSON) or ``.csv`` (physics-rate trace).
+
+        The CSV has one row per physics sample: ``time_s, true_x, true_y, commanded_x, commanded_y,
+        drive_x_duty, drive_y_duty, trigger`` (drive and trigger of the tick the sample falls in), preceded
+        by ``#`` comment lines holding the summary JSON.
+
+        Returns
+        -------
+        pathlib.Path
+        """
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix == ".npz":
+            with atomic_path(path) as temporary:
+                with open(temporary, "wb") as handle:
+                    np.savez_compressed(
+                        handle,
+                        times_s=self.times_s,
+                        true_positions=self.true_positions,
+                        commanded_positions=self.commanded_positions,
+                        drive_duty=self.drive_duty,
+                        trigger=self.trigger,
+                        telemetry_tick=self.telemetry.tick,
+                        telemetry_reference=self.telemetry.reference,
+                        telemetry_measured=self.telemetry.measured,
+                        telemetry_drive=self.telemetry.drive,
+                        exposure_times_s=self.exposure_times_s,
+                        exposure_true_positions=self.exposure_true_positions,
+                        exposure_ideal_positions=self.exposure_ideal_positions,
+                        summary_json=np.array(json.dumps(self.summary())),
+                    )
+        elif suffix == ".csv":
+            buffer = io.StringIO()
+            for line in json.dumps(self.summary(), indent=1).splitlines():
+                buffer.write(f"# {line}\n")
+            writer = csv.writer(buffer, lineterminator="\n")
+            writer.writerow(
+                ["time_s", "true_x", "true_y", "commanded_x", "commanded_y", "drive_x_duty", "drive_y_duty", "trigger"]
+            )
+            n_sub = max(1, int(round(units.TICK_S / (self.times_s[1] - self.times_s[0])))) if self.times_s.size > 1 else 1
+            tick_index = np.minimum(np.arange(self.times_s.size) // n_sub, max(len(self.trigger) - 1, 0))
+            for k in range(self.times_s.size):
+                tick = tick_index[k]
+                writer.writerow(
+                    [
+                        f"{self.times_s[k]:.6f}",
+                        f"{self.true_positions[k, 0]:.4f}",
+                        f"{self.true_positions[k, 1]:.4f}",
+                        f"{self.commanded_positions[k, 0]:.4f}",
+                        f"{self.commanded_positions[k, 1]:.4f}",
+                        int(self.drive_duty[tick, 0]) if len(self.drive_duty) else 0,
+                        int(self.drive_duty[tick, 1]) if len(self.drive_duty) else 0,
+                        int(self.trigger[tick]) if len(self.trigger) else 0,
+                    ]
+                )
+            write_text_atomic(path, buffer.getvalue())
+        else:
+            raise ValueError(f"unsupported trace format {path.suffix!r}: use .npz or .csv")
+        return path
+
+    def plot(self, path=None):
+        """Figure of the run: commanded vs true path per axis, tracking error, and drive.
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            Also save the figure there (PNG, atomically).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from matplotlib.figure import Figure
+
+        figure = Figure(figsize=(10, 8), layout="constrained")
+        axes = figure.subplots(3, 1, sharex=True)
+        t_ms = self.times_s * 1e3
+        colours = ("tab:blue", "tab:orange")
+        for axis, name in enumerate(("X", "Y")):
+            axes[0].plot(t_ms, self.commanded_positions[:, axis], color=colours[axis], lw=1.0, ls="--",
+                         label=f"{name} commanded")
+            axes[0].plot(t_ms, self.true_positions[:, axis], color=colours[axis], lw=1.0, label=f"{name} true")
+            axes[1].plot(t_ms, self.true_positions[:, axis] - self.commanded_positions[:, axis], color=colours[axis],
+                         lw=0.8, label=f"{name}")
+            if len(self.drive_duty):
+                axes[2].step(np.arange(len(self.drive_duty)), self.drive_duty[:, axis], where="post",
+                             color=colours[axis], lw=0.8, label=f"{name}")
+        if self.exposure_trigger_tick is not None:
+            for ax in axes:
+                ax.axvspan(self.exposure_trigger_tick, self.exposure_trigger_tick + self.exposure_ticks,
+                           color="0.9", zorder=0)
+        axes[0].set_ylabel("lens position (counts)")
+        axes[1].set_ylabel("true - commanded (counts)")
+        axes[2].set_ylabel("drive (duty counts)")
+        axes[2].set_xlabel("time (ms); shaded: exposure")
+        rms = self.rms_tracking_error_positions.get("overall", float("nan"))
+        axes[0].set_title(
+            f"{self.program_name or 'program'}: rms tracking error over the exposure {rms:.2f} positions"
+            + (f"; faults: {', '.join(self.faults)}" if self.faults else "")
+        )
+        for ax in axes:
+            ax.legend(loc="upper right", fontsize="small")
+            ax.grid(True, lw=0.3)
+        if path is not None:
+            from lensmotion.plots import save_figure
+
+            save_figure(figure, path)
+        return figure
+
+
+def _error_figures(error):
+    if error.size == 0:
+        nan = float("nan")
+        return {"x": nan, "y": nan, "overall": nan}, {"x": nan, "y": nan, "overall": nan}, {"x": nan, "y": nan}
+    norm = np.hypot(error[:, 0], error[:, 1])
+    rms = {"x": float(np.sqrt(np.mean(error[:, 0] ** 2))), "y": float(np.sqrt(np.mean(error[:, 1] ** 2))),
+           "overall": float(np.sqrt(np.mean(norm**2)))}
+    peak = {"x": float(np.abs(error[:, 0]).max()), "y": float(np.abs(error[:, 1]).max()), "overall": float(norm.max())}
+    mean = {"x": float(error[:, 0].mean()), "y": float(error[:, 1].mean())}
+    return rms, peak, mean
+
+
+def simulate_program(
+    program,
+    lens=None,
+    seed=None,
+    *,
+    firmware=None,
+    idle_s=0.1,
+    tail_s=0.05,
+    axis_config=None,
+    telemetry=True,
+    heartbeat_ticks=100,
+):
+    """Run a motion program on the compiled firmware against the lens model.
+
+    Parameters
+    ----------
+    program : lensmotion.program.MotionProgram
+        The program; its command list (``to_commands``) is sent as protocol frames, followed by a ``start``
+        whose trigger delay and length put the exposure at ``exposure_start_s`` for ``exposure_s``.
+    lens : LensParams, optional
+        Lens model parameters.
+    seed : int or numpy.random.Generator, optional
+        Seed of the lens model's randomness.
+    firmware : lensmotion.firmware.Firmware, optional
+        Firmware instance to use (default a fresh one).
+    idle_s : float, optional
+        Time the idle firmware holds the element at the centre before the program is loaded (default 0.1 s).
+    tail_s : float, optional
+        Time simulated after the firmware reports the program done (default 0.05 s).
+    axis_config : dict, optional
+        Extra ``configure_axis`` messages sent before the program: ``{axis_index: fields}`` with the message's
+        fields (see docs/protocol.md), e.g. to set the Y gravity feed-forward to 0.
+    telemetry : bool, optional
+        Enable the 1 kHz telemetry stream (default True).
+    heartbeat_ticks : int, optional
+        Host heartbeat period for the firmware's link watchdog (default 100 ticks; 0 disables).
+
+    Returns
+    -------
+    HilResult
+
+    Raises
+    ------
+    HilError
+        If the firmware refuses a configuration frame.
+    """
+    session = HilSession(lens=lens, seed=seed, firmware=firmware)
+    if telemetry:
+        session.send("telemetry_enable", enable=1, decimation_ticks=1)
+    config_seqs = []
+    for axis, fields in (axis_config or {}).items():
+        config_seqs.append(("configure_axis", session.send("configure_axis", axis=int(axis), **fields)))
+    idle_ticks = max(1, units.seconds_to_ticks(idle_s, strict=False))
+    session.run_ticks(idle_ticks, heartbeat_ticks=heartbeat_ticks)
+    for name, seq in config_seqs:
+        result = session.result_for(seq)
+        if result != "ok":
+            raise HilError(f"the firmware refused {name} (sequence {seq}): {result}")
+    commands = program.to_commands()
+    trigger_delay_ticks = units.seconds_to_ticks(program.exposure_start_s)
+    exposure_ticks = units.seconds_to_ticks(program.exposure_s)
+    first_seq = session.next_seq()
+    frames = protocol.program_frames(
+        commands, first_seq=first_seq, trigger_delay_ticks=trigger_delay_ticks, trigger_ticks=exposure_ticks
+    )
+    names = [protocol.decode_frame(frame).name for frame in frames]
+    session.send_frames(frames, len(frames))
+    load_tick = session.tick
+    program_ticks = protocol.program_duration_ticks(commands)
+
+    def finished(s):
+        return bool(s.replies_named("program_done")) or bool(s.faults())
+
+    session.run_ticks(program_ticks + 50, until=finished, heartbeat_ticks=heartbeat_ticks)
+    session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=heartbeat_ticks)
+    refusals = []
+    for offset, name in enumerate(names):
+        result = session.result_for((first_seq + offset) & 0xFF)
+        if result != "ok":
+            refusals.append((name, result if result is not None else "no_reply"))
+    done = session.replies_named("program_done")
+    completed = bool(done) and protocol.SPEC.enum_name("done_reason", done[0][1]["reason"]) == "completed"
+    return _build_result(session, program, load_tick, trigger_delay_ticks, refusals, completed, seed)
+
+
+def _build_result(session, program, load_tick, trigger_delay_ticks, refusals, completed, seed):
+    trace = session.lens.trace()
+    trigger = np.array(session.trigger, dtype=bool)
+    drive = np.array(session.drive, dtype=np.int64).reshape(-1, 2)
+    telemetry = session.telemetry()
+    start_tick, exposure_ticks = _trigger_window(trigger)
+    if start_tick is not None:
+        program_start_tick = start_tick - trigger_delay_ticks
+    else:
+        program_start_tick = load_tick
+    n_sub = session.lens.params.substeps_per_tick
+    dt = session.lens.params.substep_s
+    times = trace.times_s
+    # Commanded path at the physics rate: the per-tick firmware reference applies from the tick's start.
+    commanded = np.empty_like(trace.positions)
+    if telemetry.tick.size:
+        tick_times = telemetry.tick * units.TICK_S
+        for axis in range(2):
+            commanded[:, axis] = np.interp(times, tick_times, telemetry.reference[:, axis])
+    else:
+        program_times = times - program_start_tick * units.TICK_S
+        commanded[:] = program.position_at(np.clip(program_times, 0.0, None))
+        commanded[program_times < 0] = float(units.CENTRE_POSITION)
+    if start_tick is not None and exposure_ticks > 0:
+        first = start_tick * n_sub
+        last = min((start_tick + exposure_ticks) * n_sub, trace.positions.shape[0] - 1)
+        true_mid = 0.5 * (trace.positions[first:last] + trace.positions[first + 1 : last + 1])
+        exposure_times = (np.arange(last - first) + 0.5) * dt
+        ideal = program.position_at(exposure_times + (start_tick - program_start_tick) * units.TICK_S)
+    else:
+        true_mid = np.empty((0, 2))
+        exposure_times = np.empty(0)
+        ideal = np.empty((0, 2))
+    rms, peak, mean = _error_figures(true_mid - ideal)
+    return HilResult(
+        times_s=times,
+        true_positions=trace.positions,
+        commanded_positions=commanded,
+        telemetry=telemetry,
+        drive_duty=drive,
+        trigger=trigger,
+        program_start_tick=int(program_start_tick),
+        exposure_trigger_tick=None if start_tick is None else int(start_tick),
+        exposure_ticks=int(exposure_ticks),
+        exposure_times_s=exposure_times,
+        exposure_true_positions=true_mid,
+        exposure_ideal_positions=ideal,
+        rms_tracking_error_positions=rms,
+        max_tracking_error_positions=peak,
+        mean_tracking_error_positions=mean,
+        faults=session.faults(),
+        refusals=refusals,
+        completed=completed,
+        saturated_ticks=trace.saturated.sum(axis=0).astype(np.int64),
+        seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None,
+        program_name=getattr(program, "name", ""),
+        metadata={"friction_n": trace.coulomb_friction_n.tolist(), "end_stop_hits": trace.end_stop_hits.tolist()},
+    )
+
+
+def repeatability(program, seeds, lens=None, *, source="true", **kwargs):
+    """Run-to-run variation of a program: RMS deviation of each run's path from the mean over the runs.
+
+    Parameters
+    ----------
+    program : MotionProgram
+    seeds : sequence of int
+        One lens-model seed per run (at least 2).
+    lens : LensParams, optional
+    source : {'true', 'sensor'}, optional
+        ``'true'``: the true path during the exposure at the physics rate; ``'sensor'``: the ADC counts the
+        firmware measured during the exposure (1 kHz telemetry), the position-domain reading of Table 1 in the
+        theory reference section 3.8.
+    **kwargs
+        Passed to :func:`simulate_program`.
+
+    Returns
+    -------
+    rms_positions : dict
+        ``"x"``, ``"y"``: RMS over runs and samples of (path - mean path over the runs), ``"overall"``: the
+        same for the norm of the 2D deviation (the plain RMS around the mean trajectory, no small-sample
+        correction).
+    results : list of HilResult
+    """
+    seeds = list(seeds)
+    if len(seeds) < 2:
+        raise ValueError("repeatability needs at least two seeds")
+    if source not in ("true", "sensor"):
+        raise ValueError(f"source must be 'true' or 'sensor', got {source!r}")
+    results = [simulate_program(program, lens=lens, seed=seed, **kwargs) for seed in seeds]
+    paths = []
+    for result in results:
+        if result.exposure_trigger_tick is None:
+            raise HilError(f"run with seed {result.seed} never triggered an exposure (faults: {result.faults})")
+        if source == "true":
+            paths.append(result.exposure_true_positions)
+        else:
+            tel = result.telemetry
+            inside = (tel.tick >= result.exposure_trigger_tick) & (
+                tel.tick < result.exposure_trigger_tick + result.exposure_ticks
+            )
+            paths.append(tel.measured[inside].astype(float))
+    length = min(path.shape[0] for path in paths)
+    stack = np.stack([path[:length] for path in paths])
+    deviation = stack - stack.mean(axis=0)
+    rms = {
+        "x": float(np.sqrt(np.mean(deviation[..., 0] ** 2))),
+        "y": float(np.sqrt(np.mean(deviation[..., 1] ** 2))),
+        "overall": float(np.sqrt(np.mean(np.sum(deviation**2, axis=-1)))),
+    }
+    return rms, results
