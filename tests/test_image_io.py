@@ -1,0 +1,160 @@
+"""Tests of lensmotion.image_io: exact round trips, sidecar metadata, atomic writes and clear errors."""
+
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import tifffile
+
+from lensmotion import image_io
+from lensmotion.image_io import read_image, sidecar_path, write_image
+
+
+def ramp(dtype, shape=(37, 53)):
+    """Values covering the dtype's whole range (integers) or awkward floats."""
+    count = int(np.prod(shape))
+    if np.dtype(dtype).kind == "u":
+        top = np.iinfo(dtype).max
+        return (np.arange(count) * (top / (count - 1))).round().astype(dtype).reshape(shape)
+    rng = np.random.default_rng(0)
+    return (rng.standard_normal(shape) * 1e3).astype(dtype)
+
+
+@pytest.mark.parametrize("suffix, dtype", [(".png", np.uint8), (".png", np.uint16), (".tif", np.uint8),
+                                           (".tif", np.uint16), (".tiff", np.float32), (".tif", np.float64)])
+def test_round_trip_is_exact(tmp_path, suffix, dtype):
+    image = ramp(dtype)
+    path = tmp_path / f"frame{suffix}"
+    write_image(path, image)
+    back, metadata = read_image(path)
+    assert back.dtype == np.dtype(dtype)
+    np.testing.assert_array_equal(back, image)
+    assert metadata == {}
+
+
+def test_files_are_readable_by_other_libraries(tmp_path):
+    image = ramp(np.uint16)
+    write_image(tmp_path / "a.png", image)
+    write_image(tmp_path / "a.tif", image.astype(np.float32))
+    np.testing.assert_array_equal(iio.imread(tmp_path / "a.png"), image)
+    np.testing.assert_array_equal(tifffile.imread(tmp_path / "a.tif"), image.astype(np.float32))
+
+
+def test_tiff_stack_round_trip(tmp_path):
+    stack = np.stack([ramp(np.float32), ramp(np.float32) + 1])
+    write_image(tmp_path / "stack.tif", stack)
+    np.testing.assert_array_equal(read_image(tmp_path / "stack.tif")[0], stack)
+
+
+def test_metadata_round_trip(tmp_path):
+    metadata = {"capture": {"exposure_s": np.float64(0.3), "displacement_positions": 1000, "segments": 20},
+                "psf": {"taps": np.arange(3, dtype=np.float32), "length_px": np.int64(178)}, "note": "ü"}
+    path = tmp_path / "capture.tif"
+    write_image(path, ramp(np.uint16), metadata=metadata)
+    assert sidecar_path(path).name == "capture.tif.json"
+    _, back = read_image(path)
+    assert back == {"capture": {"exposure_s": 0.3, "displacement_positions": 1000, "segments": 20},
+                    "psf": {"taps": [0.0, 1.0, 2.0], "length_px": 178}, "note": "ü"}
+
+
+def test_conversion_only_when_asked_and_never_clipped(tmp_path):
+    image = np.array([[0.4, 1.6], [255.0, 65535.2]])
+    with pytest.raises(ValueError, match="cannot store float64.*dtype='uint16'"):
+        write_image(tmp_path / "a.png", image)
+    write_image(tmp_path / "a.png", image, dtype=np.uint16)
+    np.testing.assert_array_equal(read_image(tmp_path / "a.png")[0], [[0, 2], [255, 65535]])
+    with pytest.raises(ValueError, match="outside uint8 range"):
+        write_image(tmp_path / "b.png", image, dtype=np.uint8)
+    assert not (tmp_path / "b.png").exists()
+
+
+def test_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "result.tif"
+    old = ramp(np.float32)
+    write_image(path, old, metadata={"version": 1})
+    real_imwrite = tifffile.imwrite
+
+    def half_then_fail(target, data, **kwargs):
+        real_imwrite(target, data[: data.shape[0] // 2], **kwargs)
+        raise OSError("disk full")
+
+    monkeypatch.setattr(tifffile, "imwrite", half_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        write_image(path, old + 1, metadata={"version": 2})
+    image, metadata = read_image(path)
+    np.testing.assert_array_equal(image, old)
+    assert metadata == {"version": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.tif", "result.tif.json"]
+
+
+@pytest.mark.parametrize("suffix", [".png", ".tif"])
+@pytest.mark.parametrize("fraction", [0.0, 0.05, 0.5, 0.99])
+def test_truncated_files_give_clear_errors(tmp_path, suffix, fraction):
+    path = tmp_path / f"good{suffix}"
+    write_image(path, ramp(np.uint16, (64, 64)))
+    content = path.read_bytes()
+    bad = tmp_path / f"bad{suffix}"
+    bad.write_bytes(content[: int(len(content) * fraction)])
+    with pytest.raises(ValueError, match="corrupt, truncated"):
+        read_image(bad)
+
+
+def test_garbage_and_bad_sidecar_give_clear_errors(tmp_path):
+    (tmp_path / "noise.tif").write_bytes(b"not a tiff at all" * 10)
+    with pytest.raises(ValueError, match="corrupt"):
+        read_image(tmp_path / "noise.tif")
+    write_image(tmp_path / "ok.tif", ramp(np.uint8))
+    sidecar_path(tmp_path / "ok.tif").write_text("{broken", encoding="utf-8")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        read_image(tmp_path / "ok.tif")
+
+
+def test_colour_is_refused_or_converted_to_luminance(tmp_path):
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    rgb[..., 0], rgb[..., 1], rgb[..., 2] = 100, 200, 50
+    iio.imwrite(tmp_path / "c.png", rgb)
+    tifffile.imwrite(tmp_path / "c.tif", rgb, photometric="rgb")
+    for name in ("c.png", "c.tif"):
+        with pytest.raises(ValueError, match="colour image"):
+            read_image(tmp_path / name)
+        grey, _ = read_image(tmp_path / name, colour="luminance")
+        np.testing.assert_allclose(grey, 0.2126 * 100 + 0.7152 * 200 + 0.0722 * 50, rtol=1e-6)
+
+
+@pytest.mark.parametrize("image, path, message", [
+    (np.ones((4, 4)), "a.jpg", "unknown image extension"),
+    (np.ones((4, 4), np.float32), "a.png", "PNG cannot store float32"),
+    (np.full((4, 4), np.nan, np.float32), "a.tif", "NaN or infinite"),
+    (np.ones((4, 4, 3), np.uint8), "a.png", "one monochrome plane"),
+    (np.ones((4, 4), complex), "a.tif", "unsupported image dtype"),
+    (np.ones(4, np.uint8), "a.tif", "monochrome"),
+])
+def test_bad_writes_are_refused(tmp_path, image, path, message):
+    with pytest.raises(ValueError, match=message):
+        write_image(tmp_path / path, image)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unserialisable_metadata_is_refused_before_writing(tmp_path):
+    with pytest.raises(ValueError, match="metadata cannot be written"):
+        write_image(tmp_path / "a.tif", ramp(np.uint8), metadata={"bad": object()})
+    with pytest.raises(ValueError, match="metadata cannot be written"):
+        write_image(tmp_path / "a.tif", ramp(np.uint8), metadata={"bad": float("nan")})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reading_refuses_nan_and_missing_files(tmp_path):
+    tifffile.imwrite(tmp_path / "nan.tif", np.full((3, 3), np.inf, np.float32))
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        read_image(tmp_path / "nan.tif")
+    with pytest.raises(FileNotFoundError):
+        read_image(tmp_path / "missing.tif")
+    with pytest.raises(ValueError, match="unknown image extension"):
+        read_image(tmp_path / "x.bmp")
+
+
+def test_sidecar_is_valid_json_on_disk(tmp_path):
+    write_image(tmp_path / "a.tif", ramp(np.uint8), metadata={"k": 1})
+    assert json.loads(sidecar_path(tmp_path / "a.tif").read_text()) == {"k": 1}
+    assert image_io.FORMAT_DTYPES[".png"] == (np.dtype(np.uint8), np.dtype(np.uint16))
