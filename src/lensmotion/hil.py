@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -335,7 +336,11 @@ class HilResult:
         return self.exposure_true_positions - self.exposure_ideal_positions
 
     def summary(self):
-        """The tracking figures and run facts as a JSON-ready dict (no arrays)."""
+        """The tracking figures and run facts as a JSON-ready dict (no arrays; NaN figures become None)."""
+
+        def clean(figures):
+            return {key: (value if math.isfinite(value) else None) for key, value in figures.items()}
+
         return {
             "program": self.program_name,
             "seed": self.seed,
@@ -345,9 +350,9 @@ class HilResult:
             "program_start_tick": self.program_start_tick,
             "exposure_trigger_tick": self.exposure_trigger_tick,
             "exposure_ticks": self.exposure_ticks,
-            "rms_tracking_error_positions": dict(self.rms_tracking_error_positions),
-            "max_tracking_error_positions": dict(self.max_tracking_error_positions),
-            "mean_tracking_error_positions": dict(self.mean_tracking_error_positions),
+            "rms_tracking_error_positions": clean(self.rms_tracking_error_positions),
+            "max_tracking_error_positions": clean(self.max_tracking_error_positions),
+            "mean_tracking_error_positions": clean(self.mean_tracking_error_positions),
             "saturated_ticks": {"x": int(self.saturated_ticks[0]), "y": int(self.saturated_ticks[1])},
             "simulated_s": float(self.times_s[-1]) if self.times_s.size else 0.0,
             **self.metadata,

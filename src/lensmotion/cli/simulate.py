@@ -1,0 +1,103 @@
+"""`lensmotion simulate-lens`: run a program file on the firmware against the lens model; write trace and plot."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from lensmotion.cli import CliError
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers):
+    """Add the ``simulate-lens`` sub-command."""
+    parser = subparsers.add_parser(
+        "simulate-lens",
+        help="simulate a motion program with the firmware in the loop",
+        description="Run PROGRAM.json on the compiled lens firmware against the physical lens model (hardware in "
+                    "the loop), print the tracking figures over the exposure, and write the trace and a plot.",
+    )
+    parser.add_argument("program", metavar="PROGRAM.json", help="motion program file (from `lensmotion design --save`)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the lens model's randomness (default: random)")
+    parser.add_argument("--out", metavar="DIR", help="write trace and plot into this folder (created if missing)")
+    parser.add_argument("--format", choices=("npz", "csv"), default="npz", help="trace format (default %(default)s)")
+    parser.add_argument("--camera-roll-deg", type=float, default=0.0,
+                        help="camera roll: gravity acts on X with sin(roll), on Y with cos(roll) (default 0)")
+    parser.add_argument("--idle-s", type=float, default=0.1,
+                        help="idle hold at the centre before the program is loaded (s, default %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    parser.set_defaults(handler=run)
+
+
+def _format_table(summary):
+    def number(value, sign=""):
+        return "n/a" if value is None else f"{value:{sign}.3f}"
+
+    rms, peak, mean = (summary[key] for key in ("rms_tracking_error_positions", "max_tracking_error_positions",
+                                                "mean_tracking_error_positions"))
+    rows = [
+        ("program", summary["program"] or "-"),
+        ("completed", "yes" if summary["completed"] else "no"),
+        ("faults", ", ".join(summary["faults"]) or "none"),
+        ("refused frames", ", ".join(f"{name}: {result}" for name, result in summary["refusals"]) or "none"),
+        ("exposure", f"tick {summary['exposure_trigger_tick']} for {summary['exposure_ticks']} ticks"),
+        ("rms tracking error", f"X {number(rms['x'])}  Y {number(rms['y'])}  overall {number(rms['overall'])} positions"),
+        ("max tracking error", f"X {number(peak['x'])}  Y {number(peak['y'])}  overall {number(peak['overall'])} positions"),
+        ("mean tracking error", f"X {number(mean['x'], '+')}  Y {number(mean['y'], '+')} positions"),
+        ("saturated ticks", f"X {summary['saturated_ticks']['x']}  Y {summary['saturated_ticks']['y']}"),
+    ]
+    for key in ("trace", "plot"):
+        if key in summary:
+            rows.append((key, summary[key]))
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def run(args):
+    """Handle ``lensmotion simulate-lens``."""
+    import math
+    from dataclasses import replace
+
+    from lensmotion.hil import simulate_program
+    from lensmotion.lens_model import LensParams
+    from lensmotion.program import MotionProgram
+
+    path = Path(args.program)
+    if not path.is_file():
+        raise CliError(f"program file {path} does not exist")
+    program = MotionProgram.load(path)
+    if not math.isfinite(args.camera_roll_deg):
+        raise CliError("--camera-roll-deg must be finite")
+    if not (math.isfinite(args.idle_s) and args.idle_s >= 0.001):
+        raise CliError("--idle-s must be at least one control tick (0.001 s)")
+    params = LensParams()
+    params = replace(params, mechanics=replace(params.mechanics, camera_roll_rad=math.radians(args.camera_roll_deg)))
+    out = None
+    if args.out:
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise CliError(f"--out {out} exists and is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+    try:
+        result = simulate_program(program, lens=params, seed=args.seed, idle_s=args.idle_s)
+    except (ImportError, OSError) as error:
+        raise CliError(f"the firmware host library is not available: {error}") from error
+    summary = result.summary()
+    if out is not None:
+        stem = path.stem
+        trace_path = result.save(out / f"{stem}-hil.{args.format}")
+        figure_path = out / f"{stem}-hil.png"
+        result.plot(figure_path)
+        summary["trace"] = str(trace_path)
+        summary["plot"] = str(figure_path)
+    if args.json:
+        print(json.dumps(summary, allow_nan=False))
+    else:
+        print(_format_table(summary))
+    if result.faults or not result.completed:
+        problem = f"faulted ({', '.join(result.faults)})" if result.faults else "did not complete the program"
+        print(f"lensmotion simulate-lens: the firmware {problem}", file=sys.stderr)
+        return 1
+    return 0
