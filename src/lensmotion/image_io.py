@@ -25,7 +25,7 @@ import numpy as np
 
 from lensmotion.atomic import atomic_path
 
-__all__ = ["FORMAT_DTYPES", "read_image", "write_image", "sidecar_path", "read_metadata"]
+__all__ = ["FORMAT_DTYPES", "check_format", "read_image", "write_image", "sidecar_path", "read_metadata"]
 
 #: File dtypes each format stores (by lower-case extension).
 FORMAT_DTYPES = {
@@ -159,6 +159,25 @@ def read_image(path, *, colour="refuse"):
     return image, read_metadata(path)
 
 
+def check_format(path, dtype):
+    """Raise ``ValueError`` unless ``path``'s format can store ``dtype`` (check before long computations).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target image file.
+    dtype : numpy dtype
+        The dtype that will be written.
+    """
+    suffix = _extension(path)
+    target = np.dtype(dtype)
+    allowed = FORMAT_DTYPES[suffix]
+    if target not in allowed:
+        hint = " (pass dtype='uint16' or 'uint8' to round into an integer format)" if target.kind == "f" else ""
+        raise ValueError(f"{path}: {suffix[1:].upper()} cannot store {target}; it stores "
+                         f"{', '.join(str(d) for d in allowed)}{hint}")
+
+
 def _convert(image, dtype, path):
     target = np.dtype(dtype)
     if image.dtype == target:
@@ -219,11 +238,7 @@ def write_image(path, image, *, metadata=None, dtype=None):
     if image.dtype.kind == "f" and not np.all(np.isfinite(image)):
         raise ValueError(f"{path}: image contains NaN or infinite values")
     target = np.dtype(dtype) if dtype is not None else image.dtype
-    allowed = FORMAT_DTYPES[suffix]
-    if target not in allowed:
-        hint = " (pass dtype='uint16' or 'uint8' to round into an integer format)" if target.kind == "f" else ""
-        raise ValueError(f"{path}: {suffix[1:].upper()} cannot store {target}; it stores "
-                         f"{', '.join(str(d) for d in allowed)}{hint}")
+    check_format(path, target)
     data = _convert(image, target, path)
     try:
         text = json.dumps({} if metadata is None else metadata, indent=2, sort_keys=True, default=_json_default,

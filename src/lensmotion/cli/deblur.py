@@ -119,12 +119,14 @@ def run(args):
     """Handler of ``lensmotion deblur``: read, deconvolve, write atomically with a sidecar."""
     from tqdm import tqdm
 
-    from lensmotion.image_io import read_image, write_image
+    from lensmotion.image_io import check_format, read_image, write_image
 
     if args.boundary is None:
         args.boundary = "reflect" if args.method == "wiener" else "valid"
     if args.method == "wiener" and args.boundary == "valid":
         raise CliError("--boundary valid has no closed-form Wiener solution; use reflect, zero or periodic")
+    output_dtype = args.dtype or "float32"
+    check_format(args.out, output_dtype)
     psf, psf_description = resolve_psf(args)
     image, input_metadata = read_image(args.input)
     if image.dtype.kind in "ui":
@@ -136,7 +138,6 @@ def run(args):
         bar.n = bar.total
         bar.refresh()
     elapsed_s = time.perf_counter() - start
-    output_dtype = args.dtype or "float32"
     parameters = {"method": args.method, "boundary": args.boundary, "psf": psf_description,
                   "input": str(Path(args.input).resolve()), "elapsed_s": elapsed_s,
                   "output_dtype": output_dtype, **details}
