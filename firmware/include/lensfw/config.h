@@ -1,0 +1,22 @@
+/* Compiled-in defaults: controller gains (theory reference 3.6) and safety limits, in firmware units. */
+#ifndef LENSFW_CONFIG_H
+#define LENSFW_CONFIG_H
+
+/* PID designed at omega_n = 2*pi*50 Hz, zeta = 0.7 (K_p 8.43e-4 A/count, K_i 3.31e-2 A/(count s),
+ * K_d 3.76e-6 A s/count, derivative filter 150 Hz), converted with R = 20 ohm, V_s = 5 V, 511 duty counts
+ * full scale at 1 kHz by lensmotion.pid_reference.default_fixed_gains() (a test checks these values). */
+#define LENSFW_DEFAULT_KP_Q16 112925
+#define LENSFW_DEFAULT_KI_Q16 4434
+#define LENSFW_DEFAULT_KD_Q16 503673
+#define LENSFW_DEFAULT_D_FILTER_ALPHA_Q15 20000u
+/* Gravity feed-forward on Y: m g / K_f = 98 mA -> 200 duty counts; none on X. */
+#define LENSFW_DEFAULT_FEEDFORWARD_X_DUTY 0
+#define LENSFW_DEFAULT_FEEDFORWARD_Y_DUTY 200
+#define LENSFW_DEFAULT_DUTY_LIMIT 511
+/* Tracking fault: |reference - measurement| above this many counts for more than this many ticks. */
+#define LENSFW_DEFAULT_MAX_ERROR_COUNTS 256u
+#define LENSFW_DEFAULT_MAX_ERROR_TICKS 100u
+/* Version of the host library's C ABI (lensfw_host.h); bump on any change of an exported signature. */
+#define LENSFW_ABI_VERSION 1u
+
+#endif /* LENSFW_CONFIG_H */

@@ -1,0 +1,216 @@
+/* Host port: HAL bound to in-memory buffers and the exported C ABI used by lensmotion.firmware. */
+#include "lensfw_host.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+#include "lensfw/lensfw.h"
+
+#define HOST_RX_BYTES 1024u
+#define HOST_TX_BYTES 65536u
+
+struct lensfw_hal {
+    int32_t adc[2];
+    int32_t drive[2];
+    uint8_t trigger;
+    const uint8_t *rx_data;
+    int32_t rx_len;
+    int32_t rx_pos;
+    uint8_t tx[HOST_TX_BYTES];
+    uint32_t tx_head;
+    uint32_t tx_count;
+};
+
+struct lensfw_host {
+    struct lensfw fw;
+    struct lensfw_hal hal;
+};
+
+uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis)
+{
+    int32_t v = hal->adc[axis];
+    return (uint16_t)(v < 0 ? 0 : (v > 4095 ? 4095 : v));
+}
+
+void hal_pwm_write(struct lensfw_hal *hal, uint8_t axis, uint16_t duty, uint8_t reverse)
+{
+    hal->drive[axis] = reverse ? -(int32_t)duty : (int32_t)duty;
+}
+
+void hal_trigger_write(struct lensfw_hal *hal, uint8_t asserted)
+{
+    hal->trigger = asserted;
+}
+
+int16_t hal_uart_read(struct lensfw_hal *hal)
+{
+    if (hal->rx_pos >= hal->rx_len) {
+        return -1;
+    }
+    return hal->rx_data[hal->rx_pos++];
+}
+
+uint16_t hal_uart_tx_space(struct lensfw_hal *hal)
+{
+    uint32_t space = HOST_TX_BYTES - hal->tx_count;
+    return (uint16_t)(space > 0xffffu ? 0xffffu : space);
+}
+
+void hal_uart_write(struct lensfw_hal *hal, uint8_t byte)
+{
+    if (hal->tx_count < HOST_TX_BYTES) {
+        hal->tx[(hal->tx_head + hal->tx_count) % HOST_TX_BYTES] = byte;
+        hal->tx_count++;
+    }
+}
+
+void hal_critical_enter(struct lensfw_hal *hal)
+{
+    (void)hal;
+}
+
+void hal_critical_exit(struct lensfw_hal *hal)
+{
+    (void)hal;
+}
+
+void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
+{
+    (void)hal;
+    (void)hz;
+}
+
+uint32_t lensfw_abi_version(void)
+{
+    return LENSFW_ABI_VERSION;
+}
+
+uint32_t lensfw_protocol_hash(void)
+{
+    return LENSFW_PROTOCOL_HASH;
+}
+
+struct lensfw_host *lensfw_host_new(void)
+{
+    struct lensfw_host *host = (struct lensfw_host *)malloc(sizeof(struct lensfw_host));
+    if (host != NULL) {
+        lensfw_host_reset(host);
+    }
+    return host;
+}
+
+void lensfw_host_free(struct lensfw_host *host)
+{
+    free(host);
+}
+
+void lensfw_host_reset(struct lensfw_host *host)
+{
+    memset(&host->hal, 0, sizeof(host->hal));
+    host->hal.adc[0] = LENSFW_CENTRE_COUNTS;
+    host->hal.adc[1] = LENSFW_CENTRE_COUNTS;
+    lensfw_init(&host->fw, &host->hal);
+}
+
+int32_t lensfw_host_rx(struct lensfw_host *host, const uint8_t *data, int32_t len)
+{
+    if (len <= 0) {
+        return 0;
+    }
+    host->hal.rx_data = data;
+    host->hal.rx_len = len;
+    host->hal.rx_pos = 0;
+    lensfw_poll(&host->fw);
+    host->hal.rx_data = NULL;
+    host->hal.rx_len = 0;
+    host->hal.rx_pos = 0;
+    return len;
+}
+
+int32_t lensfw_host_tx(struct lensfw_host *host, uint8_t *out, int32_t maxlen)
+{
+    int32_t n = 0;
+    lensfw_poll(&host->fw);
+    while (n < maxlen && host->hal.tx_count > 0u) {
+        out[n++] = host->hal.tx[host->hal.tx_head];
+        host->hal.tx_head = (host->hal.tx_head + 1u) % HOST_TX_BYTES;
+        host->hal.tx_count--;
+    }
+    return n;
+}
+
+int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *sensor, int32_t *drive)
+{
+    host->hal.adc[0] = sensor[0];
+    host->hal.adc[1] = sensor[1];
+    lensfw_poll(&host->fw);
+    lensfw_tick(&host->fw);
+    lensfw_poll(&host->fw);
+    drive[0] = host->hal.drive[0];
+    drive[1] = host->hal.drive[1];
+    return host->hal.trigger;
+}
+
+void lensfw_host_status(const struct lensfw_host *host, int32_t *out)
+{
+    const struct lensfw *fw = &host->fw;
+    out[0] = fw->state;
+    out[1] = fw->fault;
+    out[2] = lensfw_seq_depth(&fw->seq);
+    out[3] = (int32_t)fw->tick;
+    out[4] = fw->ref_q8[0];
+    out[5] = fw->ref_q8[1];
+    out[6] = fw->pos_counts[0];
+    out[7] = fw->pos_counts[1];
+    out[8] = fw->drive_duty[0];
+    out[9] = fw->drive_duty[1];
+    out[10] = fw->trigger;
+    out[11] = fw->telemetry_dropped;
+    out[12] = fw->rx_errors;
+    out[13] = fw->tx_dropped;
+    out[14] = (int32_t)fw->program_tick;
+    out[15] = (int32_t)host->hal.tx_count;
+}
+
+int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, int32_t *out)
+{
+    const struct lensfw_axis_config *cfg;
+    if (axis < 0 || axis >= (int32_t)LENSFW_AXES) {
+        return -1;
+    }
+    cfg = &host->fw.axis_cfg[axis];
+    out[0] = cfg->pid.kp_q16;
+    out[1] = cfg->pid.ki_q16;
+    out[2] = cfg->pid.kd_q16;
+    out[3] = cfg->pid.d_filter_alpha_q15;
+    out[4] = cfg->pid.feedforward_duty;
+    out[5] = cfg->pid.duty_limit;
+    out[6] = cfg->max_error_counts;
+    out[7] = cfg->max_error_ticks;
+    return 0;
+}
+
+int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t pos_counts)
+{
+    struct lensfw_pid_config c;
+    struct lensfw_pid_state s;
+    int16_t drive;
+    c.kp_q16 = cfg[0];
+    c.ki_q16 = cfg[1];
+    c.kd_q16 = cfg[2];
+    c.d_filter_alpha_q15 = (uint16_t)cfg[3];
+    c.feedforward_duty = (int16_t)cfg[4];
+    c.duty_limit = (int16_t)cfg[5];
+    s.integral_q16 = state[0];
+    s.rate_q8 = state[1];
+    s.prev_pos_counts = state[2];
+    s.primed = (uint8_t)state[3];
+    s.saturated = (uint8_t)state[4];
+    drive = lensfw_pid_step(&c, &s, ref_q8, pos_counts);
+    state[0] = s.integral_q16;
+    state[1] = s.rate_q8;
+    state[2] = s.prev_pos_counts;
+    state[3] = s.primed;
+    state[4] = s.saturated;
+    return drive;
+}

@@ -1,0 +1,45 @@
+/* C ABI of the host build (liblensfw_host): a simulated controller driven tick by tick from Python. */
+#ifndef LENSFW_HOST_H
+#define LENSFW_HOST_H
+
+#include <stdint.h>
+
+#if defined(_WIN32)
+#define LENSFW_EXPORT __declspec(dllexport)
+#else
+#define LENSFW_EXPORT __attribute__((visibility("default")))
+#endif
+
+/* Number of int32 values lensfw_host_status() writes. */
+#define LENSFW_HOST_STATUS_WORDS 16
+/* Number of int32 values of a PID configuration / state vector for lensfw_pid_step_for_test(). */
+#define LENSFW_HOST_PID_CONFIG_WORDS 6
+#define LENSFW_HOST_PID_STATE_WORDS 5
+
+struct lensfw_host;
+
+LENSFW_EXPORT uint32_t lensfw_abi_version(void);
+LENSFW_EXPORT uint32_t lensfw_protocol_hash(void);
+LENSFW_EXPORT struct lensfw_host *lensfw_host_new(void);
+LENSFW_EXPORT void lensfw_host_free(struct lensfw_host *host);
+/* Power-on reset: defaults, element held at the centre, buffers emptied. */
+LENSFW_EXPORT void lensfw_host_reset(struct lensfw_host *host);
+/* Bytes arriving on the UART; processed at once (replies become available to lensfw_host_tx). Returns len. */
+LENSFW_EXPORT int32_t lensfw_host_rx(struct lensfw_host *host, const uint8_t *data, int32_t len);
+/* Copy up to maxlen pending transmit bytes into out; returns the number copied. */
+LENSFW_EXPORT int32_t lensfw_host_tx(struct lensfw_host *host, uint8_t *out, int32_t maxlen);
+/* One 1 kHz step: sensor[2] are this tick's ADC counts (clipped to 0..4095); writes drive[2] (signed duty)
+ * and returns the trigger output (0/1). Runs the main loop once, then the tick, then the main loop again. */
+LENSFW_EXPORT int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *sensor, int32_t *drive);
+/* Snapshot: state, fault, queue_depth, tick, ref_x_q8, ref_y_q8, pos_x, pos_y, drive_x, drive_y, trigger,
+ * telemetry_dropped, rx_errors, tx_dropped, program_tick, tx_pending_bytes. */
+LENSFW_EXPORT void lensfw_host_status(const struct lensfw_host *host, int32_t *out);
+/* Axis configuration: kp_q16, ki_q16, kd_q16, d_filter_alpha_q15, feedforward_duty, duty_limit,
+ * max_error_counts, max_error_ticks. Returns 0, or -1 for a bad axis. */
+LENSFW_EXPORT int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, int32_t *out);
+/* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, d_filter_alpha_q15,
+ * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_pos_counts, primed, saturated
+ * (updated in place). Returns the drive. */
+LENSFW_EXPORT int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t pos_counts);
+
+#endif /* LENSFW_HOST_H */

@@ -1,0 +1,377 @@
+"""Binding (ctypes) to the host build of the lens-controller firmware: one simulated MCU, stepped tick by tick.
+
+The C library ``liblensfw_host`` is the portable firmware core compiled for the host with a HAL that exchanges
+bytes and samples with Python. It is found through the environment variable ``LENSMOTION_FIRMWARE_LIB`` (path
+of the library file, for development builds), else next to this package (installed by ``make install``).
+At load, its ABI version and the protocol hash compiled into it are checked against this module and
+:mod:`lensmotion.protocol`.
+
+Typical hardware-in-the-loop use::
+
+    fw = Firmware()
+    for frame in protocol.program_frames(program.to_commands()):
+        fw.receive(frame)
+    while True:
+        out = fw.tick(sensor_counts)      # drive_duty for the coils, trigger for the camera
+        ...                              # integrate the plant with out.drive_duty for one tick
+        replies = decoder.feed(fw.transmit())
+
+Timing: bytes passed to :meth:`Firmware.receive` are processed at once (as if the main loop ran before the next
+tick); a ``start`` takes effect on the next :meth:`Firmware.tick`, which executes the program's first command.
+While a program is loaded or running, a valid frame must arrive at least every ``watchdog_ticks`` (default
+``DEFAULT_WATCHDOG_TICKS`` = 500 ticks; ``configure_system`` changes it, 0 disables) or the ``link_lost`` fault
+latches: send ``heartbeat`` frames during long programs.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.resources
+import os
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from lensmotion import protocol
+
+__all__ = [
+    "ABI_VERSION",
+    "FirmwareUnavailableError",
+    "TickOutput",
+    "FirmwareStatus",
+    "AxisConfig",
+    "Firmware",
+    "library_path",
+    "load_library",
+    "pid_step_native",
+]
+
+#: Version of the C ABI this module speaks (``LENSFW_ABI_VERSION`` in firmware/include/lensfw/config.h).
+ABI_VERSION = 1
+_STATUS_WORDS = 16
+_PID_CONFIG_WORDS = 6
+_PID_STATE_WORDS = 5
+_TX_CHUNK = 65536
+
+_Int32Array2 = ctypes.c_int32 * 2
+
+
+class FirmwareUnavailableError(RuntimeError):
+    """The firmware host library is missing, cannot be loaded, or does not match this package."""
+
+
+class TickOutput(NamedTuple):
+    """What one control tick produces.
+
+    Attributes
+    ----------
+    drive_duty : ndarray of int32, shape (2,)
+        Signed PWM duty of the X and Y coils, -511..511 (sign = polarity; positive drives towards higher counts).
+    trigger : bool
+        Camera exposure trigger output.
+    """
+
+    drive_duty: np.ndarray
+    trigger: bool
+
+
+class FirmwareStatus(NamedTuple):
+    """Snapshot of the controller's state, read directly from its memory (no protocol traffic).
+
+    Attributes
+    ----------
+    state, fault : str
+        Names from the ``state`` and ``fault`` enums of the protocol.
+    queue_depth : int
+        Moves waiting in the queue.
+    tick : int
+        Ticks executed since reset.
+    reference_counts_q8 : tuple of int
+        (x, y) reference in Q.8 lens counts.
+    position_counts : tuple of int
+        (x, y) last ADC samples.
+    drive_duty : tuple of int
+        (x, y) last drive.
+    trigger : bool
+    telemetry_dropped, rx_errors, tx_dropped : int
+        Telemetry samples lost to a full ring, frames refused with a nak, frames not sent for lack of space.
+    program_tick : int
+        Ticks since the current (or last) program started.
+    tx_pending_bytes : int
+        Bytes waiting for :meth:`Firmware.transmit`.
+    """
+
+    state: str
+    fault: str
+    queue_depth: int
+    tick: int
+    reference_counts_q8: tuple
+    position_counts: tuple
+    drive_duty: tuple
+    trigger: bool
+    telemetry_dropped: int
+    rx_errors: int
+    tx_dropped: int
+    program_tick: int
+    tx_pending_bytes: int
+
+
+class AxisConfig(NamedTuple):
+    """An axis's controller configuration in firmware units (the fields of ``configure_axis``)."""
+
+    kp_q16: int
+    ki_q16: int
+    kd_q16: int
+    d_filter_alpha_q15: int
+    feedforward_duty: int
+    duty_limit: int
+    max_error_counts: int
+    max_error_ticks: int
+
+
+def _library_names():
+    if sys.platform == "win32":
+        return ("lensfw_host.dll",)
+    if sys.platform == "darwin":
+        return ("liblensfw_host.dylib", "liblensfw_host.so")
+    return ("liblensfw_host.so",)
+
+
+def library_path():
+    """Path of the host library: ``$LENSMOTION_FIRMWARE_LIB``, else the copy installed in the package.
+
+    Raises
+    ------
+    FirmwareUnavailableError
+        If the environment variable names a missing file, or no library is installed.
+    """
+    override = os.environ.get("LENSMOTION_FIRMWARE_LIB")
+    if override:
+        path = Path(override)
+        if not path.is_file():
+            raise FirmwareUnavailableError(f"LENSMOTION_FIRMWARE_LIB={override!r} is not a file")
+        return path
+    package = importlib.resources.files("lensmotion")
+    for name in _library_names():
+        candidate = package / name
+        if candidate.is_file():
+            return Path(str(candidate))
+    raise FirmwareUnavailableError(
+        "firmware host library not found: install lensmotion with `make install` (builds it with CMake), or "
+        "build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
+        "LENSMOTION_FIRMWARE_LIB=build/firmware-host/firmware/liblensfw_host.so"
+    )
+
+
+_LIBRARY = None
+
+
+def load_library():
+    """Load (once) and check the host library; return the :class:`ctypes.CDLL`.
+
+    Raises
+    ------
+    FirmwareUnavailableError
+        If the library is absent, fails to load, or its ABI version or protocol hash differ from this package's.
+    """
+    global _LIBRARY
+    if _LIBRARY is not None:
+        return _LIBRARY
+    path = library_path()
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError as error:
+        raise FirmwareUnavailableError(f"cannot load firmware host library {path}: {error}") from error
+    i32, u32, p = ctypes.c_int32, ctypes.c_uint32, ctypes.c_void_p
+    pi32, pu8 = ctypes.POINTER(ctypes.c_int32), ctypes.POINTER(ctypes.c_uint8)
+    signatures = {
+        "lensfw_abi_version": (u32, []),
+        "lensfw_protocol_hash": (u32, []),
+        "lensfw_host_new": (p, []),
+        "lensfw_host_free": (None, [p]),
+        "lensfw_host_reset": (None, [p]),
+        "lensfw_host_rx": (i32, [p, ctypes.c_char_p, i32]),
+        "lensfw_host_tx": (i32, [p, pu8, i32]),
+        "lensfw_host_tick": (i32, [p, pi32, pi32]),
+        "lensfw_host_status": (None, [p, pi32]),
+        "lensfw_host_axis_config": (i32, [p, i32, pi32]),
+        "lensfw_pid_step_for_test": (i32, [pi32, pi32, i32, i32]),
+    }
+    try:
+        for name, (restype, argtypes) in signatures.items():
+            function = getattr(lib, name)
+            function.restype = restype
+            function.argtypes = argtypes
+    except AttributeError as error:
+        raise FirmwareUnavailableError(f"{path} is not a lensfw host library: {error}") from error
+    abi = lib.lensfw_abi_version()
+    if abi != ABI_VERSION:
+        raise FirmwareUnavailableError(
+            f"{path} has ABI version {abi}, this lensmotion needs {ABI_VERSION}: rebuild it (`make install`)"
+        )
+    lib_hash = lib.lensfw_protocol_hash()
+    if lib_hash != protocol.PROTOCOL_HASH:
+        raise FirmwareUnavailableError(
+            f"{path} was built for protocol hash {lib_hash:#010x} but messages.txt hashes to "
+            f"{protocol.PROTOCOL_HASH:#010x}: regenerate (scripts/gen_protocol.py) and rebuild"
+        )
+    _LIBRARY = lib
+    return lib
+
+
+def _enum_name(enum, value):
+    name = protocol.SPEC.enum_name(enum, value)
+    return name if name is not None else f"unknown({value})"
+
+
+class Firmware:
+    """One simulated lens controller (the firmware core with the host HAL), stepped by the caller.
+
+    Each instance owns its own controller state; instances are independent. Not thread-safe.
+
+    Raises
+    ------
+    FirmwareUnavailableError
+        On construction, if the host library is absent or mismatched.
+    """
+
+    def __init__(self):
+        self._lib = load_library()
+        handle = self._lib.lensfw_host_new()
+        if not handle:
+            raise MemoryError("lensfw_host_new failed")
+        self._handle = ctypes.c_void_p(handle)
+        self._sensor = _Int32Array2()
+        self._drive = _Int32Array2()
+        self._status = (ctypes.c_int32 * _STATUS_WORDS)()
+        self._tx = (ctypes.c_uint8 * _TX_CHUNK)()
+        self._tick = self._lib.lensfw_host_tick
+
+    def close(self):
+        """Free the controller (further calls raise ``ValueError``)."""
+        if getattr(self, "_handle", None) is not None:
+            self._lib.lensfw_host_free(self._handle)
+            self._handle = None
+
+    def __del__(self):
+        self.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+    def _checked(self):
+        if self._handle is None:
+            raise ValueError("Firmware instance is closed")
+        return self._handle
+
+    def reset(self):
+        """Power-on reset: compiled-in defaults, element held at the centre, buffers and queue emptied."""
+        self._lib.lensfw_host_reset(self._checked())
+
+    def receive(self, data):
+        """Deliver bytes that arrive on the controller's UART; they are parsed and executed at once.
+
+        Parameters
+        ----------
+        data : bytes-like
+            Any bytes (whole frames, fragments, garbage).
+        """
+        data = bytes(data)
+        self._lib.lensfw_host_rx(self._checked(), data, len(data))
+
+    def transmit(self):
+        """Bytes the controller has sent since the last call (acks, replies, notifications, telemetry).
+
+        Returns
+        -------
+        bytes
+        """
+        handle = self._checked()
+        chunks = []
+        while True:
+            count = self._lib.lensfw_host_tx(handle, self._tx, _TX_CHUNK)
+            if count <= 0:
+                break
+            chunks.append(ctypes.string_at(self._tx, count))
+            if count < _TX_CHUNK:
+                break
+        return b"".join(chunks)
+
+    def tick(self, sensor_counts):
+        """Run one 1 kHz control tick.
+
+        Parameters
+        ----------
+        sensor_counts : array_like of int, shape (2,)
+            The (x, y) 12-bit ADC samples of this tick (values outside 0..4095 are clipped as an ADC would).
+
+        Returns
+        -------
+        TickOutput
+            The coil drive computed from these samples and the trigger output after the tick.
+        """
+        sensor = self._sensor
+        sensor[0] = int(sensor_counts[0])
+        sensor[1] = int(sensor_counts[1])
+        trigger = self._tick(self._checked(), sensor, self._drive)
+        return TickOutput(np.array(self._drive, dtype=np.int32), bool(trigger))
+
+    def status(self):
+        """Current :class:`FirmwareStatus`, read from the controller's memory."""
+        self._lib.lensfw_host_status(self._checked(), self._status)
+        s = list(self._status)
+        return FirmwareStatus(
+            state=_enum_name("state", s[0]),
+            fault=_enum_name("fault", s[1]),
+            queue_depth=s[2],
+            tick=s[3] & 0xFFFFFFFF,
+            reference_counts_q8=(s[4], s[5]),
+            position_counts=(s[6], s[7]),
+            drive_duty=(s[8], s[9]),
+            trigger=bool(s[10]),
+            telemetry_dropped=s[11],
+            rx_errors=s[12],
+            tx_dropped=s[13],
+            program_tick=s[14] & 0xFFFFFFFF,
+            tx_pending_bytes=s[15],
+        )
+
+    def axis_config(self, axis):
+        """The :class:`AxisConfig` of axis 0 (X) or 1 (Y) currently in effect."""
+        out = (ctypes.c_int32 * 8)()
+        if self._lib.lensfw_host_axis_config(self._checked(), int(axis), out) != 0:
+            raise ValueError(f"axis must be 0 (X) or 1 (Y), got {axis!r}")
+        return AxisConfig(*out)
+
+
+def pid_step_native(config, state, ref_counts_q8, pos_counts):
+    """Run the C PID step once (``lensfw_pid_step_for_test``), for bit-exact comparisons.
+
+    Parameters
+    ----------
+    config : sequence of int, length 6
+        kp_q16, ki_q16, kd_q16, d_filter_alpha_q15, feedforward_duty, duty_limit.
+    state : sequence of int, length 5
+        integral_q16, rate_q8, prev_pos_counts, primed, saturated.
+    ref_counts_q8 : int
+        Reference, Q.8 counts.
+    pos_counts : int
+        Measurement, counts.
+
+    Returns
+    -------
+    drive_duty : int
+    new_state : tuple of int, length 5
+    """
+    lib = load_library()
+    if len(config) != _PID_CONFIG_WORDS or len(state) != _PID_STATE_WORDS:
+        raise ValueError(f"config needs {_PID_CONFIG_WORDS} values and state {_PID_STATE_WORDS}")
+    cfg = (ctypes.c_int32 * _PID_CONFIG_WORDS)(*(int(v) for v in config))
+    st = (ctypes.c_int32 * _PID_STATE_WORDS)(*(int(v) for v in state))
+    drive = lib.lensfw_pid_step_for_test(cfg, st, int(ref_counts_q8), int(pos_counts))
+    return int(drive), tuple(st)
