@@ -19,6 +19,7 @@ import tracemalloc
 import numpy as np
 from skimage.restoration import richardson_lucy as skimage_richardson_lucy
 
+from lensmotion.psf import sqrt_psf
 from lensmotion.restoration import richardson_lucy
 from lensmotion.units import SENSOR_HEIGHT_PX, SENSOR_WIDTH_PX
 
@@ -27,9 +28,8 @@ PSF_LENGTH_PX = 178
 
 
 def sqrt_psf_row(length_px):
-    """The paper's eq. 2 kernel B(i) = 1/sqrt(i), i = 1..N, as a (1, N) row normalised to unit sum."""
-    taps = 1.0 / np.sqrt(np.arange(1, length_px + 1, dtype=np.float64))
-    return (taps / taps.sum())[np.newaxis, :].astype(np.float32)
+    """The paper's eq. 2 kernel B(i) = 1/sqrt(i), i = 1..N, as a (1, N) float32 row of unit sum."""
+    return sqrt_psf(length_px)[np.newaxis, :].astype(np.float32)
 
 
 def make_image(shape, psf, rng=0):
