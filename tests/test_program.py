@@ -232,8 +232,8 @@ def test_actuator_limits():
         program.check_feasible(ActuatorLimits(max_acceleration_positions_per_s2=needed * 0.99))
     assert program.check_feasible(ActuatorLimits(6000 * (1 + 1e-12), needed * (1 + 1e-12))) is program
     # The paper's fastest parabola (d = 2500 at 0.3 s, 3.3e4 positions/s) is feasible with the defaults.
-    fastest = designers.parabolic(0.3, 2500, 16, centre_positions=(2048.0, 2048.0))
-    assert fastest.max_segment_speed_positions_per_s() == pytest.approx(3.125e4, rel=1e-12)
+    fastest = designers.parabolic(0.3, 2500, 15)
+    assert fastest.max_segment_speed_positions_per_s() == pytest.approx(4 * 2500 / 0.3 * 14 / 15, rel=1e-12)
 
 
 def _valid_dict():
