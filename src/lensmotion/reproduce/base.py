@@ -1,0 +1,200 @@
+"""Result types of the reproduction: one compared number or claim, one figure, one experiment, and the run context."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lensmotion import units
+
+__all__ = ["Comparison", "FigureRef", "Table", "ExperimentResult", "Context", "relative_agreement",
+           "json_number"]
+
+
+def json_number(value):
+    """A float or int made JSON-safe: non-finite floats become None, numpy scalars plain Python numbers."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    return value
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One number or claim of the paper beside the value lensmotion obtained.
+
+    Attributes
+    ----------
+    experiment : str
+        Experiment name (``"fig6"``, ``"table1"``, ...).
+    quantity : str
+        What is compared, with its unit (e.g. ``"best-fit N at d=250, N_s=14 (px)"``).
+    paper : float, str or None
+        The paper's value, or its claim in words; None where the paper gives no number.
+    lensmotion : float, str or bool
+        What this reproduction obtained.
+    tolerance : str
+        The agreement criterion, stated in words (e.g. ``"within 10%"``).
+    agrees : bool
+        Whether the criterion holds.
+    """
+
+    experiment: str
+    quantity: str
+    paper: object
+    lensmotion: object
+    tolerance: str
+    agrees: bool
+
+    def to_dict(self):
+        """The results.json entry: ``{experiment, quantity, paper, lensmotion, tolerance, agrees}``."""
+        return {"experiment": self.experiment, "quantity": self.quantity, "paper": json_number(self.paper),
+                "lensmotion": json_number(self.lensmotion), "tolerance": self.tolerance,
+                "agrees": bool(self.agrees)}
+
+
+def relative_agreement(experiment, quantity, paper, value, relative_tolerance):
+    """A :class:`Comparison` that agrees when ``|value - paper| <= relative_tolerance * |paper|``."""
+    agrees = bool(abs(float(value) - float(paper)) <= relative_tolerance * abs(float(paper)))
+    return Comparison(experiment, quantity, float(paper), float(value), f"within {relative_tolerance:.0%}", agrees)
+
+
+@dataclass(frozen=True)
+class FigureRef:
+    """A figure file written next to the report.
+
+    Attributes
+    ----------
+    filename : str
+        File name relative to the report folder (PNG).
+    caption : str
+        What the figure shows.
+    """
+
+    filename: str
+    caption: str
+
+
+@dataclass(frozen=True)
+class Table:
+    """A small table for the report (beyond the comparison table).
+
+    Attributes
+    ----------
+    title : str
+    headers : tuple of str
+    rows : tuple of tuple
+        Cells (numbers are formatted by the report with 4 significant digits).
+    """
+
+    title: str
+    headers: tuple
+    rows: tuple
+
+
+@dataclass
+class ExperimentResult:
+    """Everything one experiment contributes to the report.
+
+    Attributes
+    ----------
+    name : str
+        Registry name.
+    title : str
+        Human-readable title (e.g. ``"Fig. 6: bar scan-line and the best-fit 1/sqrt PSF"``).
+    summary : list of str
+        Paragraphs (Markdown inline syntax allowed: ``code``, *emphasis*) explaining set-up and outcome.
+    comparisons : list of Comparison
+    figures : list of FigureRef
+    tables : list of Table
+    settings : dict
+        The parameters the experiment ran with (JSON-ready).
+    elapsed_s : float
+        Wall time of the run.
+    """
+
+    name: str
+    title: str
+    summary: list = field(default_factory=list)
+    comparisons: list = field(default_factory=list)
+    figures: list = field(default_factory=list)
+    tables: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+    elapsed_s: float = 0.0
+
+    def compare(self, quantity, paper, value, tolerance, agrees):
+        """Append a :class:`Comparison` for this experiment and return it."""
+        comparison = Comparison(self.name, quantity, paper, value, tolerance, bool(agrees))
+        self.comparisons.append(comparison)
+        return comparison
+
+    def compare_relative(self, quantity, paper, value, relative_tolerance):
+        """Append a relative-tolerance :class:`Comparison` (see :func:`relative_agreement`)."""
+        comparison = relative_agreement(self.name, quantity, paper, value, relative_tolerance)
+        self.comparisons.append(comparison)
+        return comparison
+
+    @property
+    def all_agree(self):
+        """True when every comparison agrees."""
+        return all(comparison.agrees for comparison in self.comparisons)
+
+
+@dataclass
+class Context:
+    """What every experiment gets: where to write, how big to run, the seed, optics and the Dask client.
+
+    Parameters
+    ----------
+    out_dir : pathlib.Path
+        Report folder (figures are written here).
+    quick : bool
+        Run the reduced version (fewer repetitions, smaller images).
+    seed : int
+        Base seed; every random draw derives from it and the task's parameters (see :mod:`lensmotion.sweep`).
+    optics : Optics
+        Lens-to-image geometry.
+    client : distributed.Client or None
+        Dask client for sweeps; None runs tasks in this process.
+    progress : bool
+        Show progress bars on stderr.
+    """
+
+    out_dir: Path
+    quick: bool = False
+    seed: int = 0
+    optics: units.Optics = field(default_factory=units.Optics)
+    client: object = None
+    progress: bool = True
+
+    def __post_init__(self):
+        self.out_dir = Path(self.out_dir)
+
+    def save_figure(self, figure, filename, caption):
+        """Write a matplotlib figure as PNG into the report folder (atomically) and return its :class:`FigureRef`."""
+        from lensmotion.plots import save_figure
+
+        save_figure(figure, self.out_dir / filename)
+        return FigureRef(filename, caption)
+
+    def map(self, function, parameter_list, *, description="tasks"):
+        """Run ``function(params, seed_sequence)`` for each parameter dict (Dask when a client is set).
+
+        Results come back in the order of ``parameter_list`` and do not depend on the number of workers.
+        """
+        from lensmotion.sweep import run_tasks
+
+        return run_tasks(function, parameter_list, base_seed=self.seed, client=self.client,
+                         progress=self.progress, description=description)
+
+    def clock(self):
+        """Monotonic time (s), for ``elapsed_s``."""
+        return time.perf_counter()
