@@ -142,11 +142,16 @@ static void check_watchdog(struct lensfw *fw)
 {
     uint8_t armed = (uint8_t)(fw->state == LENSFW_STATE_RUNNING ||
                               (fw->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u));
-    if (fw->frame_seen || !armed) {
+    if (!armed) {
         fw->frame_seen = 0;
         fw->watchdog_count = 0;
         return;
     }
+    if (fw->frame_seen) {
+        fw->frame_seen = 0;
+        fw->watchdog_count = 0;
+    }
+    /* watchdog_count = ticks since the last valid frame, this one included. */
     if (fw->watchdog_count < 0xffffu) {
         fw->watchdog_count++;
     }

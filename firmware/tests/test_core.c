@@ -1,0 +1,356 @@
+/* Core unit tests through the protocol: sequencing of frames, trigger timing, refusals and fault latching. */
+#include <string.h>
+
+#include "test.h"
+
+static struct lensfw fw;
+static struct lensfw_hal hal;
+static struct test_frame frames[256];
+static uint8_t next_seq;
+
+static void setup(void)
+{
+    test_hal_init(&hal);
+    lensfw_init(&fw, &hal);
+    /* The test ADC does not follow the reference: tracking faults are enabled only where tested. */
+    fw.axis_cfg[0].max_error_counts = 0;
+    fw.axis_cfg[1].max_error_counts = 0;
+    next_seq = 0;
+}
+
+static uint16_t take(void)
+{
+    return test_take_frames(&hal, frames, 256);
+}
+
+/* Send a frame with the next sequence number; return the result code of its ack (asserting one came). */
+static uint8_t command(uint8_t id, const uint8_t *payload, uint8_t len)
+{
+    uint16_t n;
+    uint16_t i;
+    test_send_frame(&fw, next_seq, id, payload, len);
+    n = take();
+    for (i = 0; i < n; ++i) {
+        if (frames[i].id == LENSFW_MSG_ACK) {
+            break;
+        }
+        CHECK(frames[i].id != LENSFW_MSG_NAK);
+    }
+    CHECK(i < n);
+    CHECK_EQ(frames[i].payload[0], next_seq);
+    if (i > 0u) {
+        memmove(frames, frames + i, (n - i) * sizeof(frames[0])); /* the ack first, replies after it */
+    }
+    next_seq++;
+    return frames[0].payload[1];
+}
+
+static uint8_t move_linear(int32_t x_q8, int32_t y_q8, uint32_t ticks)
+{
+    uint8_t p[LENSFW_MSG_MOVE_LINEAR_SIZE];
+    struct lensfw_msg_move_linear m;
+    m.x_counts_q8 = x_q8;
+    m.y_counts_q8 = y_q8;
+    m.duration_ticks = ticks;
+    return command(LENSFW_MSG_MOVE_LINEAR, p, lensfw_pack_move_linear(p, &m));
+}
+
+static uint8_t move_now(int32_t x_q8, int32_t y_q8)
+{
+    uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
+    struct lensfw_msg_move_now m;
+    m.x_counts_q8 = x_q8;
+    m.y_counts_q8 = y_q8;
+    return command(LENSFW_MSG_MOVE_NOW, p, lensfw_pack_move_now(p, &m));
+}
+
+static uint8_t start(uint32_t delay, uint32_t ticks)
+{
+    uint8_t p[LENSFW_MSG_START_SIZE];
+    struct lensfw_msg_start m;
+    m.trigger_delay_ticks = delay;
+    m.trigger_ticks = ticks;
+    return command(LENSFW_MSG_START, p, lensfw_pack_start(p, &m));
+}
+
+static void test_sequence_numbers(void)
+{
+    uint8_t frame[LENSFW_FRAME_MAX_BYTES];
+    uint8_t len;
+    uint16_t n;
+    setup();
+    /* identify: ack then identify_response with the protocol hash. */
+    CHECK_EQ(command(LENSFW_MSG_IDENTIFY, NULL, 0), LENSFW_RESULT_OK);
+    test_send_frame(&fw, 1, LENSFW_MSG_IDENTIFY, NULL, 0);
+    n = take();
+    CHECK_EQ(n, 2);
+    CHECK_EQ(frames[1].id, LENSFW_MSG_IDENTIFY_RESPONSE);
+    CHECK_EQ(lensfw_get_u32(frames[1].payload + 2), LENSFW_PROTOCOL_HASH);
+    next_seq = 2;
+    CHECK_EQ(move_now(1000 * 256, 2000 * 256), LENSFW_RESULT_OK);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
+    /* A duplicate of the last frame is acknowledged again but not executed again. */
+    test_send_frame(&fw, 2, LENSFW_MSG_MOVE_NOW, frames[0].payload, 0); /* wrong size: nak, not a duplicate */
+    n = take();
+    CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_BAD_PAYLOAD);
+    {
+        uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
+        struct lensfw_msg_move_now m;
+        m.x_counts_q8 = 1000 * 256;
+        m.y_counts_q8 = 2000 * 256;
+        lensfw_pack_move_now(p, &m);
+        test_send_frame(&fw, 2, LENSFW_MSG_MOVE_NOW, p, sizeof(p));
+    }
+    n = take();
+    CHECK_EQ(n, 1);
+    CHECK_EQ(frames[0].id, LENSFW_MSG_ACK);
+    CHECK_EQ(frames[0].payload[0], 2);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
+    /* Out of order: nak with the expected sequence number, not executed. */
+    test_send_frame(&fw, 9, LENSFW_MSG_HEARTBEAT, NULL, 0);
+    n = take();
+    CHECK_EQ(n, 1);
+    CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_OUT_OF_ORDER);
+    CHECK_EQ(frames[0].payload[2], 3);
+    /* Unknown id (valid CRC): nak, sequence not consumed. */
+    test_send_frame(&fw, 3, 200, NULL, 0);
+    take();
+    CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_UNKNOWN_MESSAGE);
+    /* A firmware-to-host id sent to the firmware is unknown to it as well. */
+    test_send_frame(&fw, 3, LENSFW_MSG_STATUS, frames[0].payload, LENSFW_MSG_STATUS_SIZE);
+    take();
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_UNKNOWN_MESSAGE);
+    /* Bad CRC: nak bad_crc. */
+    len = lensfw_frame_build(frame, 3, LENSFW_MSG_HEARTBEAT, NULL, 0);
+    frame[len - 1u] ^= 0xffu;
+    test_send(&fw, frame, len);
+    take();
+    CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_BAD_CRC);
+    /* Oversized LEN byte. */
+    frame[0] = LENSFW_FRAME_SYNC;
+    frame[1] = 65;
+    test_send(&fw, frame, 2);
+    take();
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_OVERSIZED);
+    /* Truncated: half a frame, then silence for RX_TIMEOUT_TICKS. */
+    len = lensfw_frame_build(frame, 3, LENSFW_MSG_HEARTBEAT, NULL, 0);
+    test_send(&fw, frame, 4);
+    test_ticks(&fw, LENSFW_RX_TIMEOUT_TICKS + 1u);
+    n = take();
+    CHECK(n >= 1u);
+    CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+    CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_TRUNCATED);
+    /* The link still works with the next sequence number. */
+    next_seq = 3;
+    CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
+    /* Sequence numbers wrap modulo 256. */
+    for (n = 0; n < 300u; ++n) {
+        CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
+    }
+}
+
+static void test_program_timing_and_trigger(void)
+{
+    uint32_t t;
+    uint16_t n;
+    setup();
+    CHECK_EQ(move_now(1000 * 256, 2048 * 256), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(1100 * 256, 2048 * 256, 50), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(1100 * 256, 2148 * 256, 50), LENSFW_RESULT_OK);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_BAD_STATE);
+    /* Program tick 0 (the first tick after start): move_now, trigger asserted. */
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.ref_q8[0], 1000 * 256);
+    CHECK_EQ(hal.trigger, 1);
+    for (t = 1; t <= 100; ++t) {
+        test_ticks(&fw, 1);
+        CHECK_EQ(hal.trigger, 1);
+        if (t <= 50u) {
+            CHECK_EQ(fw.ref_q8[0], 1000 * 256 + (int32_t)t * 512);
+        } else {
+            CHECK_EQ(fw.ref_q8[1], 2048 * 256 + (int32_t)(t - 50u) * 512);
+        }
+    }
+    CHECK_EQ(fw.ref_q8[0], 1100 * 256);
+    CHECK_EQ(fw.ref_q8[1], 2148 * 256);
+    /* Program tick 101: the queue is dry, the program is done, the trigger drops. */
+    take();
+    test_ticks(&fw, 1);
+    CHECK_EQ(hal.trigger, 0);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    n = take();
+    CHECK_EQ(n, 1);
+    CHECK_EQ(frames[0].id, LENSFW_MSG_PROGRAM_DONE);
+    CHECK_EQ(frames[0].payload[4], LENSFW_DONE_REASON_COMPLETED);
+    CHECK_EQ(lensfw_get_u16(frames[0].payload + 6), 3);
+
+    /* Delayed, bounded trigger: asserted on program ticks 10..29 only. */
+    CHECK_EQ(move_linear(1200 * 256, 2148 * 256, 40), LENSFW_RESULT_OK);
+    CHECK_EQ(start(10, 20), LENSFW_RESULT_OK);
+    for (t = 0; t < 40u; ++t) {
+        test_ticks(&fw, 1);
+        CHECK_EQ(hal.trigger, (t >= 10u && t < 30u) ? 1 : 0);
+    }
+    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING); /* the end is noticed on the next tick */
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    take();
+    /* Stop mid-program: queue cleared, reference held, done(stopped). */
+    CHECK_EQ(move_linear(1300 * 256, 2148 * 256, 100), LENSFW_RESULT_OK);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 10);
+    CHECK_EQ(command(LENSFW_MSG_STOP, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.ref_q8[0], 1210 * 256);
+    CHECK_EQ(hal.trigger, 0);
+    n = take();
+    CHECK_EQ(frames[n - 1u].id, LENSFW_MSG_PROGRAM_DONE);
+    CHECK_EQ(frames[n - 1u].payload[4], LENSFW_DONE_REASON_STOPPED);
+}
+
+static void test_refusals_and_faults(void)
+{
+    uint16_t i;
+    uint16_t n;
+    setup();
+    /* Out of the safe window (500..3595 counts): refused, not queued, no fault. */
+    CHECK_EQ(move_now(499 * 256, 2048 * 256), LENSFW_RESULT_OUT_OF_WINDOW);
+    CHECK_EQ(move_linear(2048 * 256, 3595 * 256 + 1, 10), LENSFW_RESULT_OUT_OF_WINDOW);
+    CHECK_EQ(move_linear(500 * 256, 3595 * 256, 10), LENSFW_RESULT_OK);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    /* Queue overflow latches a fault; the element goes to the centre, everything is refused until cleared. */
+    for (i = 1; i < LENSFW_QUEUE_CAPACITY; ++i) {
+        CHECK_EQ(move_linear(2048 * 256, 2048 * 256, 10), LENSFW_RESULT_OK);
+    }
+    CHECK_EQ(move_linear(2048 * 256, 2048 * 256, 10), LENSFW_RESULT_QUEUE_FULL);
+    CHECK_EQ(move_now(2048 * 256, 2048 * 256), LENSFW_RESULT_FAULTED);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.fault, LENSFW_FAULT_QUEUE_OVERFLOW);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 0);
+    CHECK_EQ(fw.ref_q8[0], 2048 * 256);
+    n = take();
+    CHECK_EQ(frames[0].id, LENSFW_MSG_FAULT_REPORT);
+    CHECK_EQ(frames[0].payload[0], LENSFW_FAULT_QUEUE_OVERFLOW);
+    CHECK_EQ(move_now(1000 * 256, 2048 * 256), LENSFW_RESULT_FAULTED);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_FAULTED);
+    CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.fault, LENSFW_FAULT_NONE);
+    /* A bad argument (zero duration) is refused and latches bad_command. */
+    CHECK_EQ(move_linear(1000 * 256, 2048 * 256, 0), LENSFW_RESULT_BAD_ARGUMENT);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
+    CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    (void)n;
+}
+
+static void test_watchdog_and_tracking(void)
+{
+    uint8_t p[LENSFW_MSG_CONFIGURE_SYSTEM_SIZE];
+    struct lensfw_msg_configure_system sys;
+    uint16_t i;
+    setup();
+    sys.watchdog_ticks = 50;
+    CHECK_EQ(command(LENSFW_MSG_CONFIGURE_SYSTEM, p, lensfw_pack_configure_system(p, &sys)), LENSFW_RESULT_OK);
+    /* Idle with an empty queue: no watchdog. */
+    test_ticks(&fw, 500);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    /* Running: heartbeats every 40 ticks keep it alive... */
+    CHECK_EQ(move_linear(2048 * 256, 2048 * 256, 1000), LENSFW_RESULT_OK);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    for (i = 0; i < 10u; ++i) {
+        test_ticks(&fw, 40);
+        CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
+    }
+    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
+    /* ...silence for 50 ticks latches link_lost, ends the program, holds the centre. */
+    test_ticks(&fw, 49);
+    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.fault, LENSFW_FAULT_LINK_LOST);
+    CHECK_EQ(hal.trigger, 0);
+    CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+
+    /* Tracking: the element stuck 300 counts away from the reference for more than 100 ticks. */
+    {
+        uint8_t q[LENSFW_MSG_CONFIGURE_AXIS_SIZE];
+        struct lensfw_msg_configure_axis a;
+        a.axis = 0;
+        a.kp_q16 = LENSFW_DEFAULT_KP_Q16;
+        a.ki_q16 = LENSFW_DEFAULT_KI_Q16;
+        a.kd_q16 = LENSFW_DEFAULT_KD_Q16;
+        a.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
+        a.feedforward_duty = 0;
+        a.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
+        a.max_error_counts = LENSFW_DEFAULT_MAX_ERROR_COUNTS;
+        a.max_error_ticks = LENSFW_DEFAULT_MAX_ERROR_TICKS;
+        CHECK_EQ(command(LENSFW_MSG_CONFIGURE_AXIS, q, lensfw_pack_configure_axis(q, &a)), LENSFW_RESULT_OK);
+        a.duty_limit = 600;
+        CHECK_EQ(command(LENSFW_MSG_CONFIGURE_AXIS, q, lensfw_pack_configure_axis(q, &a)),
+                 LENSFW_RESULT_BAD_ARGUMENT);
+        test_ticks(&fw, 1);
+        CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
+        CHECK_EQ(fw.axis_cfg[0].pid.duty_limit, LENSFW_DEFAULT_DUTY_LIMIT);
+        CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+        test_ticks(&fw, 1);
+    }
+    hal.adc[0] = 2048 + 300;
+    test_ticks(&fw, LENSFW_DEFAULT_MAX_ERROR_TICKS);
+    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.fault, LENSFW_FAULT_TRACKING);
+    CHECK_EQ(fw.fault_axis, 0);
+    /* Held at the centre: the drive pushes X back (negative duty). */
+    CHECK(hal.drive[0] < 0);
+}
+
+static void test_telemetry(void)
+{
+    uint8_t p[LENSFW_MSG_TELEMETRY_ENABLE_SIZE];
+    struct lensfw_msg_telemetry_enable m;
+    uint16_t n;
+    uint16_t i;
+    setup();
+    m.enable = 1;
+    m.decimation_ticks = 2;
+    CHECK_EQ(command(LENSFW_MSG_TELEMETRY_ENABLE, p, lensfw_pack_telemetry_enable(p, &m)), LENSFW_RESULT_OK);
+    hal.adc[1] = 2000;
+    test_ticks(&fw, 10);
+    n = take();
+    CHECK_EQ(n, 5);
+    for (i = 0; i < n; ++i) {
+        CHECK_EQ(frames[i].id, LENSFW_MSG_TELEMETRY);
+        CHECK_EQ(lensfw_get_u32(frames[i].payload), 1u + 2u * i);
+        CHECK_EQ(lensfw_get_u16(frames[i].payload + 14), 2000);
+    }
+    /* No room to send: the ring fills and further samples are counted as dropped. */
+    hal.tx_space_limit = 1;
+    test_ticks(&fw, 2u * LENSFW_TELEMETRY_CAPACITY + 20u);
+    CHECK_EQ(fw.telemetry_dropped, 10);
+}
+
+int main(void)
+{
+    test_sequence_numbers();
+    test_program_timing_and_trigger();
+    test_refusals_and_faults();
+    test_watchdog_and_tracking();
+    test_telemetry();
+    puts("test_core: ok");
+    return 0;
+}

@@ -1,0 +1,113 @@
+/* Test HAL for the firmware's C unit tests: in-memory UART and recorded outputs. */
+#include <string.h>
+
+#include "test.h"
+
+void test_hal_init(struct lensfw_hal *hal)
+{
+    memset(hal, 0, sizeof(*hal));
+    hal->adc[0] = LENSFW_CENTRE_COUNTS;
+    hal->adc[1] = LENSFW_CENTRE_COUNTS;
+}
+
+uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis)
+{
+    return hal->adc[axis];
+}
+
+void hal_pwm_write(struct lensfw_hal *hal, uint8_t axis, uint16_t duty, uint8_t reverse)
+{
+    CHECK(duty <= LENSFW_DUTY_MAX);
+    hal->drive[axis] = reverse ? -(int32_t)duty : (int32_t)duty;
+}
+
+void hal_trigger_write(struct lensfw_hal *hal, uint8_t asserted)
+{
+    hal->trigger = asserted;
+}
+
+int16_t hal_uart_read(struct lensfw_hal *hal)
+{
+    if (hal->rx_pos >= hal->rx_len) {
+        return -1;
+    }
+    return hal->rx[hal->rx_pos++];
+}
+
+uint16_t hal_uart_tx_space(struct lensfw_hal *hal)
+{
+    uint16_t capacity = hal->tx_space_limit ? hal->tx_space_limit : (uint16_t)TEST_TX_BYTES;
+    return hal->tx_len >= capacity ? 0u : (uint16_t)(capacity - hal->tx_len);
+}
+
+void hal_uart_write(struct lensfw_hal *hal, uint8_t byte)
+{
+    CHECK(hal->tx_len < TEST_TX_BYTES);
+    hal->tx[hal->tx_len++] = byte;
+}
+
+void hal_critical_enter(struct lensfw_hal *hal)
+{
+    (void)hal;
+}
+
+void hal_critical_exit(struct lensfw_hal *hal)
+{
+    (void)hal;
+}
+
+void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
+{
+    (void)hal;
+    (void)hz;
+}
+
+void test_send(struct lensfw *fw, const uint8_t *data, uint16_t len)
+{
+    fw->hal->rx = data;
+    fw->hal->rx_len = len;
+    fw->hal->rx_pos = 0;
+    lensfw_poll(fw);
+    fw->hal->rx_len = 0;
+    fw->hal->rx_pos = 0;
+}
+
+void test_send_frame(struct lensfw *fw, uint8_t seq, uint8_t id, const uint8_t *payload, uint8_t payload_len)
+{
+    uint8_t frame[LENSFW_FRAME_MAX_BYTES];
+    uint8_t len = lensfw_frame_build(frame, seq, id, payload, payload_len);
+    CHECK(len > 0u);
+    test_send(fw, frame, len);
+}
+
+void test_ticks(struct lensfw *fw, uint32_t n)
+{
+    uint32_t i;
+    for (i = 0; i < n; ++i) {
+        lensfw_poll(fw);
+        lensfw_tick(fw);
+        lensfw_poll(fw);
+    }
+}
+
+uint16_t test_take_frames(struct lensfw_hal *hal, struct test_frame *out, uint16_t max)
+{
+    uint16_t count = 0;
+    uint16_t pos = 0;
+    while (pos < hal->tx_len) {
+        uint8_t len = hal->tx[pos + 1u];
+        uint16_t crc = (uint16_t)(hal->tx[pos + len - 2u] | (hal->tx[pos + len - 1u] << 8));
+        CHECK(hal->tx[pos] == LENSFW_FRAME_SYNC);
+        CHECK(len >= LENSFW_FRAME_MIN_BYTES && len <= LENSFW_FRAME_MAX_BYTES);
+        CHECK(lensfw_crc16(hal->tx + pos + 1u, (uint8_t)(len - 3u)) == crc);
+        CHECK(count < max);
+        out[count].seq = hal->tx[pos + 2u];
+        out[count].id = hal->tx[pos + 3u];
+        out[count].payload_len = (uint8_t)(len - 6u);
+        memcpy(out[count].payload, hal->tx + pos + 4u, out[count].payload_len);
+        count++;
+        pos = (uint16_t)(pos + len);
+    }
+    hal->tx_len = 0;
+    return count;
+}

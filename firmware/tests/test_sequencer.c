@@ -1,0 +1,101 @@
+/* Sequencer unit tests: linear interpolation exact to the tick, move_now, queue bounds. */
+#include "lensfw/sequencer.h"
+
+#include "test.h"
+
+static struct lensfw_sequencer seq;
+
+static void check_linear(int32_t from, int32_t to, uint32_t k)
+{
+    int32_t start[2];
+    int32_t target[2];
+    int32_t ref[2];
+    uint32_t j;
+    start[0] = from;
+    start[1] = to;
+    target[0] = to;
+    target[1] = from;
+    ref[0] = from;
+    ref[1] = to;
+    lensfw_seq_init(&seq);
+    CHECK(lensfw_seq_push(&seq, start, target, k));
+    for (j = 1; j <= k; ++j) {
+        /* floor(from + (to - from) * j / k), computed independently in 64 bits. */
+        int64_t num_x = (int64_t)(to - from) * (int64_t)j;
+        int64_t num_y = (int64_t)(from - to) * (int64_t)j;
+        int64_t exp_x = from + (num_x >= 0 ? num_x / (int64_t)k : -((-num_x + (int64_t)k - 1) / (int64_t)k));
+        int64_t exp_y = to + (num_y >= 0 ? num_y / (int64_t)k : -((-num_y + (int64_t)k - 1) / (int64_t)k));
+        CHECK(lensfw_seq_step(&seq, ref));
+        CHECK_EQ(ref[0], exp_x);
+        CHECK_EQ(ref[1], exp_y);
+    }
+    CHECK_EQ(ref[0], to);
+    CHECK_EQ(ref[1], from);
+    CHECK(!lensfw_seq_step(&seq, ref)); /* the queue ran dry exactly after K ticks */
+}
+
+static void test_interpolation(void)
+{
+    check_linear(500 * 256, 3595 * 256, 1);
+    check_linear(500 * 256, 3595 * 256, 7);
+    check_linear(2048 * 256, 2048 * 256 + 5, 300);
+    check_linear(3595 * 256, 500 * 256, 299);
+    check_linear(1000 * 256 + 17, 1003 * 256 + 3, 1000);
+    check_linear(2048 * 256, 2048 * 256, 10);
+    check_linear(600 * 256, 3500 * 256, 600000);
+}
+
+static void test_chained_moves(void)
+{
+    int32_t ref[2] = {2048 * 256, 2048 * 256};
+    int32_t a[2] = {1000 * 256, 2048 * 256};
+    int32_t b[2] = {1100 * 256, 2148 * 256};
+    uint32_t t;
+    lensfw_seq_init(&seq);
+    CHECK(lensfw_seq_push(&seq, ref, a, 1));     /* move_now */
+    CHECK(lensfw_seq_push(&seq, a, b, 100));
+    CHECK_EQ(lensfw_seq_depth(&seq), 2);
+    CHECK(lensfw_seq_step(&seq, ref));
+    CHECK_EQ(ref[0], a[0]);
+    for (t = 1; t <= 100; ++t) {
+        CHECK(lensfw_seq_step(&seq, ref));
+        CHECK_EQ(ref[0], 1000 * 256 + (int32_t)t * 256);
+        CHECK_EQ(ref[1], 2048 * 256 + (int32_t)t * 256);
+    }
+    CHECK(!lensfw_seq_step(&seq, ref));
+    CHECK_EQ(seq.executed, 2);
+}
+
+static void test_queue_bounds(void)
+{
+    int32_t p[2] = {2048 * 256, 2048 * 256};
+    int32_t ref[2] = {2048 * 256, 2048 * 256};
+    int i;
+    lensfw_seq_init(&seq);
+    for (i = 0; i < LENSFW_QUEUE_CAPACITY; ++i) {
+        CHECK(lensfw_seq_push(&seq, p, p, 1));
+    }
+    CHECK_EQ(lensfw_seq_depth(&seq), LENSFW_QUEUE_CAPACITY);
+    CHECK(!lensfw_seq_push(&seq, p, p, 1));
+    CHECK(lensfw_seq_step(&seq, ref));
+    CHECK_EQ(lensfw_seq_depth(&seq), LENSFW_QUEUE_CAPACITY - 1);
+    CHECK(lensfw_seq_push(&seq, p, p, 1));
+    lensfw_seq_clear(&seq);
+    CHECK_EQ(lensfw_seq_depth(&seq), 0);
+    CHECK(!lensfw_seq_step(&seq, ref));
+    /* Wrap the ring indices many times. */
+    for (i = 0; i < 1000; ++i) {
+        CHECK(lensfw_seq_push(&seq, p, p, 1));
+        CHECK(lensfw_seq_step(&seq, ref));
+        CHECK_EQ(lensfw_seq_depth(&seq), 0);
+    }
+}
+
+int main(void)
+{
+    test_interpolation();
+    test_chained_moves();
+    test_queue_bounds();
+    puts("test_sequencer: ok");
+    return 0;
+}
