@@ -60,7 +60,7 @@ def test_parabolic_program_tracked_within_tolerance():
 
 
 def _axis_fields(firmware, axis, **changes):
-    fields = dict(firmware.axis_config(axis))
+    fields = firmware.axis_config(axis)._asdict()
     fields.update(changes)
     return fields
 
