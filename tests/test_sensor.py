@@ -65,3 +65,8 @@ def test_same_seed_same_frame_and_bad_input():
         SensorParams(gain_e_per_dn=0)
     with pytest.raises(ValueError, match="quantum_efficiency"):
         SensorParams(quantum_efficiency=1.5)
+
+
+def test_frame_does_not_depend_on_thread_count():
+    photons = np.full((1100, 40), 2000.0)
+    np.testing.assert_array_equal(expose(photons, 0.1, rng=9, workers=1), expose(photons, 0.1, rng=9, workers=2))

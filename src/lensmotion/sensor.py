@@ -15,6 +15,8 @@ The closed-form mean and variance of a flat field (:func:`flat_field_dn_mean`,
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -140,7 +142,7 @@ def electrons_to_dn(electrons, params=None):
     return np.clip(dn, 0, params.max_dn).astype(np.uint16)
 
 
-def expose(photons, exposure_s, params=None, *, rng=None, prnu=None):
+def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=None):
     """Turn the mean photon count per pixel of one exposure into a noisy DN frame.
 
     Parameters
@@ -155,6 +157,9 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None):
         Source of the temporal noise (shot, dark and read noise).
     prnu : ndarray, shape (rows, cols), optional
         Fixed pattern ``1 + PRNU`` (default :func:`prnu_pattern` of the sensor).
+    workers : int, optional
+        Threads drawing the noise (default all cores). Each block of 512 rows has its own child generator
+        spawned from ``rng``, so the frame depends on ``rng`` and the shape only, not on ``workers``.
 
     Returns
     -------
@@ -174,17 +179,30 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None):
     generator = np.random.default_rng(rng)
     dark_e = params.dark_current_e_per_s * exposure_s
     out = np.empty(photons.shape, dtype=np.uint16)
-    for start in range(0, photons.shape[0], _BLOCK_ROWS):
-        rows = slice(start, start + _BLOCK_ROWS)
+    starts = range(0, photons.shape[0], _BLOCK_ROWS)
+    children = generator.spawn(len(starts))
+
+    def block(index):
+        rows = slice(starts[index], starts[index] + _BLOCK_ROWS)
+        local = children[index]
         signal_e = photons[rows].astype(np.float64) * params.quantum_efficiency * prnu[rows]
         if np.any(signal_e < 0) or not np.all(np.isfinite(signal_e)):
             raise ValueError("photons must be finite and non-negative")
-        electrons = generator.poisson(signal_e).astype(np.float64)
+        electrons = local.poisson(signal_e).astype(np.float64)
         if dark_e > 0:
-            electrons += generator.poisson(dark_e, size=electrons.shape)
+            electrons += local.poisson(dark_e, size=electrons.shape)
         if params.read_noise_e > 0:
-            electrons += generator.normal(0.0, params.read_noise_e, size=electrons.shape)
+            electrons += local.normal(0.0, params.read_noise_e, size=electrons.shape)
         out[rows] = electrons_to_dn(electrons, params)
+
+    if workers is None:
+        workers = min(len(starts), os.cpu_count() or 1)
+    if workers <= 1 or len(starts) == 1:
+        for index in range(len(starts)):
+            block(index)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(block, range(len(starts))))
     return out
 
 

@@ -1,0 +1,537 @@
+"""Scenes for the capture simulator: a static background plus moving layers, built in or loaded from files.
+
+Values are linear radiance relative to the capture's full-scale flux (1.0 = the full-scale flux; highlights
+may exceed 1 and saturate the sensor). Arrays are (row, col), float64. A :class:`Layer` is an image with an
+alpha matte and a constant image velocity; its arrays give where the layer is at the start of the exposure
+(t = 0) as seen through the lens at its reference position, so a layer moving at ``(vx, vy)`` px/s has
+moved by ``(vx t, vy t)`` at time t.
+
+Built-ins (each takes a ``shape`` so tests can use small frames and the demo the full 3248 x 4872 sensor):
+
+- ``bar``: a bright bar on a dark background (the paper's Fig. 6 calibration feature);
+- ``head``: a head (the face of ``skimage.data.astronaut`` in an elliptical matte) crossing a textured
+  background (``skimage.data.brick``), with white calibration bars in the corners (Fig. 7);
+- ``led``: an LED point moving horizontally on black (Fig. 4);
+- ``night``: a dark street with ~100x saturating highlights and small text (Fig. 9).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lensmotion import units
+
+__all__ = [
+    "Layer",
+    "Scene",
+    "BUILTIN_SCENES",
+    "builtin_scene",
+    "bar_scene",
+    "head_scene",
+    "led_scene",
+    "night_scene",
+    "load_scene",
+    "image_to_radiance",
+    "render_text",
+]
+
+#: Default (rows, cols) of the built-in scenes: small enough for tests, large enough to look at.
+DEFAULT_SHAPE = (512, 768)
+
+
+def _check_shape(shape):
+    try:
+        rows, cols = (int(v) for v in shape)
+    except (TypeError, ValueError):
+        raise ValueError(f"shape must be (rows, cols), got {shape!r}") from None
+    if rows < 8 or cols < 8:
+        raise ValueError(f"shape must be at least 8 x 8 pixels, got {rows} x {cols}")
+    if rows * cols > 4 * units.SENSOR_WIDTH_PX * units.SENSOR_HEIGHT_PX:
+        raise ValueError(f"shape {rows} x {cols} is larger than four sensors; refusing to allocate it")
+    return rows, cols
+
+
+def _as_velocity(velocity_px_per_s):
+    velocity = np.asarray(velocity_px_per_s, dtype=float).reshape(-1)
+    if velocity.shape != (2,) or not np.all(np.isfinite(velocity)):
+        raise ValueError(f"velocity_px_per_s must be a finite (vx, vy) pair, got {velocity_px_per_s!r}")
+    return float(velocity[0]), float(velocity[1])
+
+
+@dataclass(frozen=True)
+class Layer:
+    """A moving scene layer: radiance, alpha matte and constant image velocity.
+
+    Parameters
+    ----------
+    image : ndarray, shape (rows, cols)
+        Linear radiance (>= 0) of the layer where its matte is non-zero; float64.
+    alpha : ndarray, shape (rows, cols)
+        Coverage in [0, 1].
+    velocity_px_per_s : tuple of float
+        Image-plane velocity ``(vx, vy)`` in px/s.
+    name : str, optional
+        Label used for the layer's kernel in capture results.
+    """
+
+    image: np.ndarray
+    alpha: np.ndarray
+    velocity_px_per_s: tuple = (0.0, 0.0)
+    name: str = "layer"
+
+    def __post_init__(self):
+        image = np.asarray(self.image, dtype=np.float64)
+        alpha = np.asarray(self.alpha, dtype=np.float64)
+        if image.ndim != 2 or image.size == 0:
+            raise ValueError(f"layer {self.name!r}: image must be a non-empty 2D array, got shape {image.shape}")
+        if alpha.shape != image.shape:
+            raise ValueError(f"layer {self.name!r}: alpha has shape {alpha.shape}, the image {image.shape}")
+        if not (np.all(np.isfinite(image)) and np.all(image >= 0)):
+            raise ValueError(f"layer {self.name!r}: image must be finite and non-negative")
+        if not (np.all(np.isfinite(alpha)) and alpha.min() >= 0 and alpha.max() <= 1):
+            raise ValueError(f"layer {self.name!r}: alpha must lie in [0, 1]")
+        object.__setattr__(self, "image", image)
+        object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "velocity_px_per_s", _as_velocity(self.velocity_px_per_s))
+
+    @classmethod
+    def from_object_velocity(cls, image, alpha, velocity_m_per_s, optics=None, name="layer"):
+        """A layer whose object moves at ``(Vx, Vy)`` m/s at the optics' subject distance.
+
+        Parameters
+        ----------
+        image, alpha : ndarray, shape (rows, cols)
+            As for :class:`Layer`.
+        velocity_m_per_s : tuple of float
+            Object velocity in the plane at ``optics.subject_distance_m`` (m/s).
+        optics : Optics, optional
+            Geometry (default ``Optics()``).
+        name : str, optional
+        """
+        optics = optics or units.Optics()
+        velocity = optics.object_velocity_to_px_per_s(_as_velocity(velocity_m_per_s))
+        return cls(image, alpha, (float(velocity[0]), float(velocity[1])), name)
+
+    @property
+    def bounding_box(self):
+        """``(row_start, row_stop, col_start, col_stop)`` of the non-zero matte, or None when it is empty."""
+        rows = np.flatnonzero(self.alpha.any(axis=1))
+        if rows.size == 0:
+            return None
+        cols = np.flatnonzero(self.alpha.any(axis=0))
+        return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+    def describe(self):
+        """JSON-ready description (no arrays)."""
+        return {"name": self.name, "velocity_px_per_s": list(self.velocity_px_per_s),
+                "bounding_box": self.bounding_box}
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A static background and moving layers, composited back to front.
+
+    Parameters
+    ----------
+    background : ndarray, shape (rows, cols)
+        Static radiance (>= 0), float64.
+    layers : tuple of Layer, optional
+        Moving layers, back to front; each the background's shape.
+    name : str, optional
+    metadata : dict, optional
+        JSON-ready description of how the scene was made.
+    """
+
+    background: np.ndarray
+    layers: tuple = ()
+    name: str = "scene"
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        background = np.asarray(self.background, dtype=np.float64)
+        if background.ndim != 2 or background.size == 0:
+            raise ValueError(f"scene background must be a non-empty 2D array, got shape {background.shape}")
+        if not (np.all(np.isfinite(background)) and np.all(background >= 0)):
+            raise ValueError("scene background must be finite and non-negative")
+        layers = tuple(self.layers)
+        for layer in layers:
+            if not isinstance(layer, Layer):
+                raise ValueError(f"scene layers must be Layer objects, got {type(layer).__name__}")
+            if layer.image.shape != background.shape:
+                raise ValueError(f"layer {layer.name!r} has shape {layer.image.shape}, the background "
+                                 f"{background.shape}")
+        names = [layer.name for layer in layers]
+        if len(set(names)) != len(names) or "background" in names:
+            raise ValueError(f"layer names must be unique and not 'background', got {names}")
+        object.__setattr__(self, "background", background)
+        object.__setattr__(self, "layers", layers)
+        object.__setattr__(self, "metadata", dict(self.metadata))
+
+    @property
+    def shape(self):
+        """(rows, cols) of the scene."""
+        return self.background.shape
+
+    def composite(self):
+        """The sharp scene at t = 0: layers composited over the background with their mattes (over operator)."""
+        result = self.background.copy()
+        for layer in self.layers:
+            result = layer.alpha * layer.image + (1.0 - layer.alpha) * result
+        return result
+
+    def describe(self):
+        """JSON-ready description of the scene (no arrays)."""
+        return {"name": self.name, "shape": list(self.shape), "layers": [layer.describe() for layer in self.layers],
+                **({"builtin": self.metadata} if self.metadata else {})}
+
+
+def _resize(image, shape):
+    from skimage.transform import resize
+
+    return resize(np.asarray(image, dtype=np.float64), shape, order=1, mode="reflect", anti_aliasing=True)
+
+
+def _grey(image):
+    from skimage.color import rgb2gray
+
+    image = np.asarray(image)
+    scale = 1.0 / np.iinfo(image.dtype).max if image.dtype.kind in "ui" else 1.0
+    if image.ndim == 3:
+        return rgb2gray(image[..., :3].astype(np.float64) * scale)
+    return image.astype(np.float64) * scale
+
+
+def _srgb_to_linear(value):
+    """Undo the sRGB tone curve of 8-bit photographs so the built-ins hold linear radiance."""
+    value = np.asarray(value, dtype=np.float64)
+    return np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4)
+
+
+def render_text(text, shape, *, height_px, position_rc=(0.5, 0.5), family="DejaVu Sans"):
+    """Render a line of text into a coverage mask with matplotlib's Agg renderer.
+
+    Parameters
+    ----------
+    text : str
+        The text.
+    shape : tuple of int
+        (rows, cols) of the output mask.
+    height_px : float
+        Font size in pixels (cap height is about 0.7 of it).
+    position_rc : tuple of float, optional
+        Centre of the text as fractions of (rows, cols).
+    family : str, optional
+        Font family (matplotlib ships DejaVu Sans).
+
+    Returns
+    -------
+    ndarray, shape ``shape``, float64
+        Coverage in [0, 1] (anti-aliased).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    rows, cols = _check_shape(shape)
+    dpi = 100.0
+    figure = Figure(figsize=(cols / dpi, rows / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(figure)
+    figure.patch.set_facecolor("black")
+    figure.text(position_rc[1], 1.0 - position_rc[0], text, color="white", ha="center", va="center",
+                fontsize=height_px * 72.0 / dpi, family=family)
+    canvas.draw()
+    buffer = np.asarray(canvas.buffer_rgba())[..., 0].astype(np.float64) / 255.0
+    return buffer[:rows, :cols]
+
+
+def bar_scene(shape=(256, 512), *, bar_width_px=None, bar_height_fraction=0.6, bar_level=0.8,
+              background_level=0.05):
+    """A bright vertical bar on a dark background (the paper's Fig. 6 feature), static.
+
+    Parameters
+    ----------
+    shape : tuple of int, optional
+        (rows, cols).
+    bar_width_px : int, optional
+        Bar width (default cols // 32, at least 3).
+    bar_height_fraction : float, optional
+        Bar height as a fraction of the rows.
+    bar_level, background_level : float, optional
+        Radiance of the bar and of the background.
+
+    Returns
+    -------
+    Scene
+    """
+    rows, cols = _check_shape(shape)
+    width = int(bar_width_px) if bar_width_px is not None else max(3, cols // 32)
+    if not 1 <= width < cols:
+        raise ValueError(f"bar_width_px must lie in 1..{cols - 1}, got {width}")
+    if not 0 < bar_height_fraction <= 1:
+        raise ValueError(f"bar_height_fraction must lie in (0, 1], got {bar_height_fraction}")
+    background = np.full((rows, cols), float(background_level))
+    height = max(1, int(round(rows * bar_height_fraction)))
+    top, left = (rows - height) // 2, (cols - width) // 2
+    background[top:top + height, left:left + width] = float(bar_level)
+    meta = {"builtin": "bar", "bar_width_px": width, "bar_rows": [top, top + height],
+            "bar_cols": [left, left + width], "bar_level": bar_level, "background_level": background_level}
+    return Scene(background, (), "bar", meta)
+
+
+def _ellipse_matte(shape, centre_rc, semi_axes_rc, edge_px=1.5):
+    rows, cols = np.indices(shape, dtype=np.float64)
+    radius = np.hypot((rows - centre_rc[0]) / semi_axes_rc[0], (cols - centre_rc[1]) / semi_axes_rc[1])
+    distance_px = (1.0 - radius) * min(semi_axes_rc)
+    return np.clip(0.5 + distance_px / (2.0 * edge_px), 0.0, 1.0)
+
+
+def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=None, optics=None,
+               head_height_fraction=0.55, head_centre_rc=None, background_level=0.25, head_level=0.4,
+               bar_level=1.0):
+    """A head crossing a textured background, with white static calibration bars in the corners (Fig. 7).
+
+    The head is the face of ``skimage.data.astronaut`` (linearised from sRGB) in an elliptical matte; the
+    background is ``skimage.data.brick`` scaled to a mean radiance of ``background_level``.
+
+    Parameters
+    ----------
+    shape : tuple of int, optional
+        (rows, cols).
+    velocity_px_per_s : tuple of float, optional
+        Image velocity of the head (default 1500 px/s along x: the paper's ~0.3 m/s head at 5.6 m, 200 mm).
+    velocity_m_per_s : tuple of float, optional
+        Object velocity instead (m/s), converted with ``optics``; exclusive with ``velocity_px_per_s``.
+    optics : Optics, optional
+        Geometry for ``velocity_m_per_s`` (default ``Optics()``).
+    head_height_fraction : float, optional
+        Head height as a fraction of the rows.
+    head_centre_rc : tuple of float, optional
+        Head centre (pixels) at the start of the exposure (default the frame centre).
+    background_level, head_level, bar_level : float, optional
+        Mean radiance of the background and of the face, and radiance of the bars.
+
+    Returns
+    -------
+    Scene
+    """
+    from skimage import data
+
+    rows, cols = _check_shape(shape)
+    if velocity_px_per_s is not None and velocity_m_per_s is not None:
+        raise ValueError("give velocity_px_per_s or velocity_m_per_s, not both")
+    texture = _srgb_to_linear(_grey(data.brick()))
+    tiles = (math.ceil(rows / texture.shape[0] / 2) or 1, math.ceil(cols / texture.shape[1] / 2) or 1)
+    tiled = np.tile(texture, tiles) if max(tiles) > 1 else texture
+    background = _resize(tiled, (rows, cols))
+    background *= background_level / background.mean()
+    np.minimum(background, 1.0, out=background)
+    bar_width = max(2, cols // 60)
+    bar_height = max(4, rows // 6)
+    margin_r, margin_c = max(2, rows // 20), max(2, cols // 20)
+    for top in (margin_r, rows - margin_r - bar_height):
+        for left in (margin_c, cols - margin_c - bar_width):
+            background[top:top + bar_height, left:left + bar_width] = bar_level
+    face = _srgb_to_linear(_grey(data.astronaut()[10:200, 145:305]))
+    head_rows = max(8, int(round(rows * head_height_fraction)))
+    head_cols = max(8, int(round(head_rows * face.shape[1] / face.shape[0])))
+    face = _resize(face, (head_rows, head_cols))
+    face *= head_level / face.mean()
+    np.minimum(face, 1.0, out=face)
+    centre = (rows / 2.0, cols / 2.0) if head_centre_rc is None else tuple(float(v) for v in head_centre_rc)
+    top, left = int(round(centre[0] - head_rows / 2)), int(round(centre[1] - head_cols / 2))
+    image = np.zeros((rows, cols))
+    rr = slice(max(0, top), min(rows, top + head_rows))
+    cc = slice(max(0, left), min(cols, left + head_cols))
+    image[rr, cc] = face[rr.start - top:rr.stop - top, cc.start - left:cc.stop - left]
+    alpha = _ellipse_matte((rows, cols), centre, (0.48 * head_rows, 0.46 * head_cols))
+    if velocity_m_per_s is not None:
+        layer = Layer.from_object_velocity(image, alpha, velocity_m_per_s, optics, name="head")
+    else:
+        layer = Layer(image, alpha, (1500.0, 0.0) if velocity_px_per_s is None else velocity_px_per_s, "head")
+    meta = {"builtin": "head", "head_centre_rc": list(centre), "head_size_rc": [head_rows, head_cols],
+            "velocity_px_per_s": list(layer.velocity_px_per_s), "background": "skimage.data.brick",
+            "head": "skimage.data.astronaut[10:200, 145:305]", "bar_size_rc": [bar_height, bar_width]}
+    return Scene(background, (layer,), "head", meta)
+
+
+def led_scene(shape=(128, 512), *, velocity_px_per_s=(500.0, 0.0), start_rc=None, radius_px=1.5, level=1.0,
+              background_level=0.0):
+    """A small LED (Gaussian spot) moving at constant velocity on black (Fig. 4).
+
+    Parameters
+    ----------
+    shape : tuple of int, optional
+        (rows, cols).
+    velocity_px_per_s : tuple of float, optional
+        LED image velocity (default 500 px/s along x).
+    start_rc : tuple of float, optional
+        LED position at the start of the exposure (default: centre row, one fifth across).
+    radius_px : float, optional
+        Gaussian sigma of the spot (px).
+    level : float, optional
+        Peak radiance.
+    background_level : float, optional
+        Radiance of the black background.
+
+    Returns
+    -------
+    Scene
+    """
+    rows, cols = _check_shape(shape)
+    if not radius_px > 0:
+        raise ValueError(f"radius_px must be positive, got {radius_px}")
+    start = (rows / 2.0, cols / 5.0) if start_rc is None else tuple(float(v) for v in start_rc)
+    grid_r, grid_c = np.indices((rows, cols), dtype=np.float64)
+    spot = np.exp(-((grid_r - start[0]) ** 2 + (grid_c - start[1]) ** 2) / (2.0 * radius_px**2))
+    alpha = np.where(spot > 1e-4, np.minimum(1.0, spot * 4.0), 0.0)
+    image = np.full((rows, cols), float(level))
+    layer = Layer(image * np.divide(spot, alpha, out=np.zeros_like(spot), where=alpha > 0), alpha,
+                  velocity_px_per_s, "led")
+    meta = {"builtin": "led", "start_rc": list(start), "radius_px": radius_px, "level": level,
+            "velocity_px_per_s": list(layer.velocity_px_per_s)}
+    return Scene(np.full((rows, cols), float(background_level)), (layer,), "led", meta)
+
+
+def night_scene(shape=DEFAULT_SHAPE, *, highlight_level=100.0, n_highlights=12, text="OPEN 24 HOURS  ICCP 2011",
+                text_height_px=None, rng=0):
+    """A dark street with saturating point highlights (~100x full scale) and small text (Fig. 9).
+
+    Parameters
+    ----------
+    shape : tuple of int, optional
+        (rows, cols).
+    highlight_level : float, optional
+        Peak radiance of the highlights relative to full scale (default 100: they saturate).
+    n_highlights : int, optional
+        Number of lamps.
+    text : str, optional
+        Sign text rendered below the lamps.
+    text_height_px : float, optional
+        Font size (default rows / 24).
+    rng : int or numpy.random.Generator, optional
+        Placement of buildings and lamps.
+
+    Returns
+    -------
+    Scene
+    """
+    rows, cols = _check_shape(shape)
+    generator = np.random.default_rng(rng)
+    background = np.full((rows, cols), 0.01)
+    grid_r, grid_c = np.indices((rows, cols), dtype=np.float64)
+    background += 0.02 * (grid_r / rows)
+    skyline = rows * 0.35
+    for _ in range(max(3, cols // 96)):
+        left = int(generator.integers(0, cols))
+        width = int(generator.integers(max(4, cols // 20), max(5, cols // 6)))
+        top = int(skyline + generator.uniform(-0.2, 0.2) * rows)
+        background[top:, left:left + width] = generator.uniform(0.03, 0.08)
+        for wr in range(top + rows // 40, rows - rows // 8, max(3, rows // 24)):
+            for wc in range(left + 2, left + width - 2, max(3, cols // 60)):
+                if generator.random() < 0.3:
+                    background[wr:wr + max(1, rows // 80), wc:wc + max(1, cols // 160)] = generator.uniform(0.2, 0.5)
+    height = float(text_height_px) if text_height_px is not None else max(6.0, rows / 24.0)
+    mask = render_text(text, (rows, cols), height_px=height, position_rc=(0.8, 0.5))
+    background = background * (1 - mask) + 0.5 * mask
+    lamps = []
+    for _ in range(int(n_highlights)):
+        r = generator.uniform(0.1, 0.6) * rows
+        c = generator.uniform(0.05, 0.95) * cols
+        lamps.append([float(r), float(c)])
+        background += highlight_level * np.exp(-((grid_r - r) ** 2 + (grid_c - c) ** 2) / (2.0 * 1.0**2))
+    meta = {"builtin": "night", "highlight_level": highlight_level, "lamps_rc": lamps, "text": text,
+            "text_height_px": height, "text_centre_rc": [0.8 * rows, 0.5 * cols]}
+    return Scene(background, (), "night", meta)
+
+
+#: Built-in scene constructors by name.
+BUILTIN_SCENES = {"bar": bar_scene, "head": head_scene, "led": led_scene, "night": night_scene}
+
+
+def builtin_scene(name, shape=None, **kwargs):
+    """Build a built-in scene by name ('bar', 'head', 'led', 'night'); ``shape`` None uses its default."""
+    if name not in BUILTIN_SCENES:
+        raise ValueError(f"unknown scene {name!r}; built-ins are {', '.join(sorted(BUILTIN_SCENES))}")
+    if shape is not None:
+        kwargs["shape"] = shape
+    return BUILTIN_SCENES[name](**kwargs)
+
+
+def image_to_radiance(image, *, what="image"):
+    """Map stored pixel values to linear radiance: integers divided by their dtype's maximum, floats as they are.
+
+    Parameters
+    ----------
+    image : ndarray
+        Pixel values (uint8/uint16 or float, no gamma: files are taken to be linear).
+    what : str, optional
+        Name used in error messages.
+
+    Returns
+    -------
+    ndarray, float64
+    """
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise ValueError(f"{what} must be a 2D monochrome image, got shape {image.shape}")
+    if image.dtype.kind in "ui":
+        return image.astype(np.float64) / np.iinfo(image.dtype).max
+    if image.dtype.kind == "f":
+        values = image.astype(np.float64)
+        if not np.all(np.isfinite(values)) or values.min() < 0:
+            raise ValueError(f"{what} must hold finite, non-negative values")
+        return values
+    raise ValueError(f"{what} has unsupported dtype {image.dtype}")
+
+
+def _read(path):
+    from lensmotion.image_io import read_image
+
+    image, _ = read_image(path, colour="luminance")
+    if image.ndim != 2:
+        raise ValueError(f"{path}: expected one image plane, got shape {image.shape}")
+    return image
+
+
+def load_scene(background_path, layers=(), *, name=None):
+    """Build a scene from image files (PNG/TIFF via :mod:`lensmotion.image_io`).
+
+    Parameters
+    ----------
+    background_path : str or os.PathLike
+        Background image; integer files are scaled by their dtype's maximum (0..1), float files kept.
+    layers : sequence of (image_path, matte_path, velocity_px_per_s)
+        Moving layers, back to front; the matte is read the same way and must lie in [0, 1].
+    name : str, optional
+        Scene name (default the background's file stem).
+
+    Returns
+    -------
+    Scene
+    """
+    background = image_to_radiance(_read(background_path), what=str(background_path))
+    built = []
+    for index, entry in enumerate(layers):
+        try:
+            image_path, matte_path, velocity = entry
+        except (TypeError, ValueError):
+            raise ValueError(f"layer {index} must be (image_path, matte_path, velocity_px_per_s)") from None
+        image = image_to_radiance(_read(image_path), what=str(image_path))
+        matte = image_to_radiance(_read(matte_path), what=str(matte_path))
+        if image.shape != background.shape or matte.shape != background.shape:
+            raise ValueError(f"layer {index}: {image_path} is {image.shape[0]}x{image.shape[1]} and {matte_path} "
+                             f"{matte.shape[0]}x{matte.shape[1]}, the background {background_path} "
+                             f"{background.shape[0]}x{background.shape[1]}; all must match")
+        if matte.max() > 1:
+            raise ValueError(f"{matte_path}: a matte must lie in [0, 1], found {matte.max():g}")
+        built.append(Layer(image, matte, velocity, name=Path(image_path).stem or f"layer{index}"))
+    names = [layer.name for layer in built]
+    for index, layer in enumerate(built):
+        if names.count(layer.name) > 1 or layer.name == "background":
+            built[index] = Layer(layer.image, layer.alpha, layer.velocity_px_per_s, f"layer{index}")
+    return Scene(background, tuple(built), name or Path(background_path).stem,
+                 {"background_path": str(background_path),
+                  "layer_paths": [[str(entry[0]), str(entry[1])] for entry in layers]})
