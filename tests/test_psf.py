@@ -7,6 +7,7 @@ import pytest
 from scipy import special
 
 from lensmotion import designers, psf, units
+from lensmotion.invariance import invariance_distance
 from lensmotion.program import MotionProgram, Segment
 
 OPTICS = units.Optics()
@@ -227,8 +228,8 @@ def test_beyond_v_max_the_vertex_is_lost():
     inside = vertex_aligned_psf(0.95 * V_MAX_PX_PER_S, 200_000, 0.05)
     times_s, lens = continuous_parabola(200_000)
     outside = psf.path_psf(times_s, lens, 1.05 * V_MAX_PX_PER_S, bin_px=0.05, splat="area")
-    # Inside the range the 1/sqrt peak stays; outside the slowest relative speed is 0.05 v_max, so the peak bin
-    # holds about 0.05 / (4 N 0.05 / ... ) = 1.4e-3, a ninth of the static kernel's vertex bin (1.2e-2).
+    # Inside the range the 1/sqrt peak stays. Outside, the slowest relative speed is 0.05 v_max = 0.2 N / T, so a
+    # 0.05 px bin holds at most 0.05 / (0.2 N) = 1.4e-3, a ninth of the static kernel's vertex bin (1.2e-2).
     assert inside.kernel.max() == pytest.approx(static.kernel.max(), rel=0.02)
     assert outside.kernel.max() < 0.15 * static.kernel.max()
     # No relative rest point: the displacement is monotone, so the kernel is a chirp over its whole support.
@@ -411,8 +412,6 @@ def origin_aligned_l1(first, second):
 
 @pytest.mark.parametrize("delta_s", [0.005, -0.005, 0.012])
 def test_t9_timing_offset_moves_2delta_over_t_into_the_tails(delta_s):
-    from lensmotion.invariance import invariance_distance
-
     lens_vertex = (CENTRE - LENGTH_PX / G / 2, CENTRE)
     shifted = psf.program_psf(_extended_parabola_program(delta_s), rate_hz=100_000, reference_positions=lens_vertex,
                               bin_px=0.25, splat="area")
