@@ -119,6 +119,8 @@ class ExperimentResult:
         The parameters the experiment ran with (JSON-ready).
     elapsed_s : float
         Wall time of the run.
+    error : str or None
+        Why the experiment could not run (None when it ran).
     """
 
     name: str
@@ -129,6 +131,7 @@ class ExperimentResult:
     tables: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     elapsed_s: float = 0.0
+    error: str = None
 
     def compare(self, quantity, paper, value, tolerance, agrees):
         """Append a :class:`Comparison` for this experiment and return it."""
@@ -144,8 +147,8 @@ class ExperimentResult:
 
     @property
     def all_agree(self):
-        """True when every comparison agrees."""
-        return all(comparison.agrees for comparison in self.comparisons)
+        """True when the experiment ran and every comparison agrees."""
+        return self.error is None and all(comparison.agrees for comparison in self.comparisons)
 
 
 @dataclass
