@@ -1,0 +1,161 @@
+/* Cortex-M4 port (STM32F401-class registers): SysTick 1 kHz, ADC1 PSD channels, TIM3 PWM + polarity, USART2. */
+#include <stdint.h>
+
+#include "lensfw/hal.h"
+
+#define REG32(addr) (*(volatile uint32_t *)(addr))
+
+/* Register map (RM0368). */
+#define RCC_AHB1ENR REG32(0x40023830u)
+#define RCC_APB1ENR REG32(0x40023840u)
+#define RCC_APB2ENR REG32(0x40023844u)
+#define GPIOA_BASE 0x40020000u
+#define GPIOB_BASE 0x40020400u
+#define GPIO_MODER(base) REG32((base) + 0x00u)
+#define GPIO_AFRL(base) REG32((base) + 0x20u)
+#define GPIO_BSRR(base) REG32((base) + 0x18u)
+#define ADC1_SR REG32(0x40012000u)
+#define ADC1_CR2 REG32(0x40012008u)
+#define ADC1_SQR3 REG32(0x40012034u)
+#define ADC1_DR REG32(0x4001204cu)
+#define TIM3_CR1 REG32(0x40000400u)
+#define TIM3_CCMR1 REG32(0x40000418u)
+#define TIM3_CCER REG32(0x40000420u)
+#define TIM3_ARR REG32(0x4000042cu)
+#define TIM3_CCR1 REG32(0x40000434u)
+#define TIM3_CCR2 REG32(0x40000438u)
+#define USART2_SR REG32(0x40004400u)
+#define USART2_DR REG32(0x40004404u)
+#define USART2_BRR REG32(0x40004408u)
+#define USART2_CR1 REG32(0x4000440cu)
+#define SYST_CSR REG32(0xe000e010u)
+#define SYST_RVR REG32(0xe000e014u)
+#define SYST_CVR REG32(0xe000e018u)
+
+#define CORE_CLOCK_HZ 16000000u /* HSI after reset */
+#define PWM_PERIOD_COUNTS 511u  /* 10-bit signed duty: 0..511 magnitude, 31.3 kHz at 16 MHz */
+#define UART_BAUD 500000u
+#define TX_RING_BYTES 256u
+#define RX_RING_BYTES 128u
+
+/* Pins: PA0/PA1 ADC1 channels 0/1 (PSD X/Y), PA6/PA7 TIM3 CH1/CH2 (PWM X/Y), PB0/PB1 polarity X/Y,
+ * PB2 camera trigger, PA2/PA3 USART2 TX/RX. */
+#define POLARITY_PIN(axis) (1u << (axis))
+#define TRIGGER_PIN (1u << 2)
+
+struct lensfw_hal {
+    volatile uint8_t tx[TX_RING_BYTES];
+    volatile uint8_t tx_head;
+    volatile uint8_t tx_tail;
+    volatile uint8_t rx[RX_RING_BYTES];
+    volatile uint8_t rx_head;
+    volatile uint8_t rx_tail;
+};
+
+struct lensfw_hal lensfw_board_hal;
+
+void lensfw_board_init(void)
+{
+    RCC_AHB1ENR |= (1u << 0) | (1u << 1);  /* GPIOA, GPIOB */
+    RCC_APB1ENR |= (1u << 1) | (1u << 17); /* TIM3, USART2 */
+    RCC_APB2ENR |= (1u << 8);              /* ADC1 */
+    /* PA0, PA1 analog; PA2, PA3 AF7 (USART2); PA6, PA7 AF2 (TIM3). */
+    GPIO_MODER(GPIOA_BASE) = (GPIO_MODER(GPIOA_BASE) & ~0x0000f0ffu) | 0x0000a0afu;
+    GPIO_AFRL(GPIOA_BASE) = (GPIO_AFRL(GPIOA_BASE) & ~0xff00ff00u) | 0x22007700u;
+    /* PB0..PB2 outputs. */
+    GPIO_MODER(GPIOB_BASE) = (GPIO_MODER(GPIOB_BASE) & ~0x3fu) | 0x15u;
+    ADC1_CR2 = 1u; /* ADON, single conversion, software start */
+    TIM3_ARR = PWM_PERIOD_COUNTS;
+    TIM3_CCMR1 = (6u << 4) | (1u << 3) | (6u << 12) | (1u << 11); /* PWM mode 1, preload, CH1 and CH2 */
+    TIM3_CCER = (1u << 0) | (1u << 4);
+    TIM3_CR1 = (1u << 7) | 1u;
+    USART2_BRR = CORE_CLOCK_HZ / UART_BAUD;
+    USART2_CR1 = (1u << 13) | (1u << 3) | (1u << 2); /* UE, TE, RE */
+}
+
+/* Main-loop service of the UART: move bytes between the data register and the rings (polled). */
+void lensfw_board_uart_service(struct lensfw_hal *hal)
+{
+    if ((USART2_SR & (1u << 5)) != 0u) { /* RXNE */
+        uint8_t next = (uint8_t)((hal->rx_head + 1u) % RX_RING_BYTES);
+        uint8_t byte = (uint8_t)(USART2_DR & 0xffu);
+        if (next != hal->rx_tail) {
+            hal->rx[hal->rx_head] = byte;
+            hal->rx_head = next;
+        }
+    }
+    if ((USART2_SR & (1u << 7)) != 0u && hal->tx_tail != hal->tx_head) { /* TXE */
+        USART2_DR = hal->tx[hal->tx_tail];
+        hal->tx_tail = (uint8_t)((hal->tx_tail + 1u) % TX_RING_BYTES);
+    }
+}
+
+uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis)
+{
+    (void)hal;
+    ADC1_SQR3 = axis;
+    ADC1_CR2 |= (1u << 30); /* SWSTART */
+    while ((ADC1_SR & (1u << 1)) == 0u) { /* EOC: 15 ADC cycles at 12 bits, about 1 us */
+    }
+    return (uint16_t)(ADC1_DR & 0x0fffu);
+}
+
+void hal_pwm_write(struct lensfw_hal *hal, uint8_t axis, uint16_t duty, uint8_t reverse)
+{
+    (void)hal;
+    GPIO_BSRR(GPIOB_BASE) = reverse ? POLARITY_PIN(axis) : (POLARITY_PIN(axis) << 16);
+    if (axis == 0u) {
+        TIM3_CCR1 = duty;
+    } else {
+        TIM3_CCR2 = duty;
+    }
+}
+
+void hal_trigger_write(struct lensfw_hal *hal, uint8_t asserted)
+{
+    (void)hal;
+    GPIO_BSRR(GPIOB_BASE) = asserted ? TRIGGER_PIN : (TRIGGER_PIN << 16);
+}
+
+int16_t hal_uart_read(struct lensfw_hal *hal)
+{
+    int16_t byte;
+    lensfw_board_uart_service(hal);
+    if (hal->rx_tail == hal->rx_head) {
+        return -1;
+    }
+    byte = hal->rx[hal->rx_tail];
+    hal->rx_tail = (uint8_t)((hal->rx_tail + 1u) % RX_RING_BYTES);
+    return byte;
+}
+
+uint16_t hal_uart_tx_space(struct lensfw_hal *hal)
+{
+    return (uint16_t)(TX_RING_BYTES - 1u - (uint8_t)((hal->tx_head - hal->tx_tail) % TX_RING_BYTES));
+}
+
+void hal_uart_write(struct lensfw_hal *hal, uint8_t byte)
+{
+    hal->tx[hal->tx_head] = byte;
+    hal->tx_head = (uint8_t)((hal->tx_head + 1u) % TX_RING_BYTES);
+}
+
+void hal_critical_enter(struct lensfw_hal *hal)
+{
+    (void)hal;
+    SYST_CSR &= ~(1u << 1); /* mask the SysTick interrupt only */
+}
+
+void hal_critical_exit(struct lensfw_hal *hal)
+{
+    (void)hal;
+    SYST_CSR |= (1u << 1);
+}
+
+void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
+{
+    (void)hal;
+    SYST_RVR = CORE_CLOCK_HZ / hz - 1u;
+    SYST_CVR = 0;
+    SYST_CSR = 7u; /* processor clock, interrupt, enable */
+}
