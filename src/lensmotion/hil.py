@@ -52,7 +52,7 @@ class Telemetry:
     Attributes
     ----------
     tick : ndarray of int64, shape (n,)
-        Simulation tick of each sample (0 = the first simulated tick).
+        Simulation tick of each sample (0 = the first simulated tick), from the firmware's tick counter.
     firmware_tick : ndarray of int64, shape (n,)
         The firmware's own tick counter.
     reference : ndarray, shape (n, 2)
@@ -112,11 +112,11 @@ class HilSession:
         self.replies = []
         #: Malformed frames from the firmware as (simulation tick, FrameError).
         self.frame_errors = []
-        #: Telemetry as (simulation tick, fields dict).
+        #: Telemetry as (simulation tick when received, fields dict).
         self.telemetry_samples = []
         self.trigger = []
         self.drive = []
-        self.references = None
+        self._firmware_tick_base = None
 
     # ------------------------------------------------------------------ host -> firmware
     def next_seq(self):
@@ -172,6 +172,8 @@ class HilSession:
             self.sensor_counts = lens.step(drive)
             self.drive.append((int(drive[0]), int(drive[1])))
             self.trigger.append(bool(output.trigger))
+            if self._firmware_tick_base is None:
+                self._firmware_tick_base = int(firmware.status().tick)
             self._collect()
             self.tick += 1
             if until is not None and until(self):
@@ -212,9 +214,11 @@ class HilSession:
             return np.array([[fields[name] for name in names] for _, fields in samples], dtype=dtype).reshape(n, -1)
 
         reference = column("ref_x_counts_q8", "ref_y_counts_q8", dtype=float)
+        firmware_tick = column("tick")[:, 0]
+        base = 0 if self._firmware_tick_base is None else self._firmware_tick_base
         return Telemetry(
-            tick=np.array([tick for tick, _ in samples], dtype=np.int64),
-            firmware_tick=column("tick")[:, 0],
+            tick=firmware_tick - base,
+            firmware_tick=firmware_tick,
             reference=units.fixed_to_positions(reference).reshape(n, 2),
             measured=column("pos_x_counts", "pos_y_counts"),
             drive=column("drive_x_duty", "drive_y_duty"),
