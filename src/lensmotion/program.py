@@ -262,13 +262,13 @@ class MotionProgram:
         """
         limits = limits or ActuatorLimits()
         speed = self.max_segment_speed_positions_per_s(exposure_only=False)
-        if speed > limits.max_speed_positions_per_s:
+        if speed > limits.max_speed_positions_per_s * (1 + 1e-9):
             raise ProgramError(
                 f"a segment moves at {speed:.4g} positions/s, beyond the actuator limit of "
                 f"{limits.max_speed_positions_per_s:.4g} positions/s"
             )
         acceleration = self.max_join_acceleration_positions_per_s2()
-        if acceleration > limits.max_acceleration_positions_per_s2:
+        if acceleration > limits.max_acceleration_positions_per_s2 * (1 + 1e-9):
             raise ProgramError(
                 f"a segment join needs {acceleration:.4g} positions/s^2, beyond the actuator limit of "
                 f"{limits.max_acceleration_positions_per_s2:.4g} positions/s^2"
