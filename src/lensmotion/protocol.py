@@ -341,7 +341,7 @@ class FrameError:
     raw: bytes
 
 
-def encode_frame(name, seq, **fields):
+def encode_frame(name, seq, /, **fields):
     """Encode one message as a frame.
 
     Parameters
@@ -571,8 +571,9 @@ def commands_to_frames(commands, *, first_seq=0):
     frames = []
     for index, command in enumerate(commands):
         seq = (first_seq + index) & 0xFF
+        kind = _command_kind(command)
         fields = {"x_counts_q8": command.x_fixed, "y_counts_q8": command.y_fixed}
-        if _command_kind(command) == "move_linear":
+        if kind == "move_linear":
             fields["duration_ticks"] = command.duration_ticks
             frames.append(encode_frame("move_linear", seq, **fields))
         else:
@@ -631,7 +632,7 @@ class FrameEncoder:
         #: Sequence number the next frame will carry.
         self.next_seq = int(first_seq)
 
-    def frame(self, name, **fields):
+    def frame(self, name, /, **fields):
         """Encode ``name`` with the next sequence number (see :func:`encode_frame`) and advance it."""
         data = encode_frame(name, self.next_seq, **fields)
         self.next_seq = (self.next_seq + 1) & 0xFF

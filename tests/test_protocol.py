@@ -1,0 +1,175 @@
+"""Tests of lensmotion.protocol: spec parsing, frame round trips, golden bytes and dump, resync, header currency."""
+
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lensmotion import protocol
+from lensmotion.program import MoveLinear, MoveNow
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def crc16_bitwise(data):
+    """CRC16-CCITT (poly 0x1021, init 0xffff) written out bit by bit, independent of binascii."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+def test_crc16_check_value_and_independent_implementation():
+    assert protocol.crc16(b"123456789") == 0x29B1
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        data = rng.integers(0, 256, rng.integers(0, 64)).astype(np.uint8).tobytes()
+        assert protocol.crc16(data) == crc16_bitwise(data)
+
+
+def test_generated_header_is_current():
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "gen_protocol.py"), "--check"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    header = (ROOT / "firmware" / "include" / "lensfw" / "protocol_gen.h").read_text()
+    assert f"#define LENSFW_PROTOCOL_HASH 0x{protocol.PROTOCOL_HASH:08x}ul" in header
+
+
+def test_hash_ignores_comments_and_spacing_but_not_content():
+    text = (ROOT / "protocol" / "messages.txt").read_text()
+    assert protocol.protocol_hash(text) == protocol.PROTOCOL_HASH
+    assert protocol.protocol_hash("# note\n" + text.replace(" ", "   ")) == protocol.PROTOCOL_HASH
+    assert protocol.protocol_hash(text.replace("duration_ticks=%u", "duration_ticks=%i")) != protocol.PROTOCOL_HASH
+
+
+def test_spec_matches_units_constants():
+    from lensmotion import units
+
+    c = protocol.SPEC.constants
+    assert c["SAFE_MIN_COUNTS"] == units.SAFE_MIN_POSITION
+    assert c["SAFE_MAX_COUNTS"] == units.SAFE_MAX_POSITION
+    assert c["CENTRE_COUNTS"] == units.CENTRE_POSITION
+    assert c["TICK_HZ"] == units.CONTROL_RATE_HZ
+    assert c["POSITION_FRACTION_BITS"] == units.POSITION_FRACTION_BITS
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("msg 1 h2f a x=%q", "unknown field format"),
+    ("msg 1 h2f a\nmsg 1 h2f b", "duplicate"),
+    ("enum e a=1 b=1", "duplicate"),
+    ("frobnicate", "unknown item"),
+])
+def test_bad_spec_is_rejected_with_reason(bad, message):
+    base = "const FRAME_SYNC 126\nconst FRAME_MIN_BYTES 6\nconst FRAME_MAX_BYTES 64\n" \
+           "const FRAME_HEADER_BYTES 4\nconst FRAME_CRC_BYTES 2\n"
+    with pytest.raises(protocol.ProtocolError, match=message):
+        protocol.load_spec(text=base + bad)
+
+
+def test_every_message_round_trips_with_extreme_values():
+    rng = np.random.default_rng(7)
+    for message in protocol.SPEC.messages.values():
+        for trial in range(5):
+            fields = {}
+            for f in message.fields:
+                low, high = f.value_range
+                fields[f.name] = [low, high, int(rng.integers(low, high, endpoint=True))][trial % 3]
+            seq = int(rng.integers(0, 256))
+            frame = protocol.encode_frame(message.name, seq, **fields)
+            assert len(frame) == message.payload_size + 6
+            decoded = protocol.decode_frame(frame)
+            assert (decoded.seq, decoded.name, decoded.fields) == (seq, message.name, fields)
+
+
+def test_golden_frame_built_by_hand():
+    payload = struct.pack("<iiI", 1000 * 256, 2048 * 256 + 3, 25)
+    body = bytes([6 + len(payload), 17, 9]) + payload
+    expected = bytes([0x7E]) + body + struct.pack("<H", crc16_bitwise(body))
+    assert protocol.encode_frame("move_linear", 17, x_counts_q8=256000, y_counts_q8=524291,
+                                 duration_ticks=25) == expected
+
+
+def test_golden_dump():
+    data = protocol.encode_frame("move_now", 0, x_counts_q8=524288, y_counts_q8=524288)
+    data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window")
+    assert protocol.dump(b"\x00" + data) == (
+        "7e 0e 00 08 00 00 08 00 00 00 08 00 61 2a  seq=0 move_now x_counts_q8=524288 y_counts_q8=524288\n"
+        "7e 08 03 03 00 08 a5 50  seq=3 ack seq=0 result=out_of_window(8)\n"
+        "(1 bytes outside frames skipped)"
+    )
+
+
+def test_encode_rejects_bad_fields():
+    with pytest.raises(protocol.ProtocolError, match="missing"):
+        protocol.encode_frame("move_now", 0, x_counts_q8=1)
+    with pytest.raises(protocol.ProtocolError, match="unknown fields"):
+        protocol.encode_frame("heartbeat", 0, speed=1)
+    with pytest.raises(protocol.ProtocolError, match="does not fit"):
+        protocol.encode_frame("configure_system", 0, watchdog_ticks=70000)
+    with pytest.raises(protocol.ProtocolError, match="unknown message"):
+        protocol.encode_frame("launch", 0)
+    with pytest.raises(protocol.ProtocolError, match="sequence"):
+        protocol.encode_frame("heartbeat", 256)
+
+
+def test_decoder_resynchronises_and_reports_malformed_frames():
+    good = [protocol.encode_frame("heartbeat", i) for i in range(3)]
+    corrupted = bytearray(protocol.encode_frame("move_now", 9, x_counts_q8=0x7E7E7E7E, y_counts_q8=0x7E7E7E7E))
+    corrupted[-1] ^= 0xFF
+    unknown = protocol.encode_frame("heartbeat", 4)
+    unknown = unknown[:3] + bytes([250]) + unknown[4:-2]
+    unknown += struct.pack("<H", protocol.crc16(unknown[1:]))
+    stream = b"\x01\x02" + good[0] + bytes([0x7E, 0x02]) + bytes([0x7E, 0xFF]) + bytes(corrupted) + good[1] \
+        + unknown + good[2]
+    decoder = protocol.FrameDecoder()
+    events = []
+    for i in range(0, len(stream), 5):  # arbitrary fragmentation
+        events += decoder.feed(stream[i:i + 5])
+    events += decoder.finish()
+    frames = [e for e in events if isinstance(e, protocol.Frame)]
+    reasons = [e.reason for e in events if isinstance(e, protocol.FrameError)]
+    assert [f.seq for f in frames] == [0, 1, 2]
+    assert reasons[:3] == ["bad_length", "oversized", "bad_crc"]
+    assert "unknown_message" in reasons
+    assert decoder.skipped_bytes >= 2
+
+
+def test_truncated_frame_reported_at_end_of_stream():
+    frame = protocol.encode_frame("get_status", 1)
+    decoder = protocol.FrameDecoder()
+    assert decoder.feed(frame[:4]) == []
+    assert [e.reason for e in decoder.finish()] == ["truncated"]
+    with pytest.raises(protocol.ProtocolError, match="truncated"):
+        protocol.decode_frame(frame[:-1])
+
+
+@dataclass
+class _DuckMove:
+    kind: str
+    x_fixed: int
+    y_fixed: int
+    duration_ticks: int = 0
+
+
+def test_commands_to_frames_accepts_program_commands_and_look_alikes():
+    commands = [MoveNow(1000 * 256, 2048 * 256), MoveLinear(1100 * 256, 2048 * 256, 30),
+                _DuckMove("move_linear", 1200 * 256, 2000 * 256, 12)]
+    frames = protocol.commands_to_frames(commands, first_seq=254)
+    decoded = [protocol.decode_frame(f) for f in frames]
+    assert [d.seq for d in decoded] == [254, 255, 0]
+    assert [d.name for d in decoded] == ["move_now", "move_linear", "move_linear"]
+    assert decoded[2]["duration_ticks"] == 12 and decoded[2]["y_counts_q8"] == 2000 * 256
+    assert protocol.program_duration_ticks(commands) == 1 + 30 + 12
+    program = protocol.FrameEncoder(first_seq=5).program(commands, trigger_delay_ticks=3, trigger_ticks=7)
+    start = protocol.decode_frame(program[-1])
+    assert (start.name, start.seq, start["trigger_delay_ticks"], start["trigger_ticks"]) == ("start", 8, 3, 7)
+    with pytest.raises(protocol.ProtocolError, match="unknown command"):
+        protocol.commands_to_frames([object()])
+    with pytest.raises(protocol.ProtocolError, match="queue holds"):
+        protocol.program_frames([MoveNow(0, 0)] * 65)
