@@ -1,0 +1,62 @@
+"""Helpers shared by the experiments: derived seeds, HIL lens paths, DN-to-radiance, and image crops for figures."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lensmotion.sweep import task_seed_sequence
+
+__all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image"]
+
+
+def derived_seed(context, **params):
+    """An int seed from the run's base seed and the draw's parameters (independent of call order).
+
+    Returns
+    -------
+    int
+        In [0, 2**32).
+    """
+    return int(task_seed_sequence(context.seed, params).generate_state(1)[0])
+
+
+def lens_path(program, source, seed):
+    """The lens path of ``program`` over its exposure: 'ideal' (commanded) or 'hil' (firmware in the loop).
+
+    Returns
+    -------
+    lensmotion.capture.LensPath
+    """
+    from lensmotion.capture import lens_path_from_program
+
+    return lens_path_from_program(program, path_source=source, seed=seed)
+
+
+def dn_to_radiance(result):
+    """A capture's DN image as scene radiance (bias and mean dark signal removed, gain and photons undone).
+
+    Parameters
+    ----------
+    result : lensmotion.capture.CaptureResult
+
+    Returns
+    -------
+    ndarray of float64, shape (rows, cols)
+        Radiance relative to full scale (non-negative: the deblurring needs it).
+    """
+    sensor = result.metadata["sensor"]
+    exposure_s = result.metadata["exposure_s"]
+    electrons = (result.dn.astype(np.float64) - sensor["bias_dn"]) * sensor["gain_e_per_dn"]
+    electrons -= sensor["dark_current_e_per_s"] * exposure_s
+    radiance = electrons / (sensor["quantum_efficiency"] * result.photons_per_unit)
+    return np.maximum(radiance, 0.0)
+
+
+def show_image(axes, image, title, *, vmax=None):
+    """Draw a greyscale image without ticks (display range 0..vmax, default the 99.5th percentile)."""
+    image = np.asarray(image, dtype=float)
+    top = float(np.percentile(image, 99.5)) if vmax is None else float(vmax)
+    axes.imshow(image, cmap="gray", vmin=0.0, vmax=top if top > 0 else 1.0, interpolation="nearest")
+    axes.set_title(title, fontsize=9)
+    axes.set_xticks([])
+    axes.set_yticks([])
