@@ -1,0 +1,163 @@
+"""Tests of the firmware through the ctypes binding: handshake, program timing, refusals, faults, closed loop."""
+
+import numpy as np
+import pytest
+
+from lensmotion import pid_reference, protocol, units
+from lensmotion.program import MoveLinear, MoveNow
+
+pytestmark = pytest.mark.native
+
+
+@pytest.fixture
+def fw():
+    from lensmotion import firmware
+
+    try:
+        instance = firmware.Firmware()
+    except firmware.FirmwareUnavailableError as error:
+        pytest.skip(f"firmware host library unavailable: {error}")
+    yield instance
+    instance.close()
+
+
+def _replies(fw):
+    return [e for e in protocol.FrameDecoder().feed(fw.transmit())]
+
+
+def _send(fw, encoder, name, **fields):
+    fw.receive(encoder.frame(name, **fields))
+    replies = _replies(fw)
+    assert replies and replies[0].name == "ack", replies
+    return replies
+
+
+def test_identify_reports_protocol_hash_and_defaults(fw):
+    from lensmotion import firmware
+
+    encoder = protocol.FrameEncoder()
+    ack, identity = _send(fw, encoder, "identify")
+    assert identity.name == "identify_response"
+    assert identity["protocol_hash"] == protocol.PROTOCOL_HASH
+    assert identity["abi_version"] == firmware.ABI_VERSION
+    assert identity["queue_capacity"] == protocol.SPEC.constants["QUEUE_CAPACITY"]
+    status = fw.status()
+    assert (status.state, status.fault) == ("idle", "none")
+    assert status.reference_counts_q8 == (units.CENTRE_POSITION * 256,) * 2
+    for axis in (0, 1):
+        config = fw.axis_config(axis)
+        assert config[:6] == pid_reference.default_fixed_gains(axis).as_config_vector()
+
+
+def test_program_reference_and_trigger_are_exact_to_the_tick(fw):
+    commands = [MoveNow(1000 * 256, 2048 * 256), MoveLinear(1300 * 256, 2048 * 256, 30),
+                MoveLinear(1300 * 256, 1948 * 256 + 77, 7)]
+    encoder = protocol.FrameEncoder()
+    for frame in encoder.program(commands, trigger_delay_ticks=5, trigger_ticks=20):
+        fw.receive(frame)
+    assert all(r.name == "ack" and r["result"] == 0 for r in _replies(fw))
+    total = protocol.program_duration_ticks(commands)
+    for n in range(total + 1):
+        out = fw.tick((2048, 2048))
+        ref_x, ref_y = fw.status().reference_counts_q8
+        if n == 0:
+            assert (ref_x, ref_y) == (1000 * 256, 2048 * 256)
+        elif n <= 30:
+            assert ref_x == 1000 * 256 + n * 10 * 256
+        elif n < total:
+            # floor interpolation of -100 counts + 77/256 over 7 ticks
+            assert ref_y == 2048 * 256 + ((-100 * 256 + 77) * (n - 30)) // 7
+        assert out.trigger == (5 <= n < 25)
+        assert out.drive_duty.shape == (2,)
+    assert fw.status().state == "idle"
+    done = [r for r in _replies(fw) if r.name == "program_done"]
+    assert done and done[0]["reason"] == 0 and done[0]["commands"] == 3
+
+
+def test_out_of_window_targets_are_refused_and_not_executed(fw):
+    encoder = protocol.FrameEncoder()
+    for x in (units.SAFE_MIN_POSITION - 1, units.SAFE_MAX_POSITION + 1):
+        replies = _send(fw, encoder, "move_now", x_counts_q8=x * 256, y_counts_q8=2048 * 256)
+        assert replies[0]["result"] == protocol.SPEC.enums["result"]["out_of_window"]
+    assert fw.status().queue_depth == 0
+    _send(fw, encoder, "move_now", x_counts_q8=units.SAFE_MAX_POSITION * 256, y_counts_q8=2048 * 256)
+    assert fw.status().queue_depth == 1
+    assert fw.status().fault == "none"
+
+
+def test_duplicate_frame_is_acked_but_not_executed_twice(fw):
+    frame = protocol.encode_frame("move_now", 0, x_counts_q8=1000 * 256, y_counts_q8=2048 * 256)
+    fw.receive(frame)
+    fw.receive(frame)
+    acks = _replies(fw)
+    assert [(a.name, a["seq"]) for a in acks] == [("ack", 0), ("ack", 0)]
+    assert fw.status().queue_depth == 1
+    fw.receive(protocol.encode_frame("heartbeat", 5))
+    nak = _replies(fw)[0]
+    assert nak.name == "nak" and nak["error"] == protocol.SPEC.enums["result"]["out_of_order"]
+    assert nak["expected_seq"] == 1
+
+
+def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
+    encoder = protocol.FrameEncoder()
+    capacity = protocol.SPEC.constants["QUEUE_CAPACITY"]
+    for _ in range(capacity):
+        _send(fw, encoder, "move_linear", x_counts_q8=1000 * 256, y_counts_q8=2048 * 256, duration_ticks=10)
+    replies = _send(fw, encoder, "move_linear", x_counts_q8=1000 * 256, y_counts_q8=2048 * 256, duration_ticks=10)
+    assert replies[0]["result"] == protocol.SPEC.enums["result"]["queue_full"]
+    fw.tick((2048, 2048))
+    status = fw.status()
+    assert (status.state, status.fault, status.queue_depth) == ("fault", "queue_overflow", 0)
+    assert [r.name for r in _replies(fw)] == ["fault_report"]
+    replies = _send(fw, encoder, "start", trigger_delay_ticks=0, trigger_ticks=0)
+    assert replies[0]["result"] == protocol.SPEC.enums["result"]["faulted"]
+    # Held at the centre: an element displaced in +x is pushed back.
+    out = fw.tick((2300, 2048))
+    assert out.drive_duty[0] < 0 and fw.status().reference_counts_q8 == (2048 * 256, 2048 * 256)
+    _send(fw, encoder, "clear_fault")
+    fw.tick((2048, 2048))
+    assert (fw.status().state, fw.status().fault) == ("idle", "none")
+
+
+def test_lost_link_latches_fault_during_a_program(fw):
+    encoder = protocol.FrameEncoder()
+    _send(fw, encoder, "configure_system", watchdog_ticks=20)
+    for frame in encoder.program([MoveNow(2048 * 256, 2048 * 256), MoveLinear(2048 * 256, 2048 * 256, 500)]):
+        fw.receive(frame)
+    for _ in range(19):
+        fw.tick((2048, 2048))
+    assert fw.status().state == "running"
+    fw.tick((2048, 2048))
+    assert (fw.status().state, fw.status().fault) == ("fault", "link_lost")
+
+
+def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
+    control = pytest.importorskip("control")
+    fixed = pid_reference.default_fixed_gains(0)
+    kp, ki, kd = fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536
+    alpha = fixed.d_filter_alpha_q15 / 32768
+    gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
+    plant = control.c2d(control.tf([gain], [0.01, 0.05, 20.0]), 1e-3, "zoh")
+    z = control.tf([1, 0], [1], 1e-3)
+    c_ref = kp + ki * z / (z - 1)
+    loop = control.feedback(plant, c_ref + kd * alpha * (z - 1) / (z - (1 - alpha))) * c_ref
+    n, step = 250, 120
+    _, y_linear = control.forced_response(loop, np.arange(n) * 1e-3, np.full(n, float(step)))
+
+    ss = control.ss(plant)
+    a, b, c = np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C)
+    x = np.zeros((a.shape[0], 1))
+    for frame in protocol.program_frames([MoveNow((2048 + step) * 256, 2048 * 256)]):
+        fw.receive(frame)
+    y_fw = np.empty(n)
+    for i in range(n):
+        y_fw[i] = (c @ x).item()
+        out = fw.tick((2048 + int(round(y_fw[i])), 2048))
+        x = a @ x + b * float(out.drive_duty[0])
+    assert np.max(np.abs(y_fw - y_linear)) < 1.5
+
+
+def test_closed_instance_raises(fw):
+    fw.close()
+    with pytest.raises(ValueError, match="closed"):
+        fw.tick((2048, 2048))
