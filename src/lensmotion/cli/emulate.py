@@ -1,0 +1,87 @@
+"""`lensmotion emulate`: the firmware and the lens model in real time on a pseudo-terminal (or a serial port)."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import threading
+
+from lensmotion.cli import CliError
+
+__all__ = ["register", "run"]
+
+
+def _probability(text):
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{text!r} is not a probability in 0..1")
+    return value
+
+
+def register(subparsers):
+    """Add the ``emulate`` sub-command."""
+    parser = subparsers.add_parser(
+        "emulate",
+        help="emulate a lens controller on a pseudo-terminal",
+        description="Run the host build of the lens firmware against the physical lens model in real time (1 kHz "
+                    "ticks on the wall clock) behind a serial line. With --pty (default) the line is a new "
+                    "pseudo-terminal whose path is printed as the first line of stdout; any serial client, "
+                    "e.g. `lensmotion device run --port PATH`, talks to it as to hardware. On exit (Ctrl-C, "
+                    "SIGTERM or --exit-after-s) one JSON line of statistics follows on stdout.",
+    )
+    line = parser.add_mutually_exclusive_group()
+    line.add_argument("--pty", action="store_true", help="expose the emulator on a new pseudo-terminal (default)")
+    line.add_argument("--port", metavar="PATH", help="use this serial port or pyserial URL instead of a pty")
+    parser.add_argument("--baudrate", type=int, default=115200, help="baud rate with --port (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the lens model and the fault draws")
+    parser.add_argument("--drop-rate", type=_probability, default=0.0, metavar="P",
+                        help="probability a byte is lost, each direction")
+    parser.add_argument("--corrupt-rate", type=_probability, default=0.0, metavar="P",
+                        help="probability a byte is corrupted, each direction")
+    parser.add_argument("--duplicate-rate", type=_probability, default=0.0, metavar="P",
+                        help="probability a byte is sent twice, each direction")
+    parser.add_argument("--delay-ms", type=int, default=0, metavar="MS",
+                        help="latency added to delayed bytes, whole ms, each direction")
+    parser.add_argument("--delay-rate", type=_probability, default=1.0, metavar="P",
+                        help="probability a byte is delayed by --delay-ms (default 1: a constant latency)")
+    parser.add_argument("--exit-after-s", type=float, default=None, metavar="S",
+                        help="stop after this much wall-clock time")
+    parser.add_argument("--record", metavar="OUT.npz",
+                        help="on exit, write the per-tick controller record and the received bytes (for replay)")
+    parser.set_defaults(handler=run)
+
+
+def run(args):
+    """Handle ``lensmotion emulate``."""
+    from lensmotion.emulator import Emulator, FaultConfig, PtyPort, SerialPort
+
+    if args.exit_after_s is not None and not (math.isfinite(args.exit_after_s) and args.exit_after_s > 0):
+        raise CliError("--exit-after-s must be a positive number of seconds")
+    if args.delay_ms < 0:
+        raise CliError("--delay-ms must not be negative")
+    faults = FaultConfig(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate,
+                         duplicate_rate=args.duplicate_rate, delay_ticks=args.delay_ms, delay_rate=args.delay_rate)
+    port = SerialPort(args.port, args.baudrate) if args.port else PtyPort()
+    stopping = threading.Event()
+
+    def request_stop(signum, frame):
+        stopping.set()
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        emulator = Emulator(port, seed=args.seed, h2f=faults, f2h=faults, record=bool(args.record))
+        print(port.path, flush=True)
+        stats = emulator.run(duration_s=args.exit_after_s, stop=stopping.is_set)
+        if args.record:
+            emulator.save_recording(args.record)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        port.close()
+    print(json.dumps(stats.to_dict()), flush=True)
+    if stats.overruns:
+        print(f"lensmotion emulate: {stats.overruns} of {stats.ticks} ticks ran late (max lag "
+              f"{stats.max_lag_ms:.1f} ms)", file=sys.stderr)
+    return 0
