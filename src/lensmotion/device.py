@@ -1,0 +1,607 @@
+"""Host driver for a lens controller on a serial port: identify, upload, start, stream telemetry, report faults.
+
+The driver speaks the protocol of ``protocol/messages.txt`` through :class:`lensmotion.link.Link`, which makes
+every command arrive exactly once (acknowledged, retransmitted on timeout or a framing ``nak``). Messages the
+firmware sends unprompted (``telemetry``, ``program_done``, ``fault_report``) are not acknowledged and can be
+lost on a bad line: the driver detects lost telemetry from the tick numbers and falls back to ``get_status``
+when the ``program_done`` notification does not come.
+
+Typical use::
+
+    with Device("/dev/ttyUSB0") as lens:          # or the path `lensmotion emulate` prints
+        result = lens.run_program(MotionProgram.load("parabola.json"))
+    result.ok, result.telemetry.measured, result.retransmissions
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lensmotion import protocol, units
+from lensmotion.atomic import write_text_atomic
+from lensmotion.link import Link, LinkError
+
+__all__ = [
+    "TELEMETRY_FLAG_TRIGGER",
+    "TELEMETRY_FLAG_RUNNING",
+    "TELEMETRY_FLAG_FAULT",
+    "TELEMETRY_FLAG_SATURATED",
+    "DeviceError",
+    "ProtocolMismatchError",
+    "Identity",
+    "DeviceTelemetry",
+    "RunResult",
+    "Device",
+    "open_port",
+]
+
+#: Bits of the telemetry ``flags`` byte (``LENSFW_TELEMETRY_FLAG_*`` in ``firmware/include/lensfw/lensfw.h``).
+TELEMETRY_FLAG_TRIGGER = 0x01
+TELEMETRY_FLAG_RUNNING = 0x02
+TELEMETRY_FLAG_FAULT = 0x04
+TELEMETRY_FLAG_SATURATED = 0x08
+
+_TELEMETRY_FIELDS = ("tick", "ref_x_counts_q8", "ref_y_counts_q8", "pos_x_counts", "pos_y_counts", "drive_x_duty",
+                     "drive_y_duty", "flags")
+
+
+class DeviceError(RuntimeError):
+    """The controller cannot do what was asked (faulted, busy, refused a command) or the link failed."""
+
+
+class ProtocolMismatchError(DeviceError):
+    """The controller speaks another protocol version or definition than this host."""
+
+
+@dataclass(frozen=True)
+class Identity:
+    """The controller's ``identify_response``: protocol version and hash, ABI, tick rate, queue capacity."""
+
+    protocol_version: int
+    protocol_hash: int
+    abi_version: int
+    tick_hz: int
+    queue_capacity: int
+
+    def to_dict(self):
+        """As a plain dict."""
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class DeviceTelemetry:
+    """Telemetry samples received from the controller.
+
+    Attributes
+    ----------
+    firmware_tick : ndarray of int64, shape (n,)
+        The controller's tick counter of each sample.
+    program_tick : ndarray of int64, shape (n,)
+        Ticks since the program's first command (negative before it).
+    reference : ndarray of float64, shape (n, 2)
+        Controller reference (X, Y), lens counts.
+    measured : ndarray of int64, shape (n, 2)
+        ADC counts the controller used.
+    drive : ndarray of int64, shape (n, 2)
+        Coil duty the controller output.
+    flags : ndarray of int64, shape (n,)
+        ``TELEMETRY_FLAG_*`` bits.
+    lost_samples : int
+        Samples missing between the first and last received (gaps in the tick numbers).
+    """
+
+    firmware_tick: np.ndarray
+    program_tick: np.ndarray
+    reference: np.ndarray
+    measured: np.ndarray
+    drive: np.ndarray
+    flags: np.ndarray
+    lost_samples: int = 0
+
+    def __len__(self):
+        return int(self.firmware_tick.size)
+
+    @property
+    def trigger(self):
+        """Exposure trigger output per sample, (n,) bool."""
+        return (self.flags & TELEMETRY_FLAG_TRIGGER) != 0
+
+    @property
+    def running(self):
+        """Whether a program was running, (n,) bool."""
+        return (self.flags & TELEMETRY_FLAG_RUNNING) != 0
+
+    @classmethod
+    def from_samples(cls, samples, program_start_tick=None):
+        """Build from decoded ``telemetry`` field dicts (duplicates by tick removed, sorted by tick).
+
+        Parameters
+        ----------
+        samples : list of dict
+        program_start_tick : int, optional
+            Firmware tick of the program's first command; default the first sample with the running flag.
+        """
+        by_tick = {}
+        for fields in samples:
+            by_tick.setdefault(int(fields["tick"]), fields)
+        ticks = sorted(by_tick)
+        table = np.array([[by_tick[t][name] for name in _TELEMETRY_FIELDS] for t in ticks], dtype=np.int64)
+        table = table.reshape(-1, len(_TELEMETRY_FIELDS))
+        firmware_tick = table[:, 0]
+        flags = table[:, 7]
+        if program_start_tick is None:
+            running = np.flatnonzero(flags & TELEMETRY_FLAG_RUNNING)
+            program_start_tick = int(firmware_tick[running[0]]) if running.size else 0
+        lost = int(firmware_tick[-1] - firmware_tick[0] + 1 - firmware_tick.size) if firmware_tick.size else 0
+        return cls(
+            firmware_tick=firmware_tick,
+            program_tick=firmware_tick - int(program_start_tick),
+            reference=units.fixed_to_positions(table[:, 1:3].astype(np.float64)).reshape(-1, 2),
+            measured=table[:, 3:5].copy(),
+            drive=table[:, 5:7].copy(),
+            flags=flags,
+            lost_samples=lost,
+        )
+
+
+def _status_dict(frame):
+    fields = dict(frame.fields)
+    fields["state"] = protocol.SPEC.enum_name("state", fields["state"]) or f"unknown({fields['state']})"
+    fields["fault"] = protocol.SPEC.enum_name("fault", fields["fault"]) or f"unknown({fields['fault']})"
+    fields["trigger"] = bool(fields["trigger"])
+    return fields
+
+
+def _done_dict(frame):
+    return {
+        "tick": int(frame["tick"]),
+        "reason": protocol.SPEC.enum_name("done_reason", frame["reason"]) or f"unknown({frame['reason']})",
+        "fault": protocol.SPEC.enum_name("fault", frame["fault"]) or f"unknown({frame['fault']})",
+        "commands": int(frame["commands"]),
+    }
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Outcome of running a command list on the controller.
+
+    Attributes
+    ----------
+    ok : bool
+        Completed, every command accepted, no fault.
+    completed : bool
+        The program ran to its end (``program_done`` reason ``completed``, or, when that notification was
+        lost, a ``status`` showing the controller idle with an empty queue and no fault).
+    telemetry : DeviceTelemetry
+    faults : list of str
+        Fault names the controller reported (``fault_report``, ``program_done``, final ``status``).
+    refusals : list of tuple
+        ``(message, result)`` of every command the controller did not accept.
+    retransmissions : int
+        Frames sent again during the run (link total).
+    commands_sent : int
+        Motion commands delivered.
+    program_ticks : int
+        Ticks the command list lasts.
+    program_start_tick : int or None
+        Controller tick of the first command.
+    program_done : dict or None
+        The ``program_done`` notification (``tick``, ``reason``, ``fault``, ``commands``), None if lost.
+    status : dict or None
+        Last ``status`` read after the run.
+    link : dict
+        :class:`lensmotion.link.LinkStats` counters at the end of the run.
+    program_name : str
+    """
+
+    ok: bool
+    completed: bool
+    telemetry: DeviceTelemetry
+    faults: list
+    refusals: list
+    retransmissions: int
+    commands_sent: int
+    program_ticks: int
+    program_start_tick: object
+    program_done: object
+    status: object
+    link: dict
+    program_name: str = ""
+    elapsed_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def summary(self):
+        """The run's facts as a JSON-ready dict (no arrays)."""
+        return {
+            "ok": self.ok,
+            "completed": self.completed,
+            "program": self.program_name,
+            "faults": list(self.faults),
+            "refusals": [list(item) for item in self.refusals],
+            "retransmissions": self.retransmissions,
+            "commands_sent": self.commands_sent,
+            "program_ticks": self.program_ticks,
+            "program_start_tick": self.program_start_tick,
+            "telemetry_samples": len(self.telemetry),
+            "telemetry_lost": self.telemetry.lost_samples,
+            "program_done": self.program_done,
+            "status": self.status,
+            "link": dict(self.link),
+            "elapsed_s": self.elapsed_s,
+            **self.extra,
+        }
+
+    def to_dict(self):
+        """Everything, telemetry arrays as lists (JSON-ready)."""
+        data = self.summary()
+        tel = self.telemetry
+        data["telemetry"] = {
+            "firmware_tick": tel.firmware_tick.tolist(),
+            "program_tick": tel.program_tick.tolist(),
+            "reference": tel.reference.tolist(),
+            "measured": tel.measured.tolist(),
+            "drive": tel.drive.tolist(),
+            "flags": tel.flags.tolist(),
+        }
+        return data
+
+    def save_trace(self, path):
+        """Write the telemetry as CSV atomically, after ``#`` lines holding :meth:`summary` as JSON.
+
+        Columns: ``firmware_tick, program_tick, ref_x, ref_y`` (counts), ``pos_x, pos_y`` (ADC counts),
+        ``drive_x_duty, drive_y_duty, trigger, running, fault, saturated``.
+        """
+        buffer = io.StringIO()
+        for line in json.dumps(self.summary(), indent=1).splitlines():
+            buffer.write(f"# {line}\n")
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(["firmware_tick", "program_tick", "ref_x", "ref_y", "pos_x", "pos_y", "drive_x_duty",
+                         "drive_y_duty", "trigger", "running", "fault", "saturated"])
+        tel = self.telemetry
+        for k in range(len(tel)):
+            flags = int(tel.flags[k])
+            writer.writerow([
+                int(tel.firmware_tick[k]), int(tel.program_tick[k]),
+                f"{tel.reference[k, 0]:.8g}", f"{tel.reference[k, 1]:.8g}",
+                int(tel.measured[k, 0]), int(tel.measured[k, 1]), int(tel.drive[k, 0]), int(tel.drive[k, 1]),
+                int(bool(flags & TELEMETRY_FLAG_TRIGGER)), int(bool(flags & TELEMETRY_FLAG_RUNNING)),
+                int(bool(flags & TELEMETRY_FLAG_FAULT)), int(bool(flags & TELEMETRY_FLAG_SATURATED)),
+            ])
+        write_text_atomic(path, buffer.getvalue())
+        return path
+
+
+def open_port(url, baudrate=921600, read_timeout_s=0.002):
+    """Open a serial port (device path or pyserial URL such as ``socket://host:port``) for :class:`Device`.
+
+    Raises
+    ------
+    DeviceError
+        If the port cannot be opened.
+    """
+    import serial
+
+    try:
+        return serial.serial_for_url(url, baudrate=baudrate, timeout=read_timeout_s, write_timeout=1.0)
+    except (serial.SerialException, ValueError, OSError) as error:
+        raise DeviceError(f"cannot open serial port {url!r}: {error}") from error
+
+
+class Device:
+    """A lens controller on a serial line.
+
+    Parameters
+    ----------
+    port : str or serial.Serial
+        Device path / pyserial URL (opened with :func:`open_port`), or an open port.
+    baudrate : int, optional
+        Line speed when opening ``port`` (default 921600: 1 kHz telemetry is 27 kB/s, so at 115200 baud use
+        ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
+    ack_timeout_s : float, optional
+        Retransmission timeout (see :class:`lensmotion.link.Link`; default 0.05 s).
+    max_attempts : int, optional
+        Copies of one frame before the link is declared dead (default 40).
+    heartbeat_s : float, optional
+        Heartbeat period while a program runs, well inside the firmware's link watchdog (default 0.1 s; the
+        watchdog's default is 0.5 s).
+    """
+
+    def __init__(self, port, *, baudrate=921600, ack_timeout_s=0.05, max_attempts=40, heartbeat_s=0.1):
+        if not heartbeat_s > 0:
+            raise ValueError(f"heartbeat_s must be positive, got {heartbeat_s!r}")
+        self._owns_port = isinstance(port, str)
+        self.port = open_port(port, baudrate) if self._owns_port else port
+        self.link = Link(self.port, ack_timeout_s=ack_timeout_s, max_attempts=max_attempts)
+        self.heartbeat_s = float(heartbeat_s)
+        self.identity = None
+        self._telemetry = []
+        self._faults = []
+        self._done = []
+        self._status = None
+        self._status_count = 0
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self):
+        """Close the port if this object opened it."""
+        if self._owns_port and self.port is not None:
+            self.port.close()
+        self.port = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+    # ------------------------------------------------------------------ messages
+    def _drain(self):
+        inbox = self.link.inbox
+        while inbox:
+            frame = inbox.popleft()
+            if frame.name == "telemetry":
+                self._telemetry.append(frame.fields)
+            elif frame.name == "status":
+                self._status = _status_dict(frame)
+                self._status_count += 1
+            elif frame.name == "program_done":
+                self._done.append(_done_dict(frame))
+            elif frame.name == "fault_report":
+                name = protocol.SPEC.enum_name("fault", frame["fault"]) or f"unknown({frame['fault']})"
+                self._faults.append(name)
+
+    def _request(self, name, **fields):
+        try:
+            result = self.link.request(name, **fields)
+        except LinkError as error:
+            raise DeviceError(str(error)) from error
+        self._drain()
+        return result
+
+    def command(self, name, **fields):
+        """Send one command reliably; raise :class:`DeviceError` unless the controller accepts it (``ok``)."""
+        result = self._request(name, **fields)
+        if result != "ok":
+            raise DeviceError(f"the controller refused {name}: {result}")
+
+    def connect(self):
+        """Identify the controller and check that it speaks this host's protocol.
+
+        Returns
+        -------
+        Identity
+
+        Raises
+        ------
+        ProtocolMismatchError
+            If its protocol version or definition hash differs from ``messages.txt`` here.
+        DeviceError
+            If it does not answer.
+        """
+        try:
+            frame = self.link.identify()
+        except LinkError as error:
+            raise DeviceError(f"no controller answers on {getattr(self.port, 'port', self.port)}: {error}") from error
+        identity = Identity(**{name: int(frame[name]) for name in
+                               ("protocol_version", "protocol_hash", "abi_version", "tick_hz", "queue_capacity")})
+        version = protocol.SPEC.constants["PROTOCOL_VERSION"]
+        if identity.protocol_version != version or identity.protocol_hash != protocol.PROTOCOL_HASH:
+            raise ProtocolMismatchError(
+                f"the controller speaks protocol version {identity.protocol_version} (definition hash "
+                f"{identity.protocol_hash:#010x}) but this host speaks version {version} (hash "
+                f"{protocol.PROTOCOL_HASH:#010x}): flash firmware built from the same messages.txt"
+            )
+        if identity.tick_hz != units.CONTROL_RATE_HZ:
+            raise ProtocolMismatchError(f"the controller ticks at {identity.tick_hz} Hz, this host expects "
+                                        f"{units.CONTROL_RATE_HZ} Hz")
+        self.identity = identity
+        self._drain()
+        return identity
+
+    def status(self):
+        """Read the controller's status (``get_status``), as a dict with enum names decoded.
+
+        A ``status`` reply lost on the line is asked for again with a new ``get_status``.
+        """
+        for _ in range(self.link.max_attempts):
+            before = self._status_count
+            self._request("get_status")
+            deadline = time.monotonic() + self.link.ack_timeout_s
+            while self._status_count == before and time.monotonic() < deadline:
+                self.link.pump(0.002)
+                self._drain()
+            if self._status_count > before:
+                return dict(self._status)
+        raise DeviceError("the controller acknowledges get_status but its status replies do not arrive")
+
+    def configure_axis(self, axis, **fields):
+        """Send ``configure_axis`` for axis 0 (X) or 1 (Y) with the message's fields (firmware units)."""
+        self.command("configure_axis", axis=int(axis), **fields)
+
+    def configure_system(self, watchdog_ticks):
+        """Set the link watchdog (ticks without a valid frame before ``link_lost``; 0 disables)."""
+        self.command("configure_system", watchdog_ticks=int(watchdog_ticks))
+
+    def _wait_status(self, predicate, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            status = self.status()
+            if predicate(status):
+                return status
+            if time.monotonic() > deadline:
+                return status
+
+    def _prepare(self, clear_fault):
+        status = self.status()
+        if status["state"] == "fault":
+            if not clear_fault:
+                raise DeviceError(f"the controller is in fault {status['fault']!r}: clear it first "
+                                  "(clear_fault=True, `--clear-fault`)")
+            self.command("clear_fault")
+            status = self._wait_status(lambda s: s["state"] != "fault", 0.5)
+            if status["state"] == "fault":
+                raise DeviceError(f"the controller stays in fault {status['fault']!r} after clear_fault")
+        if status["state"] == "running":
+            raise DeviceError("the controller is running a program: stop it first (Device.stop())")
+        if status["queue_depth"]:
+            self.command("stop")
+            status = self._wait_status(lambda s: s["queue_depth"] == 0, 0.5)
+        return status
+
+    def stop(self):
+        """Stop a running program and empty the queue (the element holds where it is)."""
+        self.command("stop")
+
+    # ------------------------------------------------------------------ running
+    def run_commands(self, commands, *, trigger_delay_ticks=0, trigger_ticks=0, telemetry=True,
+                     decimation_ticks=1, clear_fault=False, timeout_s=None, program_name=""):
+        """Load a command list, start it, stream telemetry until it ends.
+
+        Parameters
+        ----------
+        commands : sequence
+            ``MoveNow`` / ``MoveLinear`` commands (see :func:`lensmotion.protocol.commands_to_frames`), at most
+            the controller's queue capacity.
+        trigger_delay_ticks, trigger_ticks : int, optional
+            Exposure trigger window (see ``start`` in docs/protocol.md).
+        telemetry : bool, optional
+            Stream the controller's telemetry during the run (default True).
+        decimation_ticks : int, optional
+            One telemetry sample every this many ticks (default 1: 1 kHz).
+        clear_fault : bool, optional
+            Clear a latched fault before loading (default: refuse to run on a faulted controller).
+        timeout_s : float, optional
+            Give up waiting for the end after this long past the program's duration (default 2 s).
+        program_name : str, optional
+            Name for the result.
+
+        Returns
+        -------
+        RunResult
+        """
+        began = time.monotonic()
+        frames = [protocol.decode_frame(frame) for frame in protocol.program_frames(
+            commands, trigger_delay_ticks=int(trigger_delay_ticks), trigger_ticks=int(trigger_ticks))]
+        moves, start = frames[:-1], frames[-1]
+        program_ticks = protocol.program_duration_ticks(commands)
+        if self.identity is None:
+            self.connect()
+        capacity = self.identity.queue_capacity
+        if len(moves) > capacity:
+            raise DeviceError(f"{len(moves)} commands do not fit the controller's queue of {capacity}")
+        retransmissions_before = self.link.stats.retransmissions
+        self._telemetry, self._faults, self._done = [], [], []
+        self._prepare(clear_fault)
+        if telemetry:
+            self.command("telemetry_enable", enable=1, decimation_ticks=int(decimation_ticks))
+        refusals = []
+        sent = 0
+        for frame in moves:
+            result = self._request(frame.name, **frame.fields)
+            if result != "ok":
+                refusals.append((frame.name, result))
+                break
+            sent += 1
+        if not refusals:
+            result = self._request("start", **start.fields)
+            if result != "ok":
+                refusals.append(("start", result))
+        if refusals:
+            self._request("stop")
+        else:
+            self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s))
+        if telemetry:
+            self._request("telemetry_enable", enable=0, decimation_ticks=1)
+        status = self.status()
+        return self._result(refusals, sent, program_ticks, status, retransmissions_before, program_name,
+                            time.monotonic() - began)
+
+    def _wait_for_end(self, program_ticks, timeout_s):
+        link = self.link
+        now = time.monotonic()
+        expected_end = now + program_ticks * units.TICK_S
+        give_up = expected_end + timeout_s
+        next_beat = now + self.heartbeat_s
+        while not self._done and time.monotonic() < give_up:
+            link.pump(0.002)
+            self._drain()
+            now = time.monotonic()
+            if self._faults and now > expected_end:
+                break
+            if now >= next_beat:
+                next_beat = now + self.heartbeat_s
+                if now > expected_end + 0.05:
+                    status = self.status()
+                    if status["state"] != "running":
+                        break
+                else:
+                    self._request("heartbeat")
+        if not self._done and time.monotonic() >= give_up:
+            self._request("stop")
+        # Telemetry of the last ticks is sent after the notification: collect it.
+        settle = time.monotonic() + 0.02
+        while time.monotonic() < settle:
+            link.pump(0.002)
+            self._drain()
+
+    def _result(self, refusals, sent, program_ticks, status, retransmissions_before, program_name, elapsed_s):
+        done = self._done[0] if self._done else None
+        faults = list(dict.fromkeys(self._faults))
+        if done is not None and done["fault"] != "none" and done["fault"] not in faults:
+            faults.append(done["fault"])
+        if status["fault"] != "none" and status["fault"] not in faults:
+            faults.append(status["fault"])
+        if done is not None:
+            completed = done["reason"] == "completed"
+        else:
+            completed = (not refusals and status["state"] == "idle" and status["queue_depth"] == 0
+                         and status["fault"] == "none")
+        start_tick = None
+        if done is not None and completed:
+            start_tick = done["tick"] - program_ticks
+        telemetry = DeviceTelemetry.from_samples(self._telemetry, start_tick)
+        if start_tick is None and telemetry.running.any():
+            start_tick = int(telemetry.firmware_tick[np.flatnonzero(telemetry.running)[0]])
+        return RunResult(
+            ok=bool(completed and not faults and not refusals),
+            completed=bool(completed),
+            telemetry=telemetry,
+            faults=faults,
+            refusals=refusals,
+            retransmissions=self.link.stats.retransmissions - retransmissions_before,
+            commands_sent=sent,
+            program_ticks=int(program_ticks),
+            program_start_tick=start_tick,
+            program_done=done,
+            status=status,
+            link=self.link.stats.to_dict(),
+            program_name=program_name,
+            elapsed_s=float(elapsed_s),
+        )
+
+    def run_program(self, program, **kwargs):
+        """Run a :class:`lensmotion.program.MotionProgram`: its commands, the exposure trigger at
+        ``exposure_start_s`` for ``exposure_s`` (as :func:`lensmotion.hil.simulate_program` does).
+
+        Parameters
+        ----------
+        program : MotionProgram
+        **kwargs
+            Passed to :meth:`run_commands`.
+
+        Returns
+        -------
+        RunResult
+        """
+        return self.run_commands(
+            program.to_commands(),
+            trigger_delay_ticks=units.seconds_to_ticks(program.exposure_start_s),
+            trigger_ticks=units.seconds_to_ticks(program.exposure_s),
+            program_name=getattr(program, "name", ""),
+            **kwargs,
+        )
