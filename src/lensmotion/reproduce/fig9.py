@@ -107,12 +107,9 @@ def run(context):
     peak = float(lens_psf.kernel.max())
     result.compare("share of the light within 1 px of the rest point (simulated '+' path)", 1 - _FRACTION, core,
                    "within 0.03", abs(core - (1 - _FRACTION)) <= 0.03)
+    outer = float(1.0 - lens_psf.kernel[max(0, centre[0] - 2):centre[0] + 3, max(0, centre[1] - 2):centre[1] + 3].sum())
     result.compare("highlights streaked in both: light in the arms beyond 2 px, lens motion / filter", 1.0,
-                   float(1.0 - lens_psf.kernel[max(0, centre[0] - 2):centre[0] + 3,
-                                               max(0, centre[1] - 2):centre[1] + 3].sum()) / _FRACTION,
-                   "0.5 .. 1.5 (same order)", 0.5 <= float(1.0 - lens_psf.kernel[max(0, centre[0] - 2):centre[0] + 3,
-                                                                              max(0, centre[1] - 2):centre[1] + 3].sum())
-                   / _FRACTION <= 1.5)
+                   outer / _FRACTION, "0.5 .. 1.5 (same order)", 0.5 <= outer / _FRACTION <= 1.5)
     highlight = np.array(scene.metadata["lamps_rc"][0])
     result.tables.append(Table("Text-region mid-tone measures (relative to the stationary-lens capture)",
                                ("capture", "Michelson contrast", "contrast / stationary", "gradient energy / stationary"),
