@@ -1,0 +1,114 @@
+"""Tests of PSF calibration on simulated noisy captures: N, global shift, non-parametric kernel, errors."""
+
+import numpy as np
+import pytest
+
+from lensmotion import designers, scenes, units
+from lensmotion.calibrate import Calibration, CalibrationError, calibrate, fit_nonparametric_psf, fit_sqrt_psf
+from lensmotion.capture import apply_psf, capture_program
+from lensmotion.psf import program_psf
+
+G = units.DEFAULT_PX_PER_POSITION
+SEARCH = {"n_range": (2, 340), "max_shift_px": 175}
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return scenes.Scene(scenes.head_scene(shape=(256, 1400)).background[:64])
+
+
+@pytest.fixture(scope="module")
+def reference(scene):
+    return capture_program(scene, designers.hold(0.3), seed=1).dn
+
+
+def _motion_capture(scene, n_px, seed=2, axis="x"):
+    program = designers.parabolic(0.3, n_px / G, 14, axis=axis)
+    return program, capture_program(scene, program, seed=seed).dn
+
+
+@pytest.mark.parametrize("n_px", [40, 100, 178, 270])
+def test_sqrt_fit_recovers_n_and_the_global_shift(scene, reference, n_px):
+    program, captured = _motion_capture(scene, n_px)
+    fit = fit_sqrt_psf(reference, captured, **SEARCH)
+    assert abs(fit.n_px - n_px) <= 2
+    vertex_shift_px = G * (program.design["vertex_positions"][0] - units.CENTRE_POSITION)
+    assert fit.shift_px[0] == pytest.approx(vertex_shift_px, abs=0.5)
+    assert fit.shift_px[1] == 0.0
+    assert 0.95 < fit.r_squared <= 1 and fit.rms_residual > 0
+    assert fit.relative_residual == pytest.approx(
+        fit.rms_residual / np.sqrt(np.mean(captured[:, slice(*fit.metadata["compared_interval"])].astype(float) ** 2)),
+        rel=1e-6)
+
+
+def test_gain_and_offset_absorb_exposure_differences(scene, reference):
+    _, captured = _motion_capture(scene, 120)
+    changed = captured.astype(float) * 0.6 + 40.0
+    plain = fit_sqrt_psf(reference, captured, **SEARCH)
+    fit = fit_sqrt_psf(reference, changed, **SEARCH)
+    assert fit.n_px == plain.n_px
+    assert fit.gain == pytest.approx(0.6 * plain.gain, rel=1e-4)
+    assert fit.offset == pytest.approx(0.6 * plain.offset + 40.0, rel=1e-4)
+    assert fit.r_squared == pytest.approx(plain.r_squared, abs=1e-6)
+
+
+def test_noise_free_model_data_give_an_exact_fit(scene):
+    """Data made by blurring with the model itself and a Fourier fractional shift: N, shift and gain come back."""
+    from lensmotion.psf import PathPSF, sqrt_psf
+
+    sharp = scene.background
+    blurred = apply_psf(sharp, PathPSF(sqrt_psf(150, kind="sampled")[None, :], (0.0, 60.0)))
+    padded = np.pad(blurred, ((0, 0), (300, 300)), mode="symmetric")
+    frequencies = np.fft.rfftfreq(padded.shape[1])
+    shifted = np.fft.irfft(np.fft.rfft(padded, axis=1) * np.exp(-2j * np.pi * frequencies * 0.3), n=padded.shape[1])
+    captured = 2.0 * shifted[:, 300:-300] + 5.0
+    fit = fit_sqrt_psf(sharp, captured, **SEARCH)
+    assert fit.n_px == 150
+    assert fit.shift_px[0] == pytest.approx(-59.7, abs=0.02)
+    assert fit.gain == pytest.approx(2.0, rel=1e-3)
+    assert fit.r_squared > 0.9999
+
+
+def test_nonparametric_kernel_is_close_to_the_true_path_psf(scene, reference):
+    program, captured = _motion_capture(scene, 178)
+    fit = fit_nonparametric_psf(reference, captured, **SEARCH)
+    true = program_psf(program)
+    grid = np.zeros((2, 800))
+    for row, (taps, origin) in enumerate([(true.profile("x"), true.origin_rc[1]),
+                                          (fit.kernel.ravel(), fit.origin_rc[1])]):
+        grid[row, 400 - int(origin):400 - int(origin) + taps.size] = taps
+    assert np.abs(grid[0] - grid[1]).sum() < 0.2
+    assert fit.kernel.min() >= 0 and fit.kernel.sum() == pytest.approx(1.0)
+    assert fit.shift_px[0] == pytest.approx(true.shift_px[0], abs=1.0)
+    assert fit.r_squared > 0.98
+
+
+def test_y_axis_by_transposition(scene, reference):
+    transposed_scene = scenes.Scene(np.ascontiguousarray(scene.background.T))
+    ref_t = capture_program(transposed_scene, designers.hold(0.3), seed=1).dn
+    program, captured = _motion_capture(transposed_scene, 90, axis="y")
+    fit = calibrate(ref_t, captured, method="sqrt", axis="y", **SEARCH)
+    assert abs(fit.n_px - 90) <= 2 and fit.shift_px[0] == 0.0
+    assert fit.shift_px[1] == pytest.approx(G * (program.design["vertex_positions"][1] - 2048), abs=0.5)
+    assert fit.kernel.shape == (fit.n_px, 1)
+    psf = fit.to_psf()
+    assert psf.kernel.sum() == pytest.approx(1.0) and float(psf.origin_rc[0]).is_integer()
+    assert psf.shift_px[1] == pytest.approx(fit.centroid_shift_px[1], abs=1e-9)
+
+
+def test_record_round_trip_and_bad_inputs(scene, reference):
+    _, captured = _motion_capture(scene, 60)
+    fit = fit_sqrt_psf(reference, captured, **SEARCH)
+    again = Calibration.from_dict(fit.to_dict())
+    np.testing.assert_array_equal(again.kernel, fit.kernel)
+    assert again.shift_px == fit.shift_px and again.n_px == fit.n_px
+    with pytest.raises(CalibrationError, match="must match"):
+        fit_sqrt_psf(reference, captured[:, :-1])
+    with pytest.raises(CalibrationError, match="compare"):
+        fit_sqrt_psf(reference[:, :300], captured[:, :300], n_range=(2, 200), max_shift_px=100)
+    with pytest.raises(CalibrationError, match="n_range"):
+        fit_sqrt_psf(reference, captured, n_range=(50, 10))
+    with pytest.raises(CalibrationError, match="method"):
+        calibrate(reference, captured, method="blind")
+    with pytest.raises(CalibrationError, match="flat"):
+        fit_sqrt_psf(reference, np.ones_like(captured), **SEARCH)
