@@ -6,7 +6,7 @@ import numpy as np
 
 from lensmotion.sweep import task_seed_sequence
 
-__all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image"]
+__all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur"]
 
 
 def derived_seed(context, **params):
@@ -60,3 +60,23 @@ def show_image(axes, image, title, *, vmax=None):
     axes.set_title(title, fontsize=9)
     axes.set_xticks([])
     axes.set_yticks([])
+
+
+def synthetic_blur(reference, calibration):
+    """The reference image blurred with a calibrated PSF, its shift, gain and offset (the paper's synthetic blur).
+
+    Parameters
+    ----------
+    reference : ndarray, shape (rows, cols)
+        Stationary-lens image.
+    calibration : lensmotion.calibrate.Calibration
+
+    Returns
+    -------
+    ndarray of float64, shape (rows, cols)
+        ``gain * (B * reference) + offset``.
+    """
+    from lensmotion.capture import apply_psf
+
+    blurred = apply_psf(np.asarray(reference, dtype=np.float64), calibration.to_psf(), workers=1)
+    return calibration.gain * blurred + calibration.offset
