@@ -53,6 +53,39 @@ class PathPSF:
         dx = (np.sum(cols * self.kernel) - self.origin_rc[1]) * self.bin_px
         return float(dx), float(dy)
 
+    def centred(self):
+        """The kernel on the pixel grid with zero displacement at index ``((rows - 1) // 2, (cols - 1) // 2)``.
+
+        This is the centring of ``scipy.signal.convolve(mode='same')`` and of
+        :func:`lensmotion.restoration.richardson_lucy`, so convolving with the result reproduces the
+        kernel's global shift. A fractional origin is resolved by linear interpolation.
+
+        Returns
+        -------
+        ndarray, shape (rows', cols')
+            Odd-sized array, zero-padded around the kernel, summing to 1.
+        """
+        if self.bin_px != 1.0:
+            raise ValueError(f"only pixel-grid kernels can be centred, this one has {self.bin_px} px bins")
+        kernel = self.kernel
+        origin = []
+        for axis, value in enumerate(self.origin_rc):
+            base = int(np.floor(value))
+            fraction = value - base
+            if fraction > 1e-12:
+                pad = [(0, 0), (0, 0)]
+                pad[axis] = (0, 1)
+                kernel = (1 - fraction) * np.pad(kernel, pad) + fraction * np.roll(np.pad(kernel, pad), 1, axis=axis)
+                base += 1
+            origin.append(base)
+        pads = []
+        for axis, base in enumerate(origin):
+            before, after = base, kernel.shape[axis] - 1 - base
+            half = max(before, after)
+            pads.append((half - before, half - after))
+        centred = np.pad(kernel, pads)
+        return centred / centred.sum()
+
     def profile(self, axis="x"):
         """The kernel projected onto one image axis, shape (cols,) for 'x' or (rows,) for 'y'."""
         if axis not in ("x", "y"):
