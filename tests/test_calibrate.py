@@ -112,3 +112,40 @@ def test_record_round_trip_and_bad_inputs(scene, reference):
         calibrate(reference, captured, method="blind")
     with pytest.raises(CalibrationError, match="flat"):
         fit_sqrt_psf(reference, np.ones_like(captured), **SEARCH)
+
+
+def test_cli_capture_then_calibrate_stores_in_the_database(tmp_path, capsys):
+    import json
+
+    from lensmotion.calibration_db import CalibrationDB
+    from lensmotion.cli import main
+
+    program = designers.parabolic(0.3, 100 / G, 14)
+    program_path = tmp_path / "parabola.json"
+    program.save(program_path)
+    hold_path = tmp_path / "hold.json"
+    designers.hold(0.3).save(hold_path)
+    common = ["--scene", "head", "--shape", "48,1000", "--seed", "3"]
+    assert main(["capture", *common, "--program", str(hold_path), "--out", str(tmp_path / "ref.tif")]) == 0
+    assert main(["capture", *common, "--program", str(program_path), "--out", str(tmp_path / "cap.tif"),
+                 "--json"]) == 0
+    captured = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert captured["shape"] == [48, 1000]
+    db_path = tmp_path / "cal.sqlite"
+    assert main(["calibrate", "--reference", str(tmp_path / "ref.tif"), "--capture", str(tmp_path / "cap.tif"),
+                 "--db", str(db_path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert abs(summary["n_px"] - 100) <= 2 and summary["stored_id"] == 1
+    with CalibrationDB(db_path) as db:
+        from lensmotion.calibration_db import CalibrationKey
+
+        stored = db.find(CalibrationKey.from_program(program, units.Optics()))
+    assert stored is not None and stored.n_px == summary["n_px"]
+    assert stored.metadata["sources"]["capture"]["sha256"]
+    (tmp_path / "bad.tif").write_bytes(b"not a tiff")
+    assert main(["calibrate", "--reference", str(tmp_path / "bad.tif"), "--capture", str(tmp_path / "cap.tif"),
+                 "--no-store"]) == 2
+    assert "cannot read image" in capsys.readouterr().err
+    assert main(["calibrate", "--reference", str(tmp_path / "ref.tif"), "--capture", str(tmp_path / "cap.tif"),
+                 "--db", str(tmp_path / "bad.tif")]) == 2
+    assert "bad.tif" in capsys.readouterr().err
