@@ -1,0 +1,88 @@
+"""Tests of scenes: built-ins (shapes, content the paper's figures need), layers, velocities and file loading."""
+
+import numpy as np
+import pytest
+
+from lensmotion import units
+from lensmotion.image_io import write_image
+from lensmotion.scenes import Layer, Scene, bar_scene, builtin_scene, head_scene, led_scene, load_scene, night_scene
+
+
+@pytest.mark.parametrize("name", ["bar", "head", "led", "night"])
+def test_builtins_take_a_shape_and_hold_valid_radiance(name):
+    scene = builtin_scene(name, (64, 160))
+    assert scene.shape == (64, 160)
+    assert scene.background.dtype == np.float64 and scene.background.min() >= 0
+    for layer in scene.layers:
+        assert layer.image.shape == (64, 160) and 0 <= layer.alpha.min() and layer.alpha.max() <= 1
+
+
+def test_bar_scene_geometry():
+    scene = bar_scene((100, 320), bar_width_px=10, bar_level=0.8, background_level=0.05)
+    cols = np.flatnonzero(scene.background[50] == 0.8)
+    assert cols.size == 10 and cols[0] == 155
+    assert np.all(scene.background[:, :150] == 0.05)
+
+
+def test_head_scene_has_moving_head_and_static_white_bars():
+    scene = head_scene((240, 360))
+    (head,) = scene.layers
+    assert head.velocity_px_per_s == (1500.0, 0.0)
+    assert np.sum(scene.background == 1.0) > 4 * 10, "four white calibration bars"
+    assert head.alpha[120, 180] == 1.0 and head.alpha[5, 5] == 0.0
+    rows, cols = np.nonzero(head.alpha > 0.5)
+    assert rows.mean() == pytest.approx(120, abs=2) and cols.mean() == pytest.approx(180, abs=2)
+    assert head.image[head.alpha == 1].std() > 0.02, "a textured face, not a flat disk"
+    moving = head_scene((240, 360), velocity_m_per_s=(0.3, 0.0), optics=units.Optics())
+    expected = units.Optics().object_velocity_to_px_per_s(0.3)
+    assert moving.layers[0].velocity_px_per_s[0] == pytest.approx(float(expected))
+    with pytest.raises(ValueError, match="not both"):
+        head_scene((64, 64), velocity_px_per_s=(1, 0), velocity_m_per_s=(1, 0))
+
+
+def test_led_and_night_scenes():
+    led = led_scene((50, 200), velocity_px_per_s=(400, 0), start_rc=(25, 40))
+    composite = led.composite()
+    assert np.unravel_index(np.argmax(composite), composite.shape) == (25, 40)
+    night = night_scene((200, 300), highlight_level=100.0)
+    assert night.background.max() > 50, "highlights saturate the sensor (~100x full scale)"
+    text_row = int(round(0.8 * 200))
+    band = night.background[text_row - 5:text_row + 5]
+    assert np.sum(np.abs(np.diff(band, axis=1)) > 0.1) > 20, "the rendered text has many edges"
+
+
+def test_composite_is_the_over_operator():
+    background = np.full((10, 10), 0.2)
+    alpha = np.zeros((10, 10))
+    alpha[2:5, 2:5] = 0.5
+    scene = Scene(background, (Layer(np.full((10, 10), 1.0), alpha, (0, 0), "a"),))
+    assert scene.composite()[3, 3] == pytest.approx(0.6)
+    assert scene.composite()[8, 8] == pytest.approx(0.2)
+
+
+def test_bad_layers_are_refused():
+    with pytest.raises(ValueError, match="alpha must lie"):
+        Layer(np.ones((4, 4)), np.full((4, 4), 1.5))
+    with pytest.raises(ValueError, match="shape"):
+        Scene(np.ones((4, 4)), (Layer(np.ones((5, 5)), np.ones((5, 5))),))
+    with pytest.raises(ValueError, match="unique"):
+        Scene(np.ones((4, 4)), (Layer(np.ones((4, 4)), np.ones((4, 4)), name="x"),) * 2)
+    with pytest.raises(ValueError, match="unknown scene"):
+        builtin_scene("moon")
+    with pytest.raises(ValueError, match="at least 8"):
+        bar_scene((4, 4))
+
+
+def test_load_scene_from_files(tmp_path):
+    background = (np.arange(12 * 16, dtype=np.uint16).reshape(12, 16) * 100)
+    write_image(tmp_path / "bg.tif", background)
+    write_image(tmp_path / "obj.png", np.full((12, 16), 65535, np.uint16))
+    matte = np.zeros((12, 16), np.float32)
+    matte[3:6, 4:9] = 1.0
+    write_image(tmp_path / "matte.tif", matte)
+    scene = load_scene(tmp_path / "bg.tif", [(tmp_path / "obj.png", tmp_path / "matte.tif", (200.0, 0.0))])
+    np.testing.assert_allclose(scene.background, background / 65535.0)
+    assert scene.layers[0].velocity_px_per_s == (200.0, 0.0) and scene.layers[0].bounding_box == (3, 6, 4, 9)
+    write_image(tmp_path / "small.tif", np.zeros((5, 5), np.uint16))
+    with pytest.raises(ValueError, match="must match"):
+        load_scene(tmp_path / "bg.tif", [(tmp_path / "small.tif", tmp_path / "matte.tif", (0.0, 0.0))])
