@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from lensmotion import units
@@ -70,4 +72,122 @@ def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.
     psf_axes.legend(fontsize="x-small")
     mtf_axes.set(xlabel="spatial frequency (cycles/px)", ylabel="MTF", title="MTF", ylim=(1e-4, 1.1))
     mtf_axes.legend(fontsize="x-small")
+    return figure
+
+
+def display_image(image, *, white=None, gamma=1 / 2.2):
+    """An 8-bit preview of a linear image: scale so ``white`` maps to 255, then a display gamma.
+
+    Only for looking at; data files stay linear.
+
+    Parameters
+    ----------
+    image : ndarray, shape (rows, cols)
+        Linear image.
+    white : float, optional
+        Value shown as white (default the 99.5th percentile).
+    gamma : float, optional
+        Display exponent (default 1/2.2).
+
+    Returns
+    -------
+    ndarray of uint8, shape (rows, cols)
+    """
+    image = np.asarray(image, dtype=np.float32)
+    if white is None:
+        white = float(np.percentile(image, 99.5))
+    white = white if white > 0 else 1.0
+    scaled = np.clip(image / np.float32(white), 0, 1) ** np.float32(gamma)
+    return np.round(scaled * 255).astype(np.uint8)
+
+
+def scanline_figure(images, *, row, title="Scan line", columns=None):
+    """Intensity along one image row for several images (the paper's Fig. 6).
+
+    Parameters
+    ----------
+    images : dict of str to ndarray
+        Label to image (same shape).
+    row : int
+        Row index.
+    title : str, optional
+        Axes title.
+    columns : slice, optional
+        Columns to show (default all).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10, 4), layout="constrained")
+    axes = figure.subplots()
+    columns = columns or slice(None)
+    for (label, image), style in zip(images.items(), ("-", "-", "--", ":", "-.")):
+        values = np.asarray(image, dtype=float)[row, columns]
+        axes.plot(np.arange(values.size) + (columns.start or 0), values, style, label=label)
+    axes.set(xlabel="column (px)", ylabel="intensity (linear)", title=title)
+    axes.legend(fontsize="small")
+    return figure
+
+
+def psf_figure(kernels, *, axis="x"):
+    """PSF profiles against image displacement, each at its true offset (global shift included).
+
+    Parameters
+    ----------
+    kernels : dict of str to PathPSF
+        Label to kernel (pixel grid).
+    axis : {'x', 'y'}, optional
+        Projection axis.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10, 4), layout="constrained")
+    axes = figure.subplots()
+    along = 1 if axis == "x" else 0
+    for label, kernel in kernels.items():
+        profile = kernel.profile(axis)
+        offsets = (np.arange(profile.size) - kernel.origin_rc[along]) * kernel.bin_px
+        axes.step(offsets, profile, where="mid", label=label)
+    axes.set(xlabel=f"displacement along {axis} relative to the stationary-lens image (px)", ylabel="weight",
+             yscale="log", title="PSFs")
+    axes.legend(fontsize="small")
+    return figure
+
+
+def image_grid_figure(images, *, columns=2, width_in=12.0):
+    """Several preview images with titles in a grid.
+
+    Parameters
+    ----------
+    images : dict of str to ndarray
+        Title to 8-bit (or float in [0, 1]) grey image, all the same shape.
+    columns : int, optional
+        Images per row.
+    width_in : float, optional
+        Figure width (inches).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    first = next(iter(images.values()))
+    rows = math.ceil(len(images) / columns)
+    height_in = width_in / columns * first.shape[0] / first.shape[1] * rows + 0.4 * rows
+    figure = Figure(figsize=(width_in, height_in), layout="constrained")
+    grid = np.atleast_1d(figure.subplots(rows, columns)).ravel()
+    for axes, (title, image) in zip(grid, images.items()):
+        axes.imshow(image, cmap="gray", vmin=0, vmax=255 if image.dtype == np.uint8 else 1, interpolation="lanczos")
+        axes.set_title(title, fontsize="medium")
+        axes.set_axis_off()
+    for axes in grid[len(images):]:
+        axes.set_axis_off()
     return figure

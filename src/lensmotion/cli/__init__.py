@@ -7,7 +7,7 @@ import importlib
 import sys
 
 #: Sub-command modules under lensmotion.cli; each defines ``register(subparsers)``.
-_COMMAND_MODULES = ("design", "deblur", "simulate", "sweep", "reproduce", "emulate", "device", "capture", "calibrate")
+_COMMAND_MODULES = ("demo", "design", "deblur", "simulate", "sweep", "reproduce", "emulate", "device", "capture", "calibrate")
 
 
 class CliError(Exception):
