@@ -40,6 +40,7 @@ __all__ = [
     "LensPath",
     "CaptureResult",
     "lens_path_from_program",
+    "lens_path_from_hil",
     "apply_psf",
     "optics_kernel",
     "capture",
@@ -170,6 +171,23 @@ def lens_path_from_program(program, *, path_source="ideal", seed=None, rate_hz=2
         result = hil.simulate_program(program, seed=seed)
     except (OSError, RuntimeError) as error:
         raise ValueError(f"path_source='hil': the lens simulation could not run ({error})") from None
+    return lens_path_from_hil(result, program)
+
+
+def lens_path_from_hil(result, program):
+    """The true lens path of a finished firmware-in-the-loop run (:class:`lensmotion.hil.HilResult`).
+
+    Parameters
+    ----------
+    result : HilResult
+        The simulation.
+    program : MotionProgram
+        The program it ran (recorded in the path's info).
+
+    Returns
+    -------
+    LensPath
+    """
     if not result.completed:
         raise ValueError(f"path_source='hil': the simulated program did not complete (faults {result.faults}, "
                          f"refusals {result.refusals})")

@@ -175,14 +175,18 @@ def run_demo(out_dir, config=None, *, progress=True):
     plots.save_figure(plots.design_figure(program, optics=config.optics), out / "design.png")
     advance(steps[1])
 
-    motion_path = capture_module.lens_path_from_program(program, path_source=config.path_source, seed=config.seed)
-    reference_path = capture_module.lens_path_from_program(reference_program, path_source=config.path_source,
-                                                           seed=config.seed + 1)
-    hil_summary = motion_path.info.get("hil")
     if config.path_source == "hil":
         from lensmotion import hil
 
-        hil.simulate_program(program, seed=config.seed).plot(out / "lens-simulation.png")
+        simulation = hil.simulate_program(program, seed=config.seed)
+        simulation.plot(out / "lens-simulation.png")
+        motion_path = capture_module.lens_path_from_hil(simulation, program)
+        reference_path = capture_module.lens_path_from_hil(hil.simulate_program(reference_program, seed=config.seed + 1),
+                                                           reference_program)
+    else:
+        motion_path = capture_module.lens_path_from_program(program, path_source="ideal")
+        reference_path = capture_module.lens_path_from_program(reference_program, path_source="ideal")
+    hil_summary = motion_path.info.get("hil")
     advance(steps[2])
 
     static_scene = scenes.head_scene(config.shape, velocity_px_per_s=(0.0, 0.0), bar_level=_BAR_LEVEL)
@@ -282,7 +286,7 @@ def run_demo(out_dir, config=None, *, progress=True):
                       out / "psf.png")
     summary["elapsed_s"] = time.perf_counter() - started
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
-    write_text_atomic(out / "report.html", _report_html(summary, list(images)))
+    write_text_atomic(out / "report.html", _report_html(summary, list(images), out))
     bar.update()
     bar.close()
     return summary
@@ -308,7 +312,7 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def _report_html(summary, image_names):
+def _report_html(summary, image_names, out):
     """A self-contained HTML page (images referenced beside it) explaining what the demo did and found."""
     design = summary["design"]
     config = summary["config"]
@@ -350,7 +354,8 @@ def _report_html(summary, image_names):
                           ("design", "The lens program: path, PSFs at several velocities, MTFs."),
                           ("lens-simulation", "Firmware-in-the-loop lens simulation: commanded vs true path."),
                           ("scanline", "Scan line through a bar (cf. the paper's Fig. 6)."),
-                          ("psf", "True, moving-object and calibrated PSFs.")))
+                          ("psf", "True, moving-object and calibrated PSFs."))
+        if (out / f"{name}.png").is_file())
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>lensmotion demo</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}}
