@@ -6,7 +6,7 @@ import numpy as np
 
 from lensmotion.sweep import task_seed_sequence
 
-__all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur"]
+__all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x"]
 
 
 def derived_seed(context, **params):
@@ -80,3 +80,34 @@ def synthetic_blur(reference, calibration):
 
     blurred = apply_psf(np.asarray(reference, dtype=np.float64), calibration.to_psf(), workers=1)
     return calibration.gain * blurred + calibration.offset
+
+
+def best_shift_x(estimate, reference, core, max_shift_px):
+    """The integer shift along x that best aligns ``estimate`` with ``reference`` over ``core``, and its RMS error.
+
+    Lens motion adds a global shift (the paper's footnote 2) and a one-sided PSF shifts the deblurred image,
+    so comparisons with the stationary reference first align the two.
+
+    Parameters
+    ----------
+    estimate, reference : ndarray, shape (rows, cols)
+    core : tuple of slice
+        Region of ``reference`` compared (its column slice must leave ``max_shift_px`` either side).
+    max_shift_px : int
+        Largest |shift| searched.
+
+    Returns
+    -------
+    rms_error : float
+    shift_px : int
+        ``estimate[rows, cols + shift]`` matches ``reference[rows, cols]``.
+    """
+    rows, cols = core
+    best = (np.inf, 0)
+    for shift in range(-int(max_shift_px), int(max_shift_px) + 1):
+        if cols.start + shift < 0 or cols.stop + shift > estimate.shape[1]:
+            continue
+        error = float(np.sqrt(np.mean((estimate[rows, cols.start + shift:cols.stop + shift] - reference[rows, cols]) ** 2)))
+        if error < best[0]:
+            best = (error, shift)
+    return best

@@ -16,7 +16,7 @@ from lensmotion import designers
 from lensmotion.capture import capture
 from lensmotion.psf import mtf, path_psf, sqrt_psf
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import derived_seed, dn_to_radiance, lens_path, show_image
+from lensmotion.reproduce.common import best_shift_x, derived_seed, dn_to_radiance, lens_path, show_image
 from lensmotion.reproduce.fitting import fit_sqrt_length
 from lensmotion.restoration import richardson_lucy
 from lensmotion.scenes import head_scene
@@ -28,18 +28,6 @@ _EXPOSURE_S = 0.3
 _N_SEGMENTS = 20
 _ITERATIONS = 30
 _BAND = (0.05, 0.5)
-
-
-def _aligned_rmse(estimate, reference, core, max_shift_px):
-    """RMS error of ``estimate`` against ``reference`` over ``core`` at the best integer shift along x."""
-    rows, cols = core
-    best = np.inf
-    for shift in range(-max_shift_px, max_shift_px + 1):
-        shifted = estimate[rows, cols.start + shift:cols.stop + shift]
-        if shifted.shape[1] != cols.stop - cols.start:
-            continue
-        best = min(best, float(np.sqrt(np.mean((shifted - reference[rows, cols]) ** 2))))
-    return best
 
 
 def _deblur(image, length_px):
@@ -78,7 +66,7 @@ def run(context):
         deblurred_noise = float(np.std((deblurred[0] - deblurred[1])[core]))
         gain = deblurred_noise / capture_noise
         required = float(np.sqrt(np.mean(1.0 / modulation[band] ** 2)))
-        error = _aligned_rmse(deblurred[0], reference, core, min(margin, fit.length_px // 2 + 4))
+        error, _ = best_shift_x(deblurred[0], reference, core, min(margin, fit.length_px // 2 + 4))
         curves[d] = (frequencies, modulation, path_modulation, fit.length_px)
         deblurred_images[d] = (captures[0], deblurred[0])
         rows.append((d, paper_n, fit.length_px, float(np.mean(modulation[band])), float(np.mean(path_modulation[band])),

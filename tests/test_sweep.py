@@ -1,0 +1,159 @@
+"""Tests of the Dask sweep engine: seeding, configuration, metrics against closed forms, worker independence."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lensmotion import designers, sweep, units
+
+CONFIG_TOML = """
+[sweep]
+name = "t"
+path = "ideal"
+repeats = 2
+seed = 7
+metrics = ["v_max", "psf_length", "fitted_n", "psnr_deblurred"]
+
+[grid]
+exposure_s = [0.3, 0.5]
+displacement_positions = [500]
+n_segments = [20]
+velocity_px_per_s = [0.0, 600.0]
+"""
+
+CONFIG_YAML = """
+sweep:
+  name: t
+  path: ideal
+  repeats: 2
+  seed: 7
+  metrics: [v_max, psf_length, fitted_n, psnr_deblurred]
+grid:
+  exposure_s: [0.3, 0.5]
+  displacement_positions: [500]
+  n_segments: [20]
+  velocity_px_per_s: [0.0, 600.0]
+"""
+
+
+def _write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_seed_depends_on_parameters_only():
+    first = sweep.task_seed_sequence(3, {"d": 1000, "n": 20})
+    again = sweep.task_seed_sequence(3, {"n": 20, "d": 1000.0})
+    other = sweep.task_seed_sequence(3, {"d": 1000, "n": 21})
+    assert np.array_equal(first.generate_state(4), again.generate_state(4))
+    assert not np.array_equal(first.generate_state(4), other.generate_state(4))
+    assert not np.array_equal(first.generate_state(4), sweep.task_seed_sequence(4, {"d": 1000, "n": 20}).generate_state(4))
+    with pytest.raises(ValueError, match="non-negative integer"):
+        sweep.task_seed_sequence(-1, {})
+
+
+def test_toml_and_yaml_configs_are_the_same(tmp_path):
+    toml = sweep.load_config(_write(tmp_path, "a.toml", CONFIG_TOML))
+    yaml = sweep.load_config(_write(tmp_path, "a.yaml", CONFIG_YAML))
+    assert toml == yaml
+    assert len(toml.tasks()) == 2 * 2 * 2
+
+
+@pytest.mark.parametrize("grid, extra, message", [
+    ({"exposure_s": [0.3], "n_segments": [20]}, {}, "needs 'displacement_positions'"),
+    ({"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [20], "speed": [1]}, {}, "unknown grid key"),
+    ({"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [2.5]}, {}, "integers >= 2"),
+    ({"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [20], "velocity_px_per_s": [0],
+      "velocity_m_per_s": [0]}, {}, "not both"),
+    ({"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [20]},
+     {"metrics": ["repeatability_rmse"]}, "repeats >= 2"),
+    ({"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [20]}, {"path": "real"}, "path must be"),
+    ({"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [20]}, {"metrics": ["speed"]}, "unknown metric"),
+])
+def test_bad_configurations_are_named(grid, extra, message):
+    with pytest.raises(ValueError, match=message):
+        sweep.SweepConfig(grid=grid, **extra)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ValueError, match="not valid TOML"):
+        sweep.load_config(_write(tmp_path, "b.toml", "[grid\n"))
+    with pytest.raises(ValueError, match=".toml, .yaml or .yml"):
+        sweep.load_config(_write(tmp_path, "b.json", "{}"))
+    with pytest.raises(ValueError, match="unknown \\[sweep\\] key"):
+        sweep.load_config(_write(tmp_path, "c.toml", CONFIG_TOML.replace('name = "t"', 'nme = "t"')))
+    with pytest.raises(FileNotFoundError):
+        sweep.load_config(tmp_path / "missing.toml")
+
+
+def test_metrics_match_closed_forms(tmp_path):
+    config = sweep.load_config(_write(tmp_path, "a.toml", CONFIG_TOML))
+    rows, files = sweep.run_sweep(config, tmp_path / "out", progress=False)
+    optics = units.Optics()
+    for row in rows:
+        v_max = 4 * row["displacement_positions"] / row["exposure_s"] * (1 - 1 / row["n_segments"])
+        assert row["v_max_positions_per_s"] == pytest.approx(v_max)
+        assert row["v_max_px_per_s"] == pytest.approx(v_max * optics.px_per_position)
+        assert row["psf_length_px"] == pytest.approx(optics.px_per_position * 500, rel=2e-3)
+        ratio = row["velocity_px_per_s"] / row["v_max_px_per_s"]
+        # Inside the range the shift-minimised L1 distance is |v| / v_max (theory reference 1.2), up to the
+        # rounding of the N_s-segment approximation.
+        assert row["invariance_l1"] == pytest.approx(ratio, abs=0.06)
+        if row["velocity_px_per_s"] == 0:
+            assert abs(row["fitted_n_px"] - optics.px_per_position * 500) <= 2
+    psnr = {(r["exposure_s"], r["velocity_px_per_s"]): r["psnr_deblurred_db"] for r in rows}
+    assert psnr[(0.5, 600.0)] < psnr[(0.5, 0.0)]
+    with open(files[0], newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert len(table) == len(rows) == 4
+    assert float(table[0]["v_max_px_per_s"]) == rows[0]["v_max_px_per_s"]
+    assert any(path.suffix == ".png" for path in files)
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_worker_count(tmp_path):
+    config = sweep.load_config(_write(tmp_path, "a.toml", CONFIG_TOML))
+    serial, _ = sweep.run_sweep(config, tmp_path / "serial", progress=False)
+    results = []
+    for workers in (1, 2):
+        with sweep.dask_client(workers=workers) as client:
+            rows, _ = sweep.run_sweep(config, tmp_path / f"w{workers}", client=client, progress=False)
+        results.append(rows)
+    assert results[0] == results[1] == serial
+
+
+def test_run_tasks_keeps_order_and_seeds():
+    def echo(params, seed):
+        return (params["i"], int(seed.generate_state(1)[0]))
+
+    expected = [(i, int(sweep.task_seed_sequence(5, {"i": i}).generate_state(1)[0])) for i in range(5)]
+    assert sweep.run_tasks(echo, [{"i": i} for i in range(5)], base_seed=5, progress=False) == expected
+
+
+def test_cli_json(tmp_path):
+    config = _write(tmp_path, "a.toml", CONFIG_TOML.replace('"psnr_deblurred"', '"psf_length"'))
+    completed = subprocess.run([sys.executable, "-m", "lensmotion", "sweep", str(config), "--out", str(tmp_path / "o"),
+                                "--workers", "0", "--json"], capture_output=True, text=True, check=False)
+    assert completed.returncode == 0, completed.stderr
+    report = json.loads(completed.stdout)
+    assert len(report["rows"]) == 4 and all(Path(path).exists() for path in report["files"])
+    bad = subprocess.run([sys.executable, "-m", "lensmotion", "sweep", str(tmp_path / "none.toml")],
+                         capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
+
+
+def test_parabolic_design_used_by_tasks_is_the_designer():
+    params = sweep.SweepConfig(grid={"exposure_s": [0.4], "displacement_positions": [800], "n_segments": [10]},
+                               metrics=("psf_length",)).tasks()[0]
+    result = sweep.sweep_task(params, sweep.task_seed_sequence(0, params))
+    program = designers.parabolic(0.4, 800, 10)
+    _, positions = program.exposure_path()
+    assert result["psf_length_px"] == pytest.approx(0.178 * np.ptp(positions[:, 0]))
