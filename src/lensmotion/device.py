@@ -255,7 +255,7 @@ class RunResult:
         """Write the telemetry as CSV atomically, after ``#`` lines holding :meth:`summary` as JSON.
 
         Columns: ``firmware_tick, program_tick, ref_x, ref_y`` (counts), ``pos_x, pos_y`` (ADC counts),
-        ``drive_x_duty, drive_y_duty, trigger, running, fault, saturated``.
+        ``drive_x_duty, drive_y_duty, trigger, running, fault, saturated``; the reference is written exactly.
         """
         buffer = io.StringIO()
         for line in json.dumps(self.summary(), indent=1).splitlines():
@@ -268,7 +268,7 @@ class RunResult:
             flags = int(tel.flags[k])
             writer.writerow([
                 int(tel.firmware_tick[k]), int(tel.program_tick[k]),
-                f"{tel.reference[k, 0]:.8g}", f"{tel.reference[k, 1]:.8g}",
+                repr(float(tel.reference[k, 0])), repr(float(tel.reference[k, 1])),
                 int(tel.measured[k, 0]), int(tel.measured[k, 1]), int(tel.drive[k, 0]), int(tel.drive[k, 1]),
                 int(bool(flags & TELEMETRY_FLAG_TRIGGER)), int(bool(flags & TELEMETRY_FLAG_RUNNING)),
                 int(bool(flags & TELEMETRY_FLAG_FAULT)), int(bool(flags & TELEMETRY_FLAG_SATURATED)),

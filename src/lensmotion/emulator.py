@@ -43,6 +43,7 @@ __all__ = [
     "PtyPort",
     "SerialPort",
     "Emulator",
+    "EmulatorProcess",
     "load_recording",
     "replay",
 ]
@@ -268,7 +269,7 @@ class EmulatorStats:
         return asdict(self)
 
 
-_RECORD_FIELDS = ("tick", "reference_q8", "measured", "drive", "trigger", "state", "fault", "queue_depth")
+_RECORD_FIELDS = ("tick", "reference_q8", "measured", "drive", "trigger", "state", "fault", "queue_depth", "rx_errors")
 _STATE_CODES = protocol.SPEC.enums["state"]
 _FAULT_CODES = protocol.SPEC.enums["fault"]
 
@@ -350,6 +351,7 @@ class Emulator:
             rec["state"].append(_STATE_CODES.get(status.state, -1))
             rec["fault"].append(_FAULT_CODES.get(status.fault, -1))
             rec["queue_depth"].append(status.queue_depth)
+            rec["rx_errors"].append(status.rx_errors)
         self.stats.ticks = n + 1
         if (n + 1) % self.TRACE_KEEP_TICKS == 0:
             self._trim_lens_trace()
@@ -395,8 +397,9 @@ class Emulator:
                 if self.stats.ticks > due:
                     self.sleep(max(0.0, start + (self.stats.ticks - first_tick) * period - now))
                     continue
-                self.receive(self.port.read())
                 while self.stats.ticks <= due and (end_tick is None or self.stats.ticks < end_tick):
+                    # Read before every tick, also when catching up, so the host is heard during a catch-up.
+                    self.receive(self.port.read())
                     lag = clock() - (start + (self.stats.ticks - first_tick) * period)
                     if lag > period:
                         self.stats.overruns += 1
@@ -406,7 +409,9 @@ class Emulator:
                     self._compute_s += clock() - began
         finally:
             stats = self.stats
-            stats.wall_s += clock() - start
+            elapsed = clock() - start
+            lag_max = max(lag_max, elapsed - (stats.ticks - first_tick) * period)
+            stats.wall_s += elapsed
             stats.max_lag_ms = max(stats.max_lag_ms, lag_max * 1e3)
             stats.mean_tick_us = self._compute_s / stats.ticks * 1e6 if stats.ticks else 0.0
             stats.faults_h2f = self.h2f.counts()
@@ -417,7 +422,8 @@ class Emulator:
         """Write the per-tick record, the bytes received and the statistics to ``path`` (``.npz``, atomically).
 
         Arrays: ``tick`` (firmware tick counter), ``reference_q8`` (n, 2), ``measured`` (n, 2) ADC counts,
-        ``drive`` (n, 2) duty, ``trigger``, ``state`` and ``fault`` (enum codes), ``queue_depth``;
+        ``drive`` (n, 2) duty, ``trigger``, ``state`` and ``fault`` (enum codes), ``queue_depth``, ``rx_errors``
+        (frames refused with a nak so far);
         ``rx_ticks`` / ``rx_offsets`` / ``rx_bytes``: the emulator tick before which each chunk of bytes
         reached the firmware and the chunks concatenated; ``stats_json``.
         """
@@ -435,6 +441,7 @@ class Emulator:
             "state": np.array(rec["state"], dtype=np.int64),
             "fault": np.array(rec["fault"], dtype=np.int64),
             "queue_depth": np.array(rec["queue_depth"], dtype=np.int64),
+            "rx_errors": np.array(rec["rx_errors"], dtype=np.int64),
             "rx_ticks": np.array([t for t, _ in self._rx_log], dtype=np.int64),
             "rx_offsets": offsets,
             "rx_bytes": np.frombuffer(b"".join(chunks), dtype=np.uint8),
@@ -485,3 +492,66 @@ def replay(rx, n_ticks, seed, lens=None):
             session.send_frames([pending.popleft()[1]], 0)
         session.run_ticks(1, heartbeat_ticks=0)
     return session
+
+
+class EmulatorProcess:
+    """``lensmotion emulate --pty`` in a child process: start it, learn its port path, stop it, read its statistics.
+
+    Parameters
+    ----------
+    *args : str
+        Extra command-line options of ``lensmotion emulate`` (``"--seed", "3"``, ``"--drop-rate", "0.01"``, ...).
+    python : str, optional
+        Interpreter to run (default: this one).
+    start_timeout_s : float, optional
+        How long to wait for the path line (default 30 s).
+
+    Examples
+    --------
+    >>> with EmulatorProcess("--seed", "1") as emulator:     # doctest: +SKIP
+    ...     Device(emulator.path).connect()
+    """
+
+    def __init__(self, *args, python=None, start_timeout_s=30.0):
+        import selectors
+        import subprocess
+        import sys
+
+        command = [python or sys.executable, "-m", "lensmotion", "emulate", "--pty", *map(str, args)]
+        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        selector = selectors.DefaultSelector()
+        selector.register(self.process.stdout, selectors.EVENT_READ)
+        ready = selector.select(timeout=start_timeout_s)
+        selector.close()
+        line = self.process.stdout.readline().strip() if ready else ""
+        if not line:
+            self.process.kill()
+            _, errors = self.process.communicate()
+            raise RuntimeError(f"lensmotion emulate did not start: {errors.strip()[-2000:]}")
+        #: Path of the emulator's pseudo-terminal.
+        self.path = line
+        #: Statistics the emulator printed on exit (after :meth:`stop`).
+        self.stats = None
+        #: Its stderr (after :meth:`stop`).
+        self.stderr = ""
+
+    def stop(self, timeout_s=30.0):
+        """Ask the emulator to exit (SIGTERM), wait, and return its statistics dict."""
+        import signal
+
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+        out, self.stderr = self.process.communicate(timeout=timeout_s)
+        lines = [line for line in out.splitlines() if line.strip()]
+        if self.process.returncode != 0 or not lines:
+            raise RuntimeError(f"lensmotion emulate failed ({self.process.returncode}): {self.stderr.strip()[-2000:]}")
+        self.stats = json.loads(lines[-1])
+        return self.stats
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.communicate()

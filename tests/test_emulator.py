@@ -1,0 +1,293 @@
+"""Tests of the real-time emulator over a real pty: HIL equivalence, the link watchdog, malformed frames."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from lensmotion import designers, hil, protocol, units
+from lensmotion.device import TELEMETRY_FLAG_RUNNING, TELEMETRY_FLAG_TRIGGER, Device
+from lensmotion.emulator import ByteFaults, EmulatorProcess, FaultConfig, load_recording, replay
+from lensmotion.link import Link
+
+SEED = 3
+CENTRE_Q8 = units.positions_to_fixed(units.CENTRE_POSITION)
+
+
+def _cli(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "lensmotion", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+# ---------------------------------------------------------------------------------------------- fault injection
+def test_byte_faults_pass_bytes_unchanged_without_faults():
+    line = ByteFaults(FaultConfig(), rng=1)
+    line.push(b"abc", 0)
+    line.push(b"def", 1)
+    assert line.pop(0) == b"abc"
+    assert line.pop(5) == b"def"
+
+
+def test_byte_faults_rates_match_the_binomial_expectation():
+    n = 200_000
+    data = np.random.default_rng(5).integers(0, 256, n, dtype=np.uint8).tobytes()
+    line = ByteFaults(FaultConfig(drop_rate=0.02, corrupt_rate=0.01, duplicate_rate=0.005), rng=7)
+    line.push(data, 0)
+    out = line.pop(0)
+    for count, p in ((line.dropped, 0.02), (line.corrupted, 0.01 * 0.98), (line.duplicated, 0.005 * 0.98)):
+        assert abs(count - n * p) < 5 * np.sqrt(n * p * (1 - p))
+    assert len(out) == n - line.dropped + line.duplicated
+
+
+def test_byte_faults_delay_keeps_byte_order_and_latency():
+    """Bytes before the first delayed one leave on time; it and every byte behind it leave 3 ticks later."""
+    line = ByteFaults(FaultConfig(delay_ticks=3, delay_rate=0.5), rng=2)
+    data = bytes(range(200))
+    line.push(data, 10)
+    on_time = line.pop(12)
+    late = line.pop(13)
+    assert on_time + late == data
+    assert line.delayed > 0 and len(late) > 0
+    assert len(on_time) < 20  # with probability 0.5 per byte the first delayed byte comes early in the chunk
+    constant = ByteFaults(FaultConfig(delay_ticks=4), rng=2)
+    constant.push(data, 0)
+    assert constant.pop(3) == b"" and constant.pop(4) == data
+
+
+def test_fault_config_rejects_bad_rates():
+    with pytest.raises(ValueError, match="drop_rate"):
+        FaultConfig(drop_rate=1.5)
+    with pytest.raises(ValueError, match="delay_ticks"):
+        FaultConfig(delay_ticks=-1)
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+@pytest.fixture(scope="module")
+def parabola_run(tmp_path_factory):
+    """One `lensmotion device run --json --trace` against a recording emulator, and the in-process HIL run."""
+    folder = tmp_path_factory.mktemp("pty")
+    program = designers.parabolic(0.1, 1000, 8)
+    program_path = folder / "parabola.json"
+    program.save(program_path)
+    record = folder / "record.npz"
+    trace = folder / "trace.csv"
+    with EmulatorProcess("--seed", SEED, "--record", record) as emulator:
+        run = _cli("device", "run", program_path, "--port", emulator.path, "--json", "--trace", trace)
+        dump = _cli("device", "dump", program_path)
+        stats = emulator.stop()
+    assert run.returncode == 0, run.stdout + run.stderr
+    return {
+        "program": program,
+        "summary": json.loads(run.stdout),
+        "trace": _read_trace(trace),
+        "recording": load_recording(record),
+        "stats": stats,
+        "dump": dump,
+        "hil": hil.simulate_program(program, seed=SEED),
+    }
+
+
+def _read_trace(path):
+    lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
+    header = lines[0].split(",")
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    return {name: table[:, i] for i, name in enumerate(header)}
+
+
+def test_device_run_reports_success_and_counts(parabola_run):
+    summary = parabola_run["summary"]
+    assert summary["ok"] and summary["completed"]
+    assert summary["faults"] == [] and summary["refusals"] == []
+    # A clean line: no damaged frames either way. Retransmissions happen only after an ack timeout, when the
+    # emulator is starved of CPU for longer than the 50 ms ack timeout (it then catches up).
+    assert summary["link"]["naks"] == 0 and summary["link"]["frame_errors"] == 0
+    assert summary["retransmissions"] == summary["link"]["ack_timeouts"]
+    assert summary["commands_sent"] == len(parabola_run["program"].to_commands())
+    assert summary["telemetry_samples"] == len(parabola_run["trace"]["firmware_tick"])
+    assert summary["telemetry_lost"] == 0
+    assert summary["program_done"]["commands"] == summary["commands_sent"]
+    stats = parabola_run["stats"]
+    assert stats["ticks"] > 0 and stats["tx_bytes_lost"] == 0
+    # Simulated time locked to the wall clock: behind it by at most the largest lag measured, never ahead.
+    behind_s = stats["wall_s"] - stats["ticks"] * units.TICK_S
+    assert -units.TICK_S <= behind_s <= stats["max_lag_ms"] / 1e3 + units.TICK_S
+
+
+def test_host_telemetry_is_what_the_firmware_did(parabola_run):
+    """No faults: every sample the host got equals the emulator's own per-tick record of the controller."""
+    trace, rec = parabola_run["trace"], parabola_run["recording"]
+    index = np.searchsorted(rec["tick"], trace["firmware_tick"].astype(np.int64))
+    np.testing.assert_array_equal(rec["tick"][index], trace["firmware_tick"])
+    np.testing.assert_array_equal(units.fixed_to_positions(rec["reference_q8"][index, 0]), trace["ref_x"])
+    np.testing.assert_array_equal(rec["measured"][index, 0], trace["pos_x"])
+    np.testing.assert_array_equal(rec["drive"][index, 1], trace["drive_y_duty"])
+
+
+def test_replay_of_the_received_bytes_is_bit_identical(parabola_run):
+    """The same bytes on the same ticks through hil.HilSession (same seed) give identical telemetry."""
+    rec, trace = parabola_run["recording"], parabola_run["trace"]
+    session = replay(rec["rx"], int(trace["firmware_tick"][-1]) + 1, seed=SEED)
+    samples = {fields["tick"]: fields for _, fields in session.telemetry_samples}
+    for k, tick in enumerate(trace["firmware_tick"].astype(int)):
+        fields = samples[tick]
+        assert units.fixed_to_positions(fields["ref_x_counts_q8"]) == trace["ref_x"][k]
+        assert (fields["pos_x_counts"], fields["pos_y_counts"]) == (trace["pos_x"][k], trace["pos_y"][k])
+        assert (fields["drive_x_duty"], fields["drive_y_duty"]) == (trace["drive_x_duty"][k], trace["drive_y_duty"][k])
+
+
+def test_pty_run_matches_the_in_process_simulation(parabola_run):
+    """Against hil.simulate_program (same program and seed), aligned at the program's first command.
+
+    Reference, trigger and running flags are identical sample by sample: the firmware executes the same
+    commands. The measured positions differ only by the sensor noise and friction history of the different
+    idle time before the program (the HIL idles 100 ticks, the emulator as long as the host takes to connect):
+    bounded by 25 counts peak (2.5 % of the 1000-count parabola) and 4 counts RMS.
+    """
+    trace, sim = parabola_run["trace"], parabola_run["hil"]
+    tel = sim.telemetry
+    start = int(np.flatnonzero(tel.flags & TELEMETRY_FLAG_RUNNING)[0])
+    span = parabola_run["summary"]["program_ticks"] + 20
+    emu = np.flatnonzero(trace["program_tick"] == 0)[0]
+    assert len(trace["program_tick"]) >= emu + span
+    window = slice(emu, emu + span)
+    np.testing.assert_array_equal(trace["ref_x"][window], tel.reference[start : start + span, 0])
+    np.testing.assert_array_equal(trace["ref_y"][window], tel.reference[start : start + span, 1])
+    np.testing.assert_array_equal(trace["trigger"][window], (tel.flags[start : start + span] & TELEMETRY_FLAG_TRIGGER) != 0)
+    np.testing.assert_array_equal(trace["running"][window], (tel.flags[start : start + span] & TELEMETRY_FLAG_RUNNING) != 0)
+    difference = trace["pos_x"][window] - tel.measured[start : start + span, 0]
+    assert np.abs(difference).max() <= 25
+    assert np.sqrt(np.mean(difference**2)) <= 4
+
+
+def test_dump_shows_the_exact_bytes_sent(parabola_run):
+    dump = parabola_run["dump"]
+    assert dump.returncode == 0, dump.stderr
+    lines = dump.stdout.strip().splitlines()
+    program = parabola_run["program"]
+    assert len(lines) == len(program.to_commands()) + 1
+    received = b"".join(data for _, data in parabola_run["recording"]["rx"])
+    for line in lines:
+        hex_bytes, text = line.split("  ", 1)
+        frame = bytes.fromhex(hex_bytes)
+        assert frame in received
+        assert text == f"seq={protocol.decode_frame(frame).seq} " + text.split(" ", 1)[1]
+    assert "start trigger_delay_ticks=" in lines[-1]
+
+
+# ---------------------------------------------------------------------------------------------- watchdog
+def test_killed_host_leaves_the_element_held_at_the_centre(tmp_path):
+    """SIGKILL the `device run` process mid-program: within the watchdog time the controller faults link_lost,
+    the reference returns to the centre and the element settles there."""
+    program = designers.linear(3.0, (1400.0, 2048.0), (2700.0, 2048.0), settle_s=0.2)
+    program_path = tmp_path / "slow.json"
+    program.save(program_path)
+    record = tmp_path / "record.npz"
+    with EmulatorProcess("--seed", 4, "--record", record) as emulator:
+        host = subprocess.Popen([sys.executable, "-m", "lensmotion", "device", "run", str(program_path), "--port",
+                                 emulator.path], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(2.0)  # the host starts (~1 s), connects, uploads; the program runs for 3.2 s
+        assert host.poll() is None, host.communicate()
+        os.kill(host.pid, signal.SIGKILL)
+        host.wait()
+        time.sleep(1.0)
+        with Device(emulator.path) as device:
+            device.connect()
+            status = device.status()
+        emulator.stop()
+    assert status["state"] == "fault" and status["fault"] == "link_lost"
+    rec = load_recording(record)
+    state, fault = rec["state"], rec["fault"]
+    running = np.flatnonzero(state == protocol.SPEC.enums["state"]["running"])
+    assert running.size > 100, "the host was killed before its program started"
+    lost = np.flatnonzero(fault == protocol.SPEC.enums["fault"]["link_lost"])[0]
+    last_rx = max(tick for tick, _ in rec["rx"] if tick <= lost)
+    watchdog = protocol.SPEC.constants["DEFAULT_WATCHDOG_TICKS"]
+    assert lost - last_rx <= watchdog + 1
+    assert running[-1] < lost  # the motion stopped with the fault
+    np.testing.assert_array_equal(rec["reference_q8"][lost:], CENTRE_Q8)
+    settled = rec["measured"][lost + 300 : lost + 500]  # 0.3 s after the fault
+    assert np.abs(settled - units.CENTRE_POSITION).max() <= 3
+
+
+# ---------------------------------------------------------------------------------------------- malformed frames
+def _malformed_frames():
+    good = protocol.encode_frame("heartbeat", 9)
+    bad_crc = bytearray(protocol.encode_frame("move_now", 9, x_counts_q8=CENTRE_Q8, y_counts_q8=CENTRE_Q8))
+    bad_crc[-1] ^= 0x55
+    unknown = bytes([0x7E, 6, 9, 200])
+    unknown += protocol.crc16(unknown[1:]).to_bytes(2, "little")
+    bad_payload = bytes([0x7E, 8, 9, protocol.SPEC.message("heartbeat").id, 1, 2])
+    bad_payload += protocol.crc16(bad_payload[1:]).to_bytes(2, "little")
+    too_short = bytes([0x7E, 3, 9, 1])
+    oversized = bytes([0x7E, 200, 9, 1])
+    truncated = good[:5]
+    assert 0x7E not in bytes(bad_crc[1:]) + unknown[1:] + bad_payload[1:] + good[1:]
+    return [(bytes(bad_crc), "bad_crc"), (unknown, "unknown_message"), (bad_payload, "bad_payload"),
+            (too_short, "bad_length"), (oversized, "oversized"), (truncated, "truncated")]
+
+
+def test_malformed_frames_are_rejected_and_counted(tmp_path):
+    """Each kind of broken frame gets one nak naming the problem, is counted, and executes nothing."""
+    malformed = _malformed_frames()
+    record = tmp_path / "record.npz"
+    with EmulatorProcess("--seed", 1, "--record", record) as emulator:
+        with serial.Serial(emulator.path, timeout=0.002) as port:
+            Link(port).identify()
+            decoder = protocol.FrameDecoder()
+            naks = []
+            for frame, reason in malformed:
+                port.write(frame)
+                got = []
+                deadline = time.monotonic() + 2.0
+                quiet_until = None
+                while time.monotonic() < (quiet_until or deadline):  # the first nak, then 30 ms for any other
+                    for event in decoder.feed(port.read(max(1, port.in_waiting))):
+                        if isinstance(event, protocol.Frame) and event.name == "nak":
+                            got.append(protocol.SPEC.enum_name("result", event["error"]))
+                            quiet_until = time.monotonic() + 0.03
+                naks.append(got)
+            link = Link(port)
+            link.identify()
+            assert link.request("heartbeat") == "ok"  # the link still works afterwards
+        emulator.stop()
+    for (_, reason), got in zip(malformed, naks):
+        assert got == [reason]
+    rec = load_recording(record)
+    assert rec["rx_errors"][-1] == sum(len(got) for got in naks)
+    assert rec["state"][-1] == protocol.SPEC.enums["state"]["idle"]  # refused frames did not execute
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+def test_emulate_prints_path_first_and_statistics_at_exit():
+    result = _cli("emulate", "--pty", "--seed", 1, "--exit-after-s", 0.3)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("/dev/")
+    stats = json.loads(lines[-1])
+    assert stats["ticks"] == 300
+
+
+def test_device_status_cli_reads_an_idle_controller():
+    with EmulatorProcess("--seed", 1) as emulator:
+        result = _cli("device", "status", "--port", emulator.path, "--json")
+        emulator.stop()
+    assert result.returncode == 0, result.stderr
+    data = json.loads(result.stdout)
+    assert data["identity"]["protocol_hash"] == protocol.PROTOCOL_HASH
+    assert data["status"]["state"] == "idle" and data["status"]["fault"] == "none"
+
+
+def test_device_cli_errors_are_clear(tmp_path):
+    result = _cli("device", "status", "--port", str(tmp_path / "no-such-port"))
+    assert result.returncode == 2
+    assert "cannot open serial port" in result.stderr
+    result = _cli("device", "dump", str(tmp_path / "missing.json"))
+    assert result.returncode == 2 and "does not exist" in result.stderr
