@@ -1,0 +1,178 @@
+"""Tests of the reproduction: report files and schema, eq. 3, the 1/sqrt fit, and the quick experiments' outcomes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lensmotion import designers, psf
+from lensmotion.reproduce import Context, ExperimentResult, FigureRef, Table, resolve_names, run_experiment, write_report
+from lensmotion.reproduce.fitting import fit_sqrt_length
+from lensmotion.reproduce.report import render_html
+
+KEYS = {"experiment", "quantity", "paper", "lensmotion", "tolerance", "agrees"}
+
+
+@pytest.fixture(scope="module")
+def hil_available():
+    """Skip the experiments that need the firmware-in-the-loop simulation when its library cannot run."""
+    try:
+        from lensmotion import hil
+
+        hil.simulate_program(designers.hold(0.01), seed=0)
+    except Exception as error:  # any failure to load or run the native library
+        pytest.skip(f"firmware host library unavailable: {error}")
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory, hil_available):
+    """Run an experiment in quick mode (in-process) once per module and cache its result."""
+    out = tmp_path_factory.mktemp("reproduce")
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = run_experiment(name, Context(out, quick=True, seed=11, progress=False))
+            assert cache[name].error is None, cache[name].error
+        return cache[name]
+
+    return get
+
+
+def _by_quantity(result, text):
+    matches = [c for c in result.comparisons if text in c.quantity]
+    assert matches, f"no comparison mentions {text!r}"
+    return matches
+
+
+def test_fit_recovers_exact_model_and_path_length():
+    for n in (5, 44, 178, 267):
+        profile = np.concatenate([np.zeros(3), psf.sqrt_psf(n), np.zeros(10)])
+        fit = fit_sqrt_length(profile)
+        assert (fit.length_px, fit.vertex_index, fit.flipped) == (n, 3, False)
+        assert fit.relative_residual < 1e-6
+        assert fit_sqrt_length(profile[::-1]).length_px == n
+    # Theory reference 1.3: the sampled model fitted to the ideal parabola's PSF returns N = g d.
+    for d in (250, 500, 1000, 1500):
+        fit = fit_sqrt_length(psf.program_psf(designers.parabolic(0.3, d, 14)).profile("x"))
+        assert abs(fit.length_px - 0.178 * d) <= 1.5
+    with pytest.raises(ValueError, match="non-negative"):
+        fit_sqrt_length([1.0, -1.0, 0.0])
+
+
+def test_resolve_names():
+    assert resolve_names(["all"])[0] == "eq3" and len(resolve_names([])) == 8
+    assert resolve_names(["fig9", "eq3", "fig9"]) == ["eq3", "fig9"]
+    with pytest.raises(ValueError, match="unknown experiment.*fig99"):
+        resolve_names(["fig99"])
+
+
+def test_report_schema_and_escaping(tmp_path):
+    result = ExperimentResult("demo", "A <title> & more")
+    result.compare("length N (px)", 44, 45.0, "within 10%", True)
+    result.compare("claim", "holds", np.float64(np.nan), "-", False)
+    result.tables.append(Table("t", ("a", "b"), ((1, 2.5),)))
+    result.figures.append(FigureRef("x.png", "caption with `code`"))
+    failed = ExperimentResult("broken", "broken one", error="RuntimeError: boom")
+    paths = write_report([result, failed], tmp_path, {"quick": True, "seed": 1})
+    data = json.loads(paths["results"].read_text())
+    assert isinstance(data, list) and len(data) == 2
+    assert all(set(item) == KEYS for item in data)
+    assert data[1]["lensmotion"] is None and data[0]["agrees"] is True
+    html = paths["html"].read_text()
+    assert "A &lt;title&gt; &amp; more" in html and "<code>code</code>" in html and "boom" in html
+    markdown = paths["markdown"].read_text()
+    assert "| length N (px) | 44 | 45 | within 10% | yes |" in markdown
+    assert "![caption with `code`](x.png)" in markdown
+    assert render_html([result], {}).count("<table>") == 3
+
+
+def test_eq3_agrees_with_the_paper(tmp_path):
+    result = run_experiment("eq3", Context(tmp_path, quick=True, progress=False))
+    assert result.error is None and result.all_agree
+    inside = {c.quantity.split("T=")[1].split(" ")[0]: c.lensmotion for c in _by_quantity(result, "inside the invariant")}
+    assert inside == {"300": True, "400": True, "500": False}
+    assert (tmp_path / "eq3_vmax.png").stat().st_size > 0
+
+
+def test_eq3_outcome_follows_the_optics(tmp_path):
+    from lensmotion import units
+
+    # At twice the distance the subject's image is half as fast: inside the range at 500 ms too.
+    far = run_experiment("eq3", Context(tmp_path, optics=units.Optics(subject_distance_m=11.2), progress=False))
+    assert [c.lensmotion for c in _by_quantity(far, "inside the invariant")] == [True, True, True]
+
+
+def test_cli_reproduce_eq3(tmp_path):
+    completed = subprocess.run([sys.executable, "-m", "lensmotion", "reproduce", "eq3", "--quick", "--workers", "0",
+                                "--out", str(tmp_path), "--json"], capture_output=True, text=True, check=False)
+    assert completed.returncode == 0, completed.stderr
+    summary = json.loads(completed.stdout)
+    assert summary["experiments"]["eq3"]["error"] is None
+    assert {"report.html", "report.md", "results.json", "eq3_vmax.png"} <= {p.name for p in tmp_path.iterdir()}
+    bad = subprocess.run([sys.executable, "-m", "lensmotion", "reproduce", "nope", "--out", str(tmp_path)],
+                         capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "unknown experiment" in bad.stderr
+
+
+@pytest.mark.native
+def test_fig4_ringing_visible(quick):
+    result = quick("fig4")
+    for comparison in result.comparisons:
+        assert comparison.agrees, comparison
+
+
+@pytest.mark.native
+def test_fig6_best_fit_n(quick):
+    result = quick("fig6")
+    (n,) = _by_quantity(result, "best-fit N")
+    assert abs(n.lensmotion - 0.178 * 250) <= 0.1 * 0.178 * 250
+    assert all(c.agrees for c in result.comparisons)
+
+
+@pytest.mark.native
+def test_fig5_deblurring_improves(quick):
+    result = quick("fig5")
+    assert _by_quantity(result, "deblurred vs motion capture")[0].agrees
+
+
+@pytest.mark.native
+@pytest.mark.slow
+def test_fig7_invariant_at_300_not_at_500(quick):
+    result = quick("fig7")
+    verdicts = {c.quantity.split("T=")[1].split(" ")[0]: c.lensmotion < 1.0
+                for c in _by_quantity(result, "motion invariance covers")}
+    assert verdicts["300"] and verdicts["400"] and not verdicts["500"]
+
+
+@pytest.mark.native
+def test_fig8_n_within_ten_percent(quick):
+    result = quick("fig8")
+    for comparison in _by_quantity(result, "best-fit N"):
+        d = int(comparison.quantity.split("d=")[1].split(" ")[0])
+        assert abs(comparison.lensmotion - 0.178 * d) <= 0.1 * 0.178 * d
+    assert _by_quantity(result, "needed to restore")[0].agrees
+    assert _by_quantity(result, "MTF (mean")[0].agrees
+
+
+@pytest.mark.native
+@pytest.mark.slow
+def test_table1_repeatability_grows_with_d(quick):
+    result = quick("table1")
+    (slope,) = _by_quantity(result, "slope of position-domain")
+    assert slope.lensmotion > 0
+    assert all(c.agrees for c in _by_quantity(result, "change over the N_s range (table's even"))
+
+
+@pytest.mark.native
+def test_fig9_streaks_and_mid_tones(quick):
+    result = quick("fig9")
+    assert _by_quantity(result, "within 1 px of the rest point")[0].agrees
+    assert _by_quantity(result, "highlights streaked in both")[0].agrees
+    (contrast,) = _by_quantity(result, "Michelson contrast")
+    # Same 90/10 energy split: the mid-tone contrasts differ by a few percent at most (see the report's text).
+    assert abs(contrast.lensmotion - 1.0) < 0.05
