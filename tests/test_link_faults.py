@@ -1,0 +1,201 @@
+"""Tests that the acknowledged link delivers every command exactly once, in order, over a faulty line."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from lensmotion import protocol, units
+from lensmotion.device import Device
+from lensmotion.emulator import EmulatorProcess, load_recording
+from lensmotion.firmware import Firmware
+from lensmotion.link import Link, LinkRefusedError, LinkTimeoutError
+from lensmotion.program import MoveNow
+
+CENTRE = units.CENTRE_POSITION
+CENTRE_Q8 = units.positions_to_fixed(CENTRE)
+
+
+class FirmwarePort:
+    """A serial-port look-alike wired straight to a firmware instance ticking at 1 kHz on the wall clock.
+
+    ``h2f`` / ``f2h`` are called with each chunk of bytes and return what gets through.
+    """
+
+    def __init__(self, h2f=None, f2h=None):
+        self.firmware = Firmware()
+        self.firmware.reset()
+        self.h2f = h2f or (lambda data: data)
+        self.f2h = f2h or (lambda data: data)
+        self._buffer = bytearray()
+        self._start = time.monotonic()
+        self._ticks = 0
+
+    def write(self, data):
+        self.firmware.receive(self.h2f(bytes(data)))
+
+    @property
+    def in_waiting(self):
+        return len(self._buffer)
+
+    def read(self, size):
+        due = int((time.monotonic() - self._start) / units.TICK_S)
+        while self._ticks < due:
+            self.firmware.tick((CENTRE, CENTRE))
+            self._ticks += 1
+        self._buffer += self.f2h(self.firmware.transmit())
+        out = bytes(self._buffer[:size])
+        del self._buffer[:size]
+        return out
+
+    def reset_input_buffer(self):
+        self._buffer.clear()
+
+
+class DropFirst:
+    """Fault hook: lose the first ``count`` non-empty chunks after :meth:`arm`."""
+
+    def __init__(self):
+        self.count = 0
+
+    def arm(self, count=1):
+        self.count = count
+
+    def __call__(self, data):
+        if data and self.count:
+            self.count -= 1
+            return b""
+        return data
+
+
+class CorruptFirst(DropFirst):
+    """Fault hook: flip bits in the last byte (the CRC) of the first chunk after :meth:`arm`."""
+
+    def __call__(self, data):
+        if data and self.count:
+            self.count -= 1
+            return data[:-1] + bytes([data[-1] ^ 0x5A])
+        return data
+
+
+def _move(link):
+    return link.request("move_now", x_counts_q8=CENTRE_Q8, y_counts_q8=CENTRE_Q8)
+
+
+def test_lost_ack_is_retransmitted_and_the_command_executes_once():
+    hook = DropFirst()
+    port = FirmwarePort(f2h=hook)
+    link = Link(port, ack_timeout_s=0.01)
+    link.identify()
+    hook.arm()
+    assert _move(link) == "ok"
+    assert port.firmware.status().queue_depth == 1  # the copy was acknowledged again, not queued again
+    assert link.stats.retransmissions == 1 and link.stats.ack_timeouts == 1
+
+
+def test_lost_command_is_retransmitted_and_executes_once():
+    hook = DropFirst()
+    port = FirmwarePort(h2f=hook)
+    link = Link(port, ack_timeout_s=0.01)
+    link.identify()
+    hook.arm()
+    assert _move(link) == "ok"
+    assert port.firmware.status().queue_depth == 1
+    assert link.stats.retransmissions == 1
+
+
+def test_corrupted_command_is_resent_on_the_nak_without_waiting_for_the_timeout():
+    hook = CorruptFirst()
+    port = FirmwarePort(h2f=hook)
+    link = Link(port, ack_timeout_s=10.0)  # a timeout would make this test take 10 s
+    link.identify()
+    hook.arm()
+    assert _move(link) == "ok"
+    assert link.stats.naks == 1 and link.stats.ack_timeouts == 0 and link.stats.retransmissions == 1
+    assert port.firmware.status().queue_depth == 1
+    assert port.firmware.status().rx_errors == 1
+
+
+def test_silent_line_raises_after_the_attempts():
+    port = FirmwarePort(h2f=lambda data: b"")
+    link = Link(port, ack_timeout_s=0.002, max_attempts=3)
+    with pytest.raises(LinkTimeoutError, match="after 3 attempts"):
+        link.identify()
+    assert link.stats.retransmissions == 2
+
+
+def test_out_of_order_and_unknown_messages_are_refused_clearly():
+    port = FirmwarePort()
+    Link(port).identify()  # the firmware now expects sequence 1
+    stranger = Link(port, first_seq=100)
+    with pytest.raises(LinkRefusedError, match="expects sequence 1") as caught:
+        stranger.request("heartbeat")
+    assert caught.value.error == "out_of_order"
+    with pytest.raises(LinkRefusedError, match="unknown_message"):
+        fields = {f.name: 0 for f in protocol.SPEC.message("status").fields}
+        Link(port).request("status", **fields)  # a firmware-to-host message sent the wrong way
+
+
+def test_identify_resynchronises_after_another_host():
+    port = FirmwarePort()
+    first = Link(port, first_seq=7)
+    first.identify()
+    assert first.request("heartbeat") == "ok"
+    second = Link(port, first_seq=200)
+    second.identify()
+    assert second.request("heartbeat") == "ok"
+
+
+# ---------------------------------------------------------------------------------------------- over a pty
+def _commands(count):
+    """``count`` move_now commands with distinct consecutive (x, y) targets, at most 50 counts apart."""
+    k = np.arange(count)
+    x = CENTRE + (k % 50) - 25
+    y = CENTRE + (k // 50) - 10
+    return [MoveNow(units.positions_to_fixed(a), units.positions_to_fixed(b)) for a, b in zip(x, y)]
+
+
+def _executed(recording):
+    """The (x, y) Q.8 references of every tick the controller ran a program: one per executed move_now."""
+    running = recording["state"] == protocol.SPEC.enums["state"]["running"]
+    return [tuple(map(int, ref)) for ref in recording["reference_q8"][running]]
+
+
+def _run_batches(path, commands, batch, ack_timeout_s):
+    results = []
+    with Device(path, ack_timeout_s=ack_timeout_s) as device:
+        device.connect()
+        for first in range(0, len(commands), batch):
+            results.append(device.run_commands(commands[first : first + batch], telemetry=False))
+        link = device.link.stats
+    return results, link
+
+
+@pytest.mark.parametrize(
+    "faults, count",
+    [
+        (("--corrupt-rate", 0.01, "--drop-rate", 0.01), 1000),
+        (("--duplicate-rate", 0.01, "--delay-ms", 3, "--delay-rate", 0.01, "--drop-rate", 0.005), 200),
+    ],
+    ids=["corrupt+drop-1000", "duplicate+delay+drop-200"],
+)
+def test_commands_arrive_exactly_once_and_in_order(tmp_path, faults, count):
+    """Faults in both directions; the controller's own record shows each command executed once, in order."""
+    commands = _commands(count)
+    record = tmp_path / "record.npz"
+    with EmulatorProcess("--seed", 11, "--record", record, *faults) as emulator:
+        results, link = _run_batches(emulator.path, commands, 50, ack_timeout_s=0.02)
+        stats = emulator.stop()
+    expected = [(c.x_fixed, c.y_fixed) for c in commands]
+    assert _executed(load_recording(record)) == expected
+    assert all(result.completed and not result.faults and not result.refusals for result in results)
+    assert sum(result.commands_sent for result in results) == count
+    for result in results:
+        if result.program_done is not None:  # the notification itself may be lost on the line
+            assert result.program_done["commands"] == result.commands_sent
+    injected = stats["faults_h2f"], stats["faults_f2h"]
+    assert all(sum(direction.values()) > 0 for direction in injected)
+    assert sum(r.retransmissions for r in results) > 0
+    assert link.retransmissions >= sum(r.retransmissions for r in results)
