@@ -44,6 +44,7 @@ __all__ = [
     "SerialPort",
     "Emulator",
     "EmulatorProcess",
+    "InlinePort",
     "load_recording",
     "replay",
 ]
@@ -555,3 +556,78 @@ class EmulatorProcess:
         if self.process.poll() is None:
             self.process.kill()
             self.process.communicate()
+
+
+class _Wire:
+    """The emulator's side of an in-memory line: what the host wrote, and a buffer for what the firmware sends."""
+
+    def __init__(self):
+        self.inbound = bytearray()
+        self.outbound = bytearray()
+
+    def read(self):
+        data = bytes(self.inbound)
+        self.inbound.clear()
+        return data
+
+    def write(self, data):
+        self.outbound += data
+        return 0
+
+
+class InlinePort:
+    """A pyserial look-alike with an emulator inside the same process: no pty, no thread.
+
+    Every ``read`` first runs the emulator's ticks that are due by the wall clock (so the firmware ticks at
+    1 kHz of real time while the host reads), then returns what the firmware sent. For tests and notebooks.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`Emulator` (``seed``, ``lens``, ``h2f``, ``f2h``, ``record``).
+
+    Attributes
+    ----------
+    emulator : Emulator
+    """
+
+    def __init__(self, clock=time.monotonic, **kwargs):
+        self._wire = _Wire()
+        self.emulator = Emulator(self._wire, clock=clock, **kwargs)
+        self._clock = clock
+        self._start = clock()
+        #: pyserial's port name attribute.
+        self.port = "inline"
+
+    def _catch_up(self):
+        emulator = self.emulator
+        due = int((self._clock() - self._start) / units.TICK_S)
+        while emulator.stats.ticks <= due:
+            emulator.receive(self._wire.read())
+            emulator.step()
+
+    def write(self, data):
+        """Bytes from the host to the controller."""
+        self._wire.inbound += bytes(data)
+        return len(data)
+
+    @property
+    def in_waiting(self):
+        """Bytes ready to read."""
+        self._catch_up()
+        return len(self._wire.outbound)
+
+    def read(self, size=1):
+        """Up to ``size`` bytes from the controller (after running the due ticks)."""
+        self._catch_up()
+        out = bytes(self._wire.outbound[:size])
+        del self._wire.outbound[:size]
+        return out
+
+    def reset_input_buffer(self):
+        """Drop unread bytes."""
+        self._catch_up()
+        self._wire.outbound.clear()
+
+    def close(self):
+        """Nothing to release."""

@@ -1,0 +1,138 @@
+"""Tests of the host driver: handshake checks, program runs, trigger alignment, refusals, faults, results."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lensmotion import device as device_module
+from lensmotion import protocol, units
+from lensmotion.device import Device, DeviceError, DeviceTelemetry, ProtocolMismatchError
+from lensmotion.emulator import InlinePort
+from lensmotion.program import MoveLinear, MoveNow
+
+CENTRE_Q8 = units.positions_to_fixed(units.CENTRE_POSITION)
+HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw" / "lensfw.h"
+
+
+@pytest.mark.skipif(not HEADER.is_file(), reason="needs the source checkout's firmware headers")
+def test_telemetry_flag_bits_match_the_firmware_header():
+    defined = dict(re.findall(r"#define LENSFW_TELEMETRY_FLAG_(\w+) (0x[0-9a-fA-F]+)u", HEADER.read_text()))
+    assert defined, "no LENSFW_TELEMETRY_FLAG_* in lensfw.h"
+    for name, value in defined.items():
+        assert getattr(device_module, f"TELEMETRY_FLAG_{name}") == int(value, 16)
+
+
+def _sample(tick, flags=0, x_q8=CENTRE_Q8):
+    return {"tick": tick, "ref_x_counts_q8": x_q8, "ref_y_counts_q8": CENTRE_Q8, "pos_x_counts": 2048,
+            "pos_y_counts": 2049, "drive_x_duty": -3, "drive_y_duty": 200, "flags": flags}
+
+
+def test_telemetry_from_samples_sorts_deduplicates_and_counts_gaps():
+    samples = [_sample(12, flags=2, x_q8=CENTRE_Q8 + 128), _sample(10), _sample(12), _sample(15, flags=3)]
+    tel = DeviceTelemetry.from_samples(samples)
+    np.testing.assert_array_equal(tel.firmware_tick, [10, 12, 15])
+    assert tel.lost_samples == 3  # ticks 11, 13, 14
+    np.testing.assert_array_equal(tel.program_tick, [-2, 0, 3])  # first running sample
+    assert tel.reference[1, 0] == units.CENTRE_POSITION + 0.5  # the first copy of tick 12 kept, Q.8 decoded
+    np.testing.assert_array_equal(tel.trigger, [False, False, True])
+    assert DeviceTelemetry.from_samples([], 0).lost_samples == 0
+
+
+class ScriptedPort:
+    """Answers every write with fixed bytes (a controller that claims another protocol)."""
+
+    def __init__(self, reply):
+        self.reply = reply
+        self._buffer = bytearray()
+
+    def write(self, data):
+        self._buffer += self.reply(bytes(data))
+
+    @property
+    def in_waiting(self):
+        return len(self._buffer)
+
+    def read(self, size):
+        out = bytes(self._buffer[:size])
+        del self._buffer[:size]
+        return out
+
+    def reset_input_buffer(self):
+        self._buffer.clear()
+
+
+def test_protocol_mismatch_is_reported_with_both_hashes():
+    def reply(data):
+        seq = protocol.decode_frame(data).seq
+        return protocol.encode_frame("ack", 0, seq=seq, result=0) + protocol.encode_frame(
+            "identify_response", 1, protocol_version=1, protocol_hash=protocol.PROTOCOL_HASH ^ 1, abi_version=1,
+            tick_hz=1000, queue_capacity=64)
+
+    with pytest.raises(ProtocolMismatchError, match=f"{protocol.PROTOCOL_HASH ^ 1:#010x}.*{protocol.PROTOCOL_HASH:#010x}"):
+        Device(ScriptedPort(reply)).connect()
+
+
+def test_silent_port_gives_a_clear_error():
+    with pytest.raises(DeviceError, match="no controller answers"):
+        Device(ScriptedPort(lambda data: b""), ack_timeout_s=0.002, max_attempts=2).connect()
+
+
+@pytest.fixture
+def lens():
+    port = InlinePort(seed=5)
+    with Device(port, ack_timeout_s=0.05) as device:
+        yield device
+
+
+def test_run_aligns_the_trigger_window_with_the_program(lens):
+    commands = [MoveNow(CENTRE_Q8, CENTRE_Q8), MoveLinear(CENTRE_Q8 + 20 * 256, CENTRE_Q8, 40)]
+    result = lens.run_commands(commands, trigger_delay_ticks=5, trigger_ticks=10)
+    assert result.ok and result.completed and result.faults == [] and result.refusals == []
+    assert result.program_done == {"tick": result.program_start_tick + 41, "reason": "completed", "fault": "none",
+                                   "commands": 2}
+    tel = result.telemetry
+    np.testing.assert_array_equal(tel.program_tick[tel.trigger], np.arange(5, 15))
+    np.testing.assert_array_equal(tel.program_tick[tel.running], np.arange(41))
+    running = tel.reference[tel.running, 0]
+    # The ramp: one tick of the move_now, then 40 ticks of linear interpolation to +20 counts.
+    np.testing.assert_allclose(running, units.CENTRE_POSITION + 20 * np.r_[0, np.arange(1, 41) / 40], atol=1 / 256)
+    assert result.status["state"] == "idle"
+    json.dumps(result.to_dict())
+
+
+def test_refused_command_is_reported_and_nothing_runs(lens):
+    outside = units.positions_to_fixed(units.SAFE_MAX_POSITION + 10)
+    result = lens.run_commands([MoveNow(CENTRE_Q8, CENTRE_Q8), MoveNow(outside, CENTRE_Q8)])
+    assert not result.ok and not result.completed
+    assert result.refusals == [("move_now", "out_of_window")]
+    assert result.commands_sent == 1
+    assert not result.telemetry.running.any()
+    assert lens.status()["queue_depth"] == 0
+
+
+def test_faulted_controller_needs_an_explicit_clear(lens):
+    lens.connect()
+    with pytest.raises(DeviceError, match="bad_argument"):
+        lens.command("move_linear", x_counts_q8=CENTRE_Q8, y_counts_q8=CENTRE_Q8, duration_ticks=0)
+    commands = [MoveNow(CENTRE_Q8, CENTRE_Q8)]
+    with pytest.raises(DeviceError, match="fault 'bad_command'"):
+        lens.run_commands(commands)
+    assert lens.run_commands(commands, clear_fault=True).ok
+
+
+def test_trace_csv_holds_every_sample_exactly(lens, tmp_path):
+    result = lens.run_commands([MoveNow(CENTRE_Q8 + 77, CENTRE_Q8), MoveLinear(CENTRE_Q8 + 1000, CENTRE_Q8, 10)])
+    path = result.save_trace(tmp_path / "trace.csv")
+    lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
+    assert lines[0].split(",")[:4] == ["firmware_tick", "program_tick", "ref_x", "ref_y"]
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    np.testing.assert_array_equal(table[:, 0], result.telemetry.firmware_tick)
+    np.testing.assert_array_equal(table[:, 2], result.telemetry.reference[:, 0])
+    np.testing.assert_array_equal(table[:, 9].astype(bool), result.telemetry.running)
+    summary = json.loads("\n".join(line[2:] for line in path.read_text().splitlines() if line.startswith("#")))
+    assert summary["telemetry_samples"] == len(lines) - 1
