@@ -277,7 +277,7 @@ class RunResult:
         return path
 
 
-def open_port(url, baudrate=921600, read_timeout_s=0.002):
+def open_port(url, baudrate=500000, read_timeout_s=0.002):
     """Open a serial port (device path or pyserial URL such as ``socket://host:port``) for :class:`Device`.
 
     Raises
@@ -301,8 +301,8 @@ class Device:
     port : str or serial.Serial
         Device path / pyserial URL (opened with :func:`open_port`), or an open port.
     baudrate : int, optional
-        Line speed when opening ``port`` (default 921600: 1 kHz telemetry is 27 kB/s, so at 115200 baud use
-        ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
+        Line speed when opening ``port`` (default 500000, the Cortex-M port's rate; 1 kHz telemetry is
+        27 kB/s, so at 115200 baud use ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
     ack_timeout_s : float, optional
         Retransmission timeout (see :class:`lensmotion.link.Link`; default 0.05 s).
     max_attempts : int, optional
@@ -312,7 +312,7 @@ class Device:
         watchdog's default is 0.5 s).
     """
 
-    def __init__(self, port, *, baudrate=921600, ack_timeout_s=0.05, max_attempts=40, heartbeat_s=0.1):
+    def __init__(self, port, *, baudrate=500000, ack_timeout_s=0.05, max_attempts=40, heartbeat_s=0.1):
         if not heartbeat_s > 0:
             raise ValueError(f"heartbeat_s must be positive, got {heartbeat_s!r}")
         self._owns_port = isinstance(port, str)

@@ -14,7 +14,7 @@ __all__ = ["register", "run_program", "show_status", "dump_program"]
 def _add_link_options(parser):
     parser.add_argument("--port", required=True, metavar="PATH",
                         help="serial port or pyserial URL (e.g. the path `lensmotion emulate` prints)")
-    parser.add_argument("--baudrate", type=int, default=921600, help="line speed (default %(default)s)")
+    parser.add_argument("--baudrate", type=int, default=500000, help="line speed (default %(default)s, the Cortex-M port's)")
     parser.add_argument("--ack-timeout-ms", type=float, default=50.0, metavar="MS",
                         help="retransmit a frame not acknowledged within this time (default %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
