@@ -311,6 +311,7 @@ class Emulator:
         self.firmware.reset()
         centre = float(units.CENTRE_POSITION)
         self._sensor = self.lens.reset((centre, centre))
+        # The fault draws get their own streams (seed plus a fixed tag), so the lens model's stream is the HIL's.
         fault_seed = None if seed is None or isinstance(seed, np.random.Generator) else [int(seed), 0x4C4E4B]
         h2f_seq, f2h_seq = np.random.SeedSequence(fault_seed).spawn(2)
         self.h2f = ByteFaults(h2f or FaultConfig(), np.random.default_rng(h2f_seq))

@@ -7,6 +7,7 @@ import math
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from lensmotion.cli import CliError
 
@@ -61,6 +62,10 @@ def run(args):
         raise CliError("--exit-after-s must be a positive number of seconds")
     if args.delay_ms < 0:
         raise CliError("--delay-ms must not be negative")
+    if args.record:
+        folder = Path(args.record).parent
+        if not (folder if str(folder) else Path(".")).is_dir():
+            raise CliError(f"folder of --record {args.record} does not exist")
     faults = FaultConfig(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate,
                          duplicate_rate=args.duplicate_rate, delay_ticks=args.delay_ms, delay_rate=args.delay_rate)
     port = SerialPort(args.port, args.baudrate) if args.port else PtyPort()
