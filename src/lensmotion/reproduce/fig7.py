@@ -111,7 +111,8 @@ def run(context):
 def _figures(context, result, panels, profiles):
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(13, 2.3 * len(panels) + 0.5), layout="constrained")
+    aspect = panels[0][1].shape[0] / panels[0][1].shape[1]
+    figure = Figure(figsize=(13, len(panels) * (6.5 * aspect + 0.4) + 0.3), layout="constrained")
     grid = figure.subplots(len(panels), 2, squeeze=False)
     for row, (exposure_s, image, deblurred) in enumerate(panels):
         vmax = float(np.percentile(image, 99.5))
