@@ -193,8 +193,8 @@ def _figure(context, result, d_rows, ns_tables):
     middle.set_ylabel("image RMSE of the bar (DN)")
     middle.set_title("image domain against d")
     right.plot(list(_PAPER_NS), list(_PAPER_NS.values()), "ks--", label="paper")
-    for table, marker in zip(ns_tables, ("o-", "^-")):
-        right.plot([row[0] for row in table.rows], [row[3] for row in table.rows], marker, label=table.title[-16:])
+    for table, marker, label in zip(ns_tables, ("o-", "^-"), ("table's even N_s", "text's odd N_s")):
+        right.plot([row[0] for row in table.rows], [row[3] for row in table.rows], marker, label=label)
     right.set_xlabel("N_s")
     right.set_ylabel("position RMSE (counts)")
     right.legend(fontsize=7)
