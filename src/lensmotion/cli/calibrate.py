@@ -28,6 +28,34 @@ def register(subparsers):
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(handler=run)
 
+    listing = subparsers.add_parser("calibrations", help="list the calibrations in the database",
+                                    description="List the stored calibrations (id, key, N, shift, fit figures).")
+    listing.add_argument("--db", type=Path, help="calibration database (default in the user data directory)")
+    listing.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    listing.set_defaults(handler=run_list)
+
+
+def run_list(args):
+    """Handler of ``lensmotion calibrations``."""
+    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError
+
+    try:
+        with CalibrationDB(args.db) as db:
+            rows, path = db.list(), str(db.path)
+    except CalibrationDBError as error:
+        raise CliError(str(error)) from None
+    if args.json:
+        print(json.dumps({"db": path, "calibrations": rows}))
+        return 0
+    print(f"{len(rows)} calibration(s) in {path}")
+    for row in rows:
+        key = row["key"]
+        size = f"N={row['n_px']}" if row["n_px"] is not None else "kernel"
+        print(f"{row['id']:>4}  {row['created_utc']}  {row['method']:<13} {size:<7} "
+              f"shift=({row['shift_px'][0]:.2f}, {row['shift_px'][1]:.2f}) R^2={row['r_squared']:.4f}  "
+              f"T={key['exposure_s']} d={key['displacement_positions']} N_s={key['n_segments']} axis={key['axis']}")
+    return 0
+
 
 def _read(path, what):
     from lensmotion.image_io import read_image
@@ -40,23 +68,41 @@ def _read(path, what):
     return image, metadata
 
 
-def _program(args, capture_metadata):
-    from lensmotion.program import MotionProgram
+def key_for(key_from, capture_metadata):
+    """The database key of a capture: from ``key_from`` (a program file) or the capture's sidecar; else None.
 
-    if args.key_from is not None:
-        if not args.key_from.is_file():
-            raise CliError(f"{args.key_from}: no such program file")
-        return MotionProgram.load(args.key_from)
-    if "program" in capture_metadata:
-        return MotionProgram.from_dict(capture_metadata["program"])
-    return None
+    Parameters
+    ----------
+    key_from : pathlib.Path or None
+        A program file given on the command line.
+    capture_metadata : dict
+        The capture's sidecar (``lensmotion capture`` records the program and the optics).
+
+    Returns
+    -------
+    tuple
+        ``(CalibrationKey or None, MotionProgram or None)``.
+    """
+    from lensmotion.calibration_db import CalibrationKey
+    from lensmotion.program import MotionProgram
+    from lensmotion.units import Optics
+
+    if key_from is not None:
+        if not key_from.is_file():
+            raise CliError(f"{key_from}: no such program file")
+        program = MotionProgram.load(key_from)
+    elif "program" in capture_metadata:
+        program = MotionProgram.from_dict(capture_metadata["program"])
+    else:
+        return None, None
+    optics = Optics(**capture_metadata["optics"]) if "optics" in capture_metadata else None
+    return CalibrationKey.from_program(program, optics), program
 
 
 def run(args):
     """Handler of ``lensmotion calibrate``."""
     from lensmotion.calibrate import calibrate
-    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, CalibrationKey, file_sha256
-    from lensmotion.units import Optics
+    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256
 
     reference, _ = _read(args.reference, "reference")
     captured, capture_metadata = _read(args.capture, "capture")
@@ -77,12 +123,10 @@ def run(args):
                "gain": result.gain, "offset": result.offset, "rms_residual": result.rms_residual,
                "relative_residual": result.relative_residual, "r_squared": result.r_squared, "stored_id": None}
     if not args.no_store:
-        program = _program(args, capture_metadata)
-        if program is None:
+        key, program = key_for(args.key_from, capture_metadata)
+        if key is None:
             raise CliError("no key to store the calibration under: pass --key-from PROGRAM.json, a capture with a "
                            "lensmotion sidecar, or --no-store")
-        optics = Optics(**capture_metadata["optics"]) if "optics" in capture_metadata else None
-        key = CalibrationKey.from_program(program, optics)
         sources = {name: {"path": str(path.resolve()), "sha256": file_sha256(path)}
                    for name, path in (("reference", args.reference), ("capture", args.capture))}
         try:

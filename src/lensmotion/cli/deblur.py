@@ -27,6 +27,13 @@ def register(subparsers):
     source.add_argument("--psf", metavar="PSF_FILE", help="PSF as .npy, float .tif/.tiff or .json (a kernel list, "
                         "or an object with a 'kernel' list)")
     source.add_argument("--psf-length", type=int, metavar="N", help="the paper's 1/sqrt(i) PSF of N pixels (eq. 2)")
+    source.add_argument("--calibration", metavar="ID|auto",
+                        help="a stored calibration: its id, or 'auto' for the latest one matching the input's "
+                             "program (from its sidecar or --key-from); its global shift is undone too")
+    parser.add_argument("--db", type=Path, help="calibration database for --calibration (default in the user data "
+                        "directory)")
+    parser.add_argument("--key-from", type=Path, metavar="PROGRAM.json",
+                        help="with --calibration auto: the program the input was captured with")
     parser.add_argument("--axis", choices=("x", "y"), default="x",
                         help="motion axis of a 1D PSF: x = along rows (default), y = along columns")
     parser.add_argument("--method", choices=METHODS, default="rl", help="rl (default), wiener or tv (TV-RL)")
@@ -80,8 +87,44 @@ def load_psf_file(path):
     return kernel
 
 
-def resolve_psf(args):
-    """Return ``(psf, description)`` from the command's PSF options; 1D kernels are oriented by ``--axis``."""
+def _stored_calibration(args, input_metadata):
+    """The calibration that ``--calibration ID|auto`` names, from the database."""
+    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError
+    from lensmotion.cli.calibrate import key_for
+
+    try:
+        with CalibrationDB(args.db) as db:
+            if args.calibration == "auto":
+                key, _ = key_for(args.key_from, input_metadata)
+                if key is None:
+                    raise CliError("--calibration auto needs the input's program: a lensmotion sidecar or --key-from")
+                found = db.find(key)
+                if found is None:
+                    raise CliError(f"no calibration in {db.path} for {key.canonical()}; run `lensmotion calibrate`")
+                return found
+            try:
+                calibration_id = int(args.calibration)
+            except ValueError:
+                raise CliError(f"--calibration must be an id or 'auto', got {args.calibration!r}") from None
+            found = db.get(calibration_id)
+            if found is None:
+                raise CliError(f"no calibration with id {calibration_id} in {db.path}")
+            return found
+    except CalibrationDBError as error:
+        raise CliError(str(error)) from None
+
+
+def resolve_psf(args, input_metadata=None):
+    """Return ``(psf, description)`` from the command's PSF options; 1D kernels are oriented by ``--axis``.
+
+    A stored calibration's kernel is centred on its zero displacement, so deblurring also undoes the global
+    shift of lens motion and the result lines up with the stationary-lens reference.
+    """
+    if getattr(args, "calibration", None) is not None:
+        calibration = _stored_calibration(args, input_metadata or {})
+        kernel = calibration.to_psf().centred()
+        return kernel, {"source": "calibration", "id": calibration.metadata.get("id"), "method": calibration.method,
+                        "n_px": calibration.n_px, "shift_px": list(calibration.shift_px), "shape": list(kernel.shape)}
     if args.psf_length is not None:
         from lensmotion.psf import sqrt_psf
 
@@ -127,8 +170,8 @@ def run(args):
         raise CliError("--boundary valid has no closed-form Wiener solution; use reflect, zero or periodic")
     output_dtype = args.dtype or "float32"
     check_format(args.out, output_dtype)
-    psf, psf_description = resolve_psf(args)
     image, input_metadata = read_image(args.input)
+    psf, psf_description = resolve_psf(args, input_metadata)
     if image.dtype.kind in "ui":
         image = image.astype(np.float32)
     start = time.perf_counter()

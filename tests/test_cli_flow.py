@@ -1,0 +1,69 @@
+"""The user's file workflow through the CLI: design, capture, calibrate into the database, deblur from it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lensmotion.cli import main
+from lensmotion.image_io import read_image
+
+
+def run(capsys, *argv):
+    status = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("flow")
+    assert main(["design", "parabolic", "--exposure-s", "0.3", "--displacement", "250", "--segments", "14",
+                 "--save", str(folder / "mi.json"), "--json"]) == 0
+    assert main(["design", "hold", "--exposure-s", "0.3", "--save", str(folder / "hold.json"), "--json"]) == 0
+    for name, program, seed in (("ref", "hold", 1), ("cap", "mi", 2)):
+        assert main(["capture", "--scene", "bar", "--shape", "200,600", "--program", str(folder / f"{program}.json"),
+                     "--path", "ideal", "--seed", str(seed), "--out", str(folder / f"{name}.tif"), "--json"]) == 0
+    return folder
+
+
+def test_calibrate_then_deblur_with_the_stored_calibration(pair, capsys):
+    db = pair / "cal.sqlite"
+    status, out, _ = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif",
+                         "--db", db, "--json")
+    assert status == 0
+    calibration = json.loads(out)
+    assert abs(calibration["n_px"] - 0.178 * 250) <= 2
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--json")
+    listing = json.loads(out)["calibrations"]
+    assert [row["id"] for row in listing] == [calibration["stored_id"]]
+    assert listing[0]["key"]["displacement_positions"] == 250
+
+    for selector in ("auto", str(calibration["stored_id"])):
+        status, out, _ = run(capsys, "deblur", pair / "cap.tif", "--calibration", selector, "--db", db,
+                             "--out", pair / f"deblurred-{selector}.tif", "--iterations", "30", "--json")
+        assert status == 0
+        assert json.loads(out)["psf"]["n_px"] == calibration["n_px"]
+
+    reference, _ = read_image(pair / "ref.tif")
+    captured, _ = read_image(pair / "cap.tif")
+    deblurred, metadata = read_image(pair / "deblurred-auto.tif")
+    assert metadata["deblur"]["psf"]["source"] == "calibration"
+    inner = np.s_[:, 80:-80]
+    error_before = np.abs(captured[inner].astype(float) - reference[inner]).mean()
+    error_after = np.abs(deblurred[inner] - reference[inner]).mean()
+    assert error_after < 0.6 * error_before, "deblurring with the stored PSF (and its shift) approaches the reference"
+
+
+def test_deblur_names_a_missing_calibration(pair, capsys):
+    db = pair / "empty.sqlite"
+    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "7", "--db", db, "--out",
+                         pair / "x.tif")
+    assert status == 2 and "no calibration with id 7" in err
+    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "auto", "--db", db, "--out",
+                         pair / "x.tif")
+    assert status == 2 and "no calibration in" in err
+    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "latest", "--db", db, "--out",
+                         pair / "x.tif")
+    assert status == 2 and "id or 'auto'" in err
+    assert not (pair / "x.tif").exists()
