@@ -1,4 +1,5 @@
-"""Tests of the firmware through the ctypes binding: handshake, program timing, refusals, faults, closed loop."""
+"""Tests of the firmware through the ctypes binding: handshake, program timing, refusals, faults, closed loop
+(steps, ramps with and without the velocity feed-forward, the parabola on the lens model)."""
 
 import numpy as np
 import pytest
@@ -46,7 +47,8 @@ def test_identify_reports_protocol_hash_and_defaults(fw):
     assert status.reference_counts_q8 == (units.CENTRE_POSITION * 256,) * 2
     for axis in (0, 1):
         config = fw.axis_config(axis)
-        assert config[:6] == pid_reference.default_fixed_gains(axis).as_config_vector()
+        assert config[:7] == pid_reference.default_fixed_gains(axis).as_config_vector()
+        assert config.kv_q16 == config.kd_q16
 
 
 def test_program_reference_and_trigger_are_exact_to_the_tick(fw):
@@ -155,6 +157,77 @@ def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
         out = fw.tick((2048 + int(round(y_fw[i])), 2048))
         x = a @ x + b * float(out.drive_duty[0])
     assert np.max(np.abs(y_fw - y_linear)) < 1.5
+
+
+def _ramp_loop(control, kv):
+    """Linear prediction (python-control) of the default loop tracking a ramp, with feed-forward gain kv."""
+    fixed = pid_reference.default_fixed_gains(0)
+    kp, ki, kd = fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536
+    alpha = fixed.d_filter_alpha_q15 / 32768
+    gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
+    plant = control.c2d(control.tf([gain], [0.01, 0.05, 20.0]), 1e-3, "zoh")
+    z = control.tf([1, 0], [1], 1e-3)
+    c_ref = kp + ki * z / (z - 1)
+    c_meas = c_ref + kd * alpha * (z - 1) / (z - (1 - alpha))
+    return plant, control.feedback(plant, c_meas) * (c_ref + kv / 65536 * (z - 1) / z)
+
+
+@pytest.mark.parametrize("kv_default", [False, True])
+def test_closed_loop_ramp_with_sequencer_slope_matches_python_control(fw, kv_default):
+    # A move_linear ramp: the sequencer feeds its slope forward (K_v = K_d by default), a move_now none.
+    control = pytest.importorskip("control")
+    encoder = protocol.FrameEncoder()
+    fields = fw.axis_config(0)._asdict()
+    if not kv_default:
+        fields["kv_q16"] = 0
+        _send(fw, encoder, "configure_axis", axis=0, **fields)
+        assert fw.axis_config(0).kv_q16 == 0
+    plant, loop = _ramp_loop(control, fields["kv_q16"])
+    n, slope = 120, 3
+    ticks = np.arange(n)
+    _, y_linear = control.forced_response(loop, ticks * 1e-3, slope * ticks.astype(float))
+    ss = control.ss(plant)
+    a, b, c = np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C)
+    x = np.zeros((a.shape[0], 1))
+    commands = [MoveNow(2048 * 256, 2048 * 256), MoveLinear((2048 + slope * n) * 256, 2048 * 256, n)]
+    for frame in encoder.program(commands):
+        fw.receive(frame)
+    y_fw = np.empty(n)
+    for i in range(n):
+        y_fw[i] = (c @ x).item()
+        out = fw.tick((2048 + int(round(y_fw[i])), 2048))
+        assert fw.status().reference_counts_q8[0] == (2048 + slope * i) * 256
+        x = a @ x + b * float(out.drive_duty[0])
+    assert np.max(np.abs(y_fw - y_linear)) < 1.5
+    lag = np.mean(slope * ticks[5:30] - y_fw[5:30])
+    if kv_default:
+        assert abs(lag) < 1.0
+    else:
+        assert lag > 6.0
+
+
+def test_feedforward_brings_parabola_tracking_to_the_theory_reference():
+    # Theory reference 2.7: d = 1000, T = 0.3 s, N_s = 16 at omega_n = 2 pi 50 Hz tracks with about 4.7 positions
+    # rms (max 28) under the derivative-on-error law. With K_v = K_d the firmware does as well on the lens model;
+    # with K_v = 0 (derivative on the measurement alone) the ramp lag triples the error.
+    from lensmotion import designers, firmware
+    from lensmotion.hil import simulate_program
+
+    try:
+        fields = firmware.Firmware().axis_config(0)._asdict()
+    except firmware.FirmwareUnavailableError as error:
+        pytest.skip(f"firmware host library unavailable: {error}")
+    program = designers.parabolic(0.3, 1000, 16)
+    with_ff = simulate_program(program, seed=1)
+    without_ff = simulate_program(program, seed=1, axis_config={0: dict(fields, kv_q16=0)})
+    assert with_ff.completed and without_ff.completed
+    assert with_ff.rms_tracking_error_positions["x"] < 5.5
+    assert with_ff.max_tracking_error_positions["x"] < 30.0
+    assert without_ff.rms_tracking_error_positions["x"] > 3 * with_ff.rms_tracking_error_positions["x"]
+    # The lag: without K_v the first 20 ms of the exposure trail the ramp by tens of positions.
+    first_20_ms = slice(0, 20 * 20)
+    assert np.mean(without_ff.tracking_error_positions[first_20_ms, 0]) > 30.0
+    assert abs(np.mean(with_ff.tracking_error_positions[first_20_ms, 0])) < 10.0
 
 
 def test_closed_instance_raises(fw):

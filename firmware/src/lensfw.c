@@ -18,6 +18,7 @@ static void default_axis(struct lensfw_axis_config *cfg, int16_t feedforward_dut
     cfg->pid.kp_q16 = LENSFW_DEFAULT_KP_Q16;
     cfg->pid.ki_q16 = LENSFW_DEFAULT_KI_Q16;
     cfg->pid.kd_q16 = LENSFW_DEFAULT_KD_Q16;
+    cfg->pid.kv_q16 = LENSFW_DEFAULT_KV_Q16;
     cfg->pid.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
     cfg->pid.feedforward_duty = feedforward_duty;
     cfg->pid.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
@@ -119,10 +120,12 @@ static void handle_requests(struct lensfw *fw)
 
 static void run_program(struct lensfw *fw)
 {
+    fw->ref_slope_q8[0] = 0;
+    fw->ref_slope_q8[1] = 0;
     if (fw->state != LENSFW_STATE_RUNNING) {
         return;
     }
-    if (!lensfw_seq_step(&fw->seq, fw->ref_q8)) {
+    if (!lensfw_seq_step(&fw->seq, fw->ref_q8, fw->ref_slope_q8)) {
         fw->state = LENSFW_STATE_IDLE;
         end_program(fw, LENSFW_DONE_REASON_COMPLETED);
         return;
@@ -210,7 +213,8 @@ void lensfw_tick(struct lensfw *fw)
     for (axis = 0; axis < LENSFW_AXES; ++axis) {
         const struct lensfw_axis_config *cfg = &fw->axis_cfg[axis];
         int32_t error_q8 = fw->ref_q8[axis] - (int32_t)fw->pos_counts[axis] * 256;
-        int16_t drive = lensfw_pid_step(&cfg->pid, &fw->pid[axis], fw->ref_q8[axis], fw->pos_counts[axis]);
+        int16_t drive = lensfw_pid_step(&cfg->pid, &fw->pid[axis], fw->ref_q8[axis], fw->ref_slope_q8[axis],
+                                        fw->pos_counts[axis]);
         fw->drive_duty[axis] = drive;
         saturated = (uint8_t)(saturated | fw->pid[axis].saturated);
         hal_pwm_write(fw->hal, axis, (uint16_t)(drive < 0 ? -drive : drive), (uint8_t)(drive < 0));
@@ -355,9 +359,10 @@ static uint8_t configure_axis(struct lensfw *fw, const struct lensfw_msg_configu
 {
     struct lensfw_axis_config *cfg;
     int32_t limit_q16;
-    if (m->axis >= LENSFW_AXES || m->kp_q16 < 0 || m->ki_q16 < 0 || m->kd_q16 < 0 || m->d_filter_alpha_q15 == 0u ||
-        m->d_filter_alpha_q15 > 32768u || m->duty_limit < 1 || m->duty_limit > LENSFW_DUTY_MAX ||
-        m->feedforward_duty > m->duty_limit || m->feedforward_duty < -m->duty_limit) {
+    if (m->axis >= LENSFW_AXES || m->kp_q16 < 0 || m->ki_q16 < 0 || m->kd_q16 < 0 || m->kv_q16 < 0 ||
+        m->d_filter_alpha_q15 == 0u || m->d_filter_alpha_q15 > 32768u || m->duty_limit < 1 ||
+        m->duty_limit > LENSFW_DUTY_MAX || m->feedforward_duty > m->duty_limit ||
+        m->feedforward_duty < -m->duty_limit) {
         return refuse_bad_command(fw);
     }
     cfg = &fw->axis_cfg[m->axis];
@@ -366,6 +371,7 @@ static uint8_t configure_axis(struct lensfw *fw, const struct lensfw_msg_configu
     cfg->pid.kp_q16 = m->kp_q16;
     cfg->pid.ki_q16 = m->ki_q16;
     cfg->pid.kd_q16 = m->kd_q16;
+    cfg->pid.kv_q16 = m->kv_q16;
     cfg->pid.d_filter_alpha_q15 = m->d_filter_alpha_q15;
     cfg->pid.feedforward_duty = m->feedforward_duty;
     cfg->pid.duty_limit = m->duty_limit;

@@ -13,7 +13,7 @@ void lensfw_pid_reset(struct lensfw_pid_state *state)
 }
 
 int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_state *state, int32_t ref_q8,
-                        int32_t pos_counts)
+                        int32_t ref_slope_q8, int32_t pos_counts)
 {
     const int64_t limit_q16 = (int64_t)cfg->duty_limit * 65536;
     int64_t error_q8;
@@ -24,6 +24,7 @@ int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_s
     int64_t i_new_q16;
     int64_t ff_q16;
     int64_t u_q16;
+    int64_t u_no_i_q16;
 
     if (!state->primed) {
         state->prev_pos_counts = pos_counts;
@@ -41,13 +42,17 @@ int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_s
     d_q16 = lensfw_round_shift((int64_t)cfg->kd_q16 * (int64_t)state->rate_q8, 8);
     i_step_q16 = lensfw_round_shift((int64_t)cfg->ki_q16 * error_q8, 8);
     i_new_q16 = lensfw_clamp64((int64_t)state->integral_q16 + i_step_q16, -limit_q16, limit_q16);
-    ff_q16 = (int64_t)cfg->feedforward_duty * 65536;
+    /* Feed-forward: the constant offset plus K_v times the reference slope; with K_v = K_d a ramp sees the
+     * derivative-on-error law, while jumps (slope 0) still give no derivative kick. */
+    ff_q16 = (int64_t)cfg->feedforward_duty * 65536 +
+             lensfw_round_shift((int64_t)cfg->kv_q16 * (int64_t)ref_slope_q8, 8);
+    u_no_i_q16 = p_q16 + ff_q16 - d_q16;
 
-    u_q16 = p_q16 + i_new_q16 + ff_q16 - d_q16;
+    u_q16 = u_no_i_q16 + i_new_q16;
     /* Clamping anti-windup: while the output saturates, freeze the integrator if it would grow further. */
     if ((u_q16 > limit_q16 && i_step_q16 > 0) || (u_q16 < -limit_q16 && i_step_q16 < 0)) {
         i_new_q16 = state->integral_q16;
-        u_q16 = p_q16 + i_new_q16 + ff_q16 - d_q16;
+        u_q16 = u_no_i_q16 + i_new_q16;
     }
     state->integral_q16 = (int32_t)i_new_q16;
     state->saturated = (uint8_t)(u_q16 > limit_q16 || u_q16 < -limit_q16);

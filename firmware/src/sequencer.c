@@ -17,6 +17,8 @@ void lensfw_seq_init(struct lensfw_sequencer *seq)
     seq->elapsed_ticks = 0;
     seq->acc[0] = 0;
     seq->acc[1] = 0;
+    seq->slope_q8[0] = 0;
+    seq->slope_q8[1] = 0;
     seq->executed = 0;
 }
 
@@ -60,11 +62,13 @@ void lensfw_seq_clear(struct lensfw_sequencer *seq)
     seq->active = 0;
 }
 
-uint8_t lensfw_seq_step(struct lensfw_sequencer *seq, int32_t ref_q8[2])
+uint8_t lensfw_seq_step(struct lensfw_sequencer *seq, int32_t ref_q8[2], int32_t slope_q8[2])
 {
     uint8_t axis;
     if (!seq->active) {
         if (seq->head == seq->tail) {
+            slope_q8[0] = 0;
+            slope_q8[1] = 0;
             return 0;
         }
         LENSFW_BARRIER();
@@ -73,6 +77,17 @@ uint8_t lensfw_seq_step(struct lensfw_sequencer *seq, int32_t ref_q8[2])
         seq->elapsed_ticks = 0;
         seq->acc[0] = 0;
         seq->acc[1] = 0;
+        for (axis = 0; axis < 2u; ++axis) {
+            /* delta / K rounded half up, from the precomputed step and remainder: no division in the tick. */
+            int32_t slope = 0;
+            if (seq->current.duration_ticks > 1u) {
+                slope = seq->current.step_q8[axis];
+                if (seq->current.rem[axis] >= seq->current.duration_ticks - seq->current.rem[axis]) {
+                    slope += 1;
+                }
+            }
+            seq->slope_q8[axis] = slope;
+        }
         seq->active = 1;
         if (seq->executed < 0xffffu) {
             seq->executed++;
@@ -85,6 +100,7 @@ uint8_t lensfw_seq_step(struct lensfw_sequencer *seq, int32_t ref_q8[2])
             seq->acc[axis] -= seq->current.duration_ticks;
             ref_q8[axis] += 1;
         }
+        slope_q8[axis] = seq->slope_q8[axis];
     }
     seq->elapsed_ticks++;
     if (seq->elapsed_ticks >= seq->current.duration_ticks) {

@@ -1,4 +1,5 @@
-/* Core unit tests through the protocol: sequencing of frames, trigger timing, refusals and fault latching. */
+/* Core unit tests through the protocol: sequencing of frames, trigger timing, velocity feed-forward, refusals
+ * and fault latching. */
 #include <string.h>
 
 #include "test.h"
@@ -215,6 +216,79 @@ static void test_program_timing_and_trigger(void)
     CHECK_EQ(frames[n - 1u].payload[4], LENSFW_DONE_REASON_STOPPED);
 }
 
+static uint8_t configure_x(int32_t kv_q16)
+{
+    uint8_t p[LENSFW_MSG_CONFIGURE_AXIS_SIZE];
+    struct lensfw_msg_configure_axis a;
+    a.axis = 0;
+    a.kp_q16 = LENSFW_DEFAULT_KP_Q16;
+    a.ki_q16 = LENSFW_DEFAULT_KI_Q16;
+    a.kd_q16 = LENSFW_DEFAULT_KD_Q16;
+    a.kv_q16 = kv_q16;
+    a.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
+    a.feedforward_duty = 0;
+    a.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
+    a.max_error_counts = 0;
+    a.max_error_ticks = LENSFW_DEFAULT_MAX_ERROR_TICKS;
+    return command(LENSFW_MSG_CONFIGURE_AXIS, p, lensfw_pack_configure_axis(p, &a));
+}
+
+/* X drive on every tick of: jump to 1000, ramp to 1100 at 2 counts/tick (50 ticks), hold 10 ticks, with the
+ * ADC following the reference exactly, so that only the derivative and the feed-forward act. */
+static void run_ramp(int32_t kv_q16, int32_t drive[61])
+{
+    uint32_t t;
+    setup();
+    CHECK_EQ(configure_x(kv_q16), LENSFW_RESULT_OK);
+    CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, kv_q16);
+    hal.adc[0] = 1000;
+    CHECK_EQ(move_now(1000 * 256, 2048 * 256), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(1100 * 256, 2048 * 256, 50), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(1100 * 256, 2048 * 256, 10), LENSFW_RESULT_OK);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    for (t = 0; t <= 60u; ++t) {
+        hal.adc[0] = (uint16_t)(t <= 50u ? 1000u + 2u * t : 1100u);
+        test_ticks(&fw, 1);
+        CHECK_EQ(fw.ref_q8[0], (int32_t)hal.adc[0] * 256);
+        CHECK_EQ(fw.ref_slope_q8[0], (t >= 1u && t <= 50u) ? 512 : 0);
+        drive[t] = hal.drive[0];
+    }
+}
+
+static void test_velocity_feedforward(void)
+{
+    int32_t without[61];
+    int32_t with[61];
+    uint32_t t;
+    setup();
+    CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
+    CHECK_EQ(fw.axis_cfg[1].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
+    run_ramp(0, without);
+    run_ramp(LENSFW_DEFAULT_KV_Q16, with);
+    /* The jump (move_now, slope 0 checked in run_ramp) feeds nothing forward. */
+    CHECK_EQ(without[0], 0);
+    CHECK_EQ(with[0], 0);
+    /* Once the rate filter has settled on 2 counts/tick: without K_v the derivative brakes the ramp by
+     * K_d x 2 = 15.4 duty; with K_v = K_d the feed-forward cancels it exactly. */
+    for (t = 20; t <= 50u; ++t) {
+        CHECK_EQ(without[t], -15);
+        CHECK_EQ(with[t], 0);
+    }
+    /* During the ramp the feed-forward adds K_v x 2 duty (15.4, rounded either way). */
+    for (t = 1; t <= 50u; ++t) {
+        CHECK(with[t] - without[t] == 15 || with[t] - without[t] == 16);
+    }
+    /* The hold (slope 0) gets no feed-forward: the same drive as without K_v. */
+    for (t = 51; t <= 60u; ++t) {
+        CHECK_EQ(with[t], without[t]);
+    }
+    /* A negative K_v is refused like the other gains. */
+    CHECK_EQ(configure_x(-1), LENSFW_RESULT_BAD_ARGUMENT);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
+    CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
+}
+
 static void test_refusals_and_faults(void)
 {
     uint16_t i;
@@ -293,6 +367,7 @@ static void test_watchdog_and_tracking(void)
         a.kp_q16 = LENSFW_DEFAULT_KP_Q16;
         a.ki_q16 = LENSFW_DEFAULT_KI_Q16;
         a.kd_q16 = LENSFW_DEFAULT_KD_Q16;
+        a.kv_q16 = LENSFW_DEFAULT_KV_Q16;
         a.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
         a.feedforward_duty = 0;
         a.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
@@ -348,6 +423,7 @@ int main(void)
 {
     test_sequence_numbers();
     test_program_timing_and_trigger();
+    test_velocity_feedforward();
     test_refusals_and_faults();
     test_watchdog_and_tracking();
     test_telemetry();

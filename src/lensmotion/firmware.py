@@ -49,9 +49,10 @@ __all__ = [
 ]
 
 #: Version of the C ABI this module speaks (``LENSFW_ABI_VERSION`` in firmware/include/lensfw/config.h).
-ABI_VERSION = 1
+ABI_VERSION = 2
 _STATUS_WORDS = 16
-_PID_CONFIG_WORDS = 6
+_AXIS_CONFIG_WORDS = 9
+_PID_CONFIG_WORDS = 7
 _PID_STATE_WORDS = 5
 _TX_CHUNK = 65536
 
@@ -124,6 +125,7 @@ class AxisConfig(NamedTuple):
     kp_q16: int
     ki_q16: int
     kd_q16: int
+    kv_q16: int
     d_filter_alpha_q15: int
     feedforward_duty: int
     duty_limit: int
@@ -197,7 +199,7 @@ def load_library():
         "lensfw_host_tick": (i32, [p, pi32, pi32]),
         "lensfw_host_status": (None, [p, pi32]),
         "lensfw_host_axis_config": (i32, [p, i32, pi32]),
-        "lensfw_pid_step_for_test": (i32, [pi32, pi32, i32, i32]),
+        "lensfw_pid_step_for_test": (i32, [pi32, pi32, i32, i32, i32]),
     }
     try:
         for name, (restype, argtypes) in signatures.items():
@@ -343,25 +345,27 @@ class Firmware:
 
     def axis_config(self, axis):
         """The :class:`AxisConfig` of axis 0 (X) or 1 (Y) currently in effect."""
-        out = (ctypes.c_int32 * 8)()
+        out = (ctypes.c_int32 * _AXIS_CONFIG_WORDS)()
         if self._lib.lensfw_host_axis_config(self._checked(), int(axis), out) != 0:
             raise ValueError(f"axis must be 0 (X) or 1 (Y), got {axis!r}")
         return AxisConfig(*out)
 
 
-def pid_step_native(config, state, ref_counts_q8, pos_counts):
+def pid_step_native(config, state, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
     """Run the C PID step once (``lensfw_pid_step_for_test``), for bit-exact comparisons.
 
     Parameters
     ----------
-    config : sequence of int, length 6
-        kp_q16, ki_q16, kd_q16, d_filter_alpha_q15, feedforward_duty, duty_limit.
+    config : sequence of int, length 7
+        kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15, feedforward_duty, duty_limit.
     state : sequence of int, length 5
         integral_q16, rate_q8, prev_pos_counts, primed, saturated.
     ref_counts_q8 : int
         Reference, Q.8 counts.
     pos_counts : int
         Measurement, counts.
+    ref_slope_counts_q8 : int, optional
+        Reference slope (velocity feed-forward input), Q.8 counts per tick; default 0.
 
     Returns
     -------
@@ -373,5 +377,5 @@ def pid_step_native(config, state, ref_counts_q8, pos_counts):
         raise ValueError(f"config needs {_PID_CONFIG_WORDS} values and state {_PID_STATE_WORDS}")
     cfg = (ctypes.c_int32 * _PID_CONFIG_WORDS)(*(int(v) for v in config))
     st = (ctypes.c_int32 * _PID_STATE_WORDS)(*(int(v) for v in state))
-    drive = lib.lensfw_pid_step_for_test(cfg, st, int(ref_counts_q8), int(pos_counts))
+    drive = lib.lensfw_pid_step_for_test(cfg, st, int(ref_counts_q8), int(ref_slope_counts_q8), int(pos_counts))
     return int(drive), tuple(st)

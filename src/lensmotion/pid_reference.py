@@ -6,12 +6,17 @@ The firmware (``firmware/src/pid.c``) works in drive units: the output is a sign
 factor ``R * 511 / V_s`` (2044 duty/A with R = 20 ohm, V_s = 5 V). Gains travel in Q16.16, the derivative-filter
 weight in Q0.15, positions in Q.8 (:mod:`lensmotion.units`); see ``docs/firmware.md``.
 
-The control law, per tick n (e in counts, reference r in Q.8, measurement y in counts)::
+The control law, per tick n (e in counts, reference r in Q.8, measurement y in counts, s the reference slope
+the sequencer reports: the current move's delta / K in counts/tick, 0 for ``move_now`` jumps and holds)::
 
     e_n     = r_n - y_n
     rate_n  = rate_{n-1} + alpha * ((y_n - y_{n-1}) - rate_{n-1})      # filtered measurement rate, counts/tick
     I_n     = clamp(I_{n-1} + K_i e_n, +-limit), frozen while saturated and growing (clamping anti-windup)
-    u_n     = K_p e_n + I_n + u_ff - K_d rate_n,   drive_n = round(clamp(u_n, +-limit))
+    u_n     = K_p e_n + I_n + u_ff + K_v s_n - K_d rate_n,   drive_n = round(clamp(u_n, +-limit))
+
+With K_v = K_d (the default) a ramp sees the derivative-on-error law of the theory reference (section 3.6)
+without its derivative kick on jumps; K_v = 0 leaves the derivative on the measurement alone, whose ramp lag is
+(K_d + b) s / K_p before the integrator catches up (b the plant's viscous plus back-EMF damping in drive units).
 
 References
 ----------
@@ -21,7 +26,7 @@ Theory reference section 3.6 (gains designed at omega_n = 2 pi 50 Hz, zeta = 0.7
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from lensmotion import units
 
@@ -90,6 +95,9 @@ class PidGainsSI:
         Integral gain (A per count-second), default 3.31e-2.
     kd_a_s_per_count : float
         Derivative gain on the measurement (A per count/s), default 3.76e-6.
+    kv_a_s_per_count : float or None
+        Reference-velocity feed-forward gain (A per count/s of the reference slope); None (default) means equal
+        to ``kd_a_s_per_count``, which gives a ramp the derivative-on-error behaviour (docs/firmware.md).
     derivative_filter_hz : float
         Corner of the first-order filter on the measured rate, default 150 Hz.
     feedforward_a : float
@@ -101,6 +109,7 @@ class PidGainsSI:
     kp_a_per_count: float = 8.43e-4
     ki_a_per_count_s: float = 3.31e-2
     kd_a_s_per_count: float = 3.76e-6
+    kv_a_s_per_count: float | None = None
     derivative_filter_hz: float = 150.0
     feedforward_a: float = 0.0
     duty_limit: int = DUTY_MAX
@@ -114,7 +123,11 @@ DEFAULT_GAINS_Y = PidGainsSI(feedforward_a=0.098)
 
 @dataclass(frozen=True)
 class FixedGains:
-    """Integer gains in firmware units (the ``configure_axis`` fields and ``struct lensfw_pid_config``)."""
+    """Integer gains in firmware units (the ``configure_axis`` fields and ``struct lensfw_pid_config``).
+
+    ``kv_q16`` (keyword only) is the velocity feed-forward gain, duty per count/tick of reference slope in
+    Q16.16; left out (None) it is set equal to ``kd_q16``, the firmware's default.
+    """
 
     kp_q16: int
     ki_q16: int
@@ -122,9 +135,12 @@ class FixedGains:
     d_filter_alpha_q15: int
     feedforward_duty: int
     duty_limit: int
+    kv_q16: int | None = field(default=None, kw_only=True)
 
     def __post_init__(self):
-        for name in ("kp_q16", "ki_q16", "kd_q16"):
+        if self.kv_q16 is None:
+            object.__setattr__(self, "kv_q16", self.kd_q16)
+        for name in ("kp_q16", "ki_q16", "kd_q16", "kv_q16"):
             value = getattr(self, name)
             if not 0 <= value <= 2**31 - 1:
                 raise ValueError(f"FixedGains.{name}={value} outside 0..2^31-1")
@@ -136,8 +152,8 @@ class FixedGains:
             raise ValueError(f"FixedGains.feedforward_duty={self.feedforward_duty} exceeds duty_limit")
 
     def as_config_vector(self):
-        """The six integers of ``lensfw_pid_step_for_test``'s configuration."""
-        return (self.kp_q16, self.ki_q16, self.kd_q16, self.d_filter_alpha_q15, self.feedforward_duty,
+        """The seven integers of ``lensfw_pid_step_for_test``'s configuration (``configure_axis`` order)."""
+        return (self.kp_q16, self.ki_q16, self.kd_q16, self.kv_q16, self.d_filter_alpha_q15, self.feedforward_duty,
                 self.duty_limit)
 
 
@@ -161,7 +177,8 @@ def gains_to_fixed(gains, drive=DriveConstants(), tick_s=units.TICK_S):
         If a gain is negative or does not fit its Q format.
     """
     scale = drive.duty_per_amp
-    if min(gains.kp_a_per_count, gains.ki_a_per_count_s, gains.kd_a_s_per_count) < 0:
+    kv = gains.kd_a_s_per_count if gains.kv_a_s_per_count is None else gains.kv_a_s_per_count
+    if min(gains.kp_a_per_count, gains.ki_a_per_count_s, gains.kd_a_s_per_count, kv) < 0:
         raise ValueError("PID gains must not be negative")
     if not gains.derivative_filter_hz > 0:
         raise ValueError("derivative_filter_hz must be positive")
@@ -170,6 +187,7 @@ def gains_to_fixed(gains, drive=DriveConstants(), tick_s=units.TICK_S):
         kp_q16=units.to_fixed(gains.kp_a_per_count * scale, GAIN_FRACTION_BITS),
         ki_q16=units.to_fixed(gains.ki_a_per_count_s * tick_s * scale, GAIN_FRACTION_BITS),
         kd_q16=units.to_fixed(gains.kd_a_s_per_count / tick_s * scale, GAIN_FRACTION_BITS),
+        kv_q16=units.to_fixed(kv / tick_s * scale, GAIN_FRACTION_BITS),
         d_filter_alpha_q15=max(1, units.to_fixed(alpha, FILTER_FRACTION_BITS)),
         feedforward_duty=int(round(gains.feedforward_a * scale)),
         duty_limit=int(gains.duty_limit),
@@ -203,6 +221,7 @@ def configure_axis_fields(axis, fixed, *, max_error_counts=256, max_error_ticks=
         "kp_q16": fixed.kp_q16,
         "ki_q16": fixed.ki_q16,
         "kd_q16": fixed.kd_q16,
+        "kv_q16": fixed.kv_q16,
         "d_filter_alpha_q15": fixed.d_filter_alpha_q15,
         "feedforward_duty": fixed.feedforward_duty,
         "duty_limit": fixed.duty_limit,
@@ -236,7 +255,7 @@ def _clamp(value, low, high):
     return low if value < low else high if value > high else value
 
 
-def pid_step(fixed, state, ref_counts_q8, pos_counts):
+def pid_step(fixed, state, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
     """One PID step, bit-exact with the firmware's ``lensfw_pid_step``.
 
     Parameters
@@ -247,6 +266,9 @@ def pid_step(fixed, state, ref_counts_q8, pos_counts):
         Reference, Q.8 counts (int32).
     pos_counts : int
         Measurement, counts (int32).
+    ref_slope_counts_q8 : int, optional
+        Reference slope, Q.8 counts per tick (int32): what the sequencer reports for the current move
+        (0 for jumps and holds, the default).
 
     Returns
     -------
@@ -265,11 +287,12 @@ def pid_step(fixed, state, ref_counts_q8, pos_counts):
     d_q16 = _round_shift(fixed.kd_q16 * rate_q8, 8)
     i_step_q16 = _round_shift(fixed.ki_q16 * error_q8, 8)
     i_new_q16 = _clamp(state.integral_q16 + i_step_q16, -limit_q16, limit_q16)
-    ff_q16 = fixed.feedforward_duty << 16
-    u_q16 = p_q16 + i_new_q16 + ff_q16 - d_q16
+    ff_q16 = (fixed.feedforward_duty << 16) + _round_shift(fixed.kv_q16 * ref_slope_counts_q8, 8)
+    u_no_i_q16 = p_q16 + ff_q16 - d_q16
+    u_q16 = u_no_i_q16 + i_new_q16
     if (u_q16 > limit_q16 and i_step_q16 > 0) or (u_q16 < -limit_q16 and i_step_q16 < 0):
         i_new_q16 = state.integral_q16
-        u_q16 = p_q16 + i_new_q16 + ff_q16 - d_q16
+        u_q16 = u_no_i_q16 + i_new_q16
     saturated = int(u_q16 > limit_q16 or u_q16 < -limit_q16)
     drive = _round_shift(_clamp(u_q16, -limit_q16, limit_q16), 16)
     return drive, PidState(i_new_q16, rate_q8, pos_counts, 1, saturated)
@@ -291,7 +314,8 @@ class FixedPointPid:
         """Clear the state (the gains are kept)."""
         self.state = PidState()
 
-    def step(self, ref_counts_q8, pos_counts):
-        """Advance one tick; return the drive in duty counts."""
-        drive, self.state = pid_step(self.fixed, self.state, int(ref_counts_q8), int(pos_counts))
+    def step(self, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
+        """Advance one tick (reference and slope in Q.8 counts, counts/tick); return the drive in duty counts."""
+        drive, self.state = pid_step(self.fixed, self.state, int(ref_counts_q8), int(pos_counts),
+                                     int(ref_slope_counts_q8))
         return drive

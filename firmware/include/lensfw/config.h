@@ -8,6 +8,7 @@
 #define LENSFW_DEFAULT_KP_Q16 112925
 #define LENSFW_DEFAULT_KI_Q16 4434
 #define LENSFW_DEFAULT_KD_Q16 503673
+#define LENSFW_DEFAULT_KV_Q16 503673
 #define LENSFW_DEFAULT_D_FILTER_ALPHA_Q15 20000u
 /* Gravity feed-forward on Y: m g / K_f = 98 mA -> 200 duty counts; none on X. */
 #define LENSFW_DEFAULT_FEEDFORWARD_X_DUTY 0
@@ -17,6 +18,6 @@
 #define LENSFW_DEFAULT_MAX_ERROR_COUNTS 256u
 #define LENSFW_DEFAULT_MAX_ERROR_TICKS 100u
 /* Version of the host library's C ABI (lensfw_host.h); bump on any change of an exported signature. */
-#define LENSFW_ABI_VERSION 1u
+#define LENSFW_ABI_VERSION 2u
 
 #endif /* LENSFW_CONFIG_H */

@@ -45,6 +45,7 @@ struct lensfw {
     /* control state (tick) */
     struct lensfw_pid_state pid[2];
     int32_t ref_q8[2];
+    int32_t ref_slope_q8[2];        /* slope of the move that produced ref_q8, counts/tick Q.8; 0 when none */
     uint16_t pos_counts[2];
     int16_t drive_duty[2];
     uint16_t error_ticks[2];

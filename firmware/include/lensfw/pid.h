@@ -1,4 +1,5 @@
-/* Fixed-point PID of one lens axis: derivative on the filtered measurement, clamping anti-windup. */
+/* Fixed-point PID of one lens axis: derivative on the filtered measurement, reference-velocity feed-forward,
+ * clamping anti-windup. */
 #ifndef LENSFW_PID_H
 #define LENSFW_PID_H
 
@@ -10,6 +11,7 @@ struct lensfw_pid_config {
     int32_t kp_q16;              /* duty per count of error, Q16.16 */
     int32_t ki_q16;              /* duty per (count of error x tick), Q16.16 */
     int32_t kd_q16;              /* duty per (count/tick) of filtered measurement rate, Q16.16 */
+    int32_t kv_q16;              /* duty per (count/tick) of reference slope (velocity feed-forward), Q16.16 */
     uint16_t d_filter_alpha_q15; /* weight of the newest measurement difference, Q0.15, 1..32768 */
     int16_t feedforward_duty;    /* constant offset (gravity on Y), duty counts */
     int16_t duty_limit;          /* output saturation, 1..511 duty counts */
@@ -26,9 +28,10 @@ struct lensfw_pid_state {
 
 void lensfw_pid_reset(struct lensfw_pid_state *state);
 
-/* One control step. ref_q8: reference (counts, Q.8); pos_counts: measurement (counts).
+/* One control step. ref_q8: reference (counts, Q.8); ref_slope_q8: the reference's velocity (counts/tick, Q.8;
+ * the sequencer's slope of the current move, 0 for jumps and holds); pos_counts: measurement (counts).
  * Returns the drive in duty counts, within +-duty_limit. Integer arithmetic only, no division. */
 int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_state *state, int32_t ref_q8,
-                        int32_t pos_counts);
+                        int32_t ref_slope_q8, int32_t pos_counts);
 
 #endif /* LENSFW_PID_H */

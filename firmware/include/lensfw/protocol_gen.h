@@ -5,7 +5,7 @@
 
 #include <stdint.h>
 
-#define LENSFW_PROTOCOL_HASH 0xc9a24778ul
+#define LENSFW_PROTOCOL_HASH 0xc402c767ul
 #define LENSFW_PROTOCOL_VERSION 1
 #define LENSFW_FRAME_SYNC 126
 #define LENSFW_FRAME_HEADER_BYTES 4
@@ -69,9 +69,9 @@
 /* h2f 5: heartbeat */
 #define LENSFW_MSG_HEARTBEAT 5u
 #define LENSFW_MSG_HEARTBEAT_SIZE 0u
-/* h2f 6: configure_axis axis=%c kp_q16=%i ki_q16=%i kd_q16=%i d_filter_alpha_q15=%hu feedforward_duty=%hi duty_limit=%hi max_error_counts=%hu max_error_ticks=%hu */
+/* h2f 6: configure_axis axis=%c kp_q16=%i ki_q16=%i kd_q16=%i kv_q16=%i d_filter_alpha_q15=%hu feedforward_duty=%hi duty_limit=%hi max_error_counts=%hu max_error_ticks=%hu */
 #define LENSFW_MSG_CONFIGURE_AXIS 6u
-#define LENSFW_MSG_CONFIGURE_AXIS_SIZE 23u
+#define LENSFW_MSG_CONFIGURE_AXIS_SIZE 27u
 /* h2f 7: configure_system watchdog_ticks=%hu */
 #define LENSFW_MSG_CONFIGURE_SYSTEM 7u
 #define LENSFW_MSG_CONFIGURE_SYSTEM_SIZE 2u
@@ -197,6 +197,7 @@ struct lensfw_msg_configure_axis {
     int32_t kp_q16;
     int32_t ki_q16;
     int32_t kd_q16;
+    int32_t kv_q16;
     uint16_t d_filter_alpha_q15;
     int16_t feedforward_duty;
     int16_t duty_limit;
@@ -209,11 +210,12 @@ static inline void lensfw_unpack_configure_axis(const uint8_t *p, struct lensfw_
     m->kp_q16 = lensfw_get_i32(p + 1);
     m->ki_q16 = lensfw_get_i32(p + 5);
     m->kd_q16 = lensfw_get_i32(p + 9);
-    m->d_filter_alpha_q15 = lensfw_get_u16(p + 13);
-    m->feedforward_duty = lensfw_get_i16(p + 15);
-    m->duty_limit = lensfw_get_i16(p + 17);
-    m->max_error_counts = lensfw_get_u16(p + 19);
-    m->max_error_ticks = lensfw_get_u16(p + 21);
+    m->kv_q16 = lensfw_get_i32(p + 13);
+    m->d_filter_alpha_q15 = lensfw_get_u16(p + 17);
+    m->feedforward_duty = lensfw_get_i16(p + 19);
+    m->duty_limit = lensfw_get_i16(p + 21);
+    m->max_error_counts = lensfw_get_u16(p + 23);
+    m->max_error_ticks = lensfw_get_u16(p + 25);
 }
 static inline uint8_t lensfw_pack_configure_axis(uint8_t *p, const struct lensfw_msg_configure_axis *m)
 {
@@ -221,12 +223,13 @@ static inline uint8_t lensfw_pack_configure_axis(uint8_t *p, const struct lensfw
     lensfw_put_u32(p + 1, (uint32_t)m->kp_q16);
     lensfw_put_u32(p + 5, (uint32_t)m->ki_q16);
     lensfw_put_u32(p + 9, (uint32_t)m->kd_q16);
-    lensfw_put_u16(p + 13, m->d_filter_alpha_q15);
-    lensfw_put_u16(p + 15, (uint16_t)m->feedforward_duty);
-    lensfw_put_u16(p + 17, (uint16_t)m->duty_limit);
-    lensfw_put_u16(p + 19, m->max_error_counts);
-    lensfw_put_u16(p + 21, m->max_error_ticks);
-    return 23u;
+    lensfw_put_u32(p + 13, (uint32_t)m->kv_q16);
+    lensfw_put_u16(p + 17, m->d_filter_alpha_q15);
+    lensfw_put_u16(p + 19, (uint16_t)m->feedforward_duty);
+    lensfw_put_u16(p + 21, (uint16_t)m->duty_limit);
+    lensfw_put_u16(p + 23, m->max_error_counts);
+    lensfw_put_u16(p + 25, m->max_error_ticks);
+    return 27u;
 }
 
 struct lensfw_msg_configure_system {

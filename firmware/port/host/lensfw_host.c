@@ -182,15 +182,17 @@ int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, in
     out[0] = cfg->pid.kp_q16;
     out[1] = cfg->pid.ki_q16;
     out[2] = cfg->pid.kd_q16;
-    out[3] = cfg->pid.d_filter_alpha_q15;
-    out[4] = cfg->pid.feedforward_duty;
-    out[5] = cfg->pid.duty_limit;
-    out[6] = cfg->max_error_counts;
-    out[7] = cfg->max_error_ticks;
+    out[3] = cfg->pid.kv_q16;
+    out[4] = cfg->pid.d_filter_alpha_q15;
+    out[5] = cfg->pid.feedforward_duty;
+    out[6] = cfg->pid.duty_limit;
+    out[7] = cfg->max_error_counts;
+    out[8] = cfg->max_error_ticks;
     return 0;
 }
 
-int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t pos_counts)
+int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t ref_slope_q8,
+                                 int32_t pos_counts)
 {
     struct lensfw_pid_config c;
     struct lensfw_pid_state s;
@@ -198,15 +200,16 @@ int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref
     c.kp_q16 = cfg[0];
     c.ki_q16 = cfg[1];
     c.kd_q16 = cfg[2];
-    c.d_filter_alpha_q15 = (uint16_t)cfg[3];
-    c.feedforward_duty = (int16_t)cfg[4];
-    c.duty_limit = (int16_t)cfg[5];
+    c.kv_q16 = cfg[3];
+    c.d_filter_alpha_q15 = (uint16_t)cfg[4];
+    c.feedforward_duty = (int16_t)cfg[5];
+    c.duty_limit = (int16_t)cfg[6];
     s.integral_q16 = state[0];
     s.rate_q8 = state[1];
     s.prev_pos_counts = state[2];
     s.primed = (uint8_t)state[3];
     s.saturated = (uint8_t)state[4];
-    drive = lensfw_pid_step(&c, &s, ref_q8, pos_counts);
+    drive = lensfw_pid_step(&c, &s, ref_q8, ref_slope_q8, pos_counts);
     state[0] = s.integral_q16;
     state[1] = s.rate_q8;
     state[2] = s.prev_pos_counts;

@@ -13,7 +13,7 @@
 /* Number of int32 values lensfw_host_status() writes. */
 #define LENSFW_HOST_STATUS_WORDS 16
 /* Number of int32 values of a PID configuration / state vector for lensfw_pid_step_for_test(). */
-#define LENSFW_HOST_PID_CONFIG_WORDS 6
+#define LENSFW_HOST_PID_CONFIG_WORDS 7
 #define LENSFW_HOST_PID_STATE_WORDS 5
 
 struct lensfw_host;
@@ -34,12 +34,16 @@ LENSFW_EXPORT int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *
 /* Snapshot: state, fault, queue_depth, tick, ref_x_q8, ref_y_q8, pos_x, pos_y, drive_x, drive_y, trigger,
  * telemetry_dropped, rx_errors, tx_dropped, program_tick, tx_pending_bytes. */
 LENSFW_EXPORT void lensfw_host_status(const struct lensfw_host *host, int32_t *out);
-/* Axis configuration: kp_q16, ki_q16, kd_q16, d_filter_alpha_q15, feedforward_duty, duty_limit,
- * max_error_counts, max_error_ticks. Returns 0, or -1 for a bad axis. */
+/* Number of int32 values lensfw_host_axis_config() writes. */
+#define LENSFW_HOST_AXIS_CONFIG_WORDS 9
+
+/* Axis configuration: kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15, feedforward_duty, duty_limit,
+ * max_error_counts, max_error_ticks (the configure_axis fields). Returns 0, or -1 for a bad axis. */
 LENSFW_EXPORT int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, int32_t *out);
-/* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, d_filter_alpha_q15,
+/* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15,
  * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_pos_counts, primed, saturated
- * (updated in place). Returns the drive. */
-LENSFW_EXPORT int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t pos_counts);
+ * (updated in place); ref_slope_q8 the reference slope (counts/tick, Q.8). Returns the drive. */
+LENSFW_EXPORT int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8,
+                                               int32_t ref_slope_q8, int32_t pos_counts);
 
 #endif /* LENSFW_HOST_H */
