@@ -164,10 +164,10 @@ def run(context):
         f"N_s = {_D_COLUMN_NS} and the N_s column d = {_NS_COLUMN_D} (theory reference section 0: the N_s column's "
         "mean matches the d trend near d = 1800-1900). The text's odd N_s (13..33) are run as well: they put a "
         "stationary segment, a delta, in the PSF.",
-        "In the simulation the image-domain RMSE is dominated by the deterministic tracking error (the same in "
-        "every run; see the tracking column), which bends the PSF away from the 1/sqrt model, and by sensor noise, "
-        "not by run-to-run variation; as the bar spreads over a longer PSF its blurred contrast falls, and so does "
-        "this error. Where the image-domain trend disagrees with the paper, that is why; the position-domain proxy "
+        "In the simulation the image-domain RMSE is dominated by the capture's own sensor noise (shot noise "
+        "grows with the blurred bar's brightness, which falls as the PSF lengthens) and by the deterministic "
+        "tracking error (the same in every run; see the tracking column), which bends the PSF away from the "
+        "1/sqrt model, not by run-to-run variation of the path, so it falls as d grows. Where the image-domain trend disagrees with the paper, that is why; the position-domain proxy "
         "isolates the repeatability the paper attributes to d.",
     ]
     result.settings = {"exposure_s": _EXPOSURE_S, "repeats": repeats, "cells": [list(c) for c in cells],
