@@ -26,6 +26,8 @@ __all__ = [
     "circle",
     "polyline",
     "from_kernel",
+    "shape_kernel",
+    "SHAPE_KERNELS",
     "eq3_v_max_positions_per_s",
 ]
 
@@ -402,6 +404,46 @@ def _serpentine_order(points_px, band_px):
     bands = np.floor((points_px[:, 1] - points_px[:, 1].min()) / band_px).astype(np.int64)
     keys = np.where(bands % 2 == 0, points_px[:, 0], -points_px[:, 0])
     return points_px[np.lexsort((keys, bands))]
+
+
+#: Names of the built-in custom-blur shapes of :func:`shape_kernel`.
+SHAPE_KERNELS = ("disk", "hexagon", "heart", "ring")
+
+
+def shape_kernel(name, size_px):
+    """A filled (or ring) shape as a kernel image, for :func:`from_kernel` (bokeh-like custom blur).
+
+    Parameters
+    ----------
+    name : {'disk', 'hexagon', 'heart', 'ring'}
+        The shape.
+    size_px : float
+        Its radius (half width) in image pixels, >= 2.
+
+    Returns
+    -------
+    ndarray, shape (2 k + 1, 2 k + 1)
+        Binary (0/1) float64 kernel, ``k = ceil(1.2 size_px)``, the shape centred, rows pointing down
+        (a heart has its point at the bottom).
+    """
+    if name not in SHAPE_KERNELS:
+        raise ProgramError(f"unknown kernel shape {name!r}; choose one of {', '.join(SHAPE_KERNELS)}")
+    if not (math.isfinite(size_px) and size_px >= 2):
+        raise ProgramError(f"size_px must be at least 2, got {size_px!r}")
+    half = int(math.ceil(1.2 * size_px))
+    rows, cols = np.mgrid[-half:half + 1, -half:half + 1].astype(float)
+    x, y = cols / size_px, -rows / size_px
+    if name == "disk":
+        inside = x**2 + y**2 <= 1
+    elif name == "ring":
+        radius = np.hypot(x, y)
+        inside = (radius <= 1) & (radius >= 1 - 1.5 / size_px)
+    elif name == "hexagon":
+        inside = (np.abs(y) <= math.sqrt(3) / 2) & (math.sqrt(3) * np.abs(x) + np.abs(y) <= math.sqrt(3))
+    else:
+        u, v = 1.15 * x, 1.15 * (y + 0.1)
+        inside = (u**2 + v**2 - 1) ** 3 - u**2 * v**3 <= 0
+    return inside.astype(float)
 
 
 def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positions=_CENTRE,

@@ -9,7 +9,7 @@ import numpy as np
 from lensmotion import units
 from lensmotion.atomic import atomic_path
 
-__all__ = ["design_figure", "save_figure"]
+__all__ = ["design_figure", "save_figure", "display_image", "scanline_figure", "psf_figure", "image_grid_figure"]
 
 
 def save_figure(figure, path, *, dpi=110):
@@ -18,8 +18,19 @@ def save_figure(figure, path, *, dpi=110):
         figure.savefig(temporary, dpi=dpi, format=str(path).rsplit(".", 1)[-1].lower())
 
 
+def _is_two_dimensional(program):
+    """True when the program moves the lens along both axes during the exposure."""
+    _, positions = program.exposure_path(rate_hz=units.CONTROL_RATE_HZ)
+    travel = np.ptp(positions, axis=0)
+    return bool(min(travel) > 0.05 * max(max(travel), 1e-9))
+
+
 def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.2), rate_hz=20_000):
-    """Figure of a program: lens path over time, PSFs at several scene velocities, and their MTFs.
+    """Figure of a program: the lens path, its PSFs and their MTFs.
+
+    One-axis programs show PSF profiles and MTFs at several scene velocities; programs that move along both
+    axes (cross, star, circle, custom kernels) show the 2D PSF of a static scene point and its MTF along x
+    and y.
 
     Parameters
     ----------
@@ -56,20 +67,36 @@ def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.
                   title=f"{program.name} lens path")
     path_axes.legend(loc="best", fontsize="small")
 
-    reference_speed = summary.v_max_px_per_s or 1000.0
-    for fraction in velocity_fractions:
-        velocity = fraction * reference_speed
-        vector = (velocity, 0.0) if axis == "x" else (0.0, velocity)
-        psf = program_psf(program, vector, optics=optics, rate_hz=rate_hz)
-        profile = psf.profile(axis)
-        offsets_px = np.arange(profile.size) - np.argmax(profile)
-        label = f"v = {fraction:g} v_max ({velocity:.0f} px/s)"
-        psf_axes.step(offsets_px, profile, where="mid", label=label)
-        frequencies, modulation = mtf(psf, axis=axis)
-        mtf_axes.semilogy(frequencies, np.maximum(modulation, 1e-4), label=label)
-    psf_axes.set(xlabel=f"displacement along {axis} from the PSF peak (px)", ylabel="weight",
-                 title="PSF (projected, peaks aligned)")
-    psf_axes.legend(fontsize="x-small")
+    if _is_two_dimensional(program) or summary.v_max_px_per_s == 0:
+        psf = program_psf(program, optics=optics, rate_hz=rate_hz)
+        kernel = psf.kernel
+        rows, cols = kernel.shape
+        extent = (-psf.origin_rc[1] - 0.5, cols - psf.origin_rc[1] - 0.5,
+                  rows - psf.origin_rc[0] - 0.5, -psf.origin_rc[0] - 0.5)
+        floor = max(kernel.max() * 1e-4, 1e-12)
+        image = psf_axes.imshow(np.log10(np.maximum(kernel, floor)), extent=extent, cmap="magma",
+                                interpolation="nearest")
+        figure.colorbar(image, ax=psf_axes, label="log10 weight")
+        psf_axes.set(xlabel="x displacement (px)", ylabel="y displacement (px)",
+                     title="PSF of a static point (log scale)")
+        for label, direction in (("along x", "x"), ("along y", "y")):
+            frequencies, modulation = mtf(psf, axis=direction)
+            mtf_axes.semilogy(frequencies, np.maximum(modulation, 1e-4), label=label)
+    else:
+        reference_speed = summary.v_max_px_per_s
+        for fraction in velocity_fractions:
+            velocity = fraction * reference_speed
+            vector = (velocity, 0.0) if axis == "x" else (0.0, velocity)
+            psf = program_psf(program, vector, optics=optics, rate_hz=rate_hz)
+            profile = psf.profile(axis)
+            offsets_px = np.arange(profile.size) - np.argmax(profile)
+            label = f"v = {fraction:g} v_max ({velocity:.0f} px/s)"
+            psf_axes.step(offsets_px, profile, where="mid", label=label)
+            frequencies, modulation = mtf(psf, axis=axis)
+            mtf_axes.semilogy(frequencies, np.maximum(modulation, 1e-4), label=label)
+        psf_axes.set(xlabel=f"displacement along {axis} from the PSF peak (px)", ylabel="weight",
+                     title="PSF (projected, peaks aligned)")
+        psf_axes.legend(fontsize="x-small")
     mtf_axes.set(xlabel="spatial frequency (cycles/px)", ylabel="MTF", title="MTF", ylim=(1e-4, 1.1))
     mtf_axes.legend(fontsize="x-small")
     return figure

@@ -32,6 +32,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return args.handler(args) or 0
+    except BrokenPipeError:
+        sys.stderr.close()
+        return 0
     except (CliError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as error:
         print(f"lensmotion {args.command}: error: {error}", file=sys.stderr)
         return 2

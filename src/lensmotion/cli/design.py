@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from lensmotion import designers, units
 from lensmotion.invariance import summarize_program
 
@@ -36,14 +38,20 @@ def _parse_pair(text):
         raise ValueError(f"expected X,Y (two numbers separated by a comma), got {text!r}") from error
 
 
+_OPTION_SPECS = {
+    "--json": dict(action="store_true", help="print one JSON object instead of the table"),
+    "--plot": dict(metavar="FILE.png", help="draw the path, PSFs and MTFs to this file"),
+    "--save": dict(metavar="PROGRAM.json", help="write the program file"),
+    "--commands": dict(action="store_true", help="also print the firmware command list"),
+}
+
+
 def _common(parser):
     parser.add_argument("--exposure-s", type=float, default=0.3, help="exposure time T (s, default %(default)s)")
     parser.add_argument("--settle-s", type=float, default=designers.DEFAULT_SETTLE_S,
                         help="pre-roll hold at the start point before the exposure (s, default %(default)s)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    parser.add_argument("--plot", metavar="FILE.png", help="draw the path, PSFs and MTFs to this file")
-    parser.add_argument("--save", metavar="PROGRAM.json", help="write the program file")
-    parser.add_argument("--commands", action="store_true", help="also print the firmware command list")
+    for option, spec in _OPTION_SPECS.items():
+        parser.add_argument(option, **spec)
     add_optics_arguments(parser)
 
 
@@ -88,7 +96,55 @@ def register(subparsers):
     circle.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
     _common(circle)
 
+    kernel = designer_parsers.add_parser("kernel", help="custom blur: a path whose dwell time draws a kernel image")
+    source = kernel.add_mutually_exclusive_group(required=True)
+    source.add_argument("--image", help="grayscale kernel image (PNG/TIFF; brighter = more dwell time)")
+    source.add_argument("--shape", choices=designers.SHAPE_KERNELS, help="a built-in shape")
+    kernel.add_argument("--size-px", type=float, default=12.0, help="radius of a built-in shape (px, default %(default)s)")
+    kernel.add_argument("--points", type=int, help="waypoints (default one per 3 ticks of the exposure)")
+    kernel.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
+    kernel.add_argument("--seed", type=int, default=0, help="seed of the sampling jitter")
+    _common(kernel)
+
+    poly = designer_parsers.add_parser("polyline", help="arbitrary points reached at given times")
+    poly.add_argument("--points", required=True,
+                      help="JSON file: a list of [t_s, x, y] rows (t from the exposure start, x/y in positions), "
+                           "or a CSV file with columns t_s,x,y")
+    poly.add_argument("--settle-s", type=float, default=designers.DEFAULT_SETTLE_S,
+                      help="pre-roll hold at the first point (s, default %(default)s)")
+    for option in ("--json", "--plot", "--save", "--commands"):
+        poly.add_argument(option, **_OPTION_SPECS[option])
+    add_optics_arguments(poly)
+
     parser.set_defaults(handler=run)
+
+
+def _read_points(path):
+    """Rows ``[t_s, x, y]`` from a JSON list or a CSV file with a header ``t_s,x,y``."""
+    import csv
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such points file")
+    text = path.read_text(encoding="utf-8")
+    if path.suffix.lower() == ".json":
+        try:
+            rows = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{path}: not valid JSON ({error})") from None
+    else:
+        reader = csv.DictReader(text.splitlines())
+        if reader.fieldnames is None or not {"t_s", "x", "y"} <= set(reader.fieldnames):
+            raise ValueError(f"{path}: a CSV points file needs the columns t_s, x and y")
+        rows = [[record["t_s"], record["x"], record["y"]] for record in reader]
+    try:
+        array = np.array(rows, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: points must be numbers in rows of [t_s, x, y]") from None
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ValueError(f"{path}: points must be rows of [t_s, x, y], got shape {array.shape}")
+    return array
 
 
 def build_program(args):
@@ -106,8 +162,20 @@ def build_program(args):
     if args.designer == "star":
         return designers.star(args.exposure_s, args.arm_length, args.arms, fraction=args.fraction,
                               angle_deg=args.angle_deg, centre_positions=args.centre, settle_s=args.settle_s)
-    return designers.circle(args.exposure_s, args.radius, n_vertices=args.vertices, centre_positions=args.centre,
-                            settle_s=args.settle_s)
+    if args.designer == "circle":
+        return designers.circle(args.exposure_s, args.radius, n_vertices=args.vertices, centre_positions=args.centre,
+                                settle_s=args.settle_s)
+    if args.designer == "kernel":
+        if args.image is not None:
+            from lensmotion.image_io import read_image
+
+            kernel, _ = read_image(args.image, colour="luminance")
+        else:
+            kernel = designers.shape_kernel(args.shape, args.size_px)
+        return designers.from_kernel(kernel, args.exposure_s, optics=optics_from_args(args), n_points=args.points,
+                                     centre_positions=args.centre, settle_s=args.settle_s, rng=args.seed)
+    points = _read_points(args.points)
+    return designers.polyline(points[:, 1:], points[:, 0], settle_s=args.settle_s)
 
 
 def format_summary(summary, program):
