@@ -79,7 +79,7 @@ def test_protocol_mismatch_is_reported_with_both_hashes():
 
 def test_silent_port_gives_a_clear_error():
     with pytest.raises(DeviceError, match="no controller answers"):
-        Device(ScriptedPort(lambda data: b""), ack_timeout_s=0.002, max_attempts=2).connect()
+        Device(ScriptedPort(lambda data: b""), ack_timeout_s=0.002, max_attempts=2, give_up_s=0.0).connect()
 
 
 @pytest.fixture

@@ -82,6 +82,7 @@ def parabola_run(tmp_path_factory):
     with EmulatorProcess("--seed", SEED, "--record", record) as emulator:
         run = _cli("device", "run", program_path, "--port", emulator.path, "--json", "--trace", trace)
         dump = _cli("device", "dump", program_path)
+        status = _cli("device", "status", "--port", emulator.path, "--json")
         stats = emulator.stop()
     assert run.returncode == 0, run.stdout + run.stderr
     return {
@@ -91,6 +92,7 @@ def parabola_run(tmp_path_factory):
         "recording": load_recording(record),
         "stats": stats,
         "dump": dump,
+        "status": status,
         "hil": hil.simulate_program(program, seed=SEED),
     }
 
@@ -183,20 +185,34 @@ def test_dump_shows_the_exact_bytes_sent(parabola_run):
 
 
 # ---------------------------------------------------------------------------------------------- watchdog
+HOST_SCRIPT = """
+import sys, time
+from lensmotion import units
+from lensmotion.device import Device
+device = Device(sys.argv[1])
+device.connect()
+q8 = units.positions_to_fixed
+device.command("move_now", x_counts_q8=q8(1400), y_counts_q8=q8(2048))
+device.command("move_linear", x_counts_q8=q8(2700), y_counts_q8=q8(2048), duration_ticks=5000)
+device.command("start", trigger_delay_ticks=0, trigger_ticks=0)
+print("started", flush=True)
+while True:
+    device.command("heartbeat")
+    time.sleep(0.1)
+"""
+
+
 def test_killed_host_leaves_the_element_held_at_the_centre(tmp_path):
-    """SIGKILL the `device run` process mid-program: within the watchdog time the controller faults link_lost,
-    the reference returns to the centre and the element settles there."""
-    program = designers.linear(3.0, (1400.0, 2048.0), (2700.0, 2048.0), settle_s=0.2)
-    program_path = tmp_path / "slow.json"
-    program.save(program_path)
+    """SIGKILL the host mid-program: within the watchdog time the controller faults link_lost, the reference
+    returns to the centre and the element settles there; a new host reads the fault."""
     record = tmp_path / "record.npz"
     with EmulatorProcess("--seed", 4, "--record", record) as emulator:
-        host = subprocess.Popen([sys.executable, "-m", "lensmotion", "device", "run", str(program_path), "--port",
-                                 emulator.path], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        time.sleep(2.0)  # the host starts (~1 s), connects, uploads; the program runs for 3.2 s
-        assert host.poll() is None, host.communicate()
+        host = subprocess.Popen([sys.executable, "-c", HOST_SCRIPT, emulator.path], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        assert host.stdout.readline().strip() == "started", host.communicate()
+        time.sleep(0.4)  # the program runs (5 s long), the host sends heartbeats
         os.kill(host.pid, signal.SIGKILL)
-        host.wait()
+        host.communicate()
         time.sleep(1.0)
         with Device(emulator.path) as device:
             device.connect()
@@ -275,14 +291,14 @@ def test_emulate_prints_path_first_and_statistics_at_exit():
     assert stats["ticks"] == 300
 
 
-def test_device_status_cli_reads_an_idle_controller():
-    with EmulatorProcess("--seed", 1) as emulator:
-        result = _cli("device", "status", "--port", emulator.path, "--json")
-        emulator.stop()
+def test_device_status_cli_reads_the_controller_after_the_run(parabola_run):
+    result = parabola_run["status"]
     assert result.returncode == 0, result.stderr
     data = json.loads(result.stdout)
     assert data["identity"]["protocol_hash"] == protocol.PROTOCOL_HASH
     assert data["status"]["state"] == "idle" and data["status"]["fault"] == "none"
+    final = parabola_run["program"].segments[-1].target_positions
+    assert data["status"]["ref_x_counts_q8"] == units.positions_to_fixed(final[0])  # holds the program's end
 
 
 def test_device_cli_errors_are_clear(tmp_path):

@@ -120,7 +120,7 @@ def test_corrupted_command_is_resent_on_the_nak_without_waiting_for_the_timeout(
 
 def test_silent_line_raises_after_the_attempts():
     port = FirmwarePort(h2f=lambda data: b"")
-    link = Link(port, ack_timeout_s=0.002, max_attempts=3)
+    link = Link(port, ack_timeout_s=0.002, max_attempts=3, give_up_s=0.0)
     with pytest.raises(LinkTimeoutError, match="after 3 attempts"):
         link.identify()
     assert link.stats.retransmissions == 2
@@ -186,7 +186,7 @@ def test_commands_arrive_exactly_once_and_in_order(tmp_path, faults, count):
     commands = _commands(count)
     record = tmp_path / "record.npz"
     with EmulatorProcess("--seed", 11, "--record", record, *faults) as emulator:
-        results, link = _run_batches(emulator.path, commands, 50, ack_timeout_s=0.02)
+        results, link = _run_batches(emulator.path, commands, 50, ack_timeout_s=0.01)
         stats = emulator.stop()
     expected = [(c.x_fixed, c.y_fixed) for c in commands]
     assert _executed(load_recording(record)) == expected

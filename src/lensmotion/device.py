@@ -305,19 +305,21 @@ class Device:
         27 kB/s, so at 115200 baud use ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
     ack_timeout_s : float, optional
         Retransmission timeout (see :class:`lensmotion.link.Link`; default 0.05 s).
-    max_attempts : int, optional
-        Copies of one frame before the link is declared dead (default 40).
+    max_attempts, give_up_s : optional
+        Copies of one frame, and the least time since the first, before the link is declared dead (default 40
+        copies and 1 s).
     heartbeat_s : float, optional
         Heartbeat period while a program runs, well inside the firmware's link watchdog (default 0.1 s; the
         watchdog's default is 0.5 s).
     """
 
-    def __init__(self, port, *, baudrate=500000, ack_timeout_s=0.05, max_attempts=40, heartbeat_s=0.1):
+    def __init__(self, port, *, baudrate=500000, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0,
+                 heartbeat_s=0.1):
         if not heartbeat_s > 0:
             raise ValueError(f"heartbeat_s must be positive, got {heartbeat_s!r}")
         self._owns_port = isinstance(port, str)
         self.port = open_port(port, baudrate) if self._owns_port else port
-        self.link = Link(self.port, ack_timeout_s=ack_timeout_s, max_attempts=max_attempts)
+        self.link = Link(self.port, ack_timeout_s=ack_timeout_s, max_attempts=max_attempts, give_up_s=give_up_s)
         self.heartbeat_s = float(heartbeat_s)
         self.identity = None
         self._telemetry = []

@@ -114,7 +114,10 @@ class Link:
         How long to wait for an ack before sending the frame again (default 0.05 s). It must exceed the round
         trip: the firmware answers within one 1 ms tick, plus the line's latency both ways.
     max_attempts : int, optional
-        Copies of one frame sent before giving up with :class:`LinkTimeoutError` (default 40).
+        Copies of one frame sent before giving up with :class:`LinkTimeoutError` (default 40) ...
+    give_up_s : float, optional
+        ... and at least this long since the first copy (default 1 s), so that a short ack timeout does not
+        make the link give up during a brief stall of the other side.
     first_seq : int, optional
         Sequence number of the first frame (0..255); :meth:`identify` restarts the numbering anyway.
     clock : callable, optional
@@ -128,7 +131,8 @@ class Link:
     stats : LinkStats
     """
 
-    def __init__(self, port, *, ack_timeout_s=0.05, max_attempts=40, first_seq=0, clock=time.monotonic):
+    def __init__(self, port, *, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0, first_seq=0,
+                 clock=time.monotonic):
         if not ack_timeout_s > 0:
             raise ValueError(f"ack_timeout_s must be positive, got {ack_timeout_s!r}")
         if int(max_attempts) < 1:
@@ -138,6 +142,7 @@ class Link:
         self.port = port
         self.ack_timeout_s = float(ack_timeout_s)
         self.max_attempts = int(max_attempts)
+        self.give_up_s = max(0.0, float(give_up_s))
         self.clock = clock
         self.inbox = collections.deque()
         self.stats = LinkStats()
@@ -238,7 +243,9 @@ class Link:
         """Send ``frame`` until an ack for ``seq`` arrives (and ``done()`` holds); return the ack."""
         self.stats.frames_sent += 1
         ack = None
-        for attempt in range(self.max_attempts):
+        first_copy = self.clock()
+        attempt = 0
+        while attempt < self.max_attempts or self.clock() - first_copy < self.give_up_s:
             if attempt:
                 self.stats.retransmissions += 1
             self._write(frame)
@@ -274,8 +281,9 @@ class Link:
                 self.flush_partial()
             if ack is not None:
                 ack = None
+            attempt += 1
         raise LinkTimeoutError(
-            f"no acknowledgement for {name} (sequence {seq}) after {self.max_attempts} attempts "
+            f"no acknowledgement for {name} (sequence {seq}) after {attempt} attempts "
             f"{self.ack_timeout_s * 1e3:g} ms apart: is the controller connected and powered?"
         )
 
