@@ -461,7 +461,7 @@ class Device:
 
     # ------------------------------------------------------------------ running
     def run_commands(self, commands, *, trigger_delay_ticks=0, trigger_ticks=0, telemetry=True,
-                     decimation_ticks=1, clear_fault=False, timeout_s=None, program_name=""):
+                     decimation_ticks=1, tail_ticks=20, clear_fault=False, timeout_s=None, program_name=""):
         """Load a command list, start it, stream telemetry until it ends.
 
         Parameters
@@ -475,6 +475,8 @@ class Device:
             Stream the controller's telemetry during the run (default True).
         decimation_ticks : int, optional
             One telemetry sample every this many ticks (default 1: 1 kHz).
+        tail_ticks : int, optional
+            Telemetry kept streaming for this many ticks after the program ends (default 20).
         clear_fault : bool, optional
             Clear a latched fault before loading (default: refuse to run on a faulted controller).
         timeout_s : float, optional
@@ -516,14 +518,15 @@ class Device:
         if refusals:
             self._request("stop")
         else:
-            self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s))
+            self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s),
+                               int(tail_ticks) if telemetry else 0)
         if telemetry:
             self._request("telemetry_enable", enable=0, decimation_ticks=1)
         status = self.status()
         return self._result(refusals, sent, program_ticks, status, retransmissions_before, program_name,
                             time.monotonic() - began)
 
-    def _wait_for_end(self, program_ticks, timeout_s):
+    def _wait_for_end(self, program_ticks, timeout_s, tail_ticks):
         link = self.link
         now = time.monotonic()
         expected_end = now + program_ticks * units.TICK_S
@@ -545,11 +548,20 @@ class Device:
                     self._request("heartbeat")
         if not self._done and time.monotonic() >= give_up:
             self._request("stop")
-        # Telemetry of the last ticks is sent after the notification: collect it.
-        settle = time.monotonic() + 0.02
-        while time.monotonic() < settle:
+        # Telemetry of the last ticks follows the notification: collect up to tail_ticks past the end, by the
+        # controller's tick numbers (a lagging controller or a slow line does not shorten it), for at most 0.5 s.
+        if not tail_ticks:
+            return
+        end_tick = self._done[0]["tick"] if self._done else None
+        began = time.monotonic()
+        while time.monotonic() - began < 0.5:
             link.pump(0.002)
             self._drain()
+            if end_tick is None:
+                if time.monotonic() - began >= tail_ticks * units.TICK_S + 0.02:
+                    break
+            elif self._telemetry and self._telemetry[-1]["tick"] >= end_tick + tail_ticks:
+                break
 
     def _result(self, refusals, sent, program_ticks, status, retransmissions_before, program_name, elapsed_s):
         done = self._done[0] if self._done else None
