@@ -176,11 +176,14 @@ def test_dump_shows_the_exact_bytes_sent(parabola_run):
     program = parabola_run["program"]
     assert len(lines) == len(program.to_commands()) + 1
     received = b"".join(data for _, data in parabola_run["recording"]["rx"])
-    for line in lines:
+    position = 0
+    for number, line in enumerate(lines):
         hex_bytes, text = line.split("  ", 1)
         frame = bytes.fromhex(hex_bytes)
-        assert frame in received
-        assert text == f"seq={protocol.decode_frame(frame).seq} " + text.split(" ", 1)[1]
+        assert text.startswith(f"seq={3 + number} ")
+        found = received.find(frame, position)  # each frame went out byte for byte, in this order
+        assert found >= position, line
+        position = found + len(frame)
     assert "start trigger_delay_ticks=" in lines[-1]
 
 
