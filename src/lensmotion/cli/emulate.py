@@ -57,6 +57,7 @@ def register(subparsers):
 def run(args):
     """Handle ``lensmotion emulate``."""
     from lensmotion.emulator import Emulator, FaultConfig, PtyPort, SerialPort
+    from lensmotion.firmware import FirmwareUnavailableError
 
     if args.exit_after_s is not None and not (math.isfinite(args.exit_after_s) and args.exit_after_s > 0):
         raise CliError("--exit-after-s must be a positive number of seconds")
@@ -69,6 +70,11 @@ def run(args):
     faults = FaultConfig(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate,
                          duplicate_rate=args.duplicate_rate, delay_ticks=args.delay_ms, delay_rate=args.delay_rate)
     port = SerialPort(args.port, args.baudrate) if args.port else PtyPort()
+    try:
+        emulator = Emulator(port, seed=args.seed, h2f=faults, f2h=faults, record=bool(args.record))
+    except FirmwareUnavailableError as error:
+        port.close()
+        raise CliError(str(error)) from error
     stopping = threading.Event()
 
     def request_stop(signum, frame):
@@ -76,7 +82,6 @@ def run(args):
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        emulator = Emulator(port, seed=args.seed, h2f=faults, f2h=faults, record=bool(args.record))
         print(port.path, flush=True)
         stats = emulator.run(duration_s=args.exit_after_s, stop=stopping.is_set)
         if args.record:
