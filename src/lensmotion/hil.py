@@ -35,6 +35,7 @@ __all__ = [
     "HilError",
     "Telemetry",
     "HilSession",
+    "gravity_axis_config",
     "HilResult",
     "simulate_program",
     "repeatability",
@@ -505,6 +506,38 @@ def _error_figures(error):
     return rms, peak, mean
 
 
+def gravity_axis_config(lens=None):
+    """``configure_axis`` fields that move the firmware's gravity feed-forward to where the lens's weight acts.
+
+    The compiled-in firmware holds the element against gravity on Y (landscape). When the camera is rolled,
+    the host sends each axis the duty that holds the element's weight share on it (``m g gamma / K_f``, as
+    the lens model computes it). Axes whose holding duty equals the compiled-in feed-forward are left out.
+
+    Parameters
+    ----------
+    lens : LensParams, optional
+        The lens (default ``LensParams()``).
+
+    Returns
+    -------
+    dict
+        ``{axis_index: fields}`` for :func:`simulate_program`'s ``axis_config`` (empty in landscape).
+    """
+    from dataclasses import replace
+
+    from lensmotion.pid_reference import configure_axis_fields, default_fixed_gains
+
+    lens = lens or LensParams()
+    config = {}
+    for axis, holding_duty in enumerate(lens.gravity_offset_duty):
+        fixed = default_fixed_gains(axis)
+        duty = int(round(float(holding_duty)))
+        if duty != fixed.feedforward_duty:
+            fields = configure_axis_fields(axis, replace(fixed, feedforward_duty=duty))
+            config[axis] = {name: value for name, value in fields.items() if name != "axis"}
+    return config
+
+
 def simulate_program(
     program,
     lens=None,
@@ -536,7 +569,9 @@ def simulate_program(
         Time simulated after the firmware reports the program done (default 0.05 s).
     axis_config : dict, optional
         Extra ``configure_axis`` messages sent before the program: ``{axis_index: fields}`` with the message's
-        fields (see docs/protocol.md), e.g. to set the Y gravity feed-forward to 0.
+        fields (see docs/protocol.md), e.g. to set the Y gravity feed-forward to 0. Default
+        :func:`gravity_axis_config` of the lens (nothing in landscape; the gravity offset follows a rolled
+        camera).
     telemetry : bool, optional
         Enable the 1 kHz telemetry stream (default True).
     heartbeat_ticks : int, optional
@@ -555,7 +590,9 @@ def simulate_program(
     if telemetry:
         session.send("telemetry_enable", enable=1, decimation_ticks=1)
     config_seqs = []
-    for axis, fields in (axis_config or {}).items():
+    if axis_config is None:
+        axis_config = gravity_axis_config(lens)
+    for axis, fields in axis_config.items():
         config_seqs.append(("configure_axis", session.send("configure_axis", axis=int(axis), **fields)))
     idle_ticks = max(1, units.seconds_to_ticks(idle_s, strict=False))
     session.run_ticks(idle_ticks, heartbeat_ticks=heartbeat_ticks)
