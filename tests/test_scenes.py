@@ -28,7 +28,7 @@ def test_head_scene_has_moving_head_and_static_white_bars():
     scene = head_scene((240, 360))
     (head,) = scene.layers
     assert head.velocity_px_per_s == (1500.0, 0.0)
-    assert np.sum(scene.background == 1.0) > 4 * 10, "four white calibration bars"
+    assert np.sum(scene.background == 0.55) > 4 * 10, "four white calibration bars"
     assert head.alpha[120, 180] == 1.0 and head.alpha[5, 5] == 0.0
     rows, cols = np.nonzero(head.alpha > 0.5)
     assert rows.mean() == pytest.approx(120, abs=2) and cols.mean() == pytest.approx(180, abs=2)

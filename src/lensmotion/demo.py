@@ -28,10 +28,6 @@ from lensmotion.atomic import write_text_atomic
 
 __all__ = ["DemoConfig", "run_demo", "dn_to_radiance", "psnr_db"]
 
-#: Radiance of the white calibration bars: bright, but below the 12-bit ADC's clipping at T = 0.5 s
-#: (radiance 1 fills the full well in 0.3 s, which the ADC reaches first).
-_BAR_LEVEL = 0.55
-
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -189,7 +185,7 @@ def run_demo(out_dir, config=None, *, progress=True):
     hil_summary = motion_path.info.get("hil")
     advance(steps[2])
 
-    static_scene = scenes.head_scene(config.shape, velocity_px_per_s=(0.0, 0.0), bar_level=_BAR_LEVEL)
+    static_scene = scenes.head_scene(config.shape, velocity_px_per_s=(0.0, 0.0))
     rng = np.random.default_rng(config.seed)
     reference = capture_module.capture(static_scene, reference_path, optics=config.optics, rng=rng)
     static_capture = capture_module.capture(static_scene, motion_path, optics=config.optics, rng=rng)
@@ -204,8 +200,7 @@ def run_demo(out_dir, config=None, *, progress=True):
     advance(steps[4])
 
     head_velocity_px_per_s = float(config.optics.object_velocity_to_px_per_s(config.head_velocity_m_per_s))
-    moving_scene = scenes.head_scene(config.shape, velocity_px_per_s=(head_velocity_px_per_s, 0.0),
-                                     bar_level=_BAR_LEVEL)
+    moving_scene = scenes.head_scene(config.shape, velocity_px_per_s=(head_velocity_px_per_s, 0.0))
     conventional = capture_module.capture(moving_scene, reference_path, optics=config.optics, rng=rng)
     moving_capture = capture_module.capture(moving_scene, motion_path, optics=config.optics, rng=rng)
     advance(steps[5])

@@ -290,7 +290,7 @@ def _ellipse_matte(shape, centre_rc, semi_axes_rc, edge_px=1.5):
 
 def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=None, optics=None,
                head_height_fraction=0.55, head_centre_rc=None, background_level=0.25, head_level=0.4,
-               bar_level=1.0):
+               bar_level=0.55):
     """A head crossing a textured background, with white static calibration bars in the corners (Fig. 7).
 
     The head is the face of ``skimage.data.astronaut`` (linearised from sRGB) in an elliptical matte; the
@@ -311,7 +311,9 @@ def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=
     head_centre_rc : tuple of float, optional
         Head centre (pixels) at the start of the exposure (default the frame centre).
     background_level, head_level, bar_level : float, optional
-        Mean radiance of the background and of the face, and radiance of the bars.
+        Mean radiance of the background and of the face, and radiance of the bars (default 0.55: the
+        brightest objects, yet below the 12-bit ADC's clipping up to T = 0.5 s at the default photon
+        scale, so calibrations from the bars stay linear).
 
     Returns
     -------

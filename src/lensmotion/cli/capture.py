@@ -45,6 +45,8 @@ def register(subparsers):
     parser.add_argument("--matte", type=Path, action="append", default=[], help="matte of each --layer, in order")
     parser.add_argument("--velocity-px-per-s", action="append", default=[], metavar="VX,VY",
                         help="image velocity of each --layer (px/s), in order")
+    parser.add_argument("--static", action="store_true",
+                        help="hold every layer still (the static scene of a calibration pair)")
     parser.add_argument("--program", type=Path, required=True, help="motion program JSON (lensmotion design)")
     parser.add_argument("--path", choices=("ideal", "hil"), default="ideal",
                         help="lens path: the ideal commanded one or the simulated true one (default ideal)")
@@ -60,6 +62,18 @@ def register(subparsers):
 
 
 def _scene(args):
+    scene = _moving_scene(args)
+    if args.static:
+        from dataclasses import replace
+
+        from lensmotion.scenes import Scene
+
+        still = tuple(replace(layer, velocity_px_per_s=(0.0, 0.0)) for layer in scene.layers)
+        scene = Scene(scene.background, still, scene.name, dict(scene.metadata, static=True))
+    return scene
+
+
+def _moving_scene(args):
     from lensmotion import scenes
 
     if args.scene:

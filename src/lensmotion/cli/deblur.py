@@ -188,4 +188,9 @@ def run(args):
     write_image(args.out, result, metadata=metadata, dtype=output_dtype)
     if args.json:
         print(json.dumps({"output": str(Path(args.out).resolve()), **parameters}))
+    else:
+        done = details.get("iterations")
+        steps = f", {done} iterations" if done is not None else ""
+        print(f"wrote {args.out} ({args.method}{steps}, PSF {psf_description['source']} "
+              f"{'x'.join(map(str, psf_description['shape']))}, {elapsed_s:.2f} s)")
     return 0
