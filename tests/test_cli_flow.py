@@ -67,3 +67,16 @@ def test_deblur_names_a_missing_calibration(pair, capsys):
                          pair / "x.tif")
     assert status == 2 and "id or 'auto'" in err
     assert not (pair / "x.tif").exists()
+
+
+def test_capture_static_holds_every_layer_still(pair, capsys):
+    status, out, _ = run(capsys, "capture", "--scene", "head", "--shape", "120,240", "--static", "--program",
+                         pair / "mi.json", "--no-noise", "--out", pair / "static.tif", "--json")
+    assert status == 0
+    kernels = json.loads(out)["kernels"]
+    assert kernels["head"] == kernels["background"], "a still head shares the background's PSF"
+    status, out, _ = run(capsys, "capture", "--scene", "head", "--shape", "120,240", "--program", pair / "mi.json",
+                         "--no-noise", "--out", pair / "moving.tif", "--json")
+    assert json.loads(out)["kernels"]["head"]["shape"] != kernels["background"]["shape"]
+    _, metadata = read_image(pair / "static.tif")
+    assert metadata["scene"]["builtin"]["static"] is True
