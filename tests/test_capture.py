@@ -1,6 +1,5 @@
 """Tests of the capture simulator: blur routes against scipy, global shift, compositing and occlusion, noise."""
 
-import os
 
 import numpy as np
 import pytest

@@ -9,7 +9,7 @@ import pytest
 
 from lensmotion import firmware
 from lensmotion.cli import main
-from lensmotion.demo import DemoConfig, dn_to_radiance, psnr_db, run_demo
+from lensmotion.demo import DemoConfig, psnr_db, run_demo
 
 SMALL = dict(shape=(360, 720), exposure_s=0.3, displacement_positions=250.0, n_segments=14,
              head_velocity_m_per_s=0.1, iterations=25)
@@ -57,12 +57,12 @@ def test_outputs_are_written_and_the_report_links_resolve(ideal_run):
     assert capture_sidecar["demo"]["displacement_positions"] == 250.0
 
 
-def test_dn_to_radiance_inverts_the_noiseless_sensor():
+def test_to_radiance_inverts_the_noiseless_sensor():
     from lensmotion import capture, designers, scenes
 
     scene = scenes.bar_scene((64, 256))
     result = capture.capture_program(scene, designers.hold(0.3), noise=False)
-    radiance = dn_to_radiance(result.dn, result)
+    radiance = result.to_radiance()
     gain = result.metadata["sensor"]["gain_e_per_dn"]
     step = gain / (result.metadata["sensor"]["quantum_efficiency"] * result.photons_per_unit)
     assert np.max(np.abs(radiance - result.irradiance)) <= step

@@ -356,6 +356,29 @@ class CaptureResult:
     photons_per_unit: float
     metadata: dict
 
+    def to_radiance(self, dn=None, *, clip_negative=False):
+        """Invert the sensor's mean response: DN back to scene radiance (relative to full scale).
+
+        Parameters
+        ----------
+        dn : ndarray, optional
+            DN image (or float image in DN, e.g. a restoration) taken with this capture's sensor and
+            exposure; default this capture's :attr:`dn`.
+        clip_negative : bool, optional
+            Clip negative values (noise below the bias) to 0.
+
+        Returns
+        -------
+        ndarray of float32, shape of ``dn``
+            ``(dn - bias - dark / gain) * gain / (QE * photons_per_unit)``.
+        """
+        sensor = self.metadata["sensor"]
+        dark_dn = sensor["dark_current_e_per_s"] * self.metadata["exposure_s"] / sensor["gain_e_per_dn"]
+        scale = sensor["gain_e_per_dn"] / (sensor["quantum_efficiency"] * self.photons_per_unit)
+        values = self.dn if dn is None else dn
+        radiance = (np.asarray(values, dtype=np.float32) - np.float32(sensor["bias_dn"] + dark_dn)) * np.float32(scale)
+        return np.maximum(radiance, 0, out=radiance) if clip_negative else radiance
+
     @property
     def expected_dn(self):
         """Noise-free expected DN (before full-well clipping, PRNU and quantisation), float32."""

@@ -26,7 +26,7 @@ import numpy as np
 from lensmotion import designers, units
 from lensmotion.atomic import write_text_atomic
 
-__all__ = ["DemoConfig", "run_demo", "dn_to_radiance", "psnr_db"]
+__all__ = ["DemoConfig", "run_demo", "psnr_db"]
 
 
 @dataclass(frozen=True)
@@ -81,28 +81,6 @@ class DemoConfig:
                 "iterations": self.iterations, "seed": self.seed, "optics": self.optics.to_dict()}
 
 
-def dn_to_radiance(dn, capture_result):
-    """Convert a capture's DN back to scene radiance units (inverse of the sensor's mean response).
-
-    Parameters
-    ----------
-    dn : ndarray
-        Digital numbers (any shape), or a float image in DN.
-    capture_result : CaptureResult
-        The capture whose sensor parameters and photon scale apply.
-
-    Returns
-    -------
-    ndarray of float32
-        ``(dn - bias - dark / gain) * gain / (QE * photons_per_unit)``.
-    """
-    sensor = capture_result.metadata["sensor"]
-    exposure_s = capture_result.metadata["exposure_s"]
-    dark_dn = sensor["dark_current_e_per_s"] * exposure_s / sensor["gain_e_per_dn"]
-    scale = sensor["gain_e_per_dn"] / (sensor["quantum_efficiency"] * capture_result.photons_per_unit)
-    return ((np.asarray(dn, dtype=np.float32) - np.float32(sensor["bias_dn"] + dark_dn)) * np.float32(scale))
-
-
 def psnr_db(estimate, truth, mask, *, data_range=1.0):
     """Peak signal-to-noise ratio over the pixels where ``mask`` is True (dB)."""
     if not np.any(mask):
@@ -148,7 +126,7 @@ def run_demo(out_dir, config=None, *, progress=True):
     from tqdm import tqdm
 
     from lensmotion import capture as capture_module
-    from lensmotion import image_io, invariance, plots, psf, restoration, scenes
+    from lensmotion import image_io, invariance, plots, restoration, scenes
     from lensmotion.calibrate import fit_sqrt_psf
 
     config = config or DemoConfig()
@@ -193,8 +171,8 @@ def run_demo(out_dir, config=None, *, progress=True):
 
     true_kernel = static_capture.kernels["background"]
     true_length_px = float(true_kernel.kernel.shape[1] - 1)
-    reference_radiance = dn_to_radiance(reference.dn, reference)
-    static_radiance = dn_to_radiance(static_capture.dn, static_capture)
+    reference_radiance = reference.to_radiance()
+    static_radiance = static_capture.to_radiance()
     calibration = fit_sqrt_psf(reference_radiance, static_radiance, axis="x")
     calibrated_psf = calibration.to_psf()
     advance(steps[4])
@@ -207,9 +185,8 @@ def run_demo(out_dir, config=None, *, progress=True):
 
     kernel = calibrated_psf.centred().astype(np.float32)
     deblurred_static = restoration.richardson_lucy(static_radiance, kernel, config.iterations)
-    moving_radiance = dn_to_radiance(moving_capture.dn, moving_capture)
+    moving_radiance = moving_capture.to_radiance()
     deblurred_moving = restoration.richardson_lucy(moving_radiance, kernel, config.iterations)
-    conventional_radiance = dn_to_radiance(conventional.dn, conventional)
     advance(steps[6])
 
     sharp_static = static_scene.composite()
@@ -258,7 +235,7 @@ def run_demo(out_dir, config=None, *, progress=True):
     for name, (image, kind) in images.items():
         if kind == "dn":
             image_io.write_image(out / f"{name}.tif", image, metadata=metadata)
-            preview = dn_to_radiance(image, reference)
+            preview = reference.to_radiance(image)
         else:
             image_io.write_image(out / f"{name}.tif", np.asarray(image, dtype=np.float32), metadata=metadata)
             preview = image

@@ -18,7 +18,6 @@ is passed to :func:`read_image`, which forms the Rec. 709 luminance ``0.2126 R +
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np

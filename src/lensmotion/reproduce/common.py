@@ -33,23 +33,8 @@ def lens_path(program, source, seed):
 
 
 def dn_to_radiance(result):
-    """A capture's DN image as scene radiance (bias and mean dark signal removed, gain and photons undone).
-
-    Parameters
-    ----------
-    result : lensmotion.capture.CaptureResult
-
-    Returns
-    -------
-    ndarray of float64, shape (rows, cols)
-        Radiance relative to full scale (non-negative: the deblurring needs it).
-    """
-    sensor = result.metadata["sensor"]
-    exposure_s = result.metadata["exposure_s"]
-    electrons = (result.dn.astype(np.float64) - sensor["bias_dn"]) * sensor["gain_e_per_dn"]
-    electrons -= sensor["dark_current_e_per_s"] * exposure_s
-    radiance = electrons / (sensor["quantum_efficiency"] * result.photons_per_unit)
-    return np.maximum(radiance, 0.0)
+    """A capture's DN image as non-negative scene radiance (:meth:`CaptureResult.to_radiance`), float64."""
+    return result.to_radiance(clip_negative=True).astype(np.float64)
 
 
 def show_image(axes, image, title, *, vmax=None):
