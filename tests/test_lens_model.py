@@ -295,3 +295,13 @@ def test_parameter_validation_names_the_problem():
         SensorParams(lowpass_corner_hz=0.0)
     with pytest.raises(ValueError, match="end stops"):
         LensModel(rng=0).reset((5000.0, 2048.0))
+
+
+def test_a_model_without_recording_runs_the_same_and_keeps_no_trace():
+    recorded, unrecorded = LensModel(rng=4), LensModel(rng=4, record=False)
+    duty = np.array([30, 200])
+    for _ in range(50):
+        assert np.array_equal(recorded.step(duty), unrecorded.step(duty))
+    assert len(recorded.trace().sensor_counts) == 50
+    with pytest.raises(ValueError, match="record=False"):
+        unrecorded.trace()

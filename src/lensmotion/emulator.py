@@ -296,9 +296,6 @@ class Emulator:
         Monotonic clock and sleep function (defaults from :mod:`time`).
     """
 
-    #: Ticks of lens-model trace kept in memory (older history is discarded; the emulator runs indefinitely).
-    TRACE_KEEP_TICKS = 2000
-
     def __init__(self, port, *, seed=None, lens=None, h2f=None, f2h=None, record=False,
                  clock=time.monotonic, sleep=time.sleep):
         from lensmotion.firmware import Firmware
@@ -306,7 +303,7 @@ class Emulator:
 
         self.port = port
         self.seed = seed
-        self.lens = LensModel(LensParams() if lens is None else lens, rng=seed)
+        self.lens = LensModel(LensParams() if lens is None else lens, rng=seed, record=False)
         self.firmware = Firmware()
         self.firmware.reset()
         centre = float(units.CENTRE_POSITION)
@@ -355,14 +352,6 @@ class Emulator:
             rec["queue_depth"].append(status.queue_depth)
             rec["rx_errors"].append(status.rx_errors)
         self.stats.ticks = n + 1
-        if (n + 1) % self.TRACE_KEEP_TICKS == 0:
-            self._trim_lens_trace()
-
-    def _trim_lens_trace(self):
-        """Drop the lens model's recorded history (it grows by one tick per step; only the live state matters)."""
-        lens = self.lens
-        lens._rec_state = lens._rec_state[-1:]
-        lens._rec_tick = lens._rec_tick[-1:]
 
     def receive(self, data):
         """Bytes arrived from the host before the next tick (they pass the host-to-firmware fault injection)."""

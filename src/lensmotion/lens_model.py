@@ -214,11 +214,11 @@ class SensorParams:
     Parameters
     ----------
     noise_sigma_lsb : float
-        White noise added before quantisation, in ADC counts (default 0.6).
+        White noise added before quantisation, in ADC counts (default 0.57, calibrated with the jitter to the
+        d column of Table 1 read as PSD counts; see docs/lens-model.md).
     timing_jitter_sigma_s : float
-        Standard deviation of the sample instant around the 1 kHz schedule (default 40 us; the theory reference
-        section 3.8 calibrates about 48 us to the d = 2500 point of Table 1, 40 us reproduces the whole d column
-        within 5 %; see docs/lens-model.md).
+        Standard deviation of the sample instant around the 1 kHz schedule (default 35 us: the closed form of the
+        theory reference section 3.8 with the loop's measured noise gain; see docs/lens-model.md).
     distortion_fraction : float
         Smooth static (cubic) PSD distortion D(u) = u * (1 + fraction * (u / u_ref)^2), u the offset from the
         centre in positions: the reading is off by ``fraction`` of the offset at ``u_ref`` (default 0.01).
@@ -233,8 +233,8 @@ class SensorParams:
         ADC resolution; counts are clipped to 0..2**adc_bits - 1 (default 12).
     """
 
-    noise_sigma_lsb: float = 0.6
-    timing_jitter_sigma_s: float = 40.0e-6
+    noise_sigma_lsb: float = 0.57
+    timing_jitter_sigma_s: float = 35.0e-6
     distortion_fraction: float = 0.01
     distortion_reference_positions: float = float(units.CENTRE_POSITION - units.SAFE_MIN_POSITION)
     crosstalk_fraction: float = 0.005
@@ -370,6 +370,9 @@ class LensModel:
     rng : int or numpy.random.Generator, optional
         Seed or generator for friction draws, sensor noise and timing jitter. The same seed gives an
         identical run; different seeds give run-to-run variation.
+    record : bool, optional
+        Keep the sub-step trajectory and per-tick records for :meth:`trace` (default True; about 1.3 KB a
+        tick). A long-running user such as the real-time emulator passes False.
 
     Notes
     -----
@@ -385,8 +388,9 @@ class LensModel:
     >>> counts = lens.step(np.array([0, 200]))
     """
 
-    def __init__(self, params=None, rng=None):
+    def __init__(self, params=None, rng=None, *, record=True):
         self.params = LensParams() if params is None else params
+        self.record = bool(record)
         if not isinstance(self.params, LensParams):
             raise TypeError("params must be a LensParams")
         self._rng = np.random.default_rng(rng)
@@ -704,8 +708,9 @@ class LensModel:
                 np.clip(self._rng.normal(0.0, sensor.timing_jitter_sigma_s), -units.TICK_S / 2, units.TICK_S / 2)
             )
         counts = self._sample(psd_buffer, jitter_s)
-        self._rec_state.append(trajectory[1:])
-        self._rec_tick.append((np.array(drive_duty, dtype=np.int64), applied, counts, jitter_s, saturated))
+        if self.record:
+            self._rec_state.append(trajectory[1:])
+            self._rec_tick.append((np.array(drive_duty, dtype=np.int64), applied, counts, jitter_s, saturated))
         return counts
 
     def run(self, drive_duty):
@@ -734,6 +739,8 @@ class LensModel:
         LensTrace
             Sub-step samples (true position, velocity, current) and per-tick records (drive, sensor counts).
         """
+        if not self.record:
+            raise ValueError("this LensModel was made with record=False: it keeps no trace")
         states = np.concatenate(self._rec_state)
         n = states.shape[0]
         ticks = self._rec_tick
