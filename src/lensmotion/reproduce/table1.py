@@ -1,24 +1,34 @@
 """Table 1: motion repeatability against d and N_s, with the firmware in the loop, as a Dask sweep.
 
 Each task simulates one capture: the parabola (T = 300 ms) runs on the compiled firmware against the lens model
-with its own seed (friction draw, sensor noise, sample jitter), and the bar scene of Fig. 6 is captured through
-the true path with CCD noise. For each (d, N_s) cell the best-fit 1/sqrt PSF over the cell's captures is found
-jointly (``calibrate.fit_sqrt_psf`` on the captures stacked as rows, against the stationary reference), and the
-image-domain RMSE is that of each capture's bar scan-line against its synthetic blur (DN, 12-bit), the paper's
-metric. The position-domain proxy (theory reference 3.8) is the RMS deviation of each run's true path from the
-mean path over the cell's runs, in PSD counts, which is what the paper's numbers match in size.
+with its own seed (friction draw, sensor noise, sample jitter), and a tall bright bar (the Fig. 6 feature, 256
+rows of 40 px) is captured through the true path with CCD noise, and once more without noise. The scan line is
+the mean over the bar's interior rows, which suppresses the sensor noise as a real scan-line profile does; the
+stationary reference is averaged the same way. For each (d, N_s) cell the best-fit 1/sqrt PSF over the cell's
+captures is found jointly (``calibrate.fit_sqrt_psf`` on the cell's scan lines stacked as rows, against the
+reference scan line), and the image-domain RMSE is that of each capture's scan line against its synthetic blur
+over the bar +- its blur (DN, 12-bit), the paper's metric. The same figure from the noise-free captures isolates
+the part due to the lens motion. The frame is cropped to what the fit and the feature need: the bar, the PSF
+search range to its left and the blur to its right.
+
+The position-domain proxy (theory reference 3.8) is the RMS deviation of each run's PSD readings (the firmware's
+12-bit telemetry ``measured`` during the exposure) from the cell's mean reading, in counts; the true path's
+figure is reported beside it.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from lensmotion import designers, units
+from lensmotion import designers, hil, units
 from lensmotion.calibrate import fit_sqrt_psf
-from lensmotion.capture import capture
+from lensmotion.lens_model import LensParams
+from lensmotion.capture import capture, lens_path_from_hil, lens_path_from_program
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import derived_seed, lens_path, synthetic_blur
-from lensmotion.scenes import bar_scene
+from lensmotion.reproduce.common import derived_seed, synthetic_blur
+from lensmotion.scenes import Scene
 
 TITLE = "Table 1: motion repeatability against d and N_s (simulated captures, firmware in the loop)"
 
@@ -29,15 +39,61 @@ _TEXT_NS = (13, 17, 21, 25, 29, 33)
 #: N_s of the d column and d of the N_s column: not stated in the paper (theory reference section 0 infers d ~ 2000).
 _D_COLUMN_NS = 16
 _NS_COLUMN_D = 2000
-_SHAPE = (16, 2400)
+#: The bar feature: width and height (px), radiance of bar and background (relative to full scale).
+_BAR_WIDTH_PX = 40
+_BAR_HEIGHT_PX = 256
+_BAR_LEVEL = 0.8
+_BACKGROUND_LEVEL = 0.05
+#: Rows above and below the bar, and rows at the bar's top and bottom edges left out of the scan-line mean.
+_ROW_MARGIN_PX = 8
+_EDGE_ROWS_PX = 3
+#: Columns kept beyond the bar's blur, either side of the feature.
+_FEATURE_MARGIN_PX = 20
 
 
-def _scene():
-    return bar_scene(_SHAPE, bar_width_px=40)
+def _search(displacement_positions, px_per_position):
+    """The fit's search: ``(n_min, n_max)`` over [0.5, 1.5] x g d and the largest shift, g d / 2 + 40 px."""
+    n_px = abs(px_per_position) * displacement_positions
+    return (max(4, int(0.5 * n_px)), int(1.5 * n_px) + 8), int(0.5 * n_px) + 40
+
+
+def _scene(displacement_positions, px_per_position):
+    """The bar scene for one d: the bar with the fit's search range on its left and its blur on its right.
+
+    The fit compares columns ``[max_shift + n_max - 1, cols - max_shift)``; the parabola spreads the bar over
+    +- g d / 2 around its reference place, so the bar sits ``max_shift + n_max + g d / 2 + margin`` from the left
+    edge and ``max_shift + g d / 2 + margin`` from the right one.
+    """
+    (_, n_max), max_shift = _search(displacement_positions, px_per_position)
+    half_blur = int(math.ceil(0.5 * abs(px_per_position) * displacement_positions))
+    left = max_shift + n_max + half_blur + _FEATURE_MARGIN_PX
+    right = max_shift + half_blur + _FEATURE_MARGIN_PX
+    rows, cols = _BAR_HEIGHT_PX + 2 * _ROW_MARGIN_PX, left + _BAR_WIDTH_PX + right
+    background = np.full((rows, cols), _BACKGROUND_LEVEL)
+    top = _ROW_MARGIN_PX
+    background[top:top + _BAR_HEIGHT_PX, left:left + _BAR_WIDTH_PX] = _BAR_LEVEL
+    meta = {"builtin": "bar", "bar_width_px": _BAR_WIDTH_PX, "bar_rows": [top, top + _BAR_HEIGHT_PX],
+            "bar_cols": [left, left + _BAR_WIDTH_PX], "bar_level": _BAR_LEVEL,
+            "background_level": _BACKGROUND_LEVEL}
+    return Scene(background, (), "bar", meta)
+
+
+def _scan_line(dn, scene):
+    """Mean over the bar's interior rows (its top and bottom edge rows left out) of a DN image, float64."""
+    top, bottom = scene.metadata["bar_rows"]
+    return np.asarray(dn, dtype=np.float64)[top + _EDGE_ROWS_PX:bottom - _EDGE_ROWS_PX].mean(axis=0)
+
+
+def _exposure_counts(result):
+    """The PSD readings (firmware telemetry ``measured``, x axis) during the exposure, float64 counts."""
+    tel = result.telemetry
+    start = result.exposure_trigger_tick
+    inside = (tel.tick >= start) & (tel.tick < start + result.exposure_ticks)
+    return tel.measured[inside, 0].astype(np.float64)
 
 
 def capture_task(params, seed_sequence):
-    """One simulated capture of the bar through a HIL parabola: the DN image (float) and the motion-axis path.
+    """One simulated capture of the bar through a HIL parabola: its scan lines and the motion-axis paths.
 
     Parameters
     ----------
@@ -48,42 +104,105 @@ def capture_task(params, seed_sequence):
     Returns
     -------
     dict
-        ``image`` (rows, cols) float32 DN, ``path_positions`` (k,) true x path in counts, ``tracking_rms``.
+        ``scan_line`` (cols,) float64 DN of the noisy capture, ``scan_line_noise_free`` (cols,) the same without
+        sensor noise, ``measured_counts`` (k,) PSD readings during the exposure (counts), ``path_positions`` (m,)
+        true x path (positions), ``tracking_rms`` (positions).
     """
     lens_seed, noise_seed = (int(s.generate_state(1)[0]) for s in seed_sequence.spawn(2))
-    program = designers.parabolic(_EXPOSURE_S, params["displacement_positions"], int(params["n_segments"]))
-    path = lens_path(program, "hil", lens_seed)
-    result = capture(_scene(), path, optics=units.Optics(**params["optics"]), rng=noise_seed, workers=1)
-    return {"image": result.dn.astype(np.float32), "path_positions": path.positions[:, 0].copy(),
-            "tracking_rms": path.info["hil"]["rms_tracking_error_positions"]["x"]}
+    optics = units.Optics(**params["optics"])
+    displacement = float(params["displacement_positions"])
+    program = designers.parabolic(_EXPOSURE_S, displacement, int(params["n_segments"]))
+    result = hil.simulate_program(program, seed=lens_seed)
+    path = lens_path_from_hil(result, program)
+    scene = _scene(displacement, optics.px_per_position)
+    noisy = capture(scene, path, optics=optics, rng=noise_seed, workers=1)
+    clean = capture(scene, path, optics=optics, noise=False, workers=1)
+    return {"scan_line": _scan_line(noisy.dn, scene), "scan_line_noise_free": _scan_line(clean.dn, scene),
+            "measured_counts": _exposure_counts(result), "path_positions": path.positions[:, 0].copy(),
+            "tracking_rms": result.summary()["rms_tracking_error_positions"]["x"]}
 
 
-def _cell(reference, runs, scene, expected_n_px):
-    """Joint best-fit PSF over the runs, image RMSE (DN) and position RMSE (counts) of one cell.
+def _rms_about_mean(series):
+    """Plain RMS of each series minus the mean series (truncated to the shortest), no small-sample correction."""
+    length = min(len(item) for item in series)
+    stack = np.stack([np.asarray(item[:length], dtype=np.float64) for item in series])
+    return float(np.sqrt(np.mean((stack - stack.mean(axis=0)) ** 2)))
 
-    N is searched over [0.5, 1.5] x the ideal length g d and the shift up to g d / 2 + 40 px (the parabola's
-    vertex sits d / 2 from the reference position), so the compared interior keeps the bar.
+
+def _cell(references, runs, scene, displacement_positions, px_per_position):
+    """Joint best-fit PSF over the runs, image RMSEs (DN) and position RMSEs (counts) of one cell.
+
+    ``references`` holds the noisy and the noise-free reference scan lines. The feature is the bar +- the
+    support of the fitted PSF (and its shift) + a margin.
     """
-    stacked_reference = np.vstack([reference] * len(runs))
-    stacked = np.vstack([run["image"] for run in runs]).astype(np.float64)
-    n_range = (max(4, int(0.5 * expected_n_px)), int(1.5 * expected_n_px) + 8)
-    calibration = fit_sqrt_psf(stacked_reference, stacked, n_range=n_range,
-                               max_shift_px=int(0.5 * expected_n_px) + 40)
-    synthetic = synthetic_blur(reference, calibration)
-    bar_rows = slice(*scene.metadata["bar_rows"])
-    bar_cols = scene.metadata["bar_cols"]
-    reach = int(calibration.n_px + abs(calibration.shift_px[0]) + 20)
-    feature = slice(max(0, bar_cols[0] - reach), min(_SHAPE[1], bar_cols[1] + reach))
-    model_line = synthetic[bar_rows, feature].mean(axis=0)
-    errors = [np.mean((run["image"][bar_rows, feature].mean(axis=0) - model_line) ** 2) for run in runs]
-    contrast = float(np.ptp(model_line))
-    length = min(len(run["path_positions"]) for run in runs)
-    paths = np.stack([run["path_positions"][:length] for run in runs])
-    position_rmse = float(np.sqrt(np.mean((paths - paths.mean(axis=0)) ** 2)))
-    return {"n_px": int(calibration.n_px), "image_rmse_dn": float(np.sqrt(np.mean(errors))),
-            "relative_image_rmse": float(np.sqrt(np.mean(errors))) / contrast,
-            "position_rmse_counts": position_rmse,
+    n_range, max_shift = _search(displacement_positions, px_per_position)
+    lines = np.stack([run["scan_line"] for run in runs])
+    calibration = fit_sqrt_psf(np.repeat(references["noisy"][None, :], len(runs), axis=0), lines,
+                               n_range=n_range, max_shift_px=max_shift)
+    feature = _feature(calibration, scene, lines.shape[1])
+    model = synthetic_blur(references["noisy"][None, :], calibration)[0, feature]
+    model_clean = synthetic_blur(references["noise_free"][None, :], calibration)[0, feature]
+    errors = np.mean((lines[:, feature] - model) ** 2, axis=1)
+    clean = np.stack([run["scan_line_noise_free"] for run in runs])[:, feature]
+    clean_errors = np.mean((clean - model_clean) ** 2, axis=1)
+    rmse = float(np.sqrt(np.mean(errors)))
+    return {"n_px": int(calibration.n_px), "image_rmse_dn": rmse,
+            "relative_image_rmse": rmse / float(np.ptp(model)),
+            "noise_free_rmse_dn": float(np.sqrt(np.mean(clean_errors))),
+            "mean_profile_rmse_dn": float(np.sqrt(np.mean((clean.mean(axis=0) - model_clean) ** 2))),
+            "run_to_run_dn": _rms_about_mean(list(clean)),
+            "position_rmse_counts": _rms_about_mean([run["measured_counts"] for run in runs]),
+            "true_path_rmse_positions": _rms_about_mean([run["path_positions"] for run in runs]),
             "tracking_rms_positions": float(np.mean([run["tracking_rms"] for run in runs]))}
+
+
+def _references(context, displacement_positions):
+    """Stationary-lens scan lines of one d's bar scene: two noisy captures and a noise-free one."""
+    optics = context.optics
+    scene = _scene(displacement_positions, optics.px_per_position)
+    hold = designers.hold(_EXPOSURE_S)
+    result = hil.simulate_program(hold, seed=derived_seed(context, experiment="table1", what="hold"))
+    path = lens_path_from_hil(result, hold)
+    lines = [_scan_line(capture(scene, path, optics=optics, workers=2,
+                                rng=derived_seed(context, experiment="table1", what="ref",
+                                                 d=float(displacement_positions), copy=copy)).dn, scene)
+             for copy in range(2)]
+    clean = _scan_line(capture(scene, path, optics=optics, noise=False, workers=2).dn, scene)
+    ideal = lens_path_from_program(designers.parabolic(_EXPOSURE_S, float(displacement_positions), _D_COLUMN_NS))
+    commanded = _scan_line(capture(scene, ideal, optics=optics, noise=False, workers=2).dn, scene)
+    return scene, {"noisy": lines[0], "second": lines[1], "noise_free": clean, "commanded": commanded}
+
+
+def _commanded_misfit(references, scene, displacement_positions, px_per_position):
+    """RMSE (DN) of the noise-free scan line through the commanded parabola against its own best-fit model."""
+    n_range, max_shift = _search(displacement_positions, px_per_position)
+    line = references["commanded"][None, :]
+    calibration = fit_sqrt_psf(references["noise_free"][None, :], line, n_range=n_range, max_shift_px=max_shift)
+    model = synthetic_blur(references["noise_free"][None, :], calibration)[0]
+    feature = _feature(calibration, scene, line.shape[1])
+    return float(np.sqrt(np.mean((line[0, feature] - model[feature]) ** 2)))
+
+
+def _feature(calibration, scene, cols):
+    """Columns of the bar +- the support of the fitted PSF (and its shift) + a margin."""
+    psf = calibration.to_psf()
+    origin_col = int(round(psf.origin_rc[1]))
+    bar_cols = scene.metadata["bar_cols"]
+    return slice(max(0, bar_cols[0] - origin_col - _FEATURE_MARGIN_PX),
+                 min(cols, bar_cols[1] + psf.kernel.shape[1] - 1 - origin_col + _FEATURE_MARGIN_PX))
+
+
+def _line_noise(references, scene):
+    """Residual noise of a scan line (DN): std of the difference of two references / sqrt 2, bar and background."""
+    difference = (references["noisy"] - references["second"]) / math.sqrt(2.0)
+    left, right = scene.metadata["bar_cols"]
+    return float(np.std(difference[left + 3:right - 3])), float(np.std(difference[:left - 3]))
+
+
+def _direction(values):
+    """'grows' when every step is positive, 'falls' when every step is negative, else 'is not monotonic'."""
+    steps = np.diff(np.asarray(values, dtype=float))
+    return "grows" if np.all(steps > 0) else "falls" if np.all(steps < 0) else "is not monotonic"
 
 
 def _slope(x, y):
@@ -103,102 +222,142 @@ def run(context):
     tasks = [{"displacement_positions": float(d), "n_segments": int(n), "repeat": r, "optics": context.optics.to_dict()}
              for d, n in cells for r in range(repeats)]
     outputs = context.map(capture_task, tasks, description="table1 captures")
-    scene = _scene()
-    hold = designers.hold(_EXPOSURE_S)
-    reference = capture(scene, lens_path(hold, "hil", derived_seed(context, experiment="table1", what="hold")),
-                        optics=context.optics, workers=2,
-                        rng=derived_seed(context, experiment="table1", what="ref")).dn.astype(np.float64)
+    g = context.optics.px_per_position
+    references = {d: _references(context, d) for d in sorted({cell[0] for cell in cells})}
     by_cell = {}
     for task, output in zip(tasks, outputs):
         by_cell.setdefault((int(task["displacement_positions"]), task["n_segments"]), []).append(output)
-    g = abs(context.optics.px_per_position)
-    figures = {cell: _cell(reference, runs, scene, g * cell[0]) for cell, runs in by_cell.items()}
+    figures = {cell: _cell(references[cell[0]][1], runs, references[cell[0]][0], cell[0], g)
+               for cell, runs in by_cell.items()}
 
-    d_rows = [(d, _PAPER_D.get(d), figures[(d, _D_COLUMN_NS)]["image_rmse_dn"],
-               figures[(d, _D_COLUMN_NS)]["position_rmse_counts"], figures[(d, _D_COLUMN_NS)]["n_px"],
-               figures[(d, _D_COLUMN_NS)]["tracking_rms_positions"]) for d in d_values]
-    image_slope = _slope([row[0] for row in d_rows], [row[2] for row in d_rows])
-    position_slope = _slope([row[0] for row in d_rows], [row[3] for row in d_rows])
+    column = [figures[(d, _D_COLUMN_NS)] for d in d_values]
+    commanded = [_commanded_misfit(references[d][1], references[d][0], d, g) for d in d_values]
+    d_rows = [(d, _PAPER_D.get(d), f["image_rmse_dn"], f["noise_free_rmse_dn"], f["mean_profile_rmse_dn"],
+               f["run_to_run_dn"], misfit, f["n_px"]) for d, f, misfit in zip(d_values, column, commanded)]
+    position_rows = [(d, _PAPER_D.get(d), f["position_rmse_counts"], f["true_path_rmse_positions"],
+                      f["tracking_rms_positions"]) for d, f in zip(d_values, column)]
+    image_slope = _slope(d_values, [f["image_rmse_dn"] for f in column])
+    position_slope = _slope(d_values, [f["position_rmse_counts"] for f in column])
     paper_slope = _slope(list(_PAPER_D), list(_PAPER_D.values()))
     result.compare(f"slope of image-domain RMSE with d (N_s = {_D_COLUMN_NS}; DN per position)",
                    f"positive ({paper_slope:.3g} per position, paper units)", image_slope, "> 0", image_slope > 0)
-    relative_slope = _slope([row[0] for row in d_rows], [figures[(row[0], _D_COLUMN_NS)]["relative_image_rmse"]
-                                                         for row in d_rows])
+    relative_slope = _slope(d_values, [f["relative_image_rmse"] for f in column])
     result.compare(f"slope of image-domain RMSE / blurred bar contrast with d (N_s = {_D_COLUMN_NS}; per position)",
                    "positive", relative_slope, "> 0", relative_slope > 0)
-    result.compare(f"slope of position-domain RMSE with d (N_s = {_D_COLUMN_NS}; counts per position)",
+    result.compare(f"slope of position-domain RMSE (PSD counts) with d (N_s = {_D_COLUMN_NS}; counts per position)",
                    paper_slope, position_slope, "> 0", position_slope > 0)
-    for d, paper, _, position, _, _ in d_rows:
-        result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (counts; paper's RMSE read as counts)",
-                       paper, position, "within 10%", abs(position - paper) <= 0.1 * paper)
+    for d, f in zip(d_values, column):
+        result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD counts about the mean reading; "
+                       "paper's RMSE read as counts)", _PAPER_D[d], f["position_rmse_counts"], "within 10%",
+                       abs(f["position_rmse_counts"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d])
     ns_tables = []
     for label, ns_values, paper_values in (("table's even N_s", even_ns, _PAPER_NS), ("text's odd N_s", odd_ns, None)):
         rows = [(n, paper_values.get(n) if paper_values else None, figures[(_NS_COLUMN_D, n)]["image_rmse_dn"],
                  figures[(_NS_COLUMN_D, n)]["position_rmse_counts"], figures[(_NS_COLUMN_D, n)]["n_px"])
                 for n in ns_values]
         ns_tables.append(Table(f"RMSE against N_s at d = {_NS_COLUMN_D} ({label})",
-                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (counts)", "best-fit N"),
+                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD counts)", "best-fit N"),
                                tuple(rows)))
-        for column, unit in ((2, "image"), (3, "position")):
-            values = np.array([row[column] for row in rows])
+        for index, unit in ((2, "image"), (3, "position")):
+            values = np.array([row[index] for row in rows])
             change = abs(_slope(ns_values, values)) * (max(ns_values) - min(ns_values)) / values.mean()
             result.compare(f"{unit}-domain RMSE change over the N_s range ({label}, d = {_NS_COLUMN_D}), relative "
                            "to its mean", "no consistent effect of N_s", change, "< 0.15", change < 0.15)
-    result.tables.append(Table(f"RMSE against d (N_s = {_D_COLUMN_NS})",
-                               ("d", "paper RMSE", "image RMSE (DN)", "position RMSE (counts)", "best-fit N",
-                                "tracking rms (positions)"), tuple(d_rows)))
+    result.tables.append(Table(
+        f"Image domain against d (N_s = {_D_COLUMN_NS}; scan lines, DN)",
+        ("d", "paper RMSE", "RMSE (noisy captures)", "RMSE (noise-free captures)", "mean profile vs model",
+         "run-to-run (noise-free)", "commanded path, noise-free", "best-fit N"), tuple(d_rows)))
+    result.tables.append(Table(
+        f"Position domain against d (N_s = {_D_COLUMN_NS})",
+        ("d", "paper RMSE", "PSD counts about the mean reading", "true path about the mean (positions)",
+         "tracking rms (positions)"), tuple(position_rows)))
     result.tables.extend(ns_tables)
     if not context.quick:
         grid_rows = tuple((d,) + tuple(figures[(d, n)]["image_rmse_dn"] for n in even_ns + odd_ns) for d in d_values)
         result.tables.append(Table("Image RMSE (DN) over the whole grid",
                                    ("d",) + tuple(f"N_s={n}" for n in even_ns + odd_ns), grid_rows))
+    scene, first = references[d_values[0]]
+    bar_noise, background_noise = _line_noise(first, scene)
+    sensor = LensParams().sensor
+    trend = {name: _direction([row[index] for row in d_rows])
+             for name, index in (("noisy", 2), ("clean", 3), ("run", 5), ("commanded", 6))}
     result.summary += [
         f"{repeats} captures per (d, N_s) cell at T = {_EXPOSURE_S * 1e3:g} ms, each its own firmware-in-the-loop "
         f"simulation (seeded from the base seed and the task's parameters, so the numbers do not depend on the "
-        f"number of Dask workers), the bar scene of Fig. 6 ({_SHAPE[0]}x{_SHAPE[1]} px) captured with CCD noise.",
-        "Image domain (the paper's metric): one best-fit 1/sqrt PSF per cell over its captures, and the RMS of each "
-        "capture's bar scan-line against its synthetic blur, in 12-bit DN. The paper's intensity units are not "
-        "stated, so only the trends are compared. Position domain (theory reference 3.8): RMS deviation of the "
-        "true lens path from the cell's mean path, in PSD counts, compared with the paper's numbers read as counts.",
+        f"number of Dask workers). The Fig. 6 feature is a bar {_BAR_WIDTH_PX} px wide and {_BAR_HEIGHT_PX} rows "
+        f"tall (radiance {_BAR_LEVEL:g} on {_BACKGROUND_LEVEL:g}), captured with CCD noise; the frame is cropped to "
+        "the bar, the fit's search range and the blur. The scan line is the mean over the bar's "
+        f"{_BAR_HEIGHT_PX - 2 * _EDGE_ROWS_PX} interior rows, the stationary reference's the same way: the residual "
+        f"noise of a scan line is {bar_noise:.2f} DN on the bar and {background_noise:.2f} DN on the background "
+        "(two independent references), against several DN per pixel.",
+        "Image domain (the paper's metric): one best-fit 1/sqrt PSF per cell over its captures' scan lines, then "
+        "the RMS of each capture's scan line against its synthetic blur over the bar +- its blur, in 12-bit DN. The "
+        "same figure from noise-free captures of the same paths (noise-free reference) isolates the lens motion, and "
+        "splits into the cell's mean profile against the model (the deterministic tracking error, the same in every "
+        "run, bends the PSF away from 1/sqrt) and the run-to-run variation about the mean profile. The paper's "
+        "intensity units are not stated, so only the trends are compared.",
+        f"Image-domain trend: the RMSE {trend['noisy']} with d (noise-free captures: {trend['clean']}; "
+        f"run-to-run part: {trend['run']}; commanded parabola, noise-free: {trend['commanded']}). With the "
+        "sensor noise averaged away, the RMSE is set by the mean profile's misfit to eq. 2, and the commanded "
+        "(ideal) parabola shows a misfit of the same size: eq. 2's sampled 1/sqrt(i) gives the vertex pixel half "
+        "the weight of the parabola's pixel-integrated dwell 2(sqrt(i) - sqrt(i - 1)), a misplaced share of "
+        "about 1/(2 sqrt N) of the kernel, on a blurred bar whose height falls as N^-1/2. The run-to-run "
+        "variation grows with d in positions (position table) but is spread over N ~ g d pixels in the image. "
+        "Where the image-domain figure does not grow with d, that is why; it is reported, not tuned, and the "
+        "position domain carries the paper's trend.",
+        "Position domain (theory reference 3.8): RMS deviation of each run's PSD readings (the firmware's 12-bit "
+        "telemetry during the exposure) from the cell's mean reading, in counts, the plain RMS over the cell's "
+        "runs as in the paper's protocol, compared with the paper's numbers read as counts; the true path's figure "
+        "(20 kHz, about the mean path) is beside it. The lens model's sensor defaults are calibrated to this "
+        f"proxy: noise {sensor.noise_sigma_lsb:g} LSB and sample jitter {sensor.timing_jitter_sigma_s * 1e6:g} us "
+        "(docs/lens-model.md). The closed form of 3.8, RMSE^2 = sigma_0^2 + (4 d sigma_j / (T sqrt 3))^2, counts the "
+        "jitter once in the reading; the loop feeds the reading's error back into the true path, and the "
+        "simulation measures that this doubles its variance (gain 1.97 for white sensor noise, 2.0 for the "
+        "jitter), so the calibration is sigma_j = sqrt((RMSE^2 n/(n-1) - sigma_0^2) / 1.97) T sqrt 3 / (4 d) "
+        "with n = 10 runs, fitted over the five d values (least squares in RMSE^2 against d^2), and "
+        "sigma_0^2 = 0.265 + 1.97 sigma_n^2 counts^2 (quantisation, friction draw and the fed-back noise, measured "
+        "with sigma_j = 0).",
         f"The paper gives neither the N_s of its d column nor the d of its N_s column; the d column here uses "
         f"N_s = {_D_COLUMN_NS} and the N_s column d = {_NS_COLUMN_D} (theory reference section 0: the N_s column's "
         "mean matches the d trend near d = 1800-1900). The text's odd N_s (13..33) are run as well: they put a "
         "stationary segment, a delta, in the PSF.",
-        "In the simulation the image-domain RMSE is dominated by the capture's own sensor noise (shot noise "
-        "grows with the blurred bar's brightness, which falls as the PSF lengthens) and by the deterministic "
-        "tracking error (the same in every run; see the tracking column), which bends the PSF away from the "
-        "1/sqrt model, not by run-to-run variation of the path, so it falls as d grows. Where the image-domain trend disagrees with the paper, that is why; the position-domain proxy "
-        "isolates the repeatability the paper attributes to d.",
     ]
     result.settings = {"exposure_s": _EXPOSURE_S, "repeats": repeats, "cells": [list(c) for c in cells],
-                       "shape": list(_SHAPE), "path": "hil"}
-    _figure(context, result, d_rows, ns_tables)
+                       "bar_px": [_BAR_HEIGHT_PX, _BAR_WIDTH_PX],
+                       "frame_shape_by_d": {str(d): list(references[d][0].background.shape) for d in references},
+                       "scan_line_noise_dn": {"bar": bar_noise, "background": background_noise},
+                       "sensor_noise_sigma_lsb": sensor.noise_sigma_lsb,
+                       "sensor_timing_jitter_sigma_s": sensor.timing_jitter_sigma_s, "path": "hil"}
+    _figure(context, result, d_values, column, ns_tables)
     return result
 
 
-def _figure(context, result, d_rows, ns_tables):
+def _figure(context, result, d_values, column, ns_tables):
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=(12, 4), layout="constrained")
     left, middle, right = figure.subplots(1, 3)
-    d = [row[0] for row in d_rows]
     left.plot(list(_PAPER_D), list(_PAPER_D.values()), "ks--", label="paper Table 1")
-    left.plot(d, [row[3] for row in d_rows], "o-", label="position RMSE (counts)")
+    left.plot(d_values, [f["position_rmse_counts"] for f in column], "o-", label="PSD counts about the mean")
+    left.plot(d_values, [f["true_path_rmse_positions"] for f in column], "^:", label="true path about the mean")
     left.set_xlabel("d (positions)")
-    left.set_ylabel("RMSE")
+    left.set_ylabel("RMSE (counts)")
     left.legend(fontsize=8)
-    left.set_title(f"against d (N_s = {_D_COLUMN_NS})")
-    middle.plot(d, [row[2] for row in d_rows], "o-", color="tab:green")
+    left.set_title(f"position domain against d (N_s = {_D_COLUMN_NS})")
+    middle.plot(d_values, [f["image_rmse_dn"] for f in column], "o-", color="tab:green", label="noisy captures")
+    middle.plot(d_values, [f["noise_free_rmse_dn"] for f in column], "^:", color="tab:olive", label="noise-free")
     middle.set_xlabel("d (positions)")
-    middle.set_ylabel("image RMSE of the bar (DN)")
+    middle.set_ylabel("scan-line RMSE of the bar (DN)")
+    middle.legend(fontsize=8)
     middle.set_title("image domain against d")
     right.plot(list(_PAPER_NS), list(_PAPER_NS.values()), "ks--", label="paper")
     for table, marker, label in zip(ns_tables, ("o-", "^-"), ("table's even N_s", "text's odd N_s")):
         right.plot([row[0] for row in table.rows], [row[3] for row in table.rows], marker, label=label)
     right.set_xlabel("N_s")
-    right.set_ylabel("position RMSE (counts)")
+    right.set_ylabel("position RMSE (PSD counts)")
     right.legend(fontsize=7)
     right.set_title(f"against N_s (d = {_NS_COLUMN_D})")
     result.figures.append(context.save_figure(
-        figure, "table1_repeatability.png", "Repeatability: position-domain RMSE against d beside Table 1 (left), "
-        "image-domain RMSE of the bar against d (centre), and position RMSE against N_s (right)."))
+        figure, "table1_repeatability.png", "Repeatability: position-domain RMSE (PSD counts, and the true path) "
+        "against d beside Table 1 (left), image-domain scan-line RMSE of the bar against d, noisy and noise-free "
+        "captures (centre), and position RMSE against N_s (right)."))
