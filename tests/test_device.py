@@ -16,15 +16,16 @@ from lensmotion.emulator import InlinePort
 from lensmotion.program import MoveLinear, MoveNow
 
 CENTRE_Q8 = units.positions_to_fixed(units.CENTRE_POSITION)
-HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw" / "lensfw.h"
+HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw" / "protocol_gen.h"
 
 
 @pytest.mark.skipif(not HEADER.is_file(), reason="needs the source checkout's firmware headers")
-def test_telemetry_flag_bits_match_the_firmware_header():
-    defined = dict(re.findall(r"#define LENSFW_TELEMETRY_FLAG_(\w+) (0x[0-9a-fA-F]+)u", HEADER.read_text()))
-    assert defined, "no LENSFW_TELEMETRY_FLAG_* in lensfw.h"
-    for name, value in defined.items():
-        assert getattr(device_module, f"TELEMETRY_FLAG_{name}") == int(value, 16)
+def test_telemetry_flag_bits_are_one_definition_for_host_and_firmware():
+    defined = dict(re.findall(r"#define LENSFW_TELEMETRY_FLAG_(\w+) (\d+)", HEADER.read_text()))
+    assert sorted(defined) == ["FAULT", "RUNNING", "SATURATED", "TRIGGER"]
+    values = [getattr(device_module, f"TELEMETRY_FLAG_{name}") for name in defined]
+    assert values == [int(value) for value in defined.values()]
+    assert sorted(values) == [1, 2, 4, 8], "distinct single bits"
 
 
 def _sample(tick, flags=0, x_q8=CENTRE_Q8):

@@ -41,11 +41,11 @@ __all__ = [
     "open_port",
 ]
 
-#: Bits of the telemetry ``flags`` byte (``LENSFW_TELEMETRY_FLAG_*`` in ``firmware/include/lensfw/lensfw.h``).
-TELEMETRY_FLAG_TRIGGER = 0x01
-TELEMETRY_FLAG_RUNNING = 0x02
-TELEMETRY_FLAG_FAULT = 0x04
-TELEMETRY_FLAG_SATURATED = 0x08
+#: Bits of the telemetry ``flags`` byte, from the protocol definition (``protocol/messages.txt``).
+TELEMETRY_FLAG_TRIGGER = protocol.SPEC.constants["TELEMETRY_FLAG_TRIGGER"]
+TELEMETRY_FLAG_RUNNING = protocol.SPEC.constants["TELEMETRY_FLAG_RUNNING"]
+TELEMETRY_FLAG_FAULT = protocol.SPEC.constants["TELEMETRY_FLAG_FAULT"]
+TELEMETRY_FLAG_SATURATED = protocol.SPEC.constants["TELEMETRY_FLAG_SATURATED"]
 
 _TELEMETRY_FIELDS = ("tick", "ref_x_counts_q8", "ref_y_counts_q8", "pos_x_counts", "pos_y_counts", "drive_x_duty",
                      "drive_y_duty", "flags")

@@ -16,10 +16,6 @@
 #endif
 
 #define LENSFW_AXES 2u
-#define LENSFW_TELEMETRY_FLAG_TRIGGER 0x01u
-#define LENSFW_TELEMETRY_FLAG_RUNNING 0x02u
-#define LENSFW_TELEMETRY_FLAG_FAULT 0x04u
-#define LENSFW_TELEMETRY_FLAG_SATURATED 0x08u
 
 struct lensfw_axis_config {
     struct lensfw_pid_config pid;
