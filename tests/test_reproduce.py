@@ -169,11 +169,30 @@ def test_table1_repeatability_grows_with_d(quick):
     assert len(_by_quantity(result, "change over the N_s range")) == 4
 
 
+def test_cross_filter_kernel_physics():
+    from lensmotion.reproduce.fig9 import cross_filter_kernel, matched_streak_fraction
+
+    # Matching the near-highlight streak light: fraction * H(arm) / H(length) = 0.1 (1/r density, harmonic sums).
+    harmonic = lambda n: float(np.sum(1.0 / np.arange(1, n + 1)))
+    fraction = matched_streak_fraction(18, 0.1, length_px=600)
+    assert fraction == pytest.approx(0.1 * harmonic(600) / harmonic(18), rel=1e-12)
+    kernel = cross_filter_kernel(fraction, length_px=600, scatter_fraction=0.0)
+    assert kernel.sum() == pytest.approx(1.0) and kernel[600, 600] == pytest.approx(1.0 - fraction)
+    right = kernel[600, 601:]
+    assert np.allclose(right * np.arange(1, 601), right[0])  # density ~ 1/r along the arm
+    assert np.allclose(right, kernel[601:, 600]) and np.allclose(right, kernel[600, :600][::-1])
+    halo = cross_filter_kernel(0.0, length_px=50, scatter_fraction=0.03, scatter_width_px=10.0)
+    assert halo.sum() == pytest.approx(1.0) and halo[50, 50] == pytest.approx(0.97 + halo[50, 51], rel=1e-3)
+    with pytest.raises(ValueError, match="sum below 1"):
+        cross_filter_kernel(0.9, scatter_fraction=0.2)
+
+
 @pytest.mark.native
 def test_fig9_streaks_and_mid_tones(quick):
     result = quick("fig9")
     assert _by_quantity(result, "within 1 px of the rest point")[0].agrees
-    assert _by_quantity(result, "highlights streaked in both")[0].agrees
-    (contrast,) = _by_quantity(result, "Michelson contrast")
-    # Same 90/10 energy split: the mid-tone contrasts differ by a few percent at most (see the report's text).
-    assert abs(contrast.lensmotion - 1.0) < 0.05
+    assert _by_quantity(result, "streaks next to a highlight")[0].agrees
+    # The filter matched to the same near-highlight streaks spends ~20% of the light on long streaks and 3% on
+    # scatter (core 77% vs the lens's 90%): the veil lowers the text's contrast and gradients (paper, section 6).
+    assert _by_quantity(result, "Michelson contrast")[0].lensmotion > 1.0
+    assert _by_quantity(result, "gradient energy")[0].lensmotion > 1.05
