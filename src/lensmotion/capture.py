@@ -113,6 +113,13 @@ class LensPath:
         """Times and positions resampled (linear interpolation) so no step of the relative image displacement
         exceeds 0.25 px for a scene point at ``velocity_px_per_s``; equal weights are kept.
 
+        Parameters
+        ----------
+        optics : Optics
+            Supplies the image shift per lens position.
+        velocity_px_per_s : tuple of float, optional
+            Scene point image velocity ``(vx, vy)``.
+
         Returns
         -------
         times_s : ndarray, shape (m,)

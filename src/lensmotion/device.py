@@ -256,6 +256,11 @@ class RunResult:
 
         Columns: ``firmware_tick, program_tick, ref_x, ref_y`` (counts), ``pos_x, pos_y`` (ADC counts),
         ``drive_x_duty, drive_y_duty, trigger, running, fault, saturated``; the reference is written exactly.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The CSV file.
         """
         buffer = io.StringIO()
         for line in json.dumps(self.summary(), indent=1).splitlines():
@@ -279,6 +284,15 @@ class RunResult:
 
 def open_port(url, baudrate=500000, read_timeout_s=0.002):
     """Open a serial port (device path or pyserial URL such as ``socket://host:port``) for :class:`Device`.
+
+    Parameters
+    ----------
+    url : str
+        Device path (``/dev/ttyUSB0``, a pty) or pyserial URL.
+    baudrate : int, optional
+        Line rate (bit/s; default 500000, the Cortex-M port's).
+    read_timeout_s : float, optional
+        Timeout of one read call (s).
 
     Raises
     ------

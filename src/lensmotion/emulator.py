@@ -417,6 +417,11 @@ class Emulator:
         (frames refused with a nak so far);
         ``rx_ticks`` / ``rx_offsets`` / ``rx_bytes``: the emulator tick before which each chunk of bytes
         reached the firmware and the chunks concatenated; ``stats_json``.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The ``.npz`` file.
         """
         if not self.record:
             raise ValueError("this emulator was created with record=False")

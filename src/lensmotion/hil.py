@@ -127,6 +127,13 @@ class HilSession:
     def send(self, name, **fields):
         """Encode one host message with the next sequence number and queue it for the firmware.
 
+        Parameters
+        ----------
+        name : str
+            Message name from ``protocol/messages.txt``.
+        **fields
+            The message's fields, in firmware units.
+
         Returns
         -------
         int
@@ -389,6 +396,11 @@ class HilResult:
         The CSV has one row per physics sample: ``time_s, true_x, true_y, commanded_x, commanded_y,
         drive_x_duty, drive_y_duty, trigger`` (drive and trigger of the tick the sample falls in), preceded
         by ``#`` comment lines holding the summary JSON.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            Output file; its suffix picks the format.
 
         Returns
         -------

@@ -53,6 +53,11 @@ def sidecar_path(path):
 def read_metadata(path):
     """Read the sidecar of image ``path``; an absent sidecar gives an empty dict.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The image file (its sidecar is ``<path>.json``).
+
     Raises
     ------
     ValueError

@@ -194,6 +194,11 @@ class Link:
     def pump(self, timeout_s=0.0):
         """Read what has arrived (waiting up to ``timeout_s`` for the first byte) and decode it.
 
+        Parameters
+        ----------
+        timeout_s : float, optional
+            Longest wait for the first byte (s; default 0: only what is there).
+
         Returns
         -------
         int

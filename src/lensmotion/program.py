@@ -296,6 +296,11 @@ class MotionProgram:
     def sample(self, rate_hz=units.CONTROL_RATE_HZ):
         """Sample the ideal path over the whole program at ``rate_hz``.
 
+        Parameters
+        ----------
+        rate_hz : float, optional
+            Sampling rate (default the 1 kHz control rate).
+
         Returns
         -------
         times_s : ndarray, shape (n,)

@@ -175,6 +175,11 @@ def normalise_spec_text(text):
 
     Each non-empty line has its ``#`` comment removed and runs of whitespace replaced by one space; the lines
     are joined with ``"\\n"`` and end with one ``"\\n"``.
+
+    Parameters
+    ----------
+    text : str
+        Content of ``messages.txt``.
     """
     lines = []
     for raw in text.splitlines():
@@ -545,6 +550,11 @@ def program_duration_ticks(commands):
 
     The first command executes on tick 0 of the program; the reference at program tick ``n`` is the program's
     position at ``t = n`` ticks, and the last command ends on tick ``program_duration_ticks(commands) - 1``.
+
+    Parameters
+    ----------
+    commands : sequence
+        ``MoveNow`` / ``MoveLinear`` objects or look-alikes.
     """
     total = 0
     for command in commands:

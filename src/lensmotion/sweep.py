@@ -336,6 +336,11 @@ def load_config(path):
     The file has a ``sweep`` table (path, repeats, metrics, axis, seed, name), a ``grid`` table and an
     optional ``optics`` table (px_per_position, focal_length_mm, subject_distance_m).
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The configuration file.
+
     Returns
     -------
     SweepConfig
@@ -519,6 +524,15 @@ def _aggregate(config, tasks, results):
 
 def write_table(rows, out_dir, stem="sweep"):
     """Write rows (list of flat dicts) as ``stem.csv`` (and ``stem.parquet`` if pyarrow is present), atomically.
+
+    Parameters
+    ----------
+    rows : list of dict
+        One flat dict per task (the columns are the union of their keys).
+    out_dir : str or os.PathLike
+        Output folder.
+    stem : str, optional
+        File name without suffix.
 
     Returns
     -------

@@ -192,6 +192,15 @@ class Context:
         """Run ``function(params, seed_sequence)`` for each parameter dict (Dask when a client is set).
 
         Results come back in the order of ``parameter_list`` and do not depend on the number of workers.
+
+        Parameters
+        ----------
+        function : callable
+            ``function(params, seed_sequence)``, importable by Dask workers.
+        parameter_list : list of dict
+            One dict per task; each task's seed derives from the base seed and its dict.
+        description : str, optional
+            Label of the progress bar.
         """
         from lensmotion.sweep import run_tasks
 

@@ -12,6 +12,13 @@ __all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthet
 def derived_seed(context, **params):
     """An int seed from the run's base seed and the draw's parameters (independent of call order).
 
+    Parameters
+    ----------
+    context : Context
+        Supplies the base seed.
+    **params
+        JSON-ready values naming the draw.
+
     Returns
     -------
     int
@@ -22,6 +29,15 @@ def derived_seed(context, **params):
 
 def lens_path(program, source, seed):
     """The lens path of ``program`` over its exposure: 'ideal' (commanded) or 'hil' (firmware in the loop).
+
+    Parameters
+    ----------
+    program : MotionProgram
+        The program.
+    source : {'ideal', 'hil'}
+        Where the path comes from.
+    seed : int or None
+        Seed of the lens simulation.
 
     Returns
     -------

@@ -32,6 +32,11 @@ def experiment_names():
 def resolve_names(names):
     """Expand ``all`` and check names; keeps report order and drops duplicates.
 
+    Parameters
+    ----------
+    names : sequence of str
+        Experiment names or ``all`` (empty means all).
+
     Raises
     ------
     ValueError
@@ -48,6 +53,13 @@ def resolve_names(names):
 
 def run_experiment(name, context):
     """Run one experiment; an exception becomes an :class:`ExperimentResult` with ``error`` set.
+
+    Parameters
+    ----------
+    name : str
+        Experiment name.
+    context : Context
+        Settings, seed, Dask client and output folder of the run.
 
     Returns
     -------
