@@ -210,12 +210,13 @@ def dask_client(scheduler=None, workers=None, *, processes=True):
         raise ValueError(f"workers must be >= 0, got {workers}")
     n_workers = workers or os.cpu_count() or 1
     # Each task is single threaded; keep numerical libraries from spawning a thread per core in every worker.
+    # The cluster stays on loopback; its dashboard takes any free port (8787 may be taken by another cluster).
     env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     previous = {key: os.environ.get(key) for key in env}
     os.environ.update(env)
     try:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
     finally:
         for key, value in previous.items():
             if value is None:
