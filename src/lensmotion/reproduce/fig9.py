@@ -15,7 +15,7 @@ from its physics, as a static PSF applied to the whole scene in front of a stati
   "under the same illumination": the filter's streak light within the emulation's arm length (r = 1..arm) equals
   the emulation's arm light (10% of the exposure over four arms), so its mean streak brightness over the arm
   length next to the highlight is the same. Because the 1/r streak goes on far beyond the arm, the filter as a
-  whole then puts more light into its streaks (about 19% for 18-px arms) than the lens motion (10%).
+  whole then puts more light into its streaks (about 20% for 18-px arms) than the lens motion (10%).
 - **Scatter.** The etched surface scatters a few percent of the light (default 3%) into a broad veiling halo,
   modelled by a heavy-tailed surface-scatter profile (1 + (r / w)^2)^(-3/2) (w = 30 px), cut at the streak length.
 
