@@ -25,6 +25,7 @@ toolchains:
 
 test: install toolchains
 	bash scripts/firmware-check.sh
+	$(VENV)/bin/ruff check src tests benchmarks scripts
 	$(PY) -m pytest -q
 
 bench: install
