@@ -80,3 +80,21 @@ def test_capture_static_holds_every_layer_still(pair, capsys):
     assert json.loads(out)["kernels"]["head"]["shape"] != kernels["background"]["shape"]
     _, metadata = read_image(pair / "static.tif")
     assert metadata["scene"]["builtin"]["static"] is True
+
+
+def test_calibrate_warns_about_moving_layers_and_poor_fits(pair, capsys):
+    for name, program in (("moving-ref", "hold"), ("moving-cap", "mi")):
+        assert main(["capture", "--scene", "head", "--shape", "160,480", "--program", str(pair / f"{program}.json"),
+                     "--seed", "3", "--out", str(pair / f"{name}.tif"), "--json"]) == 0
+    capsys.readouterr()
+    status, _, err = run(capsys, "calibrate", "--reference", pair / "moving-ref.tif", "--capture", pair / "moving-cap.tif",
+                         "--no-store")
+    assert status == 0
+    assert "moving layers (head)" in err and "capture --static" in err
+
+    status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif",
+                         "--axis", "y", "--no-store")
+    assert status == 0 and "poor fit" in err, "motion along x fitted as y"
+
+    status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif", "--no-store")
+    assert status == 0 and "warning" not in err

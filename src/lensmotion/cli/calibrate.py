@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from lensmotion.cli import CliError
 
-__all__ = ["register"]
+__all__ = ["register", "key_for", "moving_layers", "POOR_FIT_R_SQUARED"]
 
 
 def register(subparsers):
@@ -57,6 +58,16 @@ def run_list(args):
     return 0
 
 
+#: Below this coefficient of determination the fit is reported as poor.
+POOR_FIT_R_SQUARED = 0.9
+
+
+def moving_layers(metadata):
+    """Names of the scene layers with a non-zero velocity in a capture sidecar written by ``lensmotion capture``."""
+    layers = metadata.get("scene", {}).get("layers", []) if isinstance(metadata, dict) else []
+    return [layer.get("name", "?") for layer in layers if any(v != 0 for v in layer.get("velocity_px_per_s", ()))]
+
+
 def _read(path, what):
     from lensmotion.image_io import read_image
 
@@ -104,7 +115,7 @@ def run(args):
     from lensmotion.calibrate import calibrate
     from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256
 
-    reference, _ = _read(args.reference, "reference")
+    reference, reference_metadata = _read(args.reference, "reference")
     captured, capture_metadata = _read(args.capture, "capture")
     if reference.shape != captured.shape:
         raise CliError(f"{args.reference} is {reference.shape[0]}x{reference.shape[1]} but {args.capture} is "
@@ -118,7 +129,15 @@ def run(args):
         options["n_range"] = (low, high)
     if args.max_shift_px is not None:
         options["max_shift_px"] = args.max_shift_px
+    for path, metadata in ((args.reference, reference_metadata), (args.capture, capture_metadata)):
+        moving = moving_layers(metadata)
+        if moving:
+            print(f"lensmotion calibrate: warning: {path} shows moving layers ({', '.join(moving)}); calibrate from a "
+                  "still scene (lensmotion capture --static)", file=sys.stderr)
     result = calibrate(reference, captured, method=args.method, axis=args.axis, **options)
+    if result.r_squared < POOR_FIT_R_SQUARED:
+        print(f"lensmotion calibrate: warning: poor fit (R^2 = {result.r_squared:.3f} < {POOR_FIT_R_SQUARED}): the "
+              "pair may not show the same still scene, or the motion is not along --axis", file=sys.stderr)
     summary = {"method": result.method, "axis": result.axis, "n_px": result.n_px, "shift_px": list(result.shift_px),
                "gain": result.gain, "offset": result.offset, "rms_residual": result.rms_residual,
                "relative_residual": result.relative_residual, "r_squared": result.r_squared, "stored_id": None}
