@@ -239,3 +239,32 @@ def test_fft_length_is_smooth_and_cache_friendly():
 def test_bad_input_is_refused_clearly(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+@pytest.mark.parametrize("length", [2, 8, 178])
+def test_even_length_psf_matches_rl_with_the_exact_adjoint(length):
+    """Even-length kernels (the paper's N = 178): lensmotion uses the exact adjoint of its forward blur.
+
+    The reference builds the forward operator as the matrix of ``scipy.signal.convolve(mode='same')`` (zero
+    boundary) and iterates RL with that matrix's transpose, which is what scikit-image's flipped-PSF step misses by
+    one pixel for even lengths (performance notes).
+    """
+    rng = np.random.default_rng(length)
+    cols = 3 * length + 40
+    sharp = rng.uniform(0.2, 1.0, (3, cols))
+    psf = 1.0 / np.sqrt(np.arange(1, length + 1))
+    psf /= psf.sum()
+    forward = np.stack([signal_convolve(unit, psf, mode="same") for unit in np.eye(cols)], axis=1)
+    blurred = sharp @ forward.T
+    estimate = np.full_like(blurred, 0.5)
+    for _ in range(15):
+        estimate = estimate * ((blurred / (estimate @ forward.T)) @ forward)
+    ours = richardson_lucy(blurred, psf[None, :], 15, boundary="zero", flux_preserving=False, initial=0.5)
+    np.testing.assert_allclose(ours, estimate, rtol=1e-7, atol=1e-9)
+
+    sensitivity = np.ones(cols) @ forward
+    flux = np.full_like(blurred, 0.5)
+    for _ in range(15):
+        flux = flux * ((blurred / (flux @ forward.T)) @ forward) / sensitivity
+    ours = richardson_lucy(blurred, psf[None, :], 15, boundary="zero", flux_preserving=True, initial=0.5)
+    np.testing.assert_allclose(ours, flux, rtol=1e-7, atol=1e-9)
