@@ -26,7 +26,7 @@ toolchains:
 test: install toolchains
 	bash scripts/firmware-check.sh
 	$(VENV)/bin/ruff check src tests benchmarks scripts
-	$(PY) -m pytest -q
+	LENSMOTION_REQUIRE_NATIVE=1 $(PY) -m pytest -q
 
 bench: install
 	$(PY) benchmarks/bench_richardson_lucy.py

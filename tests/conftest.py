@@ -2,8 +2,25 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
+
+
+def pytest_sessionstart(session):
+    """With ``LENSMOTION_REQUIRE_NATIVE=1`` (set by ``make test``) a missing firmware library is an error.
+
+    The tests marked ``native`` skip when the library cannot be loaded, which suits a pure-Python checkout;
+    the project's own test command must never pass by skipping them.
+    """
+    if os.environ.get("LENSMOTION_REQUIRE_NATIVE") == "1":
+        from lensmotion import firmware
+
+        try:
+            firmware.load_library()
+        except firmware.FirmwareUnavailableError as error:
+            raise pytest.UsageError(f"LENSMOTION_REQUIRE_NATIVE=1 but the firmware library cannot be used: {error}")
 
 
 @pytest.fixture

@@ -178,15 +178,16 @@ def test_lens_path_validation():
 
 
 def _firmware_available():
-    try:
-        from lensmotion import firmware
+    from lensmotion import firmware
 
-        firmware.library_path()
+    try:
+        firmware.load_library()
         return True
-    except Exception:
+    except firmware.FirmwareUnavailableError:
         return False
 
 
+@pytest.mark.native
 @pytest.mark.skipif(not _firmware_available(), reason="firmware host library not built")
 def test_hil_path_gives_a_kernel_close_to_the_ideal_one():
     scene = Scene(np.zeros((16, 500)))

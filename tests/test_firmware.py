@@ -1,6 +1,7 @@
 """Tests of the firmware through the ctypes binding: handshake, program timing, refusals, faults, closed loop
 (steps, ramps with and without the velocity feed-forward, the parabola on the lens model)."""
 
+import control
 import numpy as np
 import pytest
 
@@ -134,7 +135,6 @@ def test_lost_link_latches_fault_during_a_program(fw):
 
 
 def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
-    control = pytest.importorskip("control")
     fixed = pid_reference.default_fixed_gains(0)
     kp, ki, kd = fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536
     alpha = fixed.d_filter_alpha_q15 / 32768
@@ -175,7 +175,6 @@ def _ramp_loop(control, kv):
 @pytest.mark.parametrize("kv_default", [False, True])
 def test_closed_loop_ramp_with_sequencer_slope_matches_python_control(fw, kv_default):
     # A move_linear ramp: the sequencer feeds its slope forward (K_v = K_d by default), a move_now none.
-    control = pytest.importorskip("control")
     encoder = protocol.FrameEncoder()
     fields = fw.axis_config(0)._asdict()
     if not kv_default:

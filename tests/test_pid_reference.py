@@ -4,6 +4,7 @@
 import math
 from dataclasses import replace
 
+import control
 import numpy as np
 import pytest
 
@@ -92,7 +93,6 @@ def test_python_reference_matches_c_bit_for_bit():
 
 
 def test_reference_loop_matches_python_control_step_response():
-    control = pytest.importorskip("control")
     fixed = pr.default_fixed_gains(0)
     kp, ki, kd = (fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536)
     alpha = fixed.d_filter_alpha_q15 / 32768
@@ -144,7 +144,6 @@ def _fixed_ramp(plant, fixed, slope_q8, n):
 
 @pytest.mark.parametrize("with_feedforward", [False, True])
 def test_ramp_tracking_matches_python_control_with_and_without_feedforward(with_feedforward):
-    control = pytest.importorskip("control")
     defaults = pr.default_fixed_gains(0)
     fixed = replace(defaults, kv_q16=defaults.kd_q16 if with_feedforward else 0)
     kp, ki, kd, kv = (v / 65536 for v in (fixed.kp_q16, fixed.ki_q16, fixed.kd_q16, fixed.kv_q16))
@@ -170,7 +169,6 @@ def test_ramp_tracking_matches_python_control_with_and_without_feedforward(with_
 def test_steady_ramp_error_closed_form_without_integrator():
     # P + D only on a mass with damping c: at a steady ramp the drive balances b s, so
     # K_p e + K_v s - K_d s = b s and e = (b + K_d - K_v) s / K_p (b = c in duty per count/tick).
-    control = pytest.importorskip("control")
     plant = _plant(control, 0.0, damping_n_s_per_m=0.1)
     b = 0.1 * units.MICRONS_PER_POSITION * 1e-6 / 1e-3 / (1.0 * 5.0 / (20.0 * 511))
     defaults = pr.default_fixed_gains(0)

@@ -20,11 +20,11 @@ KEYS = {"experiment", "quantity", "paper", "lensmotion", "tolerance", "agrees"}
 @pytest.fixture(scope="module")
 def hil_available():
     """Skip the experiments that need the firmware-in-the-loop simulation when its library cannot run."""
-    try:
-        from lensmotion import hil
+    from lensmotion import firmware
 
-        hil.simulate_program(designers.hold(0.01), seed=0)
-    except Exception as error:  # any failure to load or run the native library
+    try:
+        firmware.load_library()
+    except firmware.FirmwareUnavailableError as error:
         pytest.skip(f"firmware host library unavailable: {error}")
 
 
