@@ -164,6 +164,9 @@ def test_save_plot_and_cli(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["faults"] == []
     assert report["exposure_trigger_tick"] == result.exposure_trigger_tick
-    assert report["rms_tracking_error_positions"] == pytest.approx(result.rms_tracking_error_positions)
+    assert report["rms_tracking_error_positions"] == pytest.approx(result.rms_tracking_error_positions["overall"])
+    assert report["max_tracking_error_positions"] == pytest.approx(result.max_tracking_error_positions["overall"])
+    assert report["tracking_error_by_axis_positions"]["rms"] == pytest.approx(result.rms_tracking_error_positions)
+    assert isinstance(report["faults"], list) and isinstance(report["exposure_trigger_tick"], int)
     assert (tmp_path / "out" / "prog-hil.npz").is_file() and (tmp_path / "out" / "prog-hil.png").is_file()
     assert main(["simulate-lens", str(tmp_path / "missing.json")]) == 2

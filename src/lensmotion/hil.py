@@ -348,7 +348,12 @@ class HilResult:
         return self.exposure_true_positions - self.exposure_ideal_positions
 
     def summary(self):
-        """The tracking figures and run facts as a JSON-ready dict (no arrays; NaN figures become None)."""
+        """The tracking figures and run facts as a JSON-ready dict (no arrays; NaN figures become None).
+
+        ``rms_tracking_error_positions`` and ``max_tracking_error_positions`` are the overall (2D) figures over
+        the exposure, in positions; ``tracking_error_by_axis_positions`` holds the rms, max and mean (bias) per
+        axis (``x``, ``y``, and ``overall`` for rms and max).
+        """
 
         def clean(figures):
             return {key: (value if math.isfinite(value) else None) for key, value in figures.items()}
@@ -362,9 +367,13 @@ class HilResult:
             "program_start_tick": self.program_start_tick,
             "exposure_trigger_tick": self.exposure_trigger_tick,
             "exposure_ticks": self.exposure_ticks,
-            "rms_tracking_error_positions": clean(self.rms_tracking_error_positions),
-            "max_tracking_error_positions": clean(self.max_tracking_error_positions),
-            "mean_tracking_error_positions": clean(self.mean_tracking_error_positions),
+            "rms_tracking_error_positions": clean(self.rms_tracking_error_positions)["overall"],
+            "max_tracking_error_positions": clean(self.max_tracking_error_positions)["overall"],
+            "tracking_error_by_axis_positions": {
+                "rms": clean(self.rms_tracking_error_positions),
+                "max": clean(self.max_tracking_error_positions),
+                "mean": clean(self.mean_tracking_error_positions),
+            },
             "saturated_ticks": {"x": int(self.saturated_ticks[0]), "y": int(self.saturated_ticks[1])},
             "simulated_s": float(self.times_s[-1]) if self.times_s.size else 0.0,
             **self.metadata,

@@ -35,8 +35,8 @@ def _format_table(summary):
     def number(value, sign=""):
         return "n/a" if value is None else f"{value:{sign}.3f}"
 
-    rms, peak, mean = (summary[key] for key in ("rms_tracking_error_positions", "max_tracking_error_positions",
-                                                "mean_tracking_error_positions"))
+    by_axis = summary["tracking_error_by_axis_positions"]
+    rms, peak, mean = by_axis["rms"], by_axis["max"], by_axis["mean"]
     rows = [
         ("program", summary["program"] or "-"),
         ("completed", "yes" if summary["completed"] else "no"),

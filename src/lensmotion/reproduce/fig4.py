@@ -119,7 +119,7 @@ def run(context):
         median = float(np.median(amplitudes)) if amplitudes.size else float("nan")
         table_rows.append((name, len(amplitudes), median, float(amplitudes.max()) if amplitudes.size else float("nan"),
                            trace["noise_px"], float(np.max(np.abs(trace["path_error_px"]))),
-                           trace["hil"].get("rms_tracking_error_positions", {}).get("y")))
+                           trace["hil"]["tracking_error_by_axis_positions"]["rms"]["y"]))
         if name == "parabolic":
             result.compare("ringing at segment starts, N_s = 8: median peak-to-peak trajectory residual in the 20 ms "
                            "after each segment start (px)", "wobbles visible at every segment start", median,

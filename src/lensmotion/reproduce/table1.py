@@ -119,7 +119,7 @@ def capture_task(params, seed_sequence):
     clean = capture(scene, path, optics=optics, noise=False, workers=1)
     return {"scan_line": _scan_line(noisy.dn, scene), "scan_line_noise_free": _scan_line(clean.dn, scene),
             "measured_counts": _exposure_counts(result), "path_positions": path.positions[:, 0].copy(),
-            "tracking_rms": result.summary()["rms_tracking_error_positions"]["x"]}
+            "tracking_rms": result.rms_tracking_error_positions["x"]}
 
 
 def _rms_about_mean(series):
