@@ -98,3 +98,16 @@ def test_calibrate_warns_about_moving_layers_and_poor_fits(pair, capsys):
 
     status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif", "--no-store")
     assert status == 0 and "warning" not in err
+
+
+def test_capture_takes_object_velocities_through_the_optics(pair, capsys):
+    status, out, _ = run(capsys, "capture", "--scene", "head", "--shape", "120,240", "--velocity-m-per-s", "0.1,0",
+                         "--focal-length-mm", "100", "--subject-distance-m", "3.1", "--program", pair / "mi.json",
+                         "--no-noise", "--out", pair / "mps.tif", "--json")
+    assert status == 0
+    _, metadata = read_image(pair / "mps.tif")
+    expected_px_per_s = 0.1 * (0.1 / (3.1 - 0.1)) / 7.4e-6
+    assert metadata["scene"]["layers"][0]["velocity_px_per_s"][0] == pytest.approx(expected_px_per_s)
+    status, _, err = run(capsys, "capture", "--scene", "head", "--shape", "120,240", "--velocity-px-per-s", "1,0",
+                         "--velocity-px-per-s", "2,0", "--program", pair / "mi.json", "--out", pair / "bad.tif")
+    assert status == 2 and "1 moving layer(s), got 2 velocities" in err

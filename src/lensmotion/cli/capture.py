@@ -43,10 +43,15 @@ def register(subparsers):
     source.add_argument("--background", type=Path, help="background image file (PNG/TIFF, linear)")
     parser.add_argument("--layer", type=Path, action="append", default=[], help="moving layer image (repeatable)")
     parser.add_argument("--matte", type=Path, action="append", default=[], help="matte of each --layer, in order")
-    parser.add_argument("--velocity-px-per-s", action="append", default=[], metavar="VX,VY",
-                        help="image velocity of each --layer (px/s), in order")
-    parser.add_argument("--static", action="store_true",
-                        help="hold every layer still (the static scene of a calibration pair)")
+    velocity = parser.add_mutually_exclusive_group()
+    velocity.add_argument("--velocity-px-per-s", action="append", default=[], metavar="VX,VY",
+                          help="image velocity of each moving layer (px/s), in order; with --scene it replaces the "
+                               "built-in layers' velocities")
+    velocity.add_argument("--velocity-m-per-s", action="append", default=[], metavar="VX,VY",
+                          help="object velocity of each moving layer (m/s at --subject-distance-m, converted with "
+                               "--focal-length-mm), instead of --velocity-px-per-s")
+    velocity.add_argument("--static", action="store_true",
+                          help="hold every layer still (the static scene of a calibration pair)")
     parser.add_argument("--program", type=Path, required=True, help="motion program JSON (lensmotion design)")
     parser.add_argument("--path", choices=("ideal", "hil"), default="ideal",
                         help="lens path: the ideal commanded one or the simulated true one (default ideal)")
@@ -61,31 +66,44 @@ def register(subparsers):
     parser.set_defaults(handler=run)
 
 
+def _velocities_px_per_s(args):
+    """The per-layer image velocities the options give (px/s), or None when none is given."""
+    if args.velocity_m_per_s:
+        optics = optics_from_args(args)
+        return [tuple(float(v) for v in optics.object_velocity_to_px_per_s(parse_pair(text, "--velocity-m-per-s")))
+                for text in args.velocity_m_per_s]
+    if args.velocity_px_per_s:
+        return [parse_pair(text, "--velocity-px-per-s") for text in args.velocity_px_per_s]
+    return None
+
+
 def _scene(args):
-    scene = _moving_scene(args)
-    if args.static:
-        from dataclasses import replace
+    from dataclasses import replace
 
-        from lensmotion.scenes import Scene
-
-        still = tuple(replace(layer, velocity_px_per_s=(0.0, 0.0)) for layer in scene.layers)
-        scene = Scene(scene.background, still, scene.name, dict(scene.metadata, static=True))
-    return scene
-
-
-def _moving_scene(args):
     from lensmotion import scenes
 
+    velocities = _velocities_px_per_s(args)
     if args.scene:
-        if args.layer or args.matte or args.velocity_px_per_s:
-            raise CliError("--layer/--matte/--velocity-px-per-s need --background, not a built-in --scene")
-        return scenes.builtin_scene(args.scene, parse_shape(args.shape) if args.shape else None)
-    if not (len(args.layer) == len(args.matte) == len(args.velocity_px_per_s)):
-        raise CliError(f"every --layer needs one --matte and one --velocity-px-per-s: got {len(args.layer)} layers, "
-                       f"{len(args.matte)} mattes, {len(args.velocity_px_per_s)} velocities")
-    layers = [(image, matte, parse_pair(velocity, "--velocity-px-per-s"))
-              for image, matte, velocity in zip(args.layer, args.matte, args.velocity_px_per_s)]
-    scene = scenes.load_scene(args.background, layers)
+        if args.layer or args.matte:
+            raise CliError("--layer/--matte need --background, not a built-in --scene")
+        scene = scenes.builtin_scene(args.scene, parse_shape(args.shape) if args.shape else None)
+        if args.static:
+            velocities = [(0.0, 0.0)] * len(scene.layers)
+        if velocities is not None:
+            if len(velocities) != len(scene.layers):
+                raise CliError(f"the {args.scene} scene has {len(scene.layers)} moving layer(s), got "
+                               f"{len(velocities)} velocities")
+            layers = tuple(replace(layer, velocity_px_per_s=velocity) for layer, velocity in zip(scene.layers, velocities))
+            scene = scenes.Scene(scene.background, layers, scene.name,
+                                 dict(scene.metadata, static=bool(args.static), velocities_px_per_s=velocities))
+        return scene
+    velocities = velocities or []
+    if args.static:
+        velocities = [(0.0, 0.0)] * len(args.layer)
+    if not (len(args.layer) == len(args.matte) == len(velocities)):
+        raise CliError(f"every --layer needs one --matte and one velocity: got {len(args.layer)} layers, "
+                       f"{len(args.matte)} mattes, {len(velocities)} velocities")
+    scene = scenes.load_scene(args.background, list(zip(args.layer, args.matte, velocities)))
     if args.shape and parse_shape(args.shape) != scene.shape:
         raise CliError(f"--shape {args.shape} does not match the background's {scene.shape[0]},{scene.shape[1]}")
     return scene
