@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -146,3 +147,16 @@ def test_profile_along_y():
     across = psf.program_psf(program, (0.5 * v_max_px, 0.0))
     assert invariance.invariance_distance(across, static, axis="y") == pytest.approx(0.0, abs=1e-9)
     assert invariance.invariance_distance(across, static, axis="x") > 1.9
+
+
+def test_two_dimensional_paths_have_no_one_axis_invariance_range():
+    from lensmotion import designers
+    from lensmotion.invariance import moves_along_both_axes, summarize_program
+
+    cross = designers.cross(1.0, 100)
+    assert moves_along_both_axes(cross) and not moves_along_both_axes(designers.parabolic(0.3, 500, 10))
+    summary = summarize_program(cross)
+    assert summary.invariant_velocity_range_px_per_s is None and summary.to_dict()["invariant_velocity_range_m_per_s"] is None
+    hold = summarize_program(designers.hold(0.3))
+    assert hold.invariant_velocity_range_px_per_s == (0.0, 0.0)
+    assert all(math.copysign(1.0, v) == 1.0 for v in hold.invariant_velocity_range_px_per_s), "no negative zero"

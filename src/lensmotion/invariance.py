@@ -20,7 +20,7 @@ from lensmotion import units
 from lensmotion.psf import PathPSF, program_psf
 
 __all__ = ["invariance_distance", "invariant_velocity_range_px_per_s", "invariance_profile", "DesignSummary",
-           "summarize_program"]
+           "summarize_program", "moves_along_both_axes"]
 
 
 def _aligned(kernel):
@@ -65,6 +65,24 @@ def invariance_distance(psf_v, psf_0, *, axis="x"):
     return best
 
 
+def moves_along_both_axes(program):
+    """True when the lens travels along both axes during the exposure (each more than 5% of the other's travel).
+
+    Such paths (crosses, stars, circles, custom kernels) make 2D PSFs; a velocity range of motion invariance
+    along one axis has no meaning for them.
+
+    Parameters
+    ----------
+    program : MotionProgram
+        The program.
+    """
+    start, end = program.exposure_start_s, program.exposure_start_s + program.exposure_s
+    times = program.waypoint_times_s
+    positions = program.position_at(np.concatenate([[start, end], times[(times > start) & (times < end)]]))
+    travel = np.ptp(positions, axis=0)
+    return bool(travel.min() > 0.05 * travel.max() > 0)
+
+
 def invariant_velocity_range_px_per_s(program, *, optics=None, axis="x"):
     """Scene image velocities along ``axis`` for which the relative motion comes to rest during the exposure.
 
@@ -88,7 +106,7 @@ def invariant_velocity_range_px_per_s(program, *, optics=None, axis="x"):
     start, end = program.exposure_start_s, program.exposure_start_s + program.exposure_s
     overlaps = (times[1:] > start) & (times[:-1] < end)
     image_velocities = optics.positions_to_px(program.segment_velocities_positions_per_s()[overlaps, index])
-    return float(-image_velocities.max()), float(-image_velocities.min())
+    return float(-image_velocities.max()) + 0.0, float(-image_velocities.min()) + 0.0
 
 
 def invariance_profile(program, velocities_px_per_s, *, optics=None, axis="x", rate_hz=20_000):
@@ -141,9 +159,10 @@ class DesignSummary:
         Object speed at the subject distance that moves its image at ``v_max_px_per_s``.
     psf_length_px : float
         Extent of the static PSF along the motion axis, N = |g| x (travel during the exposure).
-    invariant_velocity_range_px_per_s : tuple of float
-        ``(low, high)`` scene image velocities with a stationary point (see module docstring).
-    invariant_velocity_range_m_per_s : tuple of float
+    invariant_velocity_range_px_per_s : tuple of float or None
+        ``(low, high)`` scene image velocities with a stationary point (see module docstring); None for paths
+        that move along both axes (:func:`moves_along_both_axes`).
+    invariant_velocity_range_m_per_s : tuple of float or None
         The same in object space.
     axis : str
         Image axis of the analysis.
@@ -166,8 +185,8 @@ class DesignSummary:
     def to_dict(self):
         """JSON-ready dict."""
         data = asdict(self)
-        data["invariant_velocity_range_px_per_s"] = list(self.invariant_velocity_range_px_per_s)
-        data["invariant_velocity_range_m_per_s"] = list(self.invariant_velocity_range_m_per_s)
+        for key in ("invariant_velocity_range_px_per_s", "invariant_velocity_range_m_per_s"):
+            data[key] = None if data[key] is None else list(data[key])
         return data
 
 
@@ -204,7 +223,11 @@ def summarize_program(program, *, optics=None, axis=None):
     if program.name == "parabolic":
         eq3 = float(eq3_v_max_positions_per_s(program.exposure_s, program.design["displacement_positions"],
                                               program.design["n_segments"]))
-    low, high = invariant_velocity_range_px_per_s(program, optics=optics, axis=axis)
+    if moves_along_both_axes(program):
+        range_px_per_s = range_m_per_s = None
+    else:
+        range_px_per_s = invariant_velocity_range_px_per_s(program, optics=optics, axis=axis)
+        range_m_per_s = tuple(float(optics.px_per_s_to_object_velocity(v)) + 0.0 for v in range_px_per_s)
     return DesignSummary(
         designer=program.name,
         exposure_s=program.exposure_s,
@@ -213,9 +236,8 @@ def summarize_program(program, *, optics=None, axis=None):
         v_max_px_per_s=float(v_max_px_per_s),
         v_max_m_per_s=float(optics.px_per_s_to_object_velocity(v_max_px_per_s)),
         psf_length_px=float(abs(optics.positions_to_px(travel[index]))),
-        invariant_velocity_range_px_per_s=(low, high),
-        invariant_velocity_range_m_per_s=(float(optics.px_per_s_to_object_velocity(low)),
-                                          float(optics.px_per_s_to_object_velocity(high))),
+        invariant_velocity_range_px_per_s=range_px_per_s,
+        invariant_velocity_range_m_per_s=range_m_per_s,
         axis=axis,
         optics=optics.to_dict(),
     )

@@ -18,13 +18,6 @@ def save_figure(figure, path, *, dpi=110):
         figure.savefig(temporary, dpi=dpi, format=str(path).rsplit(".", 1)[-1].lower())
 
 
-def _is_two_dimensional(program):
-    """True when the program moves the lens along both axes during the exposure."""
-    _, positions = program.exposure_path(rate_hz=units.CONTROL_RATE_HZ)
-    travel = np.ptp(positions, axis=0)
-    return bool(min(travel) > 0.05 * max(max(travel), 1e-9))
-
-
 def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.2), rate_hz=20_000):
     """Figure of a program: the lens path, its PSFs and their MTFs.
 
@@ -49,7 +42,7 @@ def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.
     """
     from matplotlib.figure import Figure
 
-    from lensmotion.invariance import summarize_program
+    from lensmotion.invariance import moves_along_both_axes, summarize_program
     from lensmotion.psf import mtf, program_psf
 
     optics = optics or units.Optics()
@@ -67,7 +60,7 @@ def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.
                   title=f"{program.name} lens path")
     path_axes.legend(loc="best", fontsize="small")
 
-    if _is_two_dimensional(program) or summary.v_max_px_per_s == 0:
+    if moves_along_both_axes(program) or summary.v_max_px_per_s == 0:
         psf = program_psf(program, optics=optics, rate_hz=rate_hz)
         kernel = psf.kernel
         rows, cols = kernel.shape

@@ -180,8 +180,6 @@ def build_program(args):
 
 def format_summary(summary, program):
     """Human-readable table of a :class:`~lensmotion.invariance.DesignSummary`."""
-    low, high = summary.invariant_velocity_range_px_per_s
-    low_m, high_m = summary.invariant_velocity_range_m_per_s
     optics = summary.optics
     rows = [
         ("designer", summary.designer),
@@ -197,8 +195,14 @@ def format_summary(summary, program):
         ("v_max (object)", f"{summary.v_max_m_per_s:.3f} m/s at f = {optics['focal_length_mm']:g} mm, "
                            f"Z = {optics['subject_distance_m']:g} m"),
         ("PSF length N", f"{summary.psf_length_px:.1f} px (g = {optics['px_per_position']:g} px/position)"),
-        ("invariance range", f"[{low:.1f}, {high:.1f}] px/s along {summary.axis} = [{low_m:.3f}, {high_m:.3f}] m/s"),
     ]
+    if summary.invariant_velocity_range_px_per_s is None:
+        rows.append(("invariance range", "n/a (the path moves along both axes: a 2D PSF)"))
+    else:
+        low, high = summary.invariant_velocity_range_px_per_s
+        low_m, high_m = summary.invariant_velocity_range_m_per_s
+        rows.append(("invariance range",
+                     f"[{low:.1f}, {high:.1f}] px/s along {summary.axis} = [{low_m:.3f}, {high_m:.3f}] m/s"))
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
