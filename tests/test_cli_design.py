@@ -102,3 +102,15 @@ class _no_exit:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_actuator_limits_are_options(tmp_path, capsys):
+    argv = ["design", "cross", "--exposure-s", "0.3", "--arm-length", "300", "--json"]
+    status, _, err = run(capsys, *argv)
+    assert status == 2 and "actuator limit" in err
+    status, out, _ = run(capsys, *argv, "--max-acceleration-positions-per-s2", "1e9")
+    assert status == 0 and json.loads(out)["designer"] == "cross"
+    status, _, err = run(capsys, "design", "parabolic", "--max-speed-positions-per-s", "1000")
+    assert status == 2 and "beyond the actuator limit of 1000" in err
+    status, _, err = run(capsys, "design", "parabolic", "--max-speed-positions-per-s", "-5")
+    assert status == 2 and "must be a positive number" in err

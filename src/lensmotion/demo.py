@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import html
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -82,12 +81,28 @@ class DemoConfig:
 
 
 def psnr_db(estimate, truth, mask, *, data_range=1.0):
-    """Peak signal-to-noise ratio over the pixels where ``mask`` is True (dB)."""
+    """Peak signal-to-noise ratio (``skimage.metrics.peak_signal_noise_ratio``) over the pixels where ``mask`` is True.
+
+    Parameters
+    ----------
+    estimate, truth : ndarray, shape (rows, cols)
+        Images in the same linear units.
+    mask : ndarray of bool, shape (rows, cols)
+        The pixels compared.
+    data_range : float, optional
+        Peak value (default 1: radiance relative to full scale).
+
+    Returns
+    -------
+    float
+        PSNR in dB.
+    """
+    from skimage.metrics import peak_signal_noise_ratio
+
     if not np.any(mask):
         raise ValueError("the PSNR region is empty: use a larger image (the moving object and the PSF margin cover it)")
-    error = np.asarray(estimate, dtype=np.float64)[mask] - np.asarray(truth, dtype=np.float64)[mask]
-    mse = float(np.mean(error**2))
-    return float("inf") if mse == 0 else 10.0 * math.log10(data_range**2 / mse)
+    return float(peak_signal_noise_ratio(np.asarray(truth, dtype=np.float64)[mask],
+                                         np.asarray(estimate, dtype=np.float64)[mask], data_range=data_range))
 
 
 def _static_mask(scene, capture_result, margin_px):
@@ -249,7 +264,7 @@ def run_demo(out_dir, config=None, *, progress=True):
     plots.save_figure(plots.image_grid_figure(overview), out / "overview.png")
     plots.save_figure(plots.scanline_figure(
         {"stationary lens": reference_radiance, "parabolic motion": static_radiance,
-         "stationary, blurred with the fitted PSF": _synthetic_blur(reference_radiance, kernel)},
+         "stationary, blurred with the fitted PSF": capture_module.apply_psf(reference_radiance, calibrated_psf)},
         row=_bar_row(static_scene), title=f"Scan line through a bar (fitted N = {calibration.n_px})"),
         out / "scanline.png")
     plots.save_figure(plots.psf_figure({"true static PSF (simulated lens path)": true_kernel,
@@ -262,12 +277,6 @@ def run_demo(out_dir, config=None, *, progress=True):
     bar.update()
     bar.close()
     return summary
-
-
-def _synthetic_blur(image, kernel):
-    import scipy.signal
-
-    return scipy.signal.oaconvolve(image, kernel, mode="same")
 
 
 def _bar_row(scene):

@@ -9,7 +9,7 @@ import numpy as np
 from lensmotion import designers, units
 from lensmotion.invariance import summarize_program
 
-__all__ = ["register", "add_optics_arguments", "optics_from_args"]
+__all__ = ["register", "add_optics_arguments", "optics_from_args", "add_limit_arguments", "limits_from_args"]
 
 
 def add_optics_arguments(parser):
@@ -46,6 +46,30 @@ _OPTION_SPECS = {
 }
 
 
+def add_limit_arguments(parser):
+    """Add the actuator-limit options checked by every designer."""
+    from lensmotion.program import ActuatorLimits
+
+    defaults = ActuatorLimits()
+    group = parser.add_argument_group("actuator limits")
+    group.add_argument("--max-speed-positions-per-s", type=float, default=defaults.max_speed_positions_per_s,
+                       help="highest segment speed accepted (default %(default)g)")
+    group.add_argument("--max-acceleration-positions-per-s2", type=float,
+                       default=defaults.max_acceleration_positions_per_s2,
+                       help="highest acceleration at a segment join accepted (default %(default)g)")
+
+
+def limits_from_args(args):
+    """Build the :class:`~lensmotion.program.ActuatorLimits` that the parsed limit options give."""
+    from lensmotion.program import ActuatorLimits
+
+    for name in ("max_speed_positions_per_s", "max_acceleration_positions_per_s2"):
+        value = getattr(args, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value!r}")
+    return ActuatorLimits(args.max_speed_positions_per_s, args.max_acceleration_positions_per_s2)
+
+
 def _common(parser):
     parser.add_argument("--exposure-s", type=float, default=0.3, help="exposure time T (s, default %(default)s)")
     parser.add_argument("--settle-s", type=float, default=designers.DEFAULT_SETTLE_S,
@@ -53,6 +77,7 @@ def _common(parser):
     for option, spec in _OPTION_SPECS.items():
         parser.add_argument(option, **spec)
     add_optics_arguments(parser)
+    add_limit_arguments(parser)
 
 
 def register(subparsers):
@@ -115,6 +140,7 @@ def register(subparsers):
     for option in ("--json", "--plot", "--save", "--commands"):
         poly.add_argument(option, **_OPTION_SPECS[option])
     add_optics_arguments(poly)
+    add_limit_arguments(poly)
 
     parser.set_defaults(handler=run)
 
@@ -148,23 +174,26 @@ def _read_points(path):
 
 
 def build_program(args):
-    """Build the program that the parsed ``design`` arguments describe."""
+    """Build the program that the parsed ``design`` arguments describe (checked against their actuator limits)."""
+    limits = limits_from_args(args)
     if args.designer == "parabolic":
         return designers.parabolic(args.exposure_s, args.displacement, args.segments, axis=args.axis,
-                                   direction=args.direction, centre_positions=args.centre, settle_s=args.settle_s)
+                                   direction=args.direction, centre_positions=args.centre, settle_s=args.settle_s,
+                                   limits=limits)
     if args.designer == "linear":
-        return designers.linear(args.exposure_s, args.start, args.end, settle_s=args.settle_s)
+        return designers.linear(args.exposure_s, args.start, args.end, settle_s=args.settle_s, limits=limits)
     if args.designer == "hold":
         return designers.hold(args.exposure_s, args.position, settle_s=args.settle_s)
     if args.designer == "cross":
         return designers.cross(args.exposure_s, args.arm_length, fraction=args.fraction, centre_positions=args.centre,
-                               settle_s=args.settle_s)
+                               settle_s=args.settle_s, limits=limits)
     if args.designer == "star":
         return designers.star(args.exposure_s, args.arm_length, args.arms, fraction=args.fraction,
-                              angle_deg=args.angle_deg, centre_positions=args.centre, settle_s=args.settle_s)
+                              angle_deg=args.angle_deg, centre_positions=args.centre, settle_s=args.settle_s,
+                                   limits=limits)
     if args.designer == "circle":
         return designers.circle(args.exposure_s, args.radius, n_vertices=args.vertices, centre_positions=args.centre,
-                                settle_s=args.settle_s)
+                                settle_s=args.settle_s, limits=limits)
     if args.designer == "kernel":
         if args.image is not None:
             from lensmotion.image_io import read_image
@@ -173,9 +202,10 @@ def build_program(args):
         else:
             kernel = designers.shape_kernel(args.shape, args.size_px)
         return designers.from_kernel(kernel, args.exposure_s, optics=optics_from_args(args), n_points=args.points,
-                                     centre_positions=args.centre, settle_s=args.settle_s, rng=args.seed)
+                                     centre_positions=args.centre, settle_s=args.settle_s, rng=args.seed,
+                                     limits=limits)
     points = _read_points(args.points)
-    return designers.polyline(points[:, 1:], points[:, 0], settle_s=args.settle_s)
+    return designers.polyline(points[:, 1:], points[:, 0], settle_s=args.settle_s, limits=limits)
 
 
 def format_summary(summary, program):
