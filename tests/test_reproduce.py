@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from lensmotion import designers, psf
+from lensmotion import designers, psf, units
 from lensmotion.reproduce import Context, ExperimentResult, FigureRef, Table, resolve_names, run_experiment, write_report
 from lensmotion.reproduce.fitting import fit_sqrt_length
 from lensmotion.reproduce.report import render_html
@@ -140,13 +140,39 @@ def test_fig5_deblurring_improves(quick):
     assert _by_quantity(result, "deblurred vs motion capture")[0].agrees
 
 
+def test_fig7_vertex_peak_threshold_from_segment_geometry():
+    from lensmotion.reproduce.fig7 import edge_peak_ratio, window_peak
+
+    optics = units.Optics()
+    # The closed form at |v| = v_max is 3/4 whenever the window lies between the vertex box 4N/N_s^2 and twice it.
+    for d, n_segments in ((1000, 20), (500, 14), (1500, 20), (2000, 30)):
+        assert edge_peak_ratio(optics.px_per_position * d, n_segments) == pytest.approx(0.75, abs=1e-12)
+    # The ideal path's binned kernels: about 1 well inside the range, the closed form at the edge, below it beyond.
+    for d, n_segments in ((1000, 20), (500, 14), (1500, 20)):
+        program = designers.parabolic(0.4, d, n_segments)
+        v_max = abs(float(optics.positions_to_px(designers.eq3_v_max_positions_per_s(0.4, d, n_segments))))
+
+        def ratio(r):
+            head = psf.program_psf(program, r * v_max, optics=optics, rate_hz=100_000).profile("x")
+            static = psf.program_psf(program, 0.0, optics=optics, rate_hz=100_000).profile("x")
+            return window_peak(head) / window_peak(static)
+
+        assert all(ratio(r) > 0.85 for r in (0.5, 0.8, 0.9)), (d, n_segments)
+        assert ratio(1.0) == pytest.approx(0.75, abs=0.09)
+        assert ratio(1.05) < 0.75 and ratio(1.1) < 0.5
+    with pytest.raises(ValueError, match="even"):
+        edge_peak_ratio(178.0, 15)
+
+
 @pytest.mark.native
 @pytest.mark.slow
-def test_fig7_invariant_at_300_not_at_500(quick):
+def test_fig7_vertex_kept_at_300_and_400_lost_at_500(quick):
     result = quick("fig7")
-    verdicts = {c.quantity.split("T=")[1].split(" ")[0]: c.lensmotion < 1.0
-                for c in _by_quantity(result, "motion invariance covers")}
-    assert verdicts["300"] and verdicts["400"] and not verdicts["500"]
+    comparisons = _by_quantity(result, "motion invariance covers")
+    ratios = {c.quantity.split("T=")[1].split(" ")[0]: c.lensmotion for c in comparisons}
+    # Threshold 3/4: the ideal segment path's window-peak ratio at |v| = v_max (reproduce.fig7.edge_peak_ratio).
+    assert ratios["300"] > 0.85 and ratios["400"] > 0.85 and ratios["500"] < 0.6, ratios
+    assert all(c.agrees for c in comparisons)
 
 
 @pytest.mark.native

@@ -26,11 +26,11 @@ _N_SEGMENTS = 14
 _PAPER_N = 44
 
 
-def bar_pair(context, shape, displacement, n_segments, *, experiment):
+def bar_pair(context, shape, displacement_positions, n_segments, *, experiment):
     """Stationary and parabolic HIL captures of the bar scene, as radiance, with the bar's rows and columns."""
     scene = bar_scene(shape)
     hold = designers.hold(_EXPOSURE_S)
-    moving = designers.parabolic(_EXPOSURE_S, displacement, n_segments)
+    moving = designers.parabolic(_EXPOSURE_S, displacement_positions, n_segments)
     reference = capture(scene, lens_path(hold, "hil", derived_seed(context, experiment=experiment, what="hold")),
                         optics=context.optics, workers=2, rng=derived_seed(context, experiment=experiment, what="ref"))
     motion = capture(scene, lens_path(moving, "hil", derived_seed(context, experiment=experiment, what="lens")),
