@@ -267,10 +267,11 @@ def run_demo(out_dir, config=None, *, progress=True):
          "stationary, blurred with the fitted PSF": capture_module.apply_psf(reference_radiance, calibrated_psf)},
         row=_bar_row(static_scene), title=f"Scan line through a bar (fitted N = {calibration.n_px})"),
         out / "scanline.png")
-    plots.save_figure(plots.psf_figure({"true static PSF (simulated lens path)": true_kernel,
-                                        f"PSF on the moving head ({head_velocity_px_per_s:.0f} px/s)": moving_kernel,
-                                        f"calibrated 1/sqrt PSF, N = {calibration.n_px}": calibrated_psf}),
-                      out / "psf.png")
+    kernels = {"true static PSF (simulated lens path)": true_kernel,
+               f"PSF on the moving head ({head_velocity_px_per_s:.0f} px/s)": moving_kernel,
+               f"calibrated 1/sqrt PSF, N = {calibration.n_px}": calibrated_psf}
+    plots.save_figure(plots.psf_figure(kernels), out / "psf.png")
+    plots.save_figure(plots.mtf_figure(kernels), out / "mtf.png")
     summary["elapsed_s"] = time.perf_counter() - started
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
     write_text_atomic(out / "report.html", _report_html(summary, list(images), out))
@@ -335,7 +336,8 @@ def _report_html(summary, image_names, out):
                           ("design", "The lens program: path, PSFs at several velocities, MTFs."),
                           ("lens-simulation", "Firmware-in-the-loop lens simulation: commanded vs true path."),
                           ("scanline", "Scan line through a bar (cf. the paper's Fig. 6)."),
-                          ("psf", "True, moving-object and calibrated PSFs."))
+                          ("psf", "True, moving-object and calibrated PSFs."),
+                          ("mtf", "Their MTFs: no zeros, so deconvolution is stable; contrast falls as 1/sqrt(f)."))
         if (out / f"{name}.png").is_file())
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>lensmotion demo</title>
@@ -349,6 +351,16 @@ calibrated the PSF (its length N and the global shift, fitted automatically); a 
 {summary['head_velocity_px_per_s']:.0f} px/s was then captured and deblurred with that one PSF, without
 estimating its motion.</p>
 <table>{table}</table>
+<h2>Reading the numbers</h2>
+<ul>
+<li><b>Invariance.</b> A scene point is inside the invariance range when its motion relative to the moving lens
+comes to rest during the exposure; its PSF then keeps the static 1/sqrt vertex. The L1 distance of the head's PSF
+from the static one (after the best shift) is |v|/v_max for an ideal parabola: it measures how much light the
+motion moves into the kernel's tail, not whether the vertex is kept.</li>
+<li><b>Calibration.</b> N and the global shift (which the paper removed by hand) are fitted to the static pair;
+the true values come from the simulated lens path.</li>
+<li><b>PSNR.</b> {html.escape(summary['psnr_region'])}; against the sharp scene.</li>
+</ul>
 <h2>Images</h2>{figures}
 <h2>Plots</h2>{plots_html}
 <p>All numbers are in <code>summary.json</code>; every TIFF has a JSON sidecar with the parameters that made it.</p>

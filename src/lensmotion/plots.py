@@ -9,7 +9,7 @@ import numpy as np
 from lensmotion import units
 from lensmotion.atomic import atomic_path
 
-__all__ = ["design_figure", "save_figure", "display_image", "scanline_figure", "psf_figure", "image_grid_figure"]
+__all__ = ["design_figure", "save_figure", "display_image", "scanline_figure", "psf_figure", "image_grid_figure", "mtf_figure"]
 
 
 def save_figure(figure, path, *, dpi=110):
@@ -210,4 +210,32 @@ def image_grid_figure(images, *, columns=2, width_in=12.0):
         axes.set_axis_off()
     for axes in grid[len(images):]:
         axes.set_axis_off()
+    return figure
+
+
+def mtf_figure(kernels, *, axis="x"):
+    """MTFs of several PSFs along one axis (log scale).
+
+    Parameters
+    ----------
+    kernels : dict of str to PathPSF
+        Label to kernel.
+    axis : {'x', 'y'}, optional
+        Direction of the frequency axis.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    from lensmotion.psf import mtf
+
+    figure = Figure(figsize=(10, 4), layout="constrained")
+    axes = figure.subplots()
+    for label, kernel in kernels.items():
+        frequencies, modulation = mtf(kernel, axis=axis)
+        axes.semilogy(frequencies, np.maximum(modulation, 1e-4), label=label)
+    axes.set(xlabel=f"spatial frequency along {axis} (cycles/px)", ylabel="MTF", ylim=(1e-4, 1.1), title="MTF")
+    axes.legend(fontsize="small")
     return figure
