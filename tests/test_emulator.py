@@ -14,7 +14,8 @@ import pytest
 import serial
 
 from lensmotion import designers, hil, protocol, units
-from lensmotion.device import TELEMETRY_FLAG_RUNNING, TELEMETRY_FLAG_TRIGGER, Device
+from lensmotion.device import (TELEMETRY_FLAG_FAULT, TELEMETRY_FLAG_RUNNING, TELEMETRY_FLAG_SATURATED,
+                               TELEMETRY_FLAG_TRIGGER, Device)
 from lensmotion.emulator import ByteFaults, EmulatorProcess, FaultConfig, load_recording, replay
 from lensmotion.link import Link
 
@@ -85,16 +86,32 @@ def parabola_run(tmp_path_factory):
         status = _cli("device", "status", "--port", emulator.path, "--json")
         stats = emulator.stop()
     assert run.returncode == 0, run.stdout + run.stderr
+    recording = load_recording(record)
+    arrivals = _frame_arrivals(recording["rx"])
+    start_tick = arrivals["start"][0]
     return {
         "program": program,
         "summary": json.loads(run.stdout),
         "trace": _read_trace(trace),
-        "recording": load_recording(record),
+        "recording": recording,
+        "arrivals": arrivals,
         "stats": stats,
         "dump": dump,
         "status": status,
-        "hil": hil.simulate_program(program, seed=SEED),
+        # The in-process simulation with the program's start frame on the emulator's tick (see the test below).
+        "hil": hil.simulate_program(program, seed=SEED, idle_s=start_tick * units.TICK_S),
     }
+
+
+def _frame_arrivals(rx):
+    """Emulator ticks before which each host message reached the firmware: {name: [tick, ...]} in order."""
+    decoder = protocol.FrameDecoder()
+    arrivals = {}
+    for tick, data in rx:
+        for event in decoder.feed(data):
+            if isinstance(event, protocol.Frame):
+                arrivals.setdefault(event.name, []).append(int(tick))
+    return arrivals
 
 
 def _read_trace(path):
@@ -146,27 +163,36 @@ def test_replay_of_the_received_bytes_is_bit_identical(parabola_run):
 
 
 def test_pty_run_matches_the_in_process_simulation(parabola_run):
-    """Against hil.simulate_program (same program and seed), aligned at the program's first command.
+    """Every telemetry sample the host got over the pty equals hil.simulate_program's, sample for sample.
 
-    Reference, trigger and running flags are identical sample by sample: the firmware executes the same
-    commands. The measured positions differ only by the sensor noise and friction history of the different
-    idle time before the program (the HIL idles 100 ticks, the emulator as long as the host takes to connect):
-    bounded by 25 counts peak (2.5 % of the 1000-count parabola) and 4 counts RMS.
+    The emulator's lens model starts with the emulator, and the program starts on the tick its ``start`` frame
+    arrives (read from the recording); ``simulate_program(..., idle_s=)`` with that many ticks delivers its frames
+    so that ``start`` lands on the same tick, with the same seed. Everything else the two hosts do differently
+    has no effect on the physics, and the test relies on that: the emulator's host enables telemetry, uploads
+    the moves one acknowledged frame at a time over several ticks and sends heartbeats and status requests on
+    its own schedule, while the simulation sends its setup at tick 0 and all program frames at once. Frames only
+    fill the firmware's queue and its reply buffer; the lens model never sees the line: it is stepped once per
+    tick with the drive and draws its randomness per tick (friction once at reset, then sensor noise and sample
+    jitter every tick), never per byte, so its stream is at the same phase on both sides. Measured positions, drive, reference and all flag bits are therefore identical.
     """
-    trace, sim = parabola_run["trace"], parabola_run["hil"]
+    trace, sim, arrivals = parabola_run["trace"], parabola_run["hil"], parabola_run["arrivals"]
+    start_tick = arrivals["start"][0]
+    # The test means something: the emulator's moves arrived over several ticks before start, not with it.
+    assert arrivals["move_now"][0] < arrivals["move_linear"][-1] < start_tick
+    assert sim.program_start_tick == start_tick
     tel = sim.telemetry
-    start = int(np.flatnonzero(tel.flags & TELEMETRY_FLAG_RUNNING)[0])
-    span = parabola_run["summary"]["program_ticks"] + 20
-    emu = np.flatnonzero(trace["program_tick"] == 0)[0]
-    assert len(trace["program_tick"]) >= emu + span
-    window = slice(emu, emu + span)
-    np.testing.assert_array_equal(trace["ref_x"][window], tel.reference[start : start + span, 0])
-    np.testing.assert_array_equal(trace["ref_y"][window], tel.reference[start : start + span, 1])
-    np.testing.assert_array_equal(trace["trigger"][window], (tel.flags[start : start + span] & TELEMETRY_FLAG_TRIGGER) != 0)
-    np.testing.assert_array_equal(trace["running"][window], (tel.flags[start : start + span] & TELEMETRY_FLAG_RUNNING) != 0)
-    difference = trace["pos_x"][window] - tel.measured[start : start + span, 0]
-    assert np.abs(difference).max() <= 25
-    assert np.sqrt(np.mean(difference**2)) <= 4
+    ticks = trace["firmware_tick"].astype(np.int64)
+    assert ticks[0] < ticks[np.flatnonzero(trace["running"])[0]] and ticks[-1] <= tel.firmware_tick[-1]
+    index = np.searchsorted(tel.firmware_tick, ticks)
+    np.testing.assert_array_equal(tel.firmware_tick[index], ticks)
+    bits = {"trigger": TELEMETRY_FLAG_TRIGGER, "running": TELEMETRY_FLAG_RUNNING, "fault": TELEMETRY_FLAG_FAULT,
+            "saturated": TELEMETRY_FLAG_SATURATED}
+    flags = sum(trace[name].astype(np.int64) * bit for name, bit in bits.items())
+    np.testing.assert_array_equal(flags, tel.flags[index])
+    np.testing.assert_array_equal(np.stack([trace["ref_x"], trace["ref_y"]], axis=1), tel.reference[index])
+    np.testing.assert_array_equal(np.stack([trace["pos_x"], trace["pos_y"]], axis=1), tel.measured[index])
+    np.testing.assert_array_equal(np.stack([trace["drive_x_duty"], trace["drive_y_duty"]], axis=1), tel.drive[index])
+    assert trace["trigger"].sum() == units.seconds_to_ticks(parabola_run["program"].exposure_s)
 
 
 def test_dump_shows_the_exact_bytes_sent(parabola_run):
