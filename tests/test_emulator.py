@@ -16,7 +16,7 @@ import serial
 from lensmotion import designers, hil, protocol, units
 from lensmotion.device import (TELEMETRY_FLAG_FAULT, TELEMETRY_FLAG_RUNNING, TELEMETRY_FLAG_SATURATED,
                                TELEMETRY_FLAG_TRIGGER, Device)
-from lensmotion.emulator import ByteFaults, EmulatorProcess, FaultConfig, load_recording, replay
+from lensmotion.emulator import ByteFaults, Emulator, EmulatorProcess, FaultConfig, load_recording, replay
 from lensmotion.link import Link
 
 SEED = 3
@@ -260,6 +260,71 @@ def test_killed_host_leaves_the_element_held_at_the_centre(tmp_path):
     np.testing.assert_array_equal(rec["reference_q8"][lost:], CENTRE_Q8)
     settled = rec["measured"][lost + 300 : lost + 500]  # 0.3 s after the fault
     assert np.abs(settled - units.CENTRE_POSITION).max() <= 3
+
+
+class _NullPort:
+    """A line nobody listens on."""
+
+    def read(self):
+        return b""
+
+    def write(self, data):
+        return 0
+
+
+def test_cut_host_drops_every_host_byte_from_the_cut_tick(tmp_path):
+    emulator = Emulator(_NullPort(), seed=1, record=True, cut_host_after_s=0.005, cut_host_from="emulator")
+    frame = protocol.encode_frame("heartbeat", 0)
+    for _ in range(10):
+        emulator.receive(frame)
+        emulator.step()
+    assert emulator.stats.rx_bytes == emulator.stats.host_bytes_cut == 5 * len(frame)
+    rec = load_recording(emulator.save_recording(tmp_path / "record.npz"))
+    assert [tick for tick, _ in rec["rx"]] == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="cut_host_after_s"):
+        Emulator(_NullPort(), cut_host_after_s=-1.0)
+    with pytest.raises(ValueError, match="cut_host_from"):
+        Emulator(_NullPort(), cut_host_after_s=1.0, cut_host_from="later")
+
+
+def test_host_that_disappears_mid_program_faults_link_lost_and_holds_the_centre(tmp_path):
+    """`emulate --cut-host-after-s 0.3`: 0.3 s into the program every host byte is dropped. `device run` reports
+    the link_lost fault (the firmware's fault report and program_done still reach it) and the dead link; the
+    controller faulted within the watchdog time of the last byte it got, returned the reference to the centre
+    and the element settled there, in the emulator's record and in the host's own telemetry."""
+    program = designers.parabolic(1.5, 1000, 8)
+    program_path = tmp_path / "parabola.json"
+    program.save(program_path)
+    record, trace_path = tmp_path / "record.npz", tmp_path / "trace.csv"
+    with EmulatorProcess("--seed", 6, "--record", record, "--cut-host-after-s", 0.3) as emulator:
+        run = _cli("device", "run", program_path, "--port", emulator.path, "--json", "--trace", trace_path)
+        stats = emulator.stop()
+    assert run.returncode == 1, run.stdout + run.stderr
+    summary = json.loads(run.stdout)
+    assert not summary["ok"] and not summary["completed"] and summary["faults"] == ["link_lost"]
+    assert summary["program_done"]["reason"] == "fault" and summary["program_done"]["fault"] == "link_lost"
+    assert "no acknowledgement" in summary["link_error"] and summary["status"] is None
+    rec = load_recording(record)
+    states, faults = protocol.SPEC.enums["state"], protocol.SPEC.enums["fault"]
+    started = int(np.flatnonzero(rec["state"] == states["running"])[0])
+    assert stats["host_cut_tick"] == started + 300 and stats["host_bytes_cut"] > 0
+    last_rx = max(tick for tick, _ in rec["rx"])
+    assert last_rx < stats["host_cut_tick"]
+    lost = int(np.flatnonzero(rec["fault"] == faults["link_lost"])[0])
+    watchdog = protocol.SPEC.constants["DEFAULT_WATCHDOG_TICKS"]
+    assert lost - last_rx <= watchdog + 1
+    assert lost - started < units.seconds_to_ticks(program.exposure_start_s + program.exposure_s)  # mid-program
+    assert np.all(rec["state"][lost:] == states["fault"])
+    np.testing.assert_array_equal(rec["reference_q8"][lost:], CENTRE_Q8)
+    assert np.abs(rec["measured"][lost + 300 : lost + 500] - units.CENTRE_POSITION).max() <= 3
+    trace = _read_trace(trace_path)
+    fault_tick = int(trace["firmware_tick"][np.flatnonzero(trace["fault"])[0]])
+    after = trace["firmware_tick"] >= fault_tick
+    assert not trace["running"][after].any()
+    np.testing.assert_array_equal(trace["ref_x"][after], units.CENTRE_POSITION)
+    settled = trace["firmware_tick"] >= fault_tick + 300
+    assert settled.sum() >= 200
+    assert np.abs(trace["pos_x"][settled] - units.CENTRE_POSITION).max() <= 3
 
 
 # ---------------------------------------------------------------------------------------------- malformed frames

@@ -19,7 +19,7 @@ import csv
 import io
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -501,6 +501,8 @@ class Device:
         Returns
         -------
         RunResult
+            When the controller stops acknowledging during the run (the link gives up on a heartbeat), the
+            result has what it sent until then, ``status`` None and the link's error in ``extra["link_error"]``.
         """
         began = time.monotonic()
         frames = [protocol.decode_frame(frame) for frame in protocol.program_frames(
@@ -529,16 +531,27 @@ class Device:
             result = self._request("start", **start.fields)
             if result != "ok":
                 refusals.append(("start", result))
+        link_error = None
         if refusals:
             self._request("stop")
         else:
-            self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s),
-                               int(tail_ticks) if telemetry else 0)
-        if telemetry:
-            self._request("telemetry_enable", enable=0, decimation_ticks=1)
-        status = self.status()
-        return self._result(refusals, sent, program_ticks, status, retransmissions_before, program_name,
-                            time.monotonic() - began)
+            try:
+                self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s),
+                                   int(tail_ticks) if telemetry else 0)
+            except DeviceError as error:
+                # The controller stopped acknowledging mid-run (a cut line): report what it sent until then.
+                link_error = str(error)
+                self._drain()
+        status = None
+        if link_error is None:
+            if telemetry:
+                self._request("telemetry_enable", enable=0, decimation_ticks=1)
+            status = self.status()
+        result = self._result(refusals, sent, program_ticks, status, retransmissions_before, program_name,
+                              time.monotonic() - began)
+        if link_error is not None:
+            result = replace(result, ok=False, extra={**result.extra, "link_error": link_error})
+        return result
 
     def _wait_for_end(self, program_ticks, timeout_s, tail_ticks):
         link = self.link
@@ -582,13 +595,13 @@ class Device:
         faults = list(dict.fromkeys(self._faults))
         if done is not None and done["fault"] != "none" and done["fault"] not in faults:
             faults.append(done["fault"])
-        if status["fault"] != "none" and status["fault"] not in faults:
+        if status is not None and status["fault"] != "none" and status["fault"] not in faults:
             faults.append(status["fault"])
         if done is not None:
             completed = done["reason"] == "completed"
         else:
-            completed = (not refusals and status["state"] == "idle" and status["queue_depth"] == 0
-                         and status["fault"] == "none")
+            completed = (status is not None and not refusals and status["state"] == "idle"
+                         and status["queue_depth"] == 0 and status["fault"] == "none")
         start_tick = None
         if done is not None and completed:
             start_tick = done["tick"] - program_ticks

@@ -19,13 +19,16 @@ run more than one period late are counted as overruns, with the largest lag.
 Fault injection (:class:`ByteFaults`), seeded, independent per direction: each byte is dropped, corrupted
 (XOR with a random non-zero byte) or duplicated with the given probabilities, and delayed by ``delay_ticks``
 (with probability ``delay_rate``; the bytes behind a delayed byte wait with it, as a serial line keeps
-order).
+order). A host that disappears (``cut_host_after_s``): from a given tick on, every byte from the host is
+dropped, counted from the tick the firmware starts running a program or from the emulator's start, so the
+firmware's link watchdog has to stop the motion and hold the centre.
 """
 
 from __future__ import annotations
 
 import collections
 import json
+import math
 import os
 import time
 import tty
@@ -252,6 +255,10 @@ class EmulatorStats:
         Bytes that did not fit the port (nobody reading).
     faults_h2f, faults_f2h : dict
         Injected fault counts per direction.
+    host_cut_tick : int or None
+        Tick from which the host's bytes were dropped (``cut_host_after_s``; None: not cut).
+    host_bytes_cut : int
+        Bytes from the host dropped by the cut (not counted in ``rx_bytes``).
     """
 
     ticks: int = 0
@@ -264,6 +271,8 @@ class EmulatorStats:
     tx_bytes_lost: int = 0
     faults_h2f: dict = field(default_factory=dict)
     faults_f2h: dict = field(default_factory=dict)
+    host_cut_tick: int = None
+    host_bytes_cut: int = 0
 
     def to_dict(self):
         """The statistics as a JSON-ready dict."""
@@ -292,12 +301,18 @@ class Emulator:
     record : bool, optional
         Keep a per-tick record of the controller and every byte the firmware received (for tests and
         :func:`replay`).
+    cut_host_after_s : float, optional
+        A host that disappears: drop every byte from the host from this long after ``cut_host_from`` on
+        (default None: never). The firmware still transmits.
+    cut_host_from : {'program', 'emulator'}, optional
+        What ``cut_host_after_s`` counts from: the first tick the firmware runs a program (default), or the
+        emulator's start.
     clock, sleep : callable, optional
         Monotonic clock and sleep function (defaults from :mod:`time`).
     """
 
-    def __init__(self, port, *, seed=None, lens=None, h2f=None, f2h=None, record=False,
-                 clock=time.monotonic, sleep=time.sleep):
+    def __init__(self, port, *, seed=None, lens=None, h2f=None, f2h=None, record=False, cut_host_after_s=None,
+                 cut_host_from="program", clock=time.monotonic, sleep=time.sleep):
         from lensmotion.firmware import Firmware
         from lensmotion.lens_model import LensModel, LensParams
 
@@ -314,6 +329,17 @@ class Emulator:
         self.h2f = ByteFaults(h2f or FaultConfig(), np.random.default_rng(h2f_seq))
         self.f2h = ByteFaults(f2h or FaultConfig(), np.random.default_rng(f2h_seq))
         self.record = bool(record)
+        if cut_host_from not in ("program", "emulator"):
+            raise ValueError(f"cut_host_from must be 'program' or 'emulator', got {cut_host_from!r}")
+        self._cut_ticks = None
+        self._cut_tick = None
+        if cut_host_after_s is not None:
+            if not (isinstance(cut_host_after_s, (int, float)) and math.isfinite(cut_host_after_s)
+                    and cut_host_after_s >= 0):
+                raise ValueError(f"cut_host_after_s must be a non-negative number of seconds, got {cut_host_after_s!r}")
+            self._cut_ticks = int(units.seconds_to_ticks(cut_host_after_s, strict=False))
+            if cut_host_from == "emulator":
+                self._cut_tick = self._cut_ticks
         self.clock = clock
         self.sleep = sleep
         self.stats = EmulatorStats()
@@ -332,6 +358,8 @@ class Emulator:
                 self._rx_log.append((n, data))
         output = firmware.tick(self._sensor)
         self._sensor = self.lens.step(output.drive_duty)
+        if self._cut_ticks is not None and self._cut_tick is None and firmware.status().state == "running":
+            self._cut_tick = n + self._cut_ticks
         sent = firmware.transmit()
         if sent:
             self.stats.tx_bytes += len(sent)
@@ -355,9 +383,13 @@ class Emulator:
 
     def receive(self, data):
         """Bytes arrived from the host before the next tick (they pass the host-to-firmware fault injection)."""
-        if data:
-            self.stats.rx_bytes += len(data)
-            self.h2f.push(data, self.stats.ticks)
+        if not data:
+            return
+        if self._cut_tick is not None and self.stats.ticks >= self._cut_tick:
+            self.stats.host_bytes_cut += len(data)
+            return
+        self.stats.rx_bytes += len(data)
+        self.h2f.push(data, self.stats.ticks)
 
     def run(self, duration_s=None, stop=None):
         """Run in real time until ``duration_s`` has passed or ``stop()`` returns True.
@@ -407,6 +439,8 @@ class Emulator:
             stats.mean_tick_us = self._compute_s / stats.ticks * 1e6 if stats.ticks else 0.0
             stats.faults_h2f = self.h2f.counts()
             stats.faults_f2h = self.f2h.counts()
+            if self._cut_tick is not None and stats.ticks > self._cut_tick:
+                stats.host_cut_tick = int(self._cut_tick)
         return self.stats
 
     def save_recording(self, path):

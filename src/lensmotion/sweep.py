@@ -22,8 +22,9 @@ program; ``hil``: the firmware-in-the-loop simulation) and the ``metrics`` to re
     n_segments = [20]
     velocity_m_per_s = [0.0, 0.3]
 
-:func:`run_sweep` writes ``sweep.csv`` (and ``sweep.parquet`` when pyarrow is installed) with one row per
-grid point, and one PNG plot per metric.
+:func:`run_sweep` writes ``<name>.csv`` (and ``<name>.parquet`` when pyarrow is installed) with one row per
+grid point, and one PNG plot per metric, ``<name>_<metric>.png``; ``<name>`` is the configuration's ``name``
+(``name`` in the ``sweep`` table, default the file name without its suffix).
 """
 
 from __future__ import annotations

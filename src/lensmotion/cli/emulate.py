@@ -47,6 +47,12 @@ def register(subparsers):
                         help="latency added to delayed bytes, whole ms, each direction")
     parser.add_argument("--delay-rate", type=_probability, default=1.0, metavar="P",
                         help="probability a byte is delayed by --delay-ms (default 1: a constant latency)")
+    parser.add_argument("--cut-host-after-s", type=float, default=None, metavar="S",
+                        help="a host that disappears: drop every byte from the host from S seconds after "
+                             "--cut-host-from on (the firmware's link watchdog must then stop the motion)")
+    parser.add_argument("--cut-host-from", choices=("program", "emulator"), default="program",
+                        help="what --cut-host-after-s counts from: the tick the firmware starts running a program "
+                             "(default) or the emulator's start")
     parser.add_argument("--exit-after-s", type=float, default=None, metavar="S",
                         help="stop after this much wall-clock time")
     parser.add_argument("--record", metavar="OUT.npz",
@@ -63,6 +69,8 @@ def run(args):
         raise CliError("--exit-after-s must be a positive number of seconds")
     if args.delay_ms < 0:
         raise CliError("--delay-ms must not be negative")
+    if args.cut_host_after_s is not None and not (math.isfinite(args.cut_host_after_s) and args.cut_host_after_s >= 0):
+        raise CliError("--cut-host-after-s must be a non-negative number of seconds")
     if args.record:
         folder = Path(args.record).parent
         if not (folder if str(folder) else Path(".")).is_dir():
@@ -71,7 +79,8 @@ def run(args):
                          duplicate_rate=args.duplicate_rate, delay_ticks=args.delay_ms, delay_rate=args.delay_rate)
     port = SerialPort(args.port, args.baudrate) if args.port else PtyPort()
     try:
-        emulator = Emulator(port, seed=args.seed, h2f=faults, f2h=faults, record=bool(args.record))
+        emulator = Emulator(port, seed=args.seed, h2f=faults, f2h=faults, record=bool(args.record),
+                            cut_host_after_s=args.cut_host_after_s, cut_host_from=args.cut_host_from)
     except FirmwareUnavailableError as error:
         port.close()
         raise CliError(str(error)) from error
