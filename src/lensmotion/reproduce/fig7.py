@@ -68,7 +68,7 @@ def window_peak(profile, window_px=_PEAK_WINDOW_PX):
 
 
 def _mass_within(window_px, intervals, mass):
-    """Mass within [0, window_px] of boxes ``intervals`` (start, stop) px that each carry ``mass`` (a point if empty)."""
+    """Mass within [0, window_px] of boxes ``intervals`` (start, stop) px, each carrying ``mass`` (a point if empty)."""
     total = 0.0
     for start, stop in intervals:
         if stop <= start:
@@ -161,8 +161,8 @@ def run(context):
         table_rows.append((exposure_s * 1e3, v_max_px, velocity_px_per_s, velocity_px_per_s / v_max_px,
                            static_fit.length_px, moving_fit.length_px, len(moving_profile), ideal_ratio, peak_ratio,
                            bin_ratio, l1, invariant))
-        result.compare(f"motion invariance covers the head at T={exposure_s * 1e3:g} ms (vertex peak: {_PEAK_WINDOW_PX}-px "
-                       "window peak of the head's kernel / the static kernel's)", _PAPER_INVARIANT[exposure_s],
+        result.compare(f"motion invariance covers the head at T={exposure_s * 1e3:g} ms (vertex peak: "
+                       f"{_PEAK_WINDOW_PX}-px window peak of the head's kernel / the static kernel's)", _PAPER_INVARIANT[exposure_s],
                        peak_ratio, f"invariant iff ratio >= {threshold:.3f} (its value at |v| = v_max); ideal path "
                        f"{ideal_ratio:.3f}",
                        invariant == _PAPER_INVARIANT[exposure_s])
