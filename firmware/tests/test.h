@@ -3,30 +3,52 @@
 #define LENSFW_TEST_H
 
 #include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
 
 #include "lensfw/lensfw.h"
+
+/* Assertion texts live in flash on the AVR (8 KiB of SRAM could not hold them); test_report.c prints them. */
+#ifdef __AVR__
+#include <avr/pgmspace.h>
+#define TEST_TEXT(s) PSTR(s)
+#else
+#define TEST_TEXT(s) (s)
+#endif
+
+/* Report a failed check on stderr (host) or the simulator's console (AVR) and end the test unsuccessfully. */
+#ifdef __GNUC__
+#define TEST_NORETURN __attribute__((noreturn))
+#else
+#define TEST_NORETURN
+#endif
+TEST_NORETURN void test_fail_check(const char *file, int line, const char *cond);
+TEST_NORETURN void test_fail_eq(const char *file, int line, const char *a_text, int64_t a, const char *b_text,
+                                int64_t b);
+/* Report that every check of test `name` passed and end the test successfully (exit status 0 on the host). */
+TEST_NORETURN int test_pass(const char *name);
 
 #define CHECK(cond)                                                                                  \
     do {                                                                                             \
         if (!(cond)) {                                                                               \
-            fprintf(stderr, "%s:%d: check failed: %s\n", __FILE__, __LINE__, #cond);                 \
-            exit(1);                                                                                 \
+            test_fail_check(TEST_TEXT(__FILE__), __LINE__, TEST_TEXT(#cond));                        \
         }                                                                                            \
     } while (0)
 
+/* Both sides compared as 64-bit integers, whatever the width of int. */
 #define CHECK_EQ(a, b)                                                                               \
     do {                                                                                             \
-        long long check_a_ = (long long)(a), check_b_ = (long long)(b);                              \
+        int64_t check_a_ = (int64_t)(a), check_b_ = (int64_t)(b);                                   \
         if (check_a_ != check_b_) {                                                                  \
-            fprintf(stderr, "%s:%d: %s == %lld, expected %s == %lld\n", __FILE__, __LINE__, #a,      \
-                    check_a_, #b, check_b_);                                                         \
-            exit(1);                                                                                 \
+            test_fail_eq(TEST_TEXT(__FILE__), __LINE__, TEST_TEXT(#a), check_a_, TEST_TEXT(#b),      \
+                         check_b_);                                                                  \
         }                                                                                            \
     } while (0)
 
-#define TEST_TX_BYTES 8192u
+/* Position in lens counts as Q.8, computed in 32 bits (counts * 256 overflows a 16-bit int). */
+#define Q8(counts) ((int32_t)(counts) * 256)
+
+/* Room for the frames sent between two test_take_frames() calls (the tests take them often; overflow fails
+ * a check). Small enough for the AVR run. */
+#define TEST_TX_BYTES 512u
 
 /* The test HAL: ADC values set by the test, outputs and transmitted bytes recorded. */
 struct lensfw_hal {

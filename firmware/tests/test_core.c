@@ -6,7 +6,10 @@
 
 static struct lensfw fw;
 static struct lensfw_hal hal;
-static struct test_frame frames[256];
+/* More than any test_take_frames() call sees (a check fails on overflow); small enough for the AVR's SRAM. */
+#define MAX_FRAMES 16u
+
+static struct test_frame frames[MAX_FRAMES];
 static uint8_t next_seq;
 
 static void setup(void)
@@ -21,7 +24,7 @@ static void setup(void)
 
 static uint16_t take(void)
 {
-    return test_take_frames(&hal, frames, 256);
+    return test_take_frames(&hal, frames, MAX_FRAMES);
 }
 
 /* Send a frame with the next sequence number; return the result code of its ack (asserting one came). */
@@ -88,7 +91,7 @@ static void test_sequence_numbers(void)
     CHECK_EQ(frames[1].id, LENSFW_MSG_IDENTIFY_RESPONSE);
     CHECK_EQ(lensfw_get_u32(frames[1].payload + 2), LENSFW_PROTOCOL_HASH);
     next_seq = 2;
-    CHECK_EQ(move_now(1000 * 256, 2000 * 256), LENSFW_RESULT_OK);
+    CHECK_EQ(move_now(Q8(1000), Q8(2000)), LENSFW_RESULT_OK);
     CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
     /* A duplicate of the last frame is acknowledged again but not executed again. */
     test_send_frame(&fw, 2, LENSFW_MSG_MOVE_NOW, frames[0].payload, 0); /* wrong size: nak, not a duplicate */
@@ -98,8 +101,8 @@ static void test_sequence_numbers(void)
     {
         uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
         struct lensfw_msg_move_now m;
-        m.x_counts_q8 = 1000 * 256;
-        m.y_counts_q8 = 2000 * 256;
+        m.x_counts_q8 = Q8(1000);
+        m.y_counts_q8 = Q8(2000);
         lensfw_pack_move_now(p, &m);
         test_send_frame(&fw, 2, LENSFW_MSG_MOVE_NOW, p, sizeof(p));
     }
@@ -159,27 +162,27 @@ static void test_program_timing_and_trigger(void)
     uint32_t t;
     uint16_t n;
     setup();
-    CHECK_EQ(move_now(1000 * 256, 2048 * 256), LENSFW_RESULT_OK);
-    CHECK_EQ(move_linear(1100 * 256, 2048 * 256, 50), LENSFW_RESULT_OK);
-    CHECK_EQ(move_linear(1100 * 256, 2148 * 256, 50), LENSFW_RESULT_OK);
+    CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1100), Q8(2048), 50), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1100), Q8(2148), 50), LENSFW_RESULT_OK);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_BAD_STATE);
     /* Program tick 0 (the first tick after start): move_now, trigger asserted. */
     test_ticks(&fw, 1);
     CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
-    CHECK_EQ(fw.ref_q8[0], 1000 * 256);
+    CHECK_EQ(fw.ref_q8[0], Q8(1000));
     CHECK_EQ(hal.trigger, 1);
     for (t = 1; t <= 100; ++t) {
         test_ticks(&fw, 1);
         CHECK_EQ(hal.trigger, 1);
         if (t <= 50u) {
-            CHECK_EQ(fw.ref_q8[0], 1000 * 256 + (int32_t)t * 512);
+            CHECK_EQ(fw.ref_q8[0], Q8(1000) + (int32_t)t * 512);
         } else {
-            CHECK_EQ(fw.ref_q8[1], 2048 * 256 + (int32_t)(t - 50u) * 512);
+            CHECK_EQ(fw.ref_q8[1], Q8(2048) + (int32_t)(t - 50u) * 512);
         }
     }
-    CHECK_EQ(fw.ref_q8[0], 1100 * 256);
-    CHECK_EQ(fw.ref_q8[1], 2148 * 256);
+    CHECK_EQ(fw.ref_q8[0], Q8(1100));
+    CHECK_EQ(fw.ref_q8[1], Q8(2148));
     /* Program tick 101: the queue is dry, the program is done, the trigger drops. */
     take();
     test_ticks(&fw, 1);
@@ -192,7 +195,7 @@ static void test_program_timing_and_trigger(void)
     CHECK_EQ(lensfw_get_u16(frames[0].payload + 6), 3);
 
     /* Delayed, bounded trigger: asserted on program ticks 10..29 only. */
-    CHECK_EQ(move_linear(1200 * 256, 2148 * 256, 40), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1200), Q8(2148), 40), LENSFW_RESULT_OK);
     CHECK_EQ(start(10, 20), LENSFW_RESULT_OK);
     for (t = 0; t < 40u; ++t) {
         test_ticks(&fw, 1);
@@ -203,13 +206,13 @@ static void test_program_timing_and_trigger(void)
     CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
     take();
     /* Stop mid-program: queue cleared, reference held, done(stopped). */
-    CHECK_EQ(move_linear(1300 * 256, 2148 * 256, 100), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1300), Q8(2148), 100), LENSFW_RESULT_OK);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 10);
     CHECK_EQ(command(LENSFW_MSG_STOP, NULL, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 1);
     CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
-    CHECK_EQ(fw.ref_q8[0], 1210 * 256);
+    CHECK_EQ(fw.ref_q8[0], Q8(1210));
     CHECK_EQ(hal.trigger, 0);
     n = take();
     CHECK_EQ(frames[n - 1u].id, LENSFW_MSG_PROGRAM_DONE);
@@ -242,9 +245,9 @@ static void run_ramp(int32_t kv_q16, int32_t drive[61])
     CHECK_EQ(configure_x(kv_q16), LENSFW_RESULT_OK);
     CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, kv_q16);
     hal.adc[0] = 1000;
-    CHECK_EQ(move_now(1000 * 256, 2048 * 256), LENSFW_RESULT_OK);
-    CHECK_EQ(move_linear(1100 * 256, 2048 * 256, 50), LENSFW_RESULT_OK);
-    CHECK_EQ(move_linear(1100 * 256, 2048 * 256, 10), LENSFW_RESULT_OK);
+    CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1100), Q8(2048), 50), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1100), Q8(2048), 10), LENSFW_RESULT_OK);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
     for (t = 0; t <= 60u; ++t) {
         hal.adc[0] = (uint16_t)(t <= 50u ? 1000u + 2u * t : 1100u);
@@ -295,33 +298,33 @@ static void test_refusals_and_faults(void)
     uint16_t n;
     setup();
     /* Out of the safe window (500..3595 counts): refused, not queued, no fault. */
-    CHECK_EQ(move_now(499 * 256, 2048 * 256), LENSFW_RESULT_OUT_OF_WINDOW);
-    CHECK_EQ(move_linear(2048 * 256, 3595 * 256 + 1, 10), LENSFW_RESULT_OUT_OF_WINDOW);
-    CHECK_EQ(move_linear(500 * 256, 3595 * 256, 10), LENSFW_RESULT_OK);
+    CHECK_EQ(move_now(Q8(499), Q8(2048)), LENSFW_RESULT_OUT_OF_WINDOW);
+    CHECK_EQ(move_linear(Q8(2048), Q8(3595) + 1, 10), LENSFW_RESULT_OUT_OF_WINDOW);
+    CHECK_EQ(move_linear(Q8(500), Q8(3595), 10), LENSFW_RESULT_OK);
     CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
     CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
     /* Queue overflow latches a fault; the element goes to the centre, everything is refused until cleared. */
     for (i = 1; i < LENSFW_QUEUE_CAPACITY; ++i) {
-        CHECK_EQ(move_linear(2048 * 256, 2048 * 256, 10), LENSFW_RESULT_OK);
+        CHECK_EQ(move_linear(Q8(2048), Q8(2048), 10), LENSFW_RESULT_OK);
     }
-    CHECK_EQ(move_linear(2048 * 256, 2048 * 256, 10), LENSFW_RESULT_QUEUE_FULL);
-    CHECK_EQ(move_now(2048 * 256, 2048 * 256), LENSFW_RESULT_FAULTED);
+    CHECK_EQ(move_linear(Q8(2048), Q8(2048), 10), LENSFW_RESULT_QUEUE_FULL);
+    CHECK_EQ(move_now(Q8(2048), Q8(2048)), LENSFW_RESULT_FAULTED);
     test_ticks(&fw, 1);
     CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
     CHECK_EQ(fw.fault, LENSFW_FAULT_QUEUE_OVERFLOW);
     CHECK_EQ(lensfw_seq_depth(&fw.seq), 0);
-    CHECK_EQ(fw.ref_q8[0], 2048 * 256);
+    CHECK_EQ(fw.ref_q8[0], Q8(2048));
     n = take();
     CHECK_EQ(frames[0].id, LENSFW_MSG_FAULT_REPORT);
     CHECK_EQ(frames[0].payload[0], LENSFW_FAULT_QUEUE_OVERFLOW);
-    CHECK_EQ(move_now(1000 * 256, 2048 * 256), LENSFW_RESULT_FAULTED);
+    CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_FAULTED);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_FAULTED);
     CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 1);
     CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
     CHECK_EQ(fw.fault, LENSFW_FAULT_NONE);
     /* A bad argument (zero duration) is refused and latches bad_command. */
-    CHECK_EQ(move_linear(1000 * 256, 2048 * 256, 0), LENSFW_RESULT_BAD_ARGUMENT);
+    CHECK_EQ(move_linear(Q8(1000), Q8(2048), 0), LENSFW_RESULT_BAD_ARGUMENT);
     test_ticks(&fw, 1);
     CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
     CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
@@ -341,7 +344,7 @@ static void test_watchdog_and_tracking(void)
     test_ticks(&fw, 500);
     CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
     /* Running: heartbeats every 40 ticks keep it alive... */
-    CHECK_EQ(move_linear(2048 * 256, 2048 * 256, 1000), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(2048), Q8(2048), 1000), LENSFW_RESULT_OK);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
     for (i = 0; i < 10u; ++i) {
         test_ticks(&fw, 40);
@@ -427,6 +430,5 @@ int main(void)
     test_refusals_and_faults();
     test_watchdog_and_tracking();
     test_telemetry();
-    puts("test_core: ok");
-    return 0;
+    return test_pass("test_core");
 }

@@ -101,6 +101,5 @@ int main(void)
     n = feed(frame, len, events, 16);
     CHECK_EQ(n, 1);
     CHECK_EQ(events[0], 0xf0);
-    puts("test_frame: ok");
-    return 0;
+    return test_pass("test_frame");
 }

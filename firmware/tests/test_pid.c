@@ -26,12 +26,12 @@ static void test_proportional(void)
     struct lensfw_pid_config c = config(65536 * 2, 0, 0, 0, 511); /* 2 duty per count */
     struct lensfw_pid_state s;
     lensfw_pid_reset(&s);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2058 * 256, 0, 2048), 20);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2038 * 256, 0, 2048), -20);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2058), 0, 2048), 20);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2038), 0, 2048), -20);
     /* Half a count of error at 1 duty/count rounds half up: +0.5 -> 1, -0.5 -> 0. */
     c.kp_q16 = 65536;
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256 + 128, 0, 2048), 1);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256 - 128, 0, 2048), 0);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048) + 128, 0, 2048), 1);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048) - 128, 0, 2048), 0);
 }
 
 static void test_feedforward_and_saturation(void)
@@ -39,13 +39,13 @@ static void test_feedforward_and_saturation(void)
     struct lensfw_pid_config c = config(65536 * 100, 0, 0, 200, 511);
     struct lensfw_pid_state s;
     lensfw_pid_reset(&s);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 0, 2048), 200);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 3595 * 256, 0, 500), 511);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2048), 200);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(3595), 0, 500), 511);
     CHECK(s.saturated);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 500 * 256, 0, 3595), -511);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(500), 0, 3595), -511);
     c.duty_limit = 100;
     c.feedforward_duty = 0;
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2100 * 256, 0, 2048), 100);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2100), 0, 2048), 100);
 }
 
 static void test_integral_and_anti_windup(void)
@@ -57,23 +57,23 @@ static void test_integral_and_anti_windup(void)
     lensfw_pid_reset(&s);
     /* Constant error of 4 counts: the integrator grows by 1 duty a tick... */
     for (i = 1; i <= 5; ++i) {
-        drive = lensfw_pid_step(&c, &s, 2052 * 256, 0, 2048);
+        drive = lensfw_pid_step(&c, &s, Q8(2052), 0, 2048);
         CHECK_EQ(drive, i);
     }
     /* ...until it saturates at 10 and is frozen there (clamping), not wound up beyond. */
     for (i = 0; i < 1000; ++i) {
-        drive = lensfw_pid_step(&c, &s, 2052 * 256, 0, 2048);
+        drive = lensfw_pid_step(&c, &s, Q8(2052), 0, 2048);
     }
     CHECK_EQ(drive, 10);
     CHECK(s.integral_q16 <= 10 * 65536);
     /* Reversing the error unwinds at once: one tick later the output is below the limit. */
-    drive = lensfw_pid_step(&c, &s, 2044 * 256, 0, 2048);
+    drive = lensfw_pid_step(&c, &s, Q8(2044), 0, 2048);
     CHECK_EQ(drive, 9);
     /* With a large P term saturating the output the integrator stays frozen. */
     c.kp_q16 = 65536 * 50;
     lensfw_pid_reset(&s);
     for (i = 0; i < 100; ++i) {
-        drive = lensfw_pid_step(&c, &s, 2100 * 256, 0, 2048);
+        drive = lensfw_pid_step(&c, &s, Q8(2100), 0, 2048);
     }
     CHECK_EQ(drive, 10);
     CHECK_EQ(s.integral_q16, 0);
@@ -85,17 +85,17 @@ static void test_derivative_on_measurement(void)
     struct lensfw_pid_state s;
     lensfw_pid_reset(&s);
     /* A reference step causes no derivative kick. */
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 0, 2048), 0);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 3000 * 256, 0, 2048), 0);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2048), 0);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(3000), 0, 2048), 0);
     /* The measurement moving up by 2 counts/tick (no filtering at alpha = 1) opposes with -6. */
-    CHECK_EQ(lensfw_pid_step(&c, &s, 3000 * 256, 0, 2050), -6);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(3000), 0, 2050), -6);
     /* With alpha = 1/2 the rate estimate follows halfway: 0 -> 1 -> 1.5 counts/tick. */
     c.d_filter_alpha_q15 = 16384u;
     lensfw_pid_reset(&s);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 0, 2048), 0);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 0, 2050), -3);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2048), 0);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2050), -3);
     CHECK_EQ(s.rate_q8, 256);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 0, 2052), -4); /* -4.5 duty rounds half up to -4 */
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2052), -4); /* -4.5 duty rounds half up to -4 */
 }
 
 static void test_velocity_feedforward_term(void)
@@ -104,15 +104,15 @@ static void test_velocity_feedforward_term(void)
     struct lensfw_pid_state s;
     c.kv_q16 = 65536 * 3; /* 3 duty per count/tick of reference slope */
     lensfw_pid_reset(&s);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 2 * 256, 2048), 6);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, -256, 2048), -3);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), Q8(2), 2048), 6);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), -256, 2048), -3);
     /* Rounded to the nearest duty: 3 x 43/256 = 0.504 -> 1, 3 x -42/256 = -0.492 -> 0. */
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 43, 2048), 1);
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, -42, 2048), 0);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 43, 2048), 1);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), -42, 2048), 0);
     /* It adds to the constant offset, saturates with the rest and leaves the integrator alone. */
     c.feedforward_duty = 200;
     c.ki_q16 = 65536;
-    CHECK_EQ(lensfw_pid_step(&c, &s, 2048 * 256, 150 * 256, 2048), 511);
+    CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), Q8(150), 2048), 511);
     CHECK(s.saturated);
     CHECK_EQ(s.integral_q16, 0);
 }
@@ -133,7 +133,7 @@ static double ramp_mean_error(const struct lensfw_pid_config *c, int32_t slope_q
     double x = 2048.0;
     double v = 0.0;
     double sum = 0.0;
-    int32_t ref = 2048 * 256;
+    int32_t ref = Q8(2048);
     int n;
     int k;
     lensfw_pid_reset(&s);
@@ -162,7 +162,7 @@ static void test_ramp_tracking_with_velocity_feedforward(void)
     const double kp = LENSFW_DEFAULT_KP_Q16 / 65536.0;
     const double kd = LENSFW_DEFAULT_KD_Q16 / 65536.0;
     const double b = 0.1 * 0.8545e-3 / (5.0 / (20.0 * 511.0)); /* 0.1747 duty per count/tick */
-    const int32_t slope_q8 = 4 * 256;                           /* 4 counts/tick = 3.4 mm/s */
+    const int32_t slope_q8 = Q8(4);                           /* 4 counts/tick = 3.4 mm/s */
     double lag;
     double tracked;
     c.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
@@ -209,6 +209,5 @@ int main(void)
     test_velocity_feedforward_term();
     test_ramp_tracking_with_velocity_feedforward();
     test_extremes_do_not_overflow();
-    puts("test_pid: ok");
-    return 0;
+    return test_pass("test_pid");
 }

@@ -18,6 +18,9 @@ static void check_linear(int32_t from, int32_t to, uint32_t k)
     int32_t target[2];
     int32_t ref[2];
     int32_t slope[2] = {12345, 12345};
+    /* The slope is delta / K rounded to Q.8 on every tick of a move, 0 for a one-tick jump. */
+    const int64_t slope_x = k > 1u ? rounded_quotient((int64_t)to - from, (int64_t)k) : 0;
+    const int64_t slope_y = k > 1u ? rounded_quotient((int64_t)from - to, (int64_t)k) : 0;
     uint32_t j;
     start[0] = from;
     start[1] = to;
@@ -36,9 +39,8 @@ static void check_linear(int32_t from, int32_t to, uint32_t k)
         CHECK(lensfw_seq_step(&seq, ref, slope));
         CHECK_EQ(ref[0], exp_x);
         CHECK_EQ(ref[1], exp_y);
-        /* The slope is delta / K rounded to Q.8 on every tick of a move, 0 for a one-tick jump. */
-        CHECK_EQ(slope[0], k > 1u ? rounded_quotient((int64_t)to - from, (int64_t)k) : 0);
-        CHECK_EQ(slope[1], k > 1u ? rounded_quotient((int64_t)from - to, (int64_t)k) : 0);
+        CHECK_EQ(slope[0], slope_x);
+        CHECK_EQ(slope[1], slope_y);
     }
     CHECK_EQ(ref[0], to);
     CHECK_EQ(ref[1], from);
@@ -49,22 +51,22 @@ static void check_linear(int32_t from, int32_t to, uint32_t k)
 
 static void test_interpolation(void)
 {
-    check_linear(500 * 256, 3595 * 256, 1);
-    check_linear(500 * 256, 3595 * 256, 7);
-    check_linear(2048 * 256, 2048 * 256 + 5, 300);
-    check_linear(3595 * 256, 500 * 256, 299);
-    check_linear(1000 * 256 + 17, 1003 * 256 + 3, 1000);
-    check_linear(2048 * 256, 2048 * 256, 10);
-    check_linear(600 * 256, 3500 * 256, 600000);
+    check_linear(Q8(500), Q8(3595), 1);
+    check_linear(Q8(500), Q8(3595), 7);
+    check_linear(Q8(2048), Q8(2048) + 5, 300);
+    check_linear(Q8(3595), Q8(500), 299);
+    check_linear(Q8(1000) + 17, Q8(1003) + 3, 1000);
+    check_linear(Q8(2048), Q8(2048), 10);
+    check_linear(Q8(600), Q8(3500), 600000);
     /* Slopes exactly half-way between two Q.8 values round up, for either sign: 3/2 -> 2 on X, -3/2 -> -1 on Y. */
-    check_linear(2048 * 256, 2048 * 256 + 3, 2);
+    check_linear(Q8(2048), Q8(2048) + 3, 2);
 }
 
 static void test_chained_moves(void)
 {
-    int32_t ref[2] = {2048 * 256, 2048 * 256};
-    int32_t a[2] = {1000 * 256, 2048 * 256};
-    int32_t b[2] = {1100 * 256, 2148 * 256};
+    int32_t ref[2] = {Q8(2048), Q8(2048)};
+    int32_t a[2] = {Q8(1000), Q8(2048)};
+    int32_t b[2] = {Q8(1100), Q8(2148)};
     int32_t slope[2];
     uint32_t t;
     lensfw_seq_init(&seq);
@@ -76,8 +78,8 @@ static void test_chained_moves(void)
     CHECK_EQ(slope[0], 0); /* the jump feeds no velocity forward */
     for (t = 1; t <= 100; ++t) {
         CHECK(lensfw_seq_step(&seq, ref, slope));
-        CHECK_EQ(ref[0], 1000 * 256 + (int32_t)t * 256);
-        CHECK_EQ(ref[1], 2048 * 256 + (int32_t)t * 256);
+        CHECK_EQ(ref[0], Q8(1000) + (int32_t)t * 256);
+        CHECK_EQ(ref[1], Q8(2048) + (int32_t)t * 256);
         CHECK_EQ(slope[0], 256);
         CHECK_EQ(slope[1], 256);
     }
@@ -87,8 +89,8 @@ static void test_chained_moves(void)
 
 static void test_queue_bounds(void)
 {
-    int32_t p[2] = {2048 * 256, 2048 * 256};
-    int32_t ref[2] = {2048 * 256, 2048 * 256};
+    int32_t p[2] = {Q8(2048), Q8(2048)};
+    int32_t ref[2] = {Q8(2048), Q8(2048)};
     int32_t slope[2];
     int i;
     lensfw_seq_init(&seq);
@@ -116,6 +118,5 @@ int main(void)
     test_interpolation();
     test_chained_moves();
     test_queue_bounds();
-    puts("test_sequencer: ok");
-    return 0;
+    return test_pass("test_sequencer");
 }
