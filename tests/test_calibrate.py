@@ -6,7 +6,7 @@ import pytest
 from lensmotion import designers, scenes, units
 from lensmotion.calibrate import Calibration, CalibrationError, calibrate, fit_nonparametric_psf, fit_sqrt_psf
 from lensmotion.capture import apply_psf, capture_program
-from lensmotion.psf import program_psf
+from lensmotion.psf import program_psf, sqrt_psf
 
 G = units.DEFAULT_PX_PER_POSITION
 SEARCH = {"n_range": (2, 340), "max_shift_px": 175}
@@ -69,6 +69,55 @@ def test_noise_free_model_data_give_an_exact_fit(scene):
     assert fit.r_squared > 0.9999
 
 
+def _shifted_model_capture(sharp, n_px, kind, shift_px, noise_dn, seed):
+    """``2 (k * sharp)`` shifted by ``shift_px`` (Fourier phase ramp) + 5 DN offset + Gaussian noise."""
+    from lensmotion.psf import PathPSF, sqrt_psf
+
+    blurred = apply_psf(sharp, PathPSF(sqrt_psf(n_px, kind=kind)[None, :], (0.0, 0.0)))
+    padded = np.pad(blurred, ((0, 0), (300, 300)), mode="symmetric")
+    frequencies = np.fft.rfftfreq(padded.shape[1])
+    shifted = np.fft.irfft(np.fft.rfft(padded, axis=1) * np.exp(-2j * np.pi * frequencies * shift_px),
+                           n=padded.shape[1])
+    noise = np.random.default_rng(seed).normal(0.0, noise_dn, sharp.shape)
+    return 2.0 * shifted[:, 300:-300] + 5.0 + noise
+
+
+@pytest.mark.parametrize(("n_px", "shift_px"), [(37, -12.4), (160, 33.7), (300, -80.2)])
+def test_pixel_integrated_fit_recovers_n_and_shift(scene, n_px, shift_px):
+    """Noisy data blurred with the pixel-integrated kernel: that kind recovers N and the vertex; 'sampled' fits worse."""
+    sharp = 1500.0 * scene.background  # DN-like range
+    captured = _shifted_model_capture(sharp, n_px, "pixel_integrated", shift_px, noise_dn=4.0, seed=n_px)
+    fit = fit_sqrt_psf(sharp, captured, kind="pixel_integrated", **SEARCH)
+    assert fit.metadata["kind"] == "pixel_integrated"
+    assert abs(fit.n_px - n_px) <= 2
+    assert fit.shift_px[0] == pytest.approx(shift_px, abs=0.5)
+    assert fit.gain == pytest.approx(2.0, rel=0.02)
+    np.testing.assert_allclose(fit.kernel.ravel(), sqrt_psf(fit.n_px, kind="pixel_integrated"), rtol=1e-12)
+    # The noise is 4 DN per pixel: the right model leaves only it, the sampled model adds its vertex misfit.
+    assert fit.rms_residual == pytest.approx(4.0, rel=0.05)
+    sampled = fit_sqrt_psf(sharp, captured, **SEARCH)
+    assert sampled.metadata["kind"] == "sampled" and sampled.rms_residual > fit.rms_residual
+
+
+def test_pixel_integrated_fit_matches_the_commanded_parabola_better(scene):
+    """A noise-free capture through the commanded parabola: the exact dwell model beats eq. 2's sampled taps.
+
+    40 segments keep the piecewise-linear path close to the parabola at its vertex (within 0.1 px here).
+    """
+    program = designers.parabolic(0.3, 150 / G, 40)
+    captured = capture_program(scene, program, noise=False).dn
+    reference = capture_program(scene, designers.hold(0.3), noise=False).dn
+    exact = fit_sqrt_psf(reference, captured, kind="pixel_integrated", **SEARCH)
+    sampled = fit_sqrt_psf(reference, captured, **SEARCH)
+    assert abs(exact.n_px - 150) <= 2
+    vertex_shift_px = G * (program.design["vertex_positions"][0] - units.CENTRE_POSITION)
+    # Its first tap covers [0, 1) px from the vertex: the vertex is half a pixel before the tap's centre.
+    assert exact.metadata["vertex_px"] == pytest.approx(vertex_shift_px, abs=0.25)
+    assert exact.shift_px[0] == pytest.approx(vertex_shift_px + 0.5, abs=0.25)
+    assert sampled.metadata["vertex_px"] == sampled.shift_px[0]
+    assert exact.rms_residual < 0.5 * sampled.rms_residual
+
+
 def test_nonparametric_kernel_is_close_to_the_true_path_psf(scene, reference):
     program, captured = _motion_capture(scene, 178)
     fit = fit_nonparametric_psf(reference, captured, **SEARCH)
@@ -112,6 +161,8 @@ def test_record_round_trip_and_bad_inputs(scene, reference):
         calibrate(reference, captured, method="blind")
     with pytest.raises(CalibrationError, match="flat"):
         fit_sqrt_psf(reference, np.ones_like(captured), **SEARCH)
+    with pytest.raises(CalibrationError, match="kind"):
+        fit_sqrt_psf(reference, captured, kind="integrated", **SEARCH)
 
 
 def test_cli_capture_then_calibrate_stores_in_the_database(tmp_path, capsys):

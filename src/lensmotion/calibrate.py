@@ -4,7 +4,8 @@ Two methods, both with the global shift that lens motion induces found automatic
 by hand, footnote 2) and a gain/offset fit for exposure differences, ``capture ~ gain (k * reference) + offset``:
 
 - ``'sqrt'``: the paper's model B(i) = 1/sqrt(i), i = 1..N (``sqrt_psf(N, kind='sampled')``, sum 1), with N
-  and the sub-pixel position of its vertex by least squares. For every N the residual is minimised over the
+  and the sub-pixel position of its vertex by least squares. ``kind='pixel_integrated'`` fits the exact
+  per-pixel dwell of a parabola instead, B(i) ~ sqrt(i) - sqrt(i - 1) (not the paper's form). For every N the residual is minimised over the
   shift: cross terms come from one row-summed cross-spectrum (exact fractional shifts by Fourier phase
   ramps), energy terms from cumulative sums of the blurred reference. N is scanned on a coarse grid and
   refined over the integers around the best value.
@@ -55,7 +56,8 @@ class Calibration:
     n_px : int or None
         Length N of the 1/sqrt model ('sqrt'); for 'nonparametric' the N of the sqrt fit that set its window.
     shift_px : tuple of float
-        ``(dx, dy)`` global shift: for 'sqrt' the displacement of the vertex (first tap), for
+        ``(dx, dy)`` global shift: for 'sqrt' the displacement of the first tap (the vertex for the sampled
+        kind; ``metadata['vertex_px']`` gives the vertex for either kind), for
         'nonparametric' of the kernel's centroid.
     gain, offset : float
         ``capture ~ gain * (kernel * reference) + offset``.
@@ -150,8 +152,9 @@ def _figures(ssr, syy, yy, n):
 class _SqrtProblem:
     """Residual of ``capture ~ a * shift_s(k_N * reference) + b`` over a fixed interior, for any N and s."""
 
-    def __init__(self, reference, captured, n_max, max_shift):
+    def __init__(self, reference, captured, n_max, max_shift, kind="sampled"):
         rows, cols = reference.shape
+        self.kind = kind
         self.reference_mean = float(reference.mean())
         reference = reference - self.reference_mean
         self.n_max, self.max_shift = n_max, max_shift
@@ -189,7 +192,7 @@ class _SqrtProblem:
 
     def _terms(self, n_px):
         if n_px not in self._cache:
-            taps = sqrt_psf(int(n_px), kind="sampled")
+            taps = sqrt_psf(int(n_px), kind=self.kind)
             spectrum = scipy.fft.rfft(taps, n=self.length)
             blurred = scipy.fft.irfft(self.ref_spectrum * spectrum, n=self.length, axis=1, workers=-1)
             cum1 = np.concatenate([[0.0], np.cumsum(blurred.sum(axis=0))])
@@ -278,7 +281,8 @@ def _shift_pair(axis, value):
     return (float(value), 0.0) if axis == "x" else (0.0, float(value))
 
 
-def fit_sqrt_psf(reference, captured, *, axis="x", n_range=None, max_shift_px=None, max_rows=DEFAULT_MAX_ROWS):
+def fit_sqrt_psf(reference, captured, *, axis="x", n_range=None, max_shift_px=None, max_rows=DEFAULT_MAX_ROWS,
+                 kind="sampled"):
     """Fit the paper's 1/sqrt(i) PSF: its length N, the sub-pixel global shift, and gain/offset.
 
     Parameters
@@ -295,18 +299,28 @@ def fit_sqrt_psf(reference, captured, *, axis="x", n_range=None, max_shift_px=No
         Largest |shift| of the vertex searched (default length // 8).
     max_rows : int, optional
         Lines across the axis used (evenly spaced; default 512).
+    kind : {'sampled', 'pixel_integrated'}, optional
+        Taps of the model (:func:`lensmotion.psf.sqrt_psf`): 'sampled' (default), the paper's eq. 2,
+        B(i) = i^(-1/2); 'pixel_integrated', the parabola's exact per-pixel dwell, B(i) ~ sqrt(i) - sqrt(i - 1),
+        which gives the vertex pixel about twice the sampled form's share. Recorded as ``metadata['kind']``.
+        For both kinds ``shift_px`` is the displacement of the first tap (the kernel's placement). The sampled
+        form puts the vertex at that tap's centre; the pixel-integrated tap i holds the dwell over [i - 1, i) px
+        from the vertex, so its vertex lies half a pixel before the first tap's centre. ``metadata['vertex_px']``
+        gives the vertex's displacement along ``axis`` for either kind.
 
     Returns
     -------
     Calibration
     """
+    if kind not in ("sampled", "pixel_integrated"):
+        raise CalibrationError(f"kind must be 'sampled' or 'pixel_integrated', got {kind!r}")
     reference, captured = _prepare(reference, captured, axis, max_rows)
     cols = reference.shape[1]
     n_min, n_max = _check_range(n_range, cols)
     max_shift = cols // 8 if max_shift_px is None else int(max_shift_px)
     if max_shift < 1:
         raise CalibrationError(f"max_shift_px must be >= 1, got {max_shift_px!r}")
-    problem = _SqrtProblem(reference, captured, n_max, max_shift)
+    problem = _SqrtProblem(reference, captured, n_max, max_shift, kind)
     if problem.syy <= 0:
         raise CalibrationError("the capture is flat over the compared region: nothing to fit")
     results = {}
@@ -328,8 +342,9 @@ def fit_sqrt_psf(reference, captured, *, axis="x", n_range=None, max_shift_px=No
     if not math.isfinite(ssr):
         raise CalibrationError("no positive-gain fit found: is the capture of the same scene as the reference?")
     rms, relative, r_squared = _figures(ssr, problem.syy, problem.sum_yy, problem.n)
-    kernel, origin_rc = _geometry(axis, sqrt_psf(int(n_best), kind="sampled"), -shift)
-    metadata = {"n_range": [n_min, n_max], "max_shift_px": max_shift, "compared_interval": list(problem.interior),
+    kernel, origin_rc = _geometry(axis, sqrt_psf(int(n_best), kind=kind), -shift)
+    metadata = {"kind": kind, "vertex_px": shift - (0.5 if kind == "pixel_integrated" else 0.0),
+                "n_range": [n_min, n_max], "max_shift_px": max_shift, "compared_interval": list(problem.interior),
                 "compared_pixels": problem.n, "evaluated_n": len(results),
                 "residual_by_n": {str(n): math.sqrt(max(v[0], 0) / problem.n) for n, v in sorted(results.items())}}
     return Calibration(kernel, origin_rc, "sqrt", axis, int(n_best), _shift_pair(axis, shift), gain, offset, rms,
