@@ -192,7 +192,32 @@ def test_table1_repeatability_grows_with_d(quick):
     (slope,) = _by_quantity(result, "slope of position-domain")
     assert slope.lensmotion > 0
     # Three repeats per cell are too few for a stable N_s trend; the full run reports it (10 repeats).
-    assert len(_by_quantity(result, "change over the N_s range")) == 4
+    paper_rows = [c for c in _by_quantity(result, "change over the N_s range") if "not in the paper" not in c.quantity]
+    assert len(paper_rows) == 4
+
+
+@pytest.mark.native
+@pytest.mark.slow
+def test_table1_pixel_integrated_model_is_an_additional_labelled_measurement(quick):
+    result = quick("table1")
+    # The paper's metric (eq. 2's sampled model) is still the compared image-domain slope.
+    (paper_slope,) = [c for c in _by_quantity(result, "slope of image-domain RMSE with d")
+                      if "not in the paper" not in c.quantity]
+    extra = _by_quantity(result, "pixel-integrated model")
+    assert len(extra) == 3 and all(c.quantity.startswith("additional, not in the paper") for c in extra)
+    tables = {table.title: table for table in result.tables}
+    sampled = next(t for title, t in tables.items() if title.startswith("Image domain against d"))
+    exact = next(t for title, t in tables.items() if title.startswith("Additional, not in the paper: image domain"))
+    assert [row[0] for row in exact.rows] == [row[0] for row in sampled.rows]
+    assert paper_slope.lensmotion == pytest.approx(np.polyfit([r[0] for r in sampled.rows],
+                                                              [r[2] for r in sampled.rows], 1)[0])
+    for s_row, e_row in zip(sampled.rows, exact.rows):
+        # The exact dwell takes out eq. 2's vertex misfit: lower noise-free and commanded-path residuals ...
+        assert e_row[3] < s_row[3] and e_row[6] < s_row[6]
+        # ... the noise-free RMSE splits exactly into the mean profile's misfit and the run-to-run part ...
+        assert e_row[3] ** 2 == pytest.approx(e_row[4] ** 2 + e_row[5] ** 2, rel=1e-9)
+        # ... and both models find N near g d (pixels).
+        assert abs(e_row[7] - 0.178 * e_row[0]) <= 0.05 * 0.178 * e_row[0]
 
 
 def test_cross_filter_kernel_physics():

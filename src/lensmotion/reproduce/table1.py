@@ -11,6 +11,11 @@ over the bar +- its blur (DN, 12-bit), the paper's metric. The same figure from 
 the part due to the lens motion. The frame is cropped to what the fit and the feature need: the bar, the PSF
 search range to its left and the blur to its right.
 
+Additional, not in the paper: the same RMSE with the pixel-integrated model (``fit_sqrt_psf(...,
+kind='pixel_integrated')``, the parabola's exact per-pixel dwell), which takes out eq. 2's vertex misfit and leaves
+the segmented design, the lens motion and noise; the commanded path's own misfit is reported per d and per N_s. It
+is reported in its own, labelled tables, columns and comparison rows; the paper's figure stays the compared one.
+
 The position-domain proxy (theory reference 3.8) is the RMS deviation of each run's PSD readings (the firmware's
 12-bit telemetry ``measured`` during the exposure) from the cell's mean reading, in counts; the true path's
 figure is reported beside it.
@@ -33,6 +38,8 @@ from lensmotion.scenes import Scene
 TITLE = "Table 1: motion repeatability against d and N_s (simulated captures, firmware in the loop)"
 
 _EXPOSURE_S = 0.3
+#: PSF models fitted per cell: the paper's sampled eq. 2 (the compared metric) and the pixel-integrated dwell.
+_KINDS = ("sampled", "pixel_integrated")
 _PAPER_D = {500: 0.8943, 1000: 0.9451, 1500: 1.1160, 2000: 1.1414, 2500: 1.2553}
 _PAPER_NS = {12: 1.2021, 16: 1.0922, 20: 1.1245, 24: 1.0801, 28: 1.1106, 32: 1.1648}
 _TEXT_NS = (13, 17, 21, 25, 29, 33)
@@ -129,31 +136,47 @@ def _rms_about_mean(series):
     return float(np.sqrt(np.mean((stack - stack.mean(axis=0)) ** 2)))
 
 
-def _cell(references, runs, scene, displacement_positions, px_per_position):
-    """Joint best-fit PSF over the runs, image RMSEs (DN) and position RMSEs (counts) of one cell.
+def _image_figures(references, lines, clean, scene, n_range, max_shift, kind):
+    """Image-domain figures (DN) of one cell's scan lines against the best-fit model of one ``kind``.
 
-    ``references`` holds the noisy and the noise-free reference scan lines. The feature is the bar +- the
-    support of the fitted PSF (and its shift) + a margin.
+    ``lines`` and ``clean`` are the noisy and noise-free scan lines, shape (runs, cols). The noise-free RMSE
+    splits exactly into the mean profile's misfit and the run-to-run part (same columns):
+    ``noise_free^2 = mean_profile^2 + run_to_run^2``.
     """
-    n_range, max_shift = _search(displacement_positions, px_per_position)
-    lines = np.stack([run["scan_line"] for run in runs])
-    calibration = fit_sqrt_psf(np.repeat(references["noisy"][None, :], len(runs), axis=0), lines,
-                               n_range=n_range, max_shift_px=max_shift)
+    calibration = fit_sqrt_psf(np.repeat(references["noisy"][None, :], len(lines), axis=0), lines,
+                               n_range=n_range, max_shift_px=max_shift, kind=kind)
     feature = _feature(calibration, scene, lines.shape[1])
     model = synthetic_blur(references["noisy"][None, :], calibration)[0, feature]
     model_clean = synthetic_blur(references["noise_free"][None, :], calibration)[0, feature]
     errors = np.mean((lines[:, feature] - model) ** 2, axis=1)
-    clean = np.stack([run["scan_line_noise_free"] for run in runs])[:, feature]
+    clean = clean[:, feature]
     clean_errors = np.mean((clean - model_clean) ** 2, axis=1)
     rmse = float(np.sqrt(np.mean(errors)))
     return {"n_px": int(calibration.n_px), "image_rmse_dn": rmse,
             "relative_image_rmse": rmse / float(np.ptp(model)),
             "noise_free_rmse_dn": float(np.sqrt(np.mean(clean_errors))),
             "mean_profile_rmse_dn": float(np.sqrt(np.mean((clean.mean(axis=0) - model_clean) ** 2))),
-            "run_to_run_dn": _rms_about_mean(list(clean)),
-            "position_rmse_counts": _rms_about_mean([run["measured_counts"] for run in runs]),
-            "true_path_rmse_positions": _rms_about_mean([run["path_positions"] for run in runs]),
-            "tracking_rms_positions": float(np.mean([run["tracking_rms"] for run in runs]))}
+            "run_to_run_dn": _rms_about_mean(list(clean))}
+
+
+def _cell(references, runs, scene, displacement_positions, px_per_position):
+    """Joint best-fit PSFs over the runs, image RMSEs (DN) and position RMSEs (counts) of one cell.
+
+    ``references`` holds the noisy and the noise-free reference scan lines. The image figures of the paper's
+    sampled model are the top-level keys; those of the pixel-integrated model (additional, not in the paper)
+    are under ``'pixel_integrated'``. The feature is the bar +- the support of the fitted PSF (and its shift)
+    + a margin.
+    """
+    n_range, max_shift = _search(displacement_positions, px_per_position)
+    lines = np.stack([run["scan_line"] for run in runs])
+    clean = np.stack([run["scan_line_noise_free"] for run in runs])
+    figures = _image_figures(references, lines, clean, scene, n_range, max_shift, "sampled")
+    figures["pixel_integrated"] = _image_figures(references, lines, clean, scene, n_range, max_shift,
+                                                 "pixel_integrated")
+    figures.update({"position_rmse_counts": _rms_about_mean([run["measured_counts"] for run in runs]),
+                    "true_path_rmse_positions": _rms_about_mean([run["path_positions"] for run in runs]),
+                    "tracking_rms_positions": float(np.mean([run["tracking_rms"] for run in runs]))})
+    return figures
 
 
 def _references(context, displacement_positions):
@@ -168,16 +191,25 @@ def _references(context, displacement_positions):
                                                  d=float(displacement_positions), copy=copy)).dn, scene)
              for copy in range(2)]
     clean = _scan_line(capture(scene, path, optics=optics, noise=False, workers=2).dn, scene)
-    ideal = lens_path_from_program(designers.parabolic(_EXPOSURE_S, float(displacement_positions), _D_COLUMN_NS))
-    commanded = _scan_line(capture(scene, ideal, optics=optics, noise=False, workers=2).dn, scene)
-    return scene, {"noisy": lines[0], "second": lines[1], "noise_free": clean, "commanded": commanded}
+    return scene, {"noisy": lines[0], "second": lines[1], "noise_free": clean,
+                   "commanded": _commanded_line(scene, displacement_positions, _D_COLUMN_NS, optics)}
 
 
-def _commanded_misfit(references, scene, displacement_positions, px_per_position):
-    """RMSE (DN) of the noise-free scan line through the commanded parabola against its own best-fit model."""
+def _commanded_line(scene, displacement_positions, n_segments, optics):
+    """Noise-free scan line (DN) of the bar through the commanded (ideal) parabola of ``n_segments`` segments."""
+    ideal = lens_path_from_program(designers.parabolic(_EXPOSURE_S, float(displacement_positions), int(n_segments)))
+    return _scan_line(capture(scene, ideal, optics=optics, noise=False, workers=2).dn, scene)
+
+
+def _commanded_misfit(references, scene, displacement_positions, px_per_position, kind="sampled", commanded=None):
+    """RMSE (DN) of the noise-free scan line through the commanded parabola against its own best-fit model.
+
+    ``commanded`` is that scan line (default ``references['commanded']``, the d column's N_s).
+    """
     n_range, max_shift = _search(displacement_positions, px_per_position)
-    line = references["commanded"][None, :]
-    calibration = fit_sqrt_psf(references["noise_free"][None, :], line, n_range=n_range, max_shift_px=max_shift)
+    line = (references["commanded"] if commanded is None else commanded)[None, :]
+    calibration = fit_sqrt_psf(references["noise_free"][None, :], line, n_range=n_range, max_shift_px=max_shift,
+                               kind=kind)
     model = synthetic_blur(references["noise_free"][None, :], calibration)[0]
     feature = _feature(calibration, scene, line.shape[1])
     return float(np.sqrt(np.mean((line[0, feature] - model[feature]) ** 2)))
@@ -209,6 +241,17 @@ def _slope(x, y):
     return float(np.polyfit(np.asarray(x, float), np.asarray(y, float), 1)[0])
 
 
+def _span(values):
+    """'a-b' (3 significant digits) of the smallest and largest of ``values``."""
+    return f"{min(values):.3g}-{max(values):.3g}"
+
+
+def _relative_change(x, y):
+    """|least-squares slope| times the x range, over the mean of y: the trend's change across the range."""
+    values = np.asarray(y, dtype=float)
+    return abs(_slope(x, values)) * (max(x) - min(x)) / float(values.mean())
+
+
 def run(context):
     """Run the repeatability sweep on Dask and compare trends and the position-domain proxy with Table 1."""
     result = ExperimentResult("table1", TITLE)
@@ -231,9 +274,13 @@ def run(context):
                for cell, runs in by_cell.items()}
 
     column = [figures[(d, _D_COLUMN_NS)] for d in d_values]
-    commanded = [_commanded_misfit(references[d][1], references[d][0], d, g) for d in d_values]
-    d_rows = [(d, _PAPER_D.get(d), f["image_rmse_dn"], f["noise_free_rmse_dn"], f["mean_profile_rmse_dn"],
-               f["run_to_run_dn"], misfit, f["n_px"]) for d, f, misfit in zip(d_values, column, commanded)]
+    commanded = {kind: [_commanded_misfit(references[d][1], references[d][0], d, g, kind) for d in d_values]
+                 for kind in _KINDS}
+    d_rows, exact_rows = ([(d, _PAPER_D.get(d), f["image_rmse_dn"], f["noise_free_rmse_dn"], f["mean_profile_rmse_dn"],
+                            f["run_to_run_dn"], misfit, f["n_px"]) for d, f, misfit in zip(d_values, figures_d,
+                                                                                           commanded[kind])]
+                          for kind, figures_d in (("sampled", column),
+                                                  ("pixel_integrated", [f["pixel_integrated"] for f in column])))
     position_rows = [(d, _PAPER_D.get(d), f["position_rmse_counts"], f["true_path_rmse_positions"],
                       f["tracking_rms_positions"]) for d, f in zip(d_values, column)]
     image_slope = _slope(d_values, [f["image_rmse_dn"] for f in column])
@@ -250,23 +297,50 @@ def run(context):
         result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD counts about the mean reading; "
                        "paper's RMSE read as counts)", _PAPER_D[d], f["position_rmse_counts"], "within 10%",
                        abs(f["position_rmse_counts"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d])
-    ns_tables = []
+    ns_tables, exact_changes, position_changes = [], [], []
+    ns_scene, ns_references = references[_NS_COLUMN_D]
+    commanded_ns = {n: _commanded_misfit(ns_references, ns_scene, _NS_COLUMN_D, g, "pixel_integrated",
+                                         _commanded_line(ns_scene, _NS_COLUMN_D, n, context.optics))
+                    for n in even_ns + odd_ns}
     for label, ns_values, paper_values in (("table's even N_s", even_ns, _PAPER_NS), ("text's odd N_s", odd_ns, None)):
         rows = [(n, paper_values.get(n) if paper_values else None, figures[(_NS_COLUMN_D, n)]["image_rmse_dn"],
-                 figures[(_NS_COLUMN_D, n)]["position_rmse_counts"], figures[(_NS_COLUMN_D, n)]["n_px"])
+                 figures[(_NS_COLUMN_D, n)]["position_rmse_counts"], figures[(_NS_COLUMN_D, n)]["n_px"],
+                 figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["image_rmse_dn"],
+                 figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["noise_free_rmse_dn"],
+                 commanded_ns[n], figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["n_px"])
                 for n in ns_values]
         ns_tables.append(Table(f"RMSE against N_s at d = {_NS_COLUMN_D} ({label})",
-                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD counts)", "best-fit N"),
+                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD counts)", "best-fit N",
+                                "image RMSE, pixel-integrated model (DN; not in the paper)",
+                                "same, noise-free captures (not in the paper)",
+                                "same, commanded path, noise-free (not in the paper)",
+                                "best-fit N, pixel-integrated (not in the paper)"),
                                tuple(rows)))
         for index, unit in ((2, "image"), (3, "position")):
-            values = np.array([row[index] for row in rows])
-            change = abs(_slope(ns_values, values)) * (max(ns_values) - min(ns_values)) / values.mean()
+            change = _relative_change(ns_values, [row[index] for row in rows])
             result.compare(f"{unit}-domain RMSE change over the N_s range ({label}, d = {_NS_COLUMN_D}), relative "
                            "to its mean", "no consistent effect of N_s", change, "< 0.15", change < 0.15)
+        exact_changes.append((label, _relative_change(ns_values, [row[5] for row in rows])))
+        position_changes.append(_relative_change(ns_values, [row[3] for row in rows]))
+    exact_slope = _slope(d_values, [row[2] for row in exact_rows])
+    result.compare(f"additional, not in the paper: slope of image-domain RMSE with d, pixel-integrated model "
+                   f"(N_s = {_D_COLUMN_NS}; DN per position)", "positive (the paper's trend of its own metric)",
+                   exact_slope, "> 0", exact_slope > 0)
+    for label, change in exact_changes:
+        result.compare(f"additional, not in the paper: image-domain RMSE change over the N_s range, "
+                       f"pixel-integrated model ({label}, d = {_NS_COLUMN_D}), relative to its mean",
+                       "no consistent effect of N_s (the paper's finding for its own metric)", change, "< 0.15",
+                       change < 0.15)
     result.tables.append(Table(
         f"Image domain against d (N_s = {_D_COLUMN_NS}; scan lines, DN)",
         ("d", "paper RMSE", "RMSE (noisy captures)", "RMSE (noise-free captures)", "mean profile vs model",
          "run-to-run (noise-free)", "commanded path, noise-free", "best-fit N"), tuple(d_rows)))
+    result.tables.append(Table(
+        f"Additional, not in the paper: image domain against d with the pixel-integrated model "
+        f"B(i) ~ sqrt(i) - sqrt(i - 1) (N_s = {_D_COLUMN_NS}; scan lines, DN)",
+        ("d", "paper RMSE (its sampled model)", "RMSE (noisy captures)", "RMSE (noise-free captures)",
+         "mean profile vs model", "run-to-run (noise-free)", "commanded path, noise-free", "best-fit N"),
+        tuple(exact_rows)))
     result.tables.append(Table(
         f"Position domain against d (N_s = {_D_COLUMN_NS})",
         ("d", "paper RMSE", "PSD counts about the mean reading", "true path about the mean (positions)",
@@ -276,11 +350,22 @@ def run(context):
         grid_rows = tuple((d,) + tuple(figures[(d, n)]["image_rmse_dn"] for n in even_ns + odd_ns) for d in d_values)
         result.tables.append(Table("Image RMSE (DN) over the whole grid",
                                    ("d",) + tuple(f"N_s={n}" for n in even_ns + odd_ns), grid_rows))
+        exact_grid = tuple((d,) + tuple(figures[(d, n)]["pixel_integrated"]["image_rmse_dn"]
+                                        for n in even_ns + odd_ns) for d in d_values)
+        result.tables.append(Table("Additional, not in the paper: image RMSE (DN) over the whole grid, "
+                                   "pixel-integrated model", ("d",) + tuple(f"N_s={n}" for n in even_ns + odd_ns),
+                                   exact_grid))
     scene, first = references[d_values[0]]
     bar_noise, background_noise = _line_noise(first, scene)
     sensor = LensParams().sensor
     trend = {name: _direction([row[index] for row in d_rows])
              for name, index in (("noisy", 2), ("clean", 3), ("run", 5), ("commanded", 6))}
+    exact = {name: _direction([row[index] for row in exact_rows])
+             for name, index in (("noisy", 2), ("clean", 3), ("mean", 4), ("run", 5), ("commanded", 6))}
+    exact_ns = [(label, _direction([row[5] for row in table.rows]), _direction([row[7] for row in table.rows]),
+                 _span([row[5] for row in table.rows]), _span([row[7] for row in table.rows]),
+                 _span([row[2] for row in table.rows]))
+                for (label, _), table in zip(exact_changes, ns_tables)]
     result.summary += [
         f"{repeats} captures per (d, N_s) cell at T = {_EXPOSURE_S * 1e3:g} ms, each its own firmware-in-the-loop "
         f"simulation (seeded from the base seed and the task's parameters, so the numbers do not depend on the "
@@ -305,6 +390,26 @@ def run(context):
         "variation grows with d in positions (position table) but is spread over N ~ g d pixels in the image. "
         "Where the image-domain figure does not grow with d, that is why; it is reported, not tuned, and the "
         "position domain carries the paper's trend.",
+        "Additional, not in the paper: the same image-domain RMSE with the pixel-integrated model "
+        "B(i) ~ sqrt(i) - sqrt(i - 1) (`fit_sqrt_psf(kind='pixel_integrated')`, the parabola's exact per-pixel "
+        "dwell) in place of eq. 2, so that the model's vertex misfit is taken out and what remains is the "
+        "segmented design, the lens motion (tracking error and run-to-run variation) and noise. The paper's "
+        "figure above stays the compared one; this one is labelled 'additional' wherever it appears. Against d "
+        f"(N_s = {_D_COLUMN_NS}): noisy captures {_span([row[2] for row in exact_rows])} DN ({exact['noisy']} "
+        f"with d, lowest at d = {min(exact_rows, key=lambda row: row[2])[0]}, least-squares slope "
+        f"{exact_slope:+.3g} DN per position; eq. 2: {_span([row[2] for row in d_rows])} DN), noise-free {_span([row[3] for row in exact_rows])} "
+        f"DN ({exact['clean']}), of which the mean profile's misfit {_span([row[4] for row in exact_rows])} DN "
+        f"({exact['mean']}) and the run-to-run part {_span([row[5] for row in exact_rows])} DN ({exact['run']}); "
+        f"the commanded {_D_COLUMN_NS}-segment parabola alone misfits by {_span([row[6] for row in exact_rows])} DN "
+        f"({exact['commanded']}); the mean profile's misfit beyond it is the deterministic tracking error's share. "
+        "Against N_s (d = " + str(_NS_COLUMN_D) + "): " + "; ".join(
+            f"{label}: {values} DN, {direction} with N_s (eq. 2: {sampled} DN), the commanded path alone "
+            f"{commanded_values} DN, {commanded_direction}"
+            for label, direction, commanded_direction, values, commanded_values, sampled in exact_ns) + ". A "
+        "parabola of N_s straight segments has a PSF of N_s flat steps, which a smooth 1/sqrt model fits worse "
+        "for fewer, longer segments, so over N_s this figure measures the design more than the repeatability; "
+        "the position-domain RMSE changes by " + " and ".join(f"{change:.0%}" for change in position_changes)
+        + " over the same ranges (trend relative to the mean).",
         "Position domain (theory reference 3.8): RMS deviation of each run's PSD readings (the firmware's 12-bit "
         "telemetry during the exposure) from the cell's mean reading, in counts, the plain RMS over the cell's "
         "runs as in the paper's protocol, compared with the paper's numbers read as counts; the true path's figure "
@@ -346,6 +451,10 @@ def _figure(context, result, d_values, column, ns_tables):
     left.set_title(f"position domain against d (N_s = {_D_COLUMN_NS})")
     middle.plot(d_values, [f["image_rmse_dn"] for f in column], "o-", color="tab:green", label="noisy captures")
     middle.plot(d_values, [f["noise_free_rmse_dn"] for f in column], "^:", color="tab:olive", label="noise-free")
+    middle.plot(d_values, [f["pixel_integrated"]["image_rmse_dn"] for f in column], "s-", color="tab:purple",
+                label="pixel-integrated model (not in the paper)")
+    middle.plot(d_values, [f["pixel_integrated"]["run_to_run_dn"] for f in column], "v:", color="tab:gray",
+                label="run-to-run part (noise-free)")
     middle.set_xlabel("d (positions)")
     middle.set_ylabel("scan-line RMSE of the bar (DN)")
     middle.legend(fontsize=8)
@@ -360,4 +469,5 @@ def _figure(context, result, d_values, column, ns_tables):
     result.figures.append(context.save_figure(
         figure, "table1_repeatability.png", "Repeatability: position-domain RMSE (PSD counts, and the true path) "
         "against d beside Table 1 (left), image-domain scan-line RMSE of the bar against d, noisy and noise-free "
-        "captures (centre), and position RMSE against N_s (right)."))
+        "captures with the paper's sampled eq. 2, and (additional, not in the paper) noisy captures with the "
+        "pixel-integrated model and the run-to-run part (centre), and position RMSE against N_s (right)."))
