@@ -449,12 +449,12 @@ def _figure(context, result, d_values, column, ns_tables):
     left.set_ylabel("RMSE (counts)")
     left.legend(fontsize=8)
     left.set_title(f"position domain against d (N_s = {_D_COLUMN_NS})")
-    middle.plot(d_values, [f["image_rmse_dn"] for f in column], "o-", color="tab:green", label="noisy captures")
-    middle.plot(d_values, [f["noise_free_rmse_dn"] for f in column], "^:", color="tab:olive", label="noise-free")
+    middle.plot(d_values, [f["image_rmse_dn"] for f in column], "o-", color="tab:green", label="eq. 2 (paper), noisy captures")
+    middle.plot(d_values, [f["noise_free_rmse_dn"] for f in column], "^:", color="tab:olive", label="eq. 2, noise-free")
     middle.plot(d_values, [f["pixel_integrated"]["image_rmse_dn"] for f in column], "s-", color="tab:purple",
-                label="pixel-integrated model (not in the paper)")
+                label="pixel-integrated model, noisy (not in the paper)")
     middle.plot(d_values, [f["pixel_integrated"]["run_to_run_dn"] for f in column], "v:", color="tab:gray",
-                label="run-to-run part (noise-free)")
+                label="run-to-run part (noise-free, pixel-integrated fit)")
     middle.set_xlabel("d (positions)")
     middle.set_ylabel("scan-line RMSE of the bar (DN)")
     middle.legend(fontsize=8)
