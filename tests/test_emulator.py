@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -325,6 +326,23 @@ def test_host_that_disappears_mid_program_faults_link_lost_and_holds_the_centre(
     settled = trace["firmware_tick"] >= fault_tick + 300
     assert settled.sum() >= 200
     assert np.abs(trace["pos_x"][settled] - units.CENTRE_POSITION).max() <= 3
+
+
+def test_device_run_table_reports_a_lost_link(tmp_path):
+    """`device run` without --json on a host cut 0.1 s into the program: no status came back, so the table says
+    the final state is unknown and shows the link's error instead of crashing."""
+    program = designers.parabolic(0.5, 1000, 8)
+    program_path = tmp_path / "parabola.json"
+    program.save(program_path)
+    with EmulatorProcess("--seed", 2, "--cut-host-after-s", 0.1) as emulator:
+        run = _cli("device", "run", program_path, "--port", emulator.path)
+        emulator.stop()
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "Traceback" not in run.stderr, run.stderr
+    rows = dict(re.split(r"\s{2,}", line, maxsplit=1) for line in run.stdout.splitlines())
+    assert rows["final state"] == "unknown (link lost)"
+    assert "no acknowledgement" in rows["link error"]
+    assert rows["result"] == "FAILED" and rows["faults"] == "link_lost"
 
 
 # ---------------------------------------------------------------------------------------------- malformed frames

@@ -105,8 +105,13 @@ def run_program(args):
             ("commands sent", str(result.commands_sent)),
             ("telemetry", f"{len(result.telemetry)} samples, {result.telemetry.lost_samples} lost"),
             ("retransmissions", f"{result.retransmissions} ({link['ack_timeouts']} timeouts, {link['naks']} naks)"),
-            ("final state", f"{result.status['state']}, fault {result.status['fault']}"),
         ]
+        if result.status is None:
+            rows.append(("final state", "unknown (link lost)"))
+        else:
+            rows.append(("final state", f"{result.status['state']}, fault {result.status['fault']}"))
+        if "link_error" in result.extra:
+            rows.append(("link error", result.extra["link_error"]))
         if trace is not None:
             rows.append(("trace", str(trace)))
         width = max(len(name) for name, _ in rows)
