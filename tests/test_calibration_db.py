@@ -61,7 +61,8 @@ def test_corrupt_foreign_and_newer_files_are_refused(tmp_path):
     with pytest.raises(CalibrationDBError, match="another application"):
         CalibrationDB(foreign)
     newer = tmp_path / "newer.sqlite"
-    CalibrationDB(newer).close()
+    with CalibrationDB(newer) as db:
+        db.store(_calibration(10), CalibrationKey(0.3))
     with sqlite3.connect(newer) as connection:
         connection.execute(f"PRAGMA user_version = {SCHEMA_VERSION + 1}")
     with pytest.raises(CalibrationDBError, match="newer"):
@@ -78,3 +79,55 @@ def test_failed_store_leaves_no_partial_row(tmp_path):
         db.store(bad, CalibrationKey(0.3))
     assert db.list() == []
     db.close()
+
+
+def test_reads_never_create_the_database_or_its_folder(tmp_path):
+    missing = tmp_path / "no" / "such" / "cal.sqlite"
+    db = CalibrationDB(missing)
+    for read in (db.list, lambda: db.get(1), lambda: db.find(CalibrationKey(0.3))):
+        with pytest.raises(CalibrationDBError, match=f"no such calibration database: {missing}"):
+            read()
+    assert not (tmp_path / "no").exists()
+    stored = db.store(_calibration(12), CalibrationKey(0.3))
+    assert missing.is_file() and db.get(stored).n_px == 12
+    db.close()
+
+
+def test_reads_leave_an_existing_file_untouched(tmp_path):
+    """An existing database is opened read-only: a read of an empty SQLite file neither lays out the schema
+    nor changes a byte, and a read-only file can be listed."""
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")
+    with CalibrationDB(empty) as db:
+        assert db.list() == [] and db.get(1) is None and db.find(CalibrationKey(0.3)) is None
+    assert empty.read_bytes() == b""
+    path = tmp_path / "cal.sqlite"
+    with CalibrationDB(path) as db:
+        db.store(_calibration(12), CalibrationKey(0.3))
+    before = path.read_bytes()
+    path.chmod(0o444)
+    try:
+        with CalibrationDB(path) as db:
+            assert [entry["n_px"] for entry in db.list()] == [12]
+    finally:
+        path.chmod(0o644)
+    assert path.read_bytes() == before
+
+
+def test_cli_reads_of_a_missing_database_fail_clearly_and_create_nothing(tmp_path, capsys):
+    """`lensmotion calibrations` and `deblur --calibration` name the missing file and leave no trace of it."""
+    from lensmotion.cli import main
+    from lensmotion.image_io import write_image
+
+    missing = tmp_path / "nowhere" / "cal.sqlite"
+    assert main(["calibrations", "--db", str(missing)]) == 2
+    assert f"no such calibration database: {missing}" in capsys.readouterr().err
+    image = tmp_path / "blurred.tif"
+    write_image(image, np.ones((8, 16), np.float32))
+    program = tmp_path / "parabola.json"
+    designers.parabolic(0.3, 1000, 20).save(program)
+    for selection in (["1"], ["auto", "--key-from", str(program)]):
+        assert main(["deblur", str(image), "--out", str(tmp_path / "out.tif"), "--calibration", *selection,
+                     "--db", str(missing)]) == 2
+        assert f"no such calibration database: {missing}" in capsys.readouterr().err
+    assert not (tmp_path / "nowhere").exists() and not (tmp_path / "out.tif").exists()

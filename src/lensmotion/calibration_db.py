@@ -3,8 +3,8 @@
 One file (default ``platformdirs.user_data_dir("lensmotion")/calibrations.sqlite``) holds a ``meta`` table
 naming the application, ``PRAGMA user_version`` for the schema version, and one row per calibration: the key
 (canonical JSON plus indexed columns), the kernel as a blob with its dtype and shape, the fit figures, the UTC
-ISO time it was made, and what it was made from (input paths and SHA-256 hashes, the program JSON). Writes run
-in transactions; a corrupt file, a foreign SQLite database or a newer schema raises
+ISO time it was made, and what it was made from (input paths and SHA-256 hashes, the program JSON). Reads open
+the file read-only and never create it; writes create it and run in transactions; a corrupt file, a foreign SQLite database or a newer schema raises
 :class:`CalibrationDBError` naming the file.
 """
 
@@ -135,19 +135,40 @@ class CalibrationKey:
 class CalibrationDB:
     """A calibration database file.
 
+    Reading (:meth:`get`, :meth:`find`, :meth:`list`) opens the file read-only and never creates it or its
+    folder: a missing file raises :class:`CalibrationDBError` "no such calibration database". :meth:`store`
+    creates the file and its folder when absent.
+
     Parameters
     ----------
     path : str or os.PathLike, optional
-        The SQLite file (default :func:`default_db_path`); created with its folder when absent.
+        The SQLite file (default :func:`default_db_path`). An existing file is opened read-only and checked
+        at once (corrupt, foreign or newer files raise :class:`CalibrationDBError`).
     """
 
     def __init__(self, path=None):
         self.path = Path(path) if path is not None else default_db_path()
+        self._connection = None
+        self._writable = False
+        self._empty = False
+        if self.path.exists():
+            self._open(write=False)
+
+    def _open(self, *, write):
+        """Connect read-only (the file must exist) or for writing (created with its folder when absent)."""
+        self._close_quietly()
         if self.path.exists() and not self.path.is_file():
             raise CalibrationDBError(f"{self.path}: is not a file")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not write and not self.path.exists():
+            raise CalibrationDBError(f"no such calibration database: {self.path}; store one with "
+                                     "`lensmotion calibrate`")
         try:
-            self._connection = sqlite3.connect(self.path)
+            if write:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._connection = sqlite3.connect(self.path)
+            else:
+                self._connection = sqlite3.connect(self.path.resolve().as_uri() + "?mode=ro", uri=True)
+            self._writable, self._empty = write, False
             self._check_or_create()
         except sqlite3.DatabaseError as error:
             self._close_quietly()
@@ -159,11 +180,15 @@ class CalibrationDB:
         if connection is not None:
             connection.close()
             self._connection = None
+            self._writable = False
 
     def _check_or_create(self):
         connection = self._connection
         tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         if not tables:
+            if not self._writable:
+                self._empty = True  # an empty SQLite file: nothing stored yet, the first store lays out the schema
+                return
             with connection:
                 connection.executescript("BEGIN;" + _SCHEMA + f"INSERT INTO meta VALUES ('application', '{_APPLICATION}');"
                                          f"PRAGMA user_version = {SCHEMA_VERSION}; COMMIT;")
@@ -231,6 +256,8 @@ class CalibrationDB:
             "sources_json": json.dumps(sources or {}, sort_keys=True), "program_json": program_json,
             "metadata_json": json.dumps({"axis": calibration.axis, **calibration.metadata}, sort_keys=True),
         }
+        if not self._writable:
+            self._open(write=True)
         columns = ", ".join(f'"{name}"' for name in row)
         placeholders = ", ".join(f":{name}" for name in row)
         try:
@@ -254,6 +281,10 @@ class CalibrationDB:
                            data["rms_residual"], data["relative_residual"], data["r_squared"], metadata)
 
     def _query(self, sql, parameters=()):
+        if self._connection is None:
+            self._open(write=False)
+        if self._empty and not self._writable:
+            return []
         try:
             cursor = self._connection.execute(sql, parameters)
             self._cursor_description = cursor.description
