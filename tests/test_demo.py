@@ -98,3 +98,15 @@ def test_cli_demo_with_the_firmware_in_the_loop(tmp_path, capsys):
     assert abs(summary["fitted_psf_length_px"] - summary["true_psf_length_px"]) <= 3
     assert summary["psnr_deblurred_db"] > summary["psnr_capture_db"]
     assert Path(tmp_path, "lens-simulation.png").is_file()
+
+
+def test_a_frame_too_small_is_refused_before_anything_is_written(tmp_path):
+    out = tmp_path / "demo"
+    with pytest.raises(ValueError, match="leaves no static background"):
+        run_demo(out, DemoConfig(path_source="ideal", shape=(200, 400)), progress=False)
+    assert not out.exists()
+    existing = tmp_path / "file.json"
+    existing.write_text("{}")
+    with pytest.raises(ValueError, match="exists and is not a folder"):
+        run_demo(existing, DemoConfig(path_source="ideal", **SMALL), progress=False)
+    assert existing.read_text() == "{}"

@@ -251,8 +251,15 @@ def _valid_dict():
         (lambda d: [d.pop("exposure_s"), d.pop("start_positions")], "missing the key.s. start_positions, exposure_s"),
         (lambda d: d.update(segments={"a": 1}), "program 'segments' must be a list"),
         (lambda d: d["segments"].append({"duration_s": 0.1}), "segment 3 must be an object with 'target_positions'"),
-        (lambda d: d["segments"][0].update(duration_s="long"), "segment 0 duration_s is not a number: 'long'"),
-        (lambda d: d.update(exposure_s=None), "exposure_start_s and exposure_s must be numbers"),
+        (lambda d: d["segments"][0].update(duration_s="long"), "segment 0 duration_s must be a number, got 'long'"),
+        (lambda d: d["segments"][0].update(duration_s=True), "segment 0 duration_s must be a number, got True"),
+        (lambda d: d.update(exposure_s=None), "exposure_s must be a number, got None"),
+        (lambda d: d.update(exposure_s="0.3"), "exposure_s must be a number, got '0.3'"),
+        (lambda d: d.update(design=5), "program 'design' must be an object, got 5"),
+        (lambda d: d.update(name={"a": 1}), "program 'name' must be a string"),
+        (lambda d: d.update(start_positions=["2048", 2048]), "pair of numbers, got ..2048., 2048."),
+        (lambda d: d["segments"][0].update(duration_s=1e308), "lasts 1e.308 s, longer than the 600 s a program may last"),
+        (lambda d: d.update(actuator_limits={"max_speed_positions_per_s": 1}), "actuator_limits' must be an object"),
         (lambda d: d.update(start_positions=[1, 2, 3]), r"start position must be an \(x, y\) pair, got 3 values"),
     ],
 )
@@ -268,3 +275,20 @@ def test_malformed_json_and_non_objects():
         MotionProgram.from_json("{not json")
     with pytest.raises(ProgramError, match="a program must be a JSON object, got list"):
         MotionProgram.from_json("[1, 2]")
+
+
+def test_limits_travel_with_the_program_file(tmp_path):
+    from lensmotion import designers
+    from lensmotion.program import ActuatorLimits
+
+    fast = ActuatorLimits(1e6, 1e12)
+    program = designers.linear(0.01, (1800.0, 2048.0), (3500.0, 2048.0), limits=fast)
+    with pytest.raises(ProgramError, match="beyond the actuator limit"):
+        program.check_feasible(ActuatorLimits())
+    program.save(tmp_path / "fast.json")
+    loaded = MotionProgram.load(tmp_path / "fast.json")
+    assert loaded.limits == fast and loaded == program
+    with pytest.raises(ProgramError, match="beyond the actuator limit"):
+        MotionProgram.load(tmp_path / "fast.json", limits=ActuatorLimits())
+    default = designers.linear(0.3, (1800.0, 2048.0), (2300.0, 2048.0))
+    assert default.limits is None and "actuator_limits" not in default.to_dict()

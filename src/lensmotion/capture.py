@@ -52,6 +52,8 @@ __all__ = [
 DEFAULT_FULL_SCALE_PHOTONS_PER_S = 30000.0 / (0.45 * 0.3)
 #: Largest relative displacement (px) between path samples; denser sampling is interpolated for the kernels.
 _MAX_STEP_PX = 0.25
+#: Most path samples a kernel is built from (about 0.5 GiB of positions): beyond it the motion is impossible.
+_MAX_DENSE_SAMPLES = 1 << 25
 #: Kernels whose shorter side has at most this many lines take the FFT-along-one-axis route.
 _FEW_LINES = 8
 #: Output lines per block of the one-axis FFT route (bounds the complex temporaries).
@@ -133,6 +135,10 @@ class LensPath:
         factor = int(math.ceil(step / _MAX_STEP_PX))
         if factor <= 1:
             return times, positions
+        if times.size * factor > _MAX_DENSE_SAMPLES:
+            travel_px = float(np.max(np.ptp(displacement, axis=0)))
+            raise ValueError(f"a scene point at {tuple(velocity_px_per_s)} px/s travels {travel_px:.3g} px during the "
+                             "exposure, more than four sensors' worth; is the velocity that large?")
         spacing = self.exposure_s / times.size
         offset = times[0] - 0.5 * spacing
         fine = offset + (np.arange(times.size * factor) + 0.5) * (spacing / factor)

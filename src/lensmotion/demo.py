@@ -105,14 +105,17 @@ def psnr_db(estimate, truth, mask, *, data_range=1.0):
                                          np.asarray(estimate, dtype=np.float64)[mask], data_range=data_range))
 
 
-def _static_mask(scene, capture_result, margin_px):
-    """Pixels untouched by any moving layer's blurred footprint and at least ``margin_px`` from the edges."""
+def _static_mask(scene, kernels, margin_px):
+    """Pixels untouched by any moving layer's blurred footprint and at least ``margin_px`` from the edges.
+
+    ``kernels`` maps each layer's name to its :class:`~lensmotion.psf.PathPSF`.
+    """
     mask = np.ones(scene.shape, dtype=bool)
     for layer in scene.layers:
         bbox = layer.bounding_box
         if bbox is None:
             continue
-        grow = max(capture_result.kernels[layer.name].kernel.shape) + 2
+        grow = max(kernels[layer.name].kernel.shape) + 2
         top, bottom, left, right = bbox
         mask[max(0, top - grow):bottom + grow, max(0, left - grow):right + grow] = False
     mask[:margin_px] = mask[-margin_px:] = False
@@ -144,9 +147,12 @@ def run_demo(out_dir, config=None, *, progress=True):
     from lensmotion import image_io, invariance, plots, restoration, scenes
     from lensmotion.calibrate import fit_sqrt_psf
 
+    from lensmotion.psf import program_psf
+
     config = config or DemoConfig()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
     started = time.perf_counter()
     steps = ["design", "lens simulation", "static pair", "calibration", "moving captures", "deblurring",
              "figures and report"]
@@ -160,15 +166,22 @@ def run_demo(out_dir, config=None, *, progress=True):
     program = designers.parabolic(config.exposure_s, config.displacement_positions, config.n_segments)
     reference_program = designers.hold(config.exposure_s)
     design = invariance.summarize_program(program, optics=config.optics)
-    program.save(out / "program.json")
-    plots.save_figure(plots.design_figure(program, optics=config.optics), out / "design.png")
+    head_velocity_px_per_s = float(config.optics.object_velocity_to_px_per_s(config.head_velocity_m_per_s))
+    moving_scene = scenes.head_scene(config.shape, velocity_px_per_s=(head_velocity_px_per_s, 0.0))
+    margin_px = int(round(design.psf_length_px)) + 16
+    ideal_head_kernel = program_psf(program, (head_velocity_px_per_s, 0.0), optics=config.optics)
+    if not np.any(_static_mask(moving_scene, {"head": ideal_head_kernel}, margin_px)):
+        grow = max(ideal_head_kernel.kernel.shape) + 2
+        head_box = moving_scene.layers[0].bounding_box
+        raise ValueError(f"shape {config.shape[0]}x{config.shape[1]} leaves no static background to measure: the head "
+                         f"({head_box[3] - head_box[2]} px wide, blurred over {grow} px) and {margin_px} px margins "
+                         "cover the whole frame; use a larger --shape (the default 1624,2436 works)")
     advance(steps[1])
 
     if config.path_source == "hil":
         from lensmotion import hil
 
         simulation = hil.simulate_program(program, seed=config.seed)
-        simulation.plot(out / "lens-simulation.png")
         motion_path = capture_module.lens_path_from_hil(simulation, program)
         reference_path = capture_module.lens_path_from_hil(hil.simulate_program(reference_program, seed=config.seed + 1),
                                                            reference_program)
@@ -192,8 +205,6 @@ def run_demo(out_dir, config=None, *, progress=True):
     calibrated_psf = calibration.to_psf()
     advance(steps[4])
 
-    head_velocity_px_per_s = float(config.optics.object_velocity_to_px_per_s(config.head_velocity_m_per_s))
-    moving_scene = scenes.head_scene(config.shape, velocity_px_per_s=(head_velocity_px_per_s, 0.0))
     conventional = capture_module.capture(moving_scene, reference_path, optics=config.optics, rng=rng)
     moving_capture = capture_module.capture(moving_scene, motion_path, optics=config.optics, rng=rng)
     advance(steps[5])
@@ -208,7 +219,7 @@ def run_demo(out_dir, config=None, *, progress=True):
     margin_px = int(round(true_length_px)) + 8
     static_mask = np.zeros(config.shape, dtype=bool)
     static_mask[margin_px:-margin_px, margin_px:-margin_px] = True
-    moving_mask = _static_mask(moving_scene, moving_capture, margin_px)
+    moving_mask = _static_mask(moving_scene, moving_capture.kernels, margin_px)
     moving_kernel = moving_capture.kernels["head"]
     head_invariance_l1 = invariance.invariance_distance(moving_kernel, true_kernel)
     summary = {
@@ -235,6 +246,11 @@ def run_demo(out_dir, config=None, *, progress=True):
         "elapsed_s": None,
     }
 
+    out.mkdir(parents=True, exist_ok=True)
+    program.save(out / "program.json")
+    plots.save_figure(plots.design_figure(program, optics=config.optics), out / "design.png")
+    if config.path_source == "hil":
+        simulation.plot(out / "lens-simulation.png")
     metadata = {"demo": config.to_dict(), "calibration": calibration.to_dict() | {"kernel": None}}
     images = {
         "sharp-scene": (moving_scene.composite(), "float"),

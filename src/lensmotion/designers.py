@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from lensmotion import units
-from lensmotion.program import MotionProgram, ProgramError, Segment
+from lensmotion.program import ActuatorLimits, MotionProgram, ProgramError, Segment
 
 __all__ = [
     "DEFAULT_SETTLE_S",
@@ -101,6 +101,7 @@ def _build(name, design, times_s, points, exposure_start_s, exposure_s, limits):
         exposure_s=exposure_s,
         name=name,
         design=design,
+        limits=None if limits is None or limits == ActuatorLimits() else limits,
     )
     return program.check_feasible(limits)
 
@@ -418,7 +419,7 @@ def shape_kernel(name, size_px):
     name : {'disk', 'hexagon', 'heart', 'ring'}
         The shape.
     size_px : float
-        Its radius (half width) in image pixels, >= 2.
+        Its radius (half width) in image pixels, 2 to 1000.
 
     Returns
     -------
@@ -428,8 +429,8 @@ def shape_kernel(name, size_px):
     """
     if name not in SHAPE_KERNELS:
         raise ProgramError(f"unknown kernel shape {name!r}; choose one of {', '.join(SHAPE_KERNELS)}")
-    if not (math.isfinite(size_px) and size_px >= 2):
-        raise ProgramError(f"size_px must be at least 2, got {size_px!r}")
+    if not (math.isfinite(size_px) and 2 <= size_px <= 1000):
+        raise ProgramError(f"size_px must be between 2 and 1000 pixels, got {size_px!r}")
     half = int(math.ceil(1.2 * size_px))
     rows, cols = np.mgrid[-half:half + 1, -half:half + 1].astype(float)
     x, y = cols / size_px, -rows / size_px

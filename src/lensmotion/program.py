@@ -30,6 +30,7 @@ __all__ = [
     "MoveNow",
     "MoveLinear",
     "ProgramError",
+    "MAX_PROGRAM_DURATION_S",
 ]
 
 #: Value of the ``format`` key of a program file.
@@ -103,12 +104,28 @@ class Segment:
     duration_s: float
 
 
+#: Longest program accepted (s): exposures last well under a second; this bounds simulations and the firmware's
+#: tick counters (a u32 of 1 kHz ticks would allow 49 days).
+MAX_PROGRAM_DURATION_S = 600.0
+
+
+def _number(value, what):
+    """A JSON number as float; booleans, strings and other types are refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProgramError(f"{what} must be a number, got {value!r}")
+    return float(value)
+
+
 def _as_pair(value, what):
     try:
-        pair = tuple(float(v) for v in value)
+        items = list(value)
     except TypeError as error:
         raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {value!r}") from error
-    except ValueError as error:
+    if any(isinstance(v, (bool, str, bytes)) for v in items):
+        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {value!r}")
+    try:
+        pair = tuple(float(v) for v in items)
+    except (TypeError, ValueError) as error:
         raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {value!r}") from error
     if len(pair) != 2:
         raise ProgramError(f"{what} must be an (x, y) pair, got {len(pair)} values")
@@ -148,6 +165,9 @@ class MotionProgram:
         Designer name, e.g. ``"parabolic"``.
     design : dict, optional
         The designer's parameters, kept for reports and file round trips (JSON-compatible values).
+    limits : ActuatorLimits, optional
+        Actuator limits the program was designed for, when not the defaults; saved in the file and used by
+        :meth:`load` (so a program designed for a faster actuator stays usable).
     """
 
     start_positions: tuple
@@ -156,6 +176,7 @@ class MotionProgram:
     exposure_s: float
     name: str = "custom"
     design: dict = field(default_factory=dict, compare=False)
+    limits: object = field(default=None, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "start_positions", _as_pair(self.start_positions, "start position"))
@@ -174,12 +195,18 @@ class MotionProgram:
                     f"segment {index} lasts {duration_s * 1e3:g} ms, shorter than one "
                     f"{units.TICK_S * 1e3:g} ms control tick"
                 )
+            if duration_s > MAX_PROGRAM_DURATION_S:
+                raise ProgramError(f"segment {index} lasts {duration_s:g} s, longer than the {MAX_PROGRAM_DURATION_S:g} s "
+                                   "a program may last")
             if not units.is_tick_aligned(duration_s):
                 raise ProgramError(
                     f"segment {index} lasts {duration_s * 1e3:g} ms, not a whole number of control ticks"
                 )
             checked.append(Segment(target, duration_s))
         object.__setattr__(self, "segments", tuple(checked))
+        if self.duration_s > MAX_PROGRAM_DURATION_S:
+            raise ProgramError(f"the program lasts {self.duration_s:g} s, longer than the {MAX_PROGRAM_DURATION_S:g} s "
+                               "a program may last")
         _check_in_window(self.start_positions, "start position")
         for index, segment in enumerate(self.segments):
             _check_in_window(segment.target_positions, f"segment {index} target")
@@ -188,6 +215,8 @@ class MotionProgram:
             if not math.isfinite(value):
                 raise ProgramError(f"{name} must be finite, got {value!r}")
             object.__setattr__(self, name, value)
+        if max(self.exposure_s, self.exposure_start_s) > MAX_PROGRAM_DURATION_S:
+            raise ProgramError(f"the exposure window ends beyond the {MAX_PROGRAM_DURATION_S:g} s a program may last")
         if self.exposure_s <= 0:
             raise ProgramError(f"exposure_s must be positive, got {self.exposure_s:g}")
         if self.exposure_start_s < 0:
@@ -201,6 +230,13 @@ class MotionProgram:
                 f"ends at {self.duration_s:g} s"
             )
         object.__setattr__(self, "design", dict(self.design))
+        if self.limits is not None and not isinstance(self.limits, ActuatorLimits):
+            raise ProgramError(f"limits must be ActuatorLimits, got {type(self.limits).__name__}")
+        if self.limits is not None:
+            for key in ("max_speed_positions_per_s", "max_acceleration_positions_per_s2"):
+                value = getattr(self.limits, key)
+                if not (math.isfinite(value) and value > 0):
+                    raise ProgramError(f"actuator limit {key} must be positive and finite, got {value!r}")
 
     @property
     def duration_s(self):
@@ -253,14 +289,14 @@ class MotionProgram:
         Parameters
         ----------
         limits : ActuatorLimits, optional
-            Defaults to ``ActuatorLimits()``.
+            Defaults to the program's own :attr:`limits`, else ``ActuatorLimits()``.
 
         Returns
         -------
         MotionProgram
             ``self``, for chaining.
         """
-        limits = limits or ActuatorLimits()
+        limits = limits or self.limits or ActuatorLimits()
         speed = self.max_segment_speed_positions_per_s(exposure_only=False)
         if speed > limits.max_speed_positions_per_s * (1 + 1e-9):
             raise ProgramError(
@@ -360,6 +396,9 @@ class MotionProgram:
             ],
             "exposure_start_s": self.exposure_start_s,
             "exposure_s": self.exposure_s,
+            **({"actuator_limits": {"max_speed_positions_per_s": self.limits.max_speed_positions_per_s,
+                                    "max_acceleration_positions_per_s2": self.limits.max_acceleration_positions_per_s2}}
+               if self.limits is not None else {}),
         }
 
     @classmethod
@@ -381,23 +420,28 @@ class MotionProgram:
         for index, item in enumerate(data["segments"]):
             if not isinstance(item, dict) or "target_positions" not in item or "duration_s" not in item:
                 raise ProgramError(f"segment {index} must be an object with 'target_positions' and 'duration_s'")
-            try:
-                duration_s = float(item["duration_s"])
-            except (TypeError, ValueError) as error:
-                raise ProgramError(f"segment {index} duration_s is not a number: {item['duration_s']!r}") from error
-            segments.append(Segment(item["target_positions"], duration_s))
-        try:
-            exposure_start_s = float(data["exposure_start_s"])
-            exposure_s = float(data["exposure_s"])
-        except (TypeError, ValueError) as error:
-            raise ProgramError("exposure_start_s and exposure_s must be numbers") from error
+            segments.append(Segment(item["target_positions"], _number(item["duration_s"], f"segment {index} duration_s")))
+        name = data.get("name", "custom")
+        if not isinstance(name, str):
+            raise ProgramError(f"program 'name' must be a string, got {name!r}")
+        design = data.get("design", {})
+        if not isinstance(design, dict):
+            raise ProgramError(f"program 'design' must be an object, got {design!r}")
+        limits = data.get("actuator_limits")
+        if limits is not None:
+            if not isinstance(limits, dict) or set(limits) != {"max_speed_positions_per_s",
+                                                               "max_acceleration_positions_per_s2"}:
+                raise ProgramError("program 'actuator_limits' must be an object with max_speed_positions_per_s and "
+                                   "max_acceleration_positions_per_s2")
+            limits = ActuatorLimits(**{key: _number(value, f"actuator_limits {key}") for key, value in limits.items()})
         return cls(
             start_positions=data["start_positions"],
             segments=tuple(segments),
-            exposure_start_s=exposure_start_s,
-            exposure_s=exposure_s,
-            name=str(data.get("name", "custom")),
-            design=dict(data.get("design", {})),
+            exposure_start_s=_number(data["exposure_start_s"], "exposure_start_s"),
+            exposure_s=_number(data["exposure_s"], "exposure_s"),
+            name=name,
+            design=design,
+            limits=limits,
         )
 
     def to_json(self):
@@ -419,7 +463,7 @@ class MotionProgram:
 
     @classmethod
     def load(cls, path, limits=None):
-        """Read and check a program file; ``limits`` (default ``ActuatorLimits()``) are checked too."""
+        """Read and check a program file against ``limits`` (default: the file's own, else ``ActuatorLimits()``)."""
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")

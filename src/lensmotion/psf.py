@@ -15,7 +15,11 @@ import numpy as np
 
 from lensmotion import units
 
+#: Largest kernel grid built (bins): four KAI-16000 sensors; larger ones come only from impossible inputs.
+MAX_KERNEL_BINS = 4 * units.SENSOR_WIDTH_PX * units.SENSOR_HEIGHT_PX
+
 __all__ = [
+    "MAX_KERNEL_BINS",
     "PathPSF",
     "displacement_psf",
     "path_psf",
@@ -153,6 +157,9 @@ def displacement_psf(displacement_px, *, weights=None, bin_px=1.0, splat="biline
             raise ValueError(f"splat must be 'bilinear' or 'area', got {splat!r}")
         kernel_axes.append((lower, base, fraction, size))
     (lower_x, base_x, frac_x, cols), (lower_y, base_y, frac_y, rows) = kernel_axes
+    if rows * cols > MAX_KERNEL_BINS:
+        raise ValueError(f"the PSF would span {rows} x {cols} bins of {bin_px:g} px, more than four sensors' worth; "
+                         "is the velocity or the path that large?")
     kernel = np.zeros((rows, cols))
     for dy, weight_y in ((0, 1 - frac_y), (1, frac_y)):
         for dx, weight_x in ((0, 1 - frac_x), (1, frac_x)):

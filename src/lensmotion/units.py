@@ -90,6 +90,8 @@ def seconds_to_ticks(duration_s, *, strict=True):
         Duration in 1 kHz ticks.
     """
     ticks_float = np.asarray(duration_s, dtype=float) * CONTROL_RATE_HZ
+    if not np.all(np.abs(ticks_float) < 2.0**62):
+        raise ValueError(f"duration {duration_s!r} s is not a finite number of control ticks")
     ticks = np.rint(ticks_float)
     if strict and np.any(np.abs(ticks_float - ticks) > _TICK_TOLERANCE * np.maximum(1.0, np.abs(ticks))):
         raise ValueError(f"duration {duration_s!r} s is not a whole number of {TICK_S * 1e3:g} ms control ticks")
@@ -117,6 +119,8 @@ def ticks_to_seconds(ticks):
 def is_tick_aligned(duration_s):
     """Return True when ``duration_s`` is a whole number of control ticks."""
     ticks_float = float(duration_s) * CONTROL_RATE_HZ
+    if not math.isfinite(ticks_float):
+        return False
     return abs(ticks_float - round(ticks_float)) <= _TICK_TOLERANCE * max(1.0, abs(ticks_float))
 
 

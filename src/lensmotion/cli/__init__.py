@@ -35,7 +35,7 @@ def main(argv=None):
     except BrokenPipeError:
         sys.stderr.close()
         return 0
-    except (CliError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as error:
+    except (CliError, ValueError, OSError) as error:
         print(f"lensmotion {args.command}: error: {error}", file=sys.stderr)
         return 2
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 from lensmotion import units
@@ -12,8 +13,8 @@ __all__ = ["register"]
 def _shape(text):
     try:
         rows, cols = (int(value) for value in text.split(","))
-    except ValueError as error:
-        raise ValueError(f"--shape expects ROWS,COLS, got {text!r}") from error
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ROWS,COLS (two integers), got {text!r}") from None
     return rows, cols
 
 

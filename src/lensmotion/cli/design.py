@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -34,8 +35,8 @@ def _parse_pair(text):
     try:
         x_text, y_text = text.split(",")
         return float(x_text), float(y_text)
-    except ValueError as error:
-        raise ValueError(f"expected X,Y (two numbers separated by a comma), got {text!r}") from error
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y (two numbers separated by a comma), got {text!r}") from None
 
 
 _OPTION_SPECS = {

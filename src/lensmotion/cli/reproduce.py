@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from lensmotion.cli import CliError
+
 from lensmotion.cli.design import add_optics_arguments, optics_from_args
 from lensmotion.cli.sweep import add_dask_arguments
 
@@ -26,6 +28,8 @@ def _handle(args):
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
     optics = optics_from_args(args)
     out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise CliError(f"--out {out_dir} exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     with dask_client(args.scheduler, args.workers) as client:
         dask_text = ("none (in-process)" if client is None else

@@ -8,7 +8,10 @@ from pathlib import Path
 
 from lensmotion.cli import CliError
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "MAX_IDLE_S"]
+
+#: Longest idle hold before the program that the command simulates (s).
+MAX_IDLE_S = 60.0
 
 
 def register(subparsers):
@@ -70,8 +73,8 @@ def run(args):
     program = MotionProgram.load(path)
     if not math.isfinite(args.camera_roll_deg):
         raise CliError("--camera-roll-deg must be finite")
-    if not (math.isfinite(args.idle_s) and args.idle_s >= 0.001):
-        raise CliError("--idle-s must be at least one control tick (0.001 s)")
+    if not (math.isfinite(args.idle_s) and 0.001 <= args.idle_s <= MAX_IDLE_S):
+        raise CliError(f"--idle-s must be between one control tick (0.001 s) and {MAX_IDLE_S:g} s")
     params = LensParams()
     params = replace(params, mechanics=replace(params.mechanics, camera_roll_rad=math.radians(args.camera_roll_deg)))
     out = None
