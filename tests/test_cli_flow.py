@@ -56,12 +56,19 @@ def test_calibrate_then_deblur_with_the_stored_calibration(pair, capsys):
 
 
 def test_deblur_names_a_missing_calibration(pair, capsys):
-    db = pair / "empty.sqlite"
-    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "7", "--db", db, "--out",
+    missing = pair / "missing.sqlite"
+    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "auto", "--db", missing, "--out",
                          pair / "x.tif")
+    assert status == 2 and "no such calibration database" in err
+    assert not missing.exists(), "a lookup does not create a database"
+    db = pair / "one.sqlite"
+    assert main(["calibrate", "--reference", str(pair / "ref.tif"), "--capture", str(pair / "cap.tif"), "--db", str(db),
+                 "--json"]) == 0
+    capsys.readouterr()
+    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "7", "--db", db, "--out", pair / "x.tif")
     assert status == 2 and "no calibration with id 7" in err
-    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "auto", "--db", db, "--out",
-                         pair / "x.tif")
+    status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "auto", "--key-from", pair / "hold.json",
+                         "--db", db, "--out", pair / "x.tif")
     assert status == 2 and "no calibration in" in err
     status, _, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "latest", "--db", db, "--out",
                          pair / "x.tif")
