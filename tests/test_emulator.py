@@ -71,6 +71,23 @@ def test_fault_config_rejects_bad_rates():
         FaultConfig(delay_ticks=-1)
 
 
+@pytest.mark.parametrize("option, text, expected", [
+    ("--seed", "-1", "expected a seed, a whole number >= 0 such as 1; got '-1'"),
+    ("--seed", "x", "expected a seed, a whole number >= 0 such as 1; got 'x'"),
+    ("--drop-rate", "2", "expected a probability, a number in 0..1 such as 0.01; got '2'"),
+    ("--corrupt-rate", "nan", "expected a probability, a number in 0..1 such as 0.01; got 'nan'"),
+    ("--delay-rate", "often", "expected a probability, a number in 0..1 such as 0.01; got 'often'"),
+])
+def test_emulate_option_errors_name_the_option_and_the_expected_form(capsys, option, text, expected):
+    from lensmotion.cli import main
+
+    with pytest.raises(SystemExit) as caught:
+        main(["emulate", option, text, "--exit-after-s", "0.01"])
+    assert caught.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error == f"lensmotion emulate: error: argument {option}: {expected}"
+
+
 # ---------------------------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
 def parabola_run(tmp_path_factory):

@@ -94,6 +94,35 @@ def test_bad_files(tmp_path):
         sweep.load_config(tmp_path / "missing.toml")
 
 
+def test_yaml_errors_are_one_line_with_file_line_and_column(tmp_path):
+    bad = _write(tmp_path, "bad.yaml", CONFIG_YAML.replace("seed: 7", "seed: [7"))
+    lines = CONFIG_YAML.splitlines()
+    seed_line = lines.index("  seed: 7") + 1
+    with pytest.raises(ValueError) as caught:
+        sweep.load_config(bad)
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"{bad}: not valid YAML: ")
+    # The unclosed '[' opens at column 9 of the seed line; the next line's "metrics:" colon (column 10) breaks it.
+    assert message.endswith(f"but got ':' at line {seed_line + 1}, column 10 (while parsing a flow sequence at "
+                            f"line {seed_line}, column 9)")
+    indented = _write(tmp_path, "indent.yaml", "grid:\n  a: 1\n   b: 2\n")
+    with pytest.raises(ValueError, match=r"indent.yaml: not valid YAML: mapping values are not allowed here at "
+                                         r"line 3, column 5$"):
+        sweep.load_config(indented)
+
+
+def test_cli_seed_must_be_a_whole_number_at_least_zero(tmp_path, capsys):
+    from lensmotion.cli import main
+
+    config = _write(tmp_path, "a.toml", CONFIG_TOML)
+    for text in ("-1", "1.5"):
+        with pytest.raises(SystemExit) as caught:
+            main(["sweep", str(config), "--seed", text, "--workers", "0", "--out", str(tmp_path / "o")])
+        assert caught.value.code == 2
+        assert f"argument --seed: expected a seed, a whole number >= 0 such as 1; got '{text}'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_metrics_match_closed_forms(tmp_path):
     config = sweep.load_config(_write(tmp_path, "a.toml", CONFIG_TOML))
     rows, files = sweep.run_sweep(config, tmp_path / "out", progress=False)

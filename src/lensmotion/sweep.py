@@ -332,6 +332,20 @@ class SweepConfig:
         return tasks
 
 
+def _yaml_error_line(error):
+    """One line for a PyYAML error: the problem at its line and column (1-based), and its context if any."""
+    problem = getattr(error, "problem", None)
+    mark = getattr(error, "problem_mark", None)
+    if problem is None or mark is None:
+        return " ".join(str(error).split())
+    text = f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
+    context, context_mark = getattr(error, "context", None), getattr(error, "context_mark", None)
+    if context:
+        text += f" ({context}" + (f" at line {context_mark.line + 1}, column {context_mark.column + 1})"
+                                  if context_mark is not None else ")")
+    return text
+
+
 def load_config(path):
     """Read a sweep configuration from TOML (``.toml``) or YAML (``.yaml``/``.yml``).
 
@@ -352,23 +366,20 @@ def load_config(path):
         raise FileNotFoundError(f"sweep configuration {path} does not exist")
     suffix = path.suffix.lower()
     text = path.read_text(encoding="utf-8")
-    try:
-        if suffix == ".toml":
+    if suffix == ".toml":
+        try:
             data = tomllib.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            import yaml
+        except tomllib.TOMLDecodeError as error:
+            raise ValueError(f"{path}: not valid TOML: {error}") from None
+    elif suffix in (".yaml", ".yml"):
+        import yaml
 
+        try:
             data = yaml.safe_load(text)
-        else:
-            raise ValueError(f"{path}: sweep configuration must be .toml, .yaml or .yml")
-    except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from error
-    except ImportError:
-        raise
-    except Exception as error:
-        if type(error).__module__.startswith("yaml"):
-            raise ValueError(f"{path}: not valid YAML: {error}") from error
-        raise
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path}: not valid YAML: {_yaml_error_line(error)}") from None
+    else:
+        raise ValueError(f"{path}: sweep configuration must be .toml, .yaml or .yml")
     if not isinstance(data, dict) or "grid" not in data or not isinstance(data["grid"], dict):
         raise ValueError(f"{path}: the configuration needs a 'grid' table")
     sweep = data.get("sweep", {})

@@ -10,15 +10,9 @@ import threading
 from pathlib import Path
 
 from lensmotion.cli import CliError
+from lensmotion.cli.argtypes import probability, seed
 
 __all__ = ["register", "run"]
-
-
-def _probability(text):
-    value = float(text)
-    if not 0.0 <= value <= 1.0:
-        raise ValueError(f"{text!r} is not a probability in 0..1")
-    return value
 
 
 def register(subparsers):
@@ -36,16 +30,17 @@ def register(subparsers):
     line.add_argument("--pty", action="store_true", help="expose the emulator on a new pseudo-terminal (default)")
     line.add_argument("--port", metavar="PATH", help="use this serial port or pyserial URL instead of a pty")
     parser.add_argument("--baudrate", type=int, default=115200, help="baud rate with --port (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=None, help="seed of the lens model and the fault draws")
-    parser.add_argument("--drop-rate", type=_probability, default=0.0, metavar="P",
+    parser.add_argument("--seed", type=seed, default=None,
+                        help="seed of the lens model and the fault draws (a whole number >= 0)")
+    parser.add_argument("--drop-rate", type=probability, default=0.0, metavar="P",
                         help="probability a byte is lost, each direction")
-    parser.add_argument("--corrupt-rate", type=_probability, default=0.0, metavar="P",
+    parser.add_argument("--corrupt-rate", type=probability, default=0.0, metavar="P",
                         help="probability a byte is corrupted, each direction")
-    parser.add_argument("--duplicate-rate", type=_probability, default=0.0, metavar="P",
+    parser.add_argument("--duplicate-rate", type=probability, default=0.0, metavar="P",
                         help="probability a byte is sent twice, each direction")
     parser.add_argument("--delay-ms", type=int, default=0, metavar="MS",
                         help="latency added to delayed bytes, whole ms, each direction")
-    parser.add_argument("--delay-rate", type=_probability, default=1.0, metavar="P",
+    parser.add_argument("--delay-rate", type=probability, default=1.0, metavar="P",
                         help="probability a byte is delayed by --delay-ms (default 1: a constant latency)")
     parser.add_argument("--cut-host-after-s", type=float, default=None, metavar="S",
                         help="a host that disappears: drop every byte from the host from S seconds after "

@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from lensmotion.cli.argtypes import seed
+
 __all__ = ["register", "add_dask_arguments"]
 
 
@@ -55,7 +57,7 @@ def register(subparsers):
                     "the number of workers.")
     parser.add_argument("config", help="sweep configuration (.toml, .yaml or .yml); see examples/sweep.toml")
     parser.add_argument("--out", default="sweep-out", help="output folder (default %(default)s)")
-    parser.add_argument("--seed", type=int, help="override the configuration's base seed")
+    parser.add_argument("--seed", type=seed, help="override the configuration's base seed (a whole number >= 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (rows and files) on stdout")
     add_dask_arguments(parser)
     parser.set_defaults(handler=_handle)
