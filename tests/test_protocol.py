@@ -173,3 +173,18 @@ def test_commands_to_frames_accepts_program_commands_and_look_alikes():
         protocol.commands_to_frames([object()])
     with pytest.raises(protocol.ProtocolError, match="queue holds"):
         protocol.program_frames([MoveNow(0, 0)] * 65)
+
+
+def test_move_linear_durations_outside_the_firmware_range_are_refused_before_encoding():
+    """The firmware takes 1..INT32_MAX ticks (u32 on the wire): the host refuses 0, 2^31 and up, and fractions."""
+    limit = 2**31 - 1
+    assert protocol.MOVE_LINEAR_MAX_TICKS == limit == np.iinfo(np.int32).max
+    last = protocol.decode_frame(protocol.commands_to_frames([MoveLinear(0, 0, limit)])[0])
+    assert last["duration_ticks"] == limit
+    assert protocol.decode_frame(protocol.commands_to_frames([MoveLinear(0, 0, np.int64(1))])[0])["duration_ticks"] == 1
+    for ticks in (0, -1, 2**31, 2**32 - 1):
+        with pytest.raises(protocol.ProtocolError, match=rf"command 1: move_linear duration_ticks {ticks} outside "
+                                                         r"1\.\.2\^31-1"):
+            protocol.commands_to_frames([MoveNow(0, 0), _DuckMove("move_linear", 0, 0, ticks)])
+    with pytest.raises(protocol.ProtocolError, match="whole number of ticks, got 2.5"):
+        protocol.program_frames([MoveLinear(0, 0, 2.5)])

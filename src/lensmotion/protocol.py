@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import binascii
 import importlib.resources
+import operator
 import re
 import struct
 import zlib
@@ -48,6 +49,7 @@ __all__ = [
     "commands_to_frames",
     "program_frames",
     "program_duration_ticks",
+    "MOVE_LINEAR_MAX_TICKS",
 ]
 
 #: Field format -> (struct code, C type) of the wire formats.
@@ -58,6 +60,10 @@ FIELD_FORMATS = {
     "%u": ("I", "uint32_t"),
     "%i": ("i", "int32_t"),
 }
+
+#: Longest ``move_linear`` the firmware accepts (``INT32_MAX`` ticks; it refuses 0 and longer ones as
+#: ``bad_argument``). :func:`commands_to_frames` refuses durations outside 1..this before anything is sent.
+MOVE_LINEAR_MAX_TICKS = 2**31 - 1
 
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 _CONST_RE = re.compile(r"^[A-Z][A-Z0-9_]*$")
@@ -562,14 +568,28 @@ def program_duration_ticks(commands):
     return total
 
 
+def _move_linear_ticks(index, duration_ticks):
+    """``duration_ticks`` of command ``index`` as an int in 1..MOVE_LINEAR_MAX_TICKS, else ProtocolError."""
+    try:
+        ticks = operator.index(duration_ticks)
+    except TypeError:
+        raise ProtocolError(f"command {index}: move_linear duration_ticks must be a whole number of ticks, got "
+                            f"{duration_ticks!r}") from None
+    if not 1 <= ticks <= MOVE_LINEAR_MAX_TICKS:
+        raise ProtocolError(f"command {index}: move_linear duration_ticks {ticks} outside 1..2^31-1 "
+                            f"({MOVE_LINEAR_MAX_TICKS}); the firmware refuses it")
+    return ticks
+
+
 def commands_to_frames(commands, *, first_seq=0):
     """Frames for a program's command list (``MoveNow`` / ``MoveLinear`` objects or look-alikes).
 
     Parameters
     ----------
     commands : sequence
-        Objects with ``x_fixed``, ``y_fixed`` (Q.8 lens counts) and, for linear moves, ``duration_ticks``;
-        the kind is read from a ``kind`` attribute (``"move_now"`` / ``"move_linear"``) or the class name.
+        Objects with ``x_fixed``, ``y_fixed`` (Q.8 lens counts) and, for linear moves, ``duration_ticks``
+        (a whole number in 1..``MOVE_LINEAR_MAX_TICKS`` = 2^31-1); the kind is read from a ``kind`` attribute
+        (``"move_now"`` / ``"move_linear"``) or the class name.
     first_seq : int, optional
         Sequence number of the first frame; later frames count up modulo 256.
 
@@ -577,6 +597,12 @@ def commands_to_frames(commands, *, first_seq=0):
     -------
     list of bytes
         One frame per command.
+
+    Raises
+    ------
+    ProtocolError
+        An unknown command kind, a ``move_linear`` duration outside 1..2^31-1 or not whole, or a field that
+        does not fit the wire format.
     """
     frames = []
     for index, command in enumerate(commands):
@@ -584,7 +610,7 @@ def commands_to_frames(commands, *, first_seq=0):
         kind = _command_kind(command)
         fields = {"x_counts_q8": command.x_fixed, "y_counts_q8": command.y_fixed}
         if kind == "move_linear":
-            fields["duration_ticks"] = command.duration_ticks
+            fields["duration_ticks"] = _move_linear_ticks(index, command.duration_ticks)
             frames.append(encode_frame("move_linear", seq, **fields))
         else:
             frames.append(encode_frame("move_now", seq, **fields))
