@@ -165,6 +165,47 @@ def test_record_round_trip_and_bad_inputs(scene, reference):
         fit_sqrt_psf(reference, captured, kind="integrated", **SEARCH)
 
 
+def test_cli_names_the_vertex_and_the_centroid_shift(scene, tmp_path, capsys):
+    """`calibrate --json` gives vertex_shift_px (sqrt only) and centroid_shift_px (both) beside shift_px, whose
+    meaning follows the method; the centroid of the 1/sqrt model is its vertex plus sum((i - 1) B(i))."""
+    import json
+
+    from lensmotion.cli import main
+    from lensmotion.image_io import write_image
+
+    sharp = 1500.0 * scene.background
+    captured = _shifted_model_capture(sharp, 90, "sampled", 20.3, noise_dn=1.0, seed=4)
+    write_image(tmp_path / "ref.tif", sharp.astype(np.float32))
+    write_image(tmp_path / "cap.tif", captured.astype(np.float32))
+    common = ["calibrate", "--reference", str(tmp_path / "ref.tif"), "--capture", str(tmp_path / "cap.tif"),
+              "--n-range", "2,300", "--max-shift-px", "100", "--no-store"]
+    assert main([*common, "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    assert fit["vertex_shift_px"] == fit["shift_px"] and fit["vertex_shift_px"][0] == pytest.approx(20.3, abs=0.2)
+    taps = sqrt_psf(fit["n_px"])
+    assert fit["centroid_shift_px"][0] == pytest.approx(fit["vertex_shift_px"][0] + np.sum(np.arange(taps.size) * taps),
+                                                        abs=1e-9)
+    assert fit["centroid_shift_px"][1] == 0.0
+    assert main(common) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert f"vertex shift ({fit['vertex_shift_px'][0]:.2f}, 0.00) px" in line
+    assert f"centroid shift ({fit['centroid_shift_px'][0]:.2f}, 0.00) px" in line
+    assert main([*common, "--method", "nonparametric", "--json"]) == 0
+    free = json.loads(capsys.readouterr().out)
+    assert free["vertex_shift_px"] is None and free["centroid_shift_px"] == free["shift_px"]
+    assert free["centroid_shift_px"][0] == pytest.approx(fit["centroid_shift_px"][0], abs=1.0)
+    assert main([*common, "--method", "nonparametric"]) == 0
+    assert "vertex shift" not in capsys.readouterr().out
+
+
+def test_vertex_shift_of_the_pixel_integrated_kind_is_half_a_pixel_before_its_first_tap(scene):
+    sharp = 1500.0 * scene.background
+    captured = _shifted_model_capture(sharp, 60, "pixel_integrated", -15.6, noise_dn=1.0, seed=5)
+    fit = fit_sqrt_psf(sharp, captured, kind="pixel_integrated", **SEARCH)
+    assert fit.vertex_shift_px == (fit.shift_px[0] - 0.5, 0.0)
+    assert Calibration.from_dict(fit.to_dict()).vertex_shift_px == fit.vertex_shift_px
+
+
 def test_cli_capture_then_calibrate_stores_in_the_database(tmp_path, capsys):
     import json
 

@@ -56,9 +56,9 @@ class Calibration:
     n_px : int or None
         Length N of the 1/sqrt model ('sqrt'); for 'nonparametric' the N of the sqrt fit that set its window.
     shift_px : tuple of float
-        ``(dx, dy)`` global shift: for 'sqrt' the displacement of the first tap (the vertex for the sampled
-        kind; ``metadata['vertex_px']`` gives the vertex for either kind), for
-        'nonparametric' of the kernel's centroid.
+        ``(dx, dy)`` global shift, the fitted model's placement: for 'sqrt' the displacement of the first tap
+        (the vertex for the sampled kind), for 'nonparametric' of the kernel's centroid. The explicit figures
+        are :attr:`vertex_shift_px` ('sqrt' only) and :attr:`centroid_shift_px` (both).
     gain, offset : float
         ``capture ~ gain * (kernel * reference) + offset``.
     rms_residual : float
@@ -86,8 +86,21 @@ class Calibration:
 
     @property
     def centroid_shift_px(self):
-        """``(dx, dy)`` of the kernel's centroid relative to zero displacement."""
+        """``(dx, dy)`` of the kernel's centroid relative to zero displacement (px), for either method."""
         return PathPSF(self.kernel, self.origin_rc).shift_px
+
+    @property
+    def vertex_shift_px(self):
+        """``(dx, dy)`` of the 1/sqrt model's vertex relative to zero displacement (px); None for 'nonparametric'.
+
+        The sampled kind's vertex is its first tap's centre (``shift_px``); the pixel-integrated kind's lies half
+        a pixel before it (``metadata['vertex_px']``). Records without ``vertex_px`` predate the
+        pixel-integrated kind, so their vertex is ``shift_px``.
+        """
+        if self.method != "sqrt":
+            return None
+        vertex = self.metadata.get("vertex_px")
+        return tuple(float(v) for v in self.shift_px) if vertex is None else _shift_pair(self.axis, vertex)
 
     def to_psf(self):
         """The kernel as a :class:`PathPSF` on the pixel grid (linear resampling to an integer origin)."""

@@ -13,8 +13,12 @@ __all__ = ["register", "key_for", "moving_layers", "POOR_FIT_R_SQUARED"]
 
 def register(subparsers):
     """Add the ``calibrate`` sub-command."""
-    parser = subparsers.add_parser("calibrate", help="calibrate the motion PSF from an image pair",
-                                   description=__doc__)
+    parser = subparsers.add_parser(
+        "calibrate", help="calibrate the motion PSF from an image pair", description=__doc__,
+        epilog="Shifts are (dx, dy) px from zero displacement: vertex_shift_px is the 1/sqrt model's vertex "
+               "(sqrt only, null otherwise), centroid_shift_px the kernel's centroid (both methods). shift_px "
+               "(in --json and the database) is the fitted model's placement: the vertex for sqrt, the "
+               "centroid for nonparametric.")
     parser.add_argument("--reference", type=Path, required=True, help="stationary-lens image (PNG/TIFF)")
     parser.add_argument("--capture", type=Path, required=True, help="image of the same scene with lens motion")
     parser.add_argument("--axis", choices=("x", "y"), default="x", help="motion axis (default x)")
@@ -138,7 +142,10 @@ def run(args):
     if result.r_squared < POOR_FIT_R_SQUARED:
         print(f"lensmotion calibrate: warning: poor fit (R^2 = {result.r_squared:.3f} < {POOR_FIT_R_SQUARED}): the "
               "pair may not show the same still scene, or the motion is not along --axis", file=sys.stderr)
+    vertex = result.vertex_shift_px
     summary = {"method": result.method, "axis": result.axis, "n_px": result.n_px, "shift_px": list(result.shift_px),
+               "vertex_shift_px": list(vertex) if vertex is not None else None,
+               "centroid_shift_px": list(result.centroid_shift_px),
                "gain": result.gain, "offset": result.offset, "rms_residual": result.rms_residual,
                "relative_residual": result.relative_residual, "r_squared": result.r_squared, "stored_id": None}
     if not args.no_store:
@@ -158,8 +165,10 @@ def run(args):
         print(json.dumps(summary))
     else:
         size = f"N = {result.n_px}" if result.n_px is not None else "kernel"
-        print(f"{result.method} fit: {size}, shift ({result.shift_px[0]:.2f}, {result.shift_px[1]:.2f}) px, "
-              f"gain {result.gain:.4f}, offset {result.offset:.2f}")
+        shifts = [] if vertex is None else [f"vertex shift ({vertex[0]:.2f}, {vertex[1]:.2f}) px"]
+        centroid = result.centroid_shift_px
+        shifts.append(f"centroid shift ({centroid[0]:.2f}, {centroid[1]:.2f}) px")
+        print(f"{result.method} fit: {size}, {', '.join(shifts)}, gain {result.gain:.4f}, offset {result.offset:.2f}")
         print(f"residual RMS {result.rms_residual:.4g} (relative {result.relative_residual:.4g}), "
               f"R^2 {result.r_squared:.5f}")
         if summary["stored_id"] is not None:
