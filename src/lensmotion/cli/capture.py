@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from lensmotion.cli import CliError
+from lensmotion.cli import CliError, argtypes
 from lensmotion.cli.design import add_optics_arguments, optics_from_args
 
 __all__ = ["register", "parse_pair", "parse_shape"]
@@ -55,7 +55,7 @@ def register(subparsers):
     parser.add_argument("--program", type=Path, required=True, help="motion program JSON (lensmotion design)")
     parser.add_argument("--path", choices=("ideal", "hil"), default="ideal",
                         help="lens path: the ideal commanded one or the simulated true one (default ideal)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and lens simulation")
+    parser.add_argument("--seed", type=argtypes.seed, default=0, help="seed of the sensor noise and lens simulation")
     parser.add_argument("--shape", help="ROWS,COLS of a built-in scene (default its own; the sensor is 3248,4872)")
     parser.add_argument("--optics-sigma-px", type=float, default=0.5, help="Gaussian optics blur (px)")
     parser.add_argument("--fill-factor", type=float, default=1.0, help="pixel aperture width (px)")

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from lensmotion import units
+from lensmotion.cli import argtypes
 
 __all__ = ["register"]
 
@@ -37,7 +38,7 @@ def register(subparsers):
     parser.add_argument("--path", choices=("hil", "ideal"), default="hil",
                         help="lens path: firmware-in-the-loop simulation or the ideal path (default %(default)s)")
     parser.add_argument("--iterations", type=int, default=40, help="Richardson-Lucy iterations (default %(default)s)")
-    parser.add_argument("--seed", type=int, default=2011, help="seed of every random draw (default %(default)s)")
+    parser.add_argument("--seed", type=argtypes.seed, default=2011, help="seed of every random draw (default %(default)s)")
     parser.add_argument("--json", action="store_true", help="print summary.json's content on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(handler=run)

@@ -8,6 +8,7 @@ import json
 import numpy as np
 
 from lensmotion import designers, units
+from lensmotion.cli import argtypes
 from lensmotion.invariance import summarize_program
 
 __all__ = ["register", "add_optics_arguments", "optics_from_args", "add_limit_arguments", "limits_from_args"]
@@ -129,7 +130,7 @@ def register(subparsers):
     kernel.add_argument("--size-px", type=float, default=12.0, help="radius of a built-in shape (px, default %(default)s)")
     kernel.add_argument("--points", type=int, help="waypoints (default one per 3 ticks of the exposure)")
     kernel.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
-    kernel.add_argument("--seed", type=int, default=0, help="seed of the sampling jitter")
+    kernel.add_argument("--seed", type=argtypes.seed, default=0, help="seed of the sampling jitter")
     _common(kernel)
 
     poly = designer_parsers.add_parser("polyline", help="arbitrary points reached at given times")

@@ -6,8 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from lensmotion.cli import CliError
-
+from lensmotion.cli import CliError, argtypes
 from lensmotion.cli.design import add_optics_arguments, optics_from_args
 from lensmotion.cli.sweep import add_dask_arguments
 
@@ -81,7 +80,7 @@ def register(subparsers):
     parser.add_argument("--out", default="reproduce-out", help="report folder (default %(default)s)")
     parser.add_argument("--quick", action="store_true",
                         help="reduced versions (fewer repetitions, smaller images) for tests and CI")
-    parser.add_argument("--seed", type=int, default=2011, help="base seed of every random draw (default %(default)s)")
+    parser.add_argument("--seed", type=argtypes.seed, default=2011, help="base seed of every random draw (default %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (summary and files) on stdout")
     add_dask_arguments(parser)
     add_optics_arguments(parser)

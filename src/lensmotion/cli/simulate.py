@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from lensmotion.cli import CliError
+from lensmotion.cli import CliError, argtypes
 
 __all__ = ["register", "run", "MAX_IDLE_S"]
 
@@ -23,7 +23,7 @@ def register(subparsers):
                     "the loop), print the tracking figures over the exposure, and write the trace and a plot.",
     )
     parser.add_argument("program", metavar="PROGRAM.json", help="motion program file (from `lensmotion design --save`)")
-    parser.add_argument("--seed", type=int, default=None, help="seed of the lens model's randomness (default: random)")
+    parser.add_argument("--seed", type=argtypes.seed, default=None, help="seed of the lens model's randomness (default: random)")
     parser.add_argument("--out", metavar="DIR", help="write trace and plot into this folder (created if missing)")
     parser.add_argument("--format", choices=("npz", "csv"), default="npz", help="trace format (default %(default)s)")
     parser.add_argument("--camera-roll-deg", type=float, default=0.0,
