@@ -134,7 +134,8 @@ def test_lost_link_latches_fault_during_a_program(fw):
     assert (fw.status().state, fw.status().fault) == ("fault", "link_lost")
 
 
-def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
+def _default_linear_loop():
+    """python-control model of the default X loop: plant, z, the PID on the error and its measurement path."""
     fixed = pid_reference.default_fixed_gains(0)
     kp, ki, kd = fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536
     alpha = fixed.d_filter_alpha_q15 / 32768
@@ -142,7 +143,13 @@ def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
     plant = control.c2d(control.tf([gain], [0.01, 0.05, 20.0]), 1e-3, "zoh")
     z = control.tf([1, 0], [1], 1e-3)
     c_ref = kp + ki * z / (z - 1)
-    loop = control.feedback(plant, c_ref + kd * alpha * (z - 1) / (z - (1 - alpha))) * c_ref
+    c_meas = c_ref + kd * alpha * (z - 1) / (z - (1 - alpha))
+    return plant, z, c_ref, c_meas
+
+
+def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
+    plant, _, c_ref, c_meas = _default_linear_loop()
+    loop = control.feedback(plant, c_meas) * c_ref
     n, step = 250, 120
     _, y_linear = control.forced_response(loop, np.arange(n) * 1e-3, np.full(n, float(step)))
 
@@ -161,14 +168,7 @@ def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
 
 def _ramp_loop(control, kv):
     """Linear prediction (python-control) of the default loop tracking a ramp, with feed-forward gain kv."""
-    fixed = pid_reference.default_fixed_gains(0)
-    kp, ki, kd = fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536
-    alpha = fixed.d_filter_alpha_q15 / 32768
-    gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
-    plant = control.c2d(control.tf([gain], [0.01, 0.05, 20.0]), 1e-3, "zoh")
-    z = control.tf([1, 0], [1], 1e-3)
-    c_ref = kp + ki * z / (z - 1)
-    c_meas = c_ref + kd * alpha * (z - 1) / (z - (1 - alpha))
+    plant, z, c_ref, c_meas = _default_linear_loop()
     return plant, control.feedback(plant, c_meas) * (c_ref + kv / 65536 * (z - 1) / z)
 
 
