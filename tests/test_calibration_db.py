@@ -88,6 +88,7 @@ def test_reads_never_create_the_database_or_its_folder(tmp_path):
         with pytest.raises(CalibrationDBError, match=f"no such calibration database: {missing}"):
             read()
     assert not (tmp_path / "no").exists()
+    missing.parent.mkdir(parents=True)
     stored = db.store(_calibration(12), CalibrationKey(0.3))
     assert missing.is_file() and db.get(stored).n_px == 12
     db.close()
@@ -131,3 +132,39 @@ def test_cli_reads_of_a_missing_database_fail_clearly_and_create_nothing(tmp_pat
                      "--db", str(missing)]) == 2
         assert f"no such calibration database: {missing}" in capsys.readouterr().err
     assert not (tmp_path / "nowhere").exists() and not (tmp_path / "out.tif").exists()
+
+
+def test_find_prefers_good_fits_then_r_squared_then_the_newest(tmp_path):
+    from dataclasses import replace
+
+    key = CalibrationKey.from_program(designers.parabolic(0.3, 1000, 20))
+    good = _calibration(178)
+    with CalibrationDB(tmp_path / "cal.sqlite") as db:
+        best = db.store(replace(good, r_squared=0.995), key)
+        db.store(replace(good, r_squared=0.97), key)
+        db.store(replace(good, r_squared=0.42), key)
+        edge = replace(good, n_px=2, r_squared=0.999, metadata={"n_range": [2, 300]})
+        db.store(edge, key)
+        assert db.find(key).metadata["id"] == best
+        ranked = db.matching(key)
+        assert [c.r_squared for c in ranked] == [0.995, 0.97, 0.999, 0.42], "poor fits (N at the edge) come last"
+        assert db.prunable() == [2, 3, 4]
+        assert db.prune() == [2, 3, 4]
+        assert [row["id"] for row in db.list()] == [best]
+        with pytest.raises(CalibrationDBError, match="no calibration with id 7"):
+            db.delete([best, 7])
+        assert [row["id"] for row in db.list()] == [best], "a failed delete deletes nothing"
+
+
+def test_only_the_default_database_folder_is_created(tmp_path, monkeypatch):
+    with CalibrationDB(tmp_path / "missing" / "cal.sqlite") as db:
+        with pytest.raises(CalibrationDBError, match="does not exist"):
+            db.store(_calibration(44), CalibrationKey(exposure_s=0.3))
+    assert not (tmp_path / "missing").exists()
+    monkeypatch.setattr("lensmotion.calibration_db.default_db_path", lambda: tmp_path / "data" / "cal.sqlite")
+    with CalibrationDB() as db:
+        db.store(_calibration(44), CalibrationKey(exposure_s=0.3))
+        assert db.created and db.path.is_file()
+    with CalibrationDB() as db:
+        db.store(_calibration(44), CalibrationKey(exposure_s=0.3))
+        assert not db.created

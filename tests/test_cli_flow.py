@@ -101,7 +101,7 @@ def test_calibrate_warns_about_moving_layers_and_poor_fits(pair, capsys):
 
     status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif",
                          "--axis", "y", "--no-store")
-    assert status == 0 and "poor fit" in err, "motion along x fitted as y"
+    assert status == 1 and "poor fit" in err, "motion along x fitted as y"
 
     status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif", "--no-store")
     assert status == 0 and "warning" not in err
@@ -118,3 +118,53 @@ def test_capture_takes_object_velocities_through_the_optics(pair, capsys):
     status, _, err = run(capsys, "capture", "--scene", "head", "--shape", "120,240", "--velocity-px-per-s", "1,0",
                          "--velocity-px-per-s", "2,0", "--program", pair / "mi.json", "--out", pair / "bad.tif")
     assert status == 2 and "1 moving layer(s), got 2 velocities" in err
+
+
+def test_a_poor_fit_is_refused_and_never_preferred(pair, capsys, tmp_path):
+    db = tmp_path / "cal.sqlite"
+    swapped = ("calibrate", "--reference", pair / "cap.tif", "--capture", pair / "ref.tif", "--db", db,
+               "--key-from", pair / "mi.json", "--json")
+    status, out, err = run(capsys, *swapped)
+    assert status == 1 and "poor fit" in err and "nothing stored" in err and "looks swapped" in err
+    assert json.loads(out)["stored_id"] is None and json.loads(out)["problems"]
+    assert not db.exists(), "a refused fit stores nothing (and creates no database)"
+
+    status, out, err = run(capsys, *swapped, "--accept-poor-fit")
+    assert status == 0 and "stored because of --accept-poor-fit" in err
+    assert "created the calibration database" in err and str(db) in err
+    poor_id = json.loads(out)["stored_id"]
+    status, out, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif",
+                           "--db", db, "--json")
+    assert status == 0 and "created" not in err, "the database is announced only when it is created"
+    good = json.loads(out)
+    status, out, err = run(capsys, *swapped, "--accept-poor-fit")
+    newest_poor_id = json.loads(out)["stored_id"]
+    assert newest_poor_id > good["stored_id"]
+
+    status, out, err = run(capsys, "deblur", pair / "cap.tif", "--calibration", "auto", "--db", db,
+                           "--out", tmp_path / "d.tif", "--json")
+    assert status == 0 and json.loads(out)["psf"]["id"] == good["stored_id"], "the best fit, not the newest"
+    assert f"using calibration {good['stored_id']}" in err and "the best of 3" in err
+
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--json")
+    problems = {row["id"]: row["problems"] for row in json.loads(out)["calibrations"]}
+    assert problems[good["stored_id"]] == [] and problems[poor_id] and problems[newest_poor_id]
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--prune", "--dry-run", "--json")
+    assert json.loads(out)["deleted"] == [poor_id, newest_poor_id]
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--json")
+    assert len(json.loads(out)["calibrations"]) == 3, "a dry run deletes nothing"
+    status, _, err = run(capsys, "calibrations", "--db", db, "--delete", poor_id, "999")
+    assert status == 2 and "no calibration with id 999" in err and "nothing deleted" in err
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--delete", poor_id)
+    assert status == 0 and "deleted 1 calibration" in out
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--prune", "--json")
+    assert json.loads(out)["deleted"] == [newest_poor_id]
+    status, out, _ = run(capsys, "calibrations", "--db", db, "--json")
+    assert [row["id"] for row in json.loads(out)["calibrations"]] == [good["stored_id"]]
+
+
+def test_calibrate_db_in_a_missing_folder_is_refused(pair, capsys, tmp_path):
+    status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif",
+                         "--db", tmp_path / "nodir" / "cal.sqlite")
+    assert status == 2 and "folder" in err and "does not exist" in err
+    assert not (tmp_path / "nodir").exists(), "like --out and --save, --db never creates folders"

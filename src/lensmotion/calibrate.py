@@ -29,10 +29,15 @@ import scipy.optimize
 
 from lensmotion.psf import PathPSF, sqrt_psf
 
-__all__ = ["Calibration", "CalibrationError", "calibrate", "fit_sqrt_psf", "fit_nonparametric_psf"]
+__all__ = ["Calibration", "CalibrationError", "POOR_FIT_R_SQUARED", "calibrate", "fit_sqrt_psf",
+           "fit_nonparametric_psf", "fit_problems"]
 
 #: Most image rows used by a fit (evenly spaced); bounds the time on full frames.
 DEFAULT_MAX_ROWS = 512
+
+#: Below this coefficient of determination a fit is poor: the pair does not show one still scene blurred by
+#: one kernel along the axis (a swapped or mismatched pair, a moving subject, motion along the other axis).
+POOR_FIT_R_SQUARED = 0.9
 
 
 class CalibrationError(ValueError):
@@ -83,6 +88,11 @@ class Calibration:
     relative_residual: float
     r_squared: float
     metadata: dict = field(default_factory=dict)
+
+    @property
+    def problems(self):
+        """What makes this fit untrustworthy, in plain words (empty for a good fit); see :func:`fit_problems`."""
+        return fit_problems(self)
 
     @property
     def centroid_shift_px(self):
@@ -456,6 +466,35 @@ def fit_nonparametric_psf(reference, captured, *, axis="x", support_px=None, reg
                                 "rms_residual": sqrt_fit.rms_residual, "r_squared": sqrt_fit.r_squared}
     return Calibration(kernel, origin_rc, "nonparametric", axis, sqrt_fit.n_px if sqrt_fit else None,
                        _shift_pair(axis, centroid), gain, float(offset), rms, relative, r_squared, metadata)
+
+
+def fit_problems(calibration, *, min_r_squared=POOR_FIT_R_SQUARED):
+    """The reasons a calibration should not be trusted; an empty list for a good fit.
+
+    A fit is poor when its coefficient of determination is below ``min_r_squared``, or when the fitted
+    length N lies on the edge of the searched range (the best N may lie outside it, or the pair shows no blur
+    along the axis: a swapped pair fits N at its minimum).
+
+    Parameters
+    ----------
+    calibration : Calibration
+        The fit.
+    min_r_squared : float, optional
+        Smallest acceptable R^2 (default :data:`POOR_FIT_R_SQUARED`).
+
+    Returns
+    -------
+    list of str
+        One plain-language sentence per problem.
+    """
+    problems = []
+    if not calibration.r_squared >= min_r_squared:
+        problems.append(f"R^2 = {calibration.r_squared:.3f} is below {min_r_squared:g}")
+    n_range = calibration.metadata.get("n_range")
+    if calibration.method == "sqrt" and n_range and calibration.n_px in tuple(n_range) and n_range[0] != n_range[1]:
+        edge = "smallest" if calibration.n_px == n_range[0] else "largest"
+        problems.append(f"N = {calibration.n_px} is the {edge} length searched ({n_range[0]}..{n_range[1]})")
+    return problems
 
 
 def calibrate(reference, captured, *, method="sqrt", axis="x", **kwargs):

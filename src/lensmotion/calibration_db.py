@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lensmotion.calibrate import Calibration
+from lensmotion.calibrate import Calibration, fit_problems
 
 __all__ = ["SCHEMA_VERSION", "CalibrationKey", "CalibrationDB", "CalibrationDBError", "default_db_path", "file_sha256"]
 
@@ -43,6 +43,12 @@ CREATE TABLE calibrations (
 );
 CREATE INDEX calibrations_key ON calibrations (key_json, id);
 """
+
+
+def _quality_rank(calibration):
+    """Sort key, best first: no fit problems, then highest R^2, then newest (largest id)."""
+    r_squared = calibration.r_squared if math.isfinite(calibration.r_squared) else -math.inf
+    return (bool(fit_problems(calibration)), -r_squared, -int(calibration.metadata["id"]))
 
 
 class CalibrationDBError(RuntimeError):
@@ -143,11 +149,19 @@ class CalibrationDB:
     ----------
     path : str or os.PathLike, optional
         The SQLite file (default :func:`default_db_path`). An existing file is opened read-only and checked
-        at once (corrupt, foreign or newer files raise :class:`CalibrationDBError`).
+        at once (corrupt, foreign or newer files raise :class:`CalibrationDBError`). Only the default file's
+        folder is created when missing; a given path's folder must exist, as for every other output.
+
+    Attributes
+    ----------
+    created : bool
+        True once :meth:`store` has created the file (so a caller can say where it is).
     """
 
     def __init__(self, path=None):
         self.path = Path(path) if path is not None else default_db_path()
+        self._creates_folder = path is None
+        self.created = False
         self._connection = None
         self._writable = False
         self._empty = False
@@ -164,8 +178,14 @@ class CalibrationDB:
                                      "`lensmotion calibrate`")
         try:
             if write:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
+                if not self.path.parent.is_dir():
+                    if not self._creates_folder:
+                        raise CalibrationDBError(f"{self.path}: folder {self.path.parent} does not exist; create it "
+                                                 "first (only the default database's folder is created)")
+                    self.path.parent.mkdir(parents=True, exist_ok=True)
+                new = not self.path.exists()
                 self._connection = sqlite3.connect(self.path)
+                self.created = self.created or new
             else:
                 self._connection = sqlite3.connect(self.path.resolve().as_uri() + "?mode=ro", uri=True)
             self._writable, self._empty = write, False
@@ -268,6 +288,7 @@ class CalibrationDB:
         return int(cursor.lastrowid)
 
     def _record(self, row):
+        """A :class:`Calibration` from one ``SELECT *`` row (id, time, key and sources in its metadata)."""
         names = [d[0] for d in self._cursor_description]
         data = dict(zip(names, row))
         kernel = np.frombuffer(data["kernel"], dtype=np.dtype(data["kernel_dtype"])).reshape(
@@ -292,24 +313,97 @@ class CalibrationDB:
         except sqlite3.DatabaseError as error:
             raise CalibrationDBError(f"{self.path}: cannot read calibrations ({error})") from None
 
-    def find(self, key, *, method=None):
-        """The latest calibration stored under ``key`` (optionally of one method), or None."""
+    def matching(self, key, *, method=None):
+        """Every calibration stored under ``key`` (optionally of one method), best first.
+
+        Best means: fits without :func:`~lensmotion.calibrate.fit_problems` before poor ones (stored with
+        ``--accept-poor-fit``), then the highest R^2, then the newest.
+
+        Parameters
+        ----------
+        key : CalibrationKey
+        method : {'sqrt', 'nonparametric'}, optional
+
+        Returns
+        -------
+        list of Calibration
+        """
         sql = "SELECT * FROM calibrations WHERE key_json = ?"
         parameters = [key.canonical()]
         if method is not None:
             sql += " AND method = ?"
             parameters.append(method)
-        rows = self._query(sql + " ORDER BY id DESC LIMIT 1", parameters)
-        return self._record(rows[0]) if rows else None
+        records = [self._record(row) for row in self._query(sql, parameters)]
+        return sorted(records, key=_quality_rank)
+
+    def find(self, key, *, method=None):
+        """The best calibration stored under ``key`` (see :meth:`matching`), or None."""
+        records = self.matching(key, method=method)
+        return records[0] if records else None
 
     def get(self, calibration_id):
         """The calibration with row id ``calibration_id``, or None."""
         rows = self._query("SELECT * FROM calibrations WHERE id = ?", (int(calibration_id),))
         return self._record(rows[0]) if rows else None
 
+    def delete(self, calibration_ids):
+        """Delete calibrations by row id in one transaction; unknown ids raise and delete nothing.
+
+        Parameters
+        ----------
+        calibration_ids : iterable of int
+
+        Returns
+        -------
+        list of int
+            The deleted ids.
+        """
+        ids = sorted({int(value) for value in calibration_ids})
+        if not ids:
+            return []
+        known = {row[0] for row in self._query("SELECT id FROM calibrations")}
+        missing = [value for value in ids if value not in known]
+        if missing:
+            raise CalibrationDBError(f"{self.path}: no calibration with id {', '.join(map(str, missing))}; "
+                                     "nothing deleted")
+        if not self._writable:
+            self._open(write=True)
+        try:
+            with self._connection:
+                self._connection.executemany("DELETE FROM calibrations WHERE id = ?", [(value,) for value in ids])
+        except sqlite3.DatabaseError as error:
+            raise CalibrationDBError(f"{self.path}: cannot delete calibrations ({error})") from None
+        return ids
+
+    def prunable(self):
+        """Ids that :meth:`prune` removes: every poor fit, and for each key and method all but the best fit.
+
+        Returns
+        -------
+        list of int
+        """
+        groups = {}
+        for row in self._query("SELECT * FROM calibrations ORDER BY id"):
+            record = self._record(row)
+            groups.setdefault((json.dumps(record.metadata["key"], sort_keys=True), record.method), []).append(record)
+        doomed = []
+        for records in groups.values():
+            ranked = sorted(records, key=_quality_rank)
+            doomed += [r.metadata["id"] for index, r in enumerate(ranked) if index > 0 or fit_problems(r)]
+        return sorted(doomed)
+
+    def prune(self):
+        """Delete what :meth:`prunable` lists; return the deleted ids."""
+        return self.delete(self.prunable())
+
     def list(self):
-        """Summaries (dicts, no kernels) of every stored calibration, oldest first."""
-        rows = self._query("SELECT id, key_json, method, n_px, shift_x_px, shift_y_px, rms_residual, r_squared, "
-                           "created_utc FROM calibrations ORDER BY id")
-        return [{"id": r[0], "key": json.loads(r[1]), "method": r[2], "n_px": r[3], "shift_px": [r[4], r[5]],
-                 "rms_residual": r[6], "r_squared": r[7], "created_utc": r[8]} for r in rows]
+        """Summaries (dicts, no kernels) of every stored calibration, oldest first, with their fit problems."""
+        rows = self._query("SELECT * FROM calibrations ORDER BY id")
+        summaries = []
+        for row in rows:
+            record = self._record(row)
+            summaries.append({"id": record.metadata["id"], "key": record.metadata["key"], "method": record.method,
+                              "n_px": record.n_px, "shift_px": list(record.shift_px),
+                              "rms_residual": record.rms_residual, "r_squared": record.r_squared,
+                              "created_utc": record.metadata["created_utc"], "problems": fit_problems(record)})
+        return summaries

@@ -6,9 +6,11 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from lensmotion.cli import CliError
 
-__all__ = ["register", "key_for", "moving_layers", "POOR_FIT_R_SQUARED"]
+__all__ = ["register", "key_for", "moving_layers", "report_created_db"]
 
 
 def register(subparsers):
@@ -30,46 +32,94 @@ def register(subparsers):
     parser.add_argument("--key-from", type=Path, metavar="PROGRAM.json",
                         help="motion program the calibration is for (default: the capture's sidecar)")
     parser.add_argument("--no-store", action="store_true", help="do not write to the database")
+    parser.add_argument("--accept-poor-fit", action="store_true",
+                        help="store (and exit 0 with) a fit whose R^2 is below 0.9 or whose N lies on the edge of "
+                             "the searched range; without it such a fit is refused and nothing is stored")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(handler=run)
 
-    listing = subparsers.add_parser("calibrations", help="list the calibrations in the database",
-                                    description="List the stored calibrations (id, key, N, shift, fit figures).")
+    listing = subparsers.add_parser(
+        "calibrations", help="list, delete or prune the calibrations in the database",
+        description="List the stored calibrations (id, key, N, shift, fit figures, problems), or delete some. "
+                    "deblur --calibration auto uses, for the capture's key, the best one: a fit without problems "
+                    "before a poor one, then the highest R^2, then the newest.")
     listing.add_argument("--db", type=Path, help="calibration database (default in the user data directory)")
+    action = listing.add_mutually_exclusive_group()
+    action.add_argument("--delete", type=int, nargs="+", metavar="ID", help="delete these calibrations")
+    action.add_argument("--prune", action="store_true",
+                        help="delete every poor fit and, for each key and method, all but the best calibration")
+    listing.add_argument("--dry-run", action="store_true", help="with --delete/--prune: list what would be deleted")
     listing.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     listing.set_defaults(handler=run_list)
 
 
+def _print_rows(rows):
+    for row in rows:
+        key = row["key"]
+        size = f"N={row['n_px']}" if row["n_px"] is not None else "kernel"
+        flag = f"  POOR: {'; '.join(row['problems'])}" if row.get("problems") else ""
+        print(f"{row['id']:>4}  {row['created_utc']}  {row['method']:<13} {size:<7} "
+              f"shift=({row['shift_px'][0]:.2f}, {row['shift_px'][1]:.2f}) R^2={row['r_squared']:.4f}  "
+              f"T={key['exposure_s']} d={key['displacement_positions']} N_s={key['n_segments']} axis={key['axis']}"
+              f"{flag}")
+
+
 def run_list(args):
-    """Handler of ``lensmotion calibrations``."""
+    """Handler of ``lensmotion calibrations``: list, ``--delete ID...`` or ``--prune``."""
     from lensmotion.calibration_db import CalibrationDB, CalibrationDBError
 
+    if args.dry_run and not (args.delete or args.prune):
+        raise CliError("--dry-run goes with --delete or --prune")
     try:
         with CalibrationDB(args.db) as db:
-            rows, path = db.list(), str(db.path)
+            path = str(db.path)
+            if args.delete or args.prune:
+                rows = {row["id"]: row for row in db.list()}
+                ids = sorted(set(args.delete)) if args.delete else db.prunable()
+                unknown = [value for value in ids if value not in rows]
+                if unknown:
+                    raise CliError(f"no calibration with id {', '.join(map(str, unknown))} in {path}; nothing "
+                                   "deleted")
+                deleted = ids if args.dry_run else db.delete(ids)
+                if args.json:
+                    print(json.dumps({"db": path, "dry_run": args.dry_run, "deleted": deleted}))
+                else:
+                    verb = "would delete" if args.dry_run else "deleted"
+                    print(f"{verb} {len(deleted)} calibration(s) from {path}")
+                    _print_rows([rows[value] for value in deleted])
+                return 0
+            rows = db.list()
     except CalibrationDBError as error:
         raise CliError(str(error)) from None
     if args.json:
         print(json.dumps({"db": path, "calibrations": rows}))
         return 0
     print(f"{len(rows)} calibration(s) in {path}")
-    for row in rows:
-        key = row["key"]
-        size = f"N={row['n_px']}" if row["n_px"] is not None else "kernel"
-        print(f"{row['id']:>4}  {row['created_utc']}  {row['method']:<13} {size:<7} "
-              f"shift=({row['shift_px'][0]:.2f}, {row['shift_px'][1]:.2f}) R^2={row['r_squared']:.4f}  "
-              f"T={key['exposure_s']} d={key['displacement_positions']} N_s={key['n_segments']} axis={key['axis']}")
+    _print_rows(rows)
     return 0
 
 
-#: Below this coefficient of determination the fit is reported as poor.
-POOR_FIT_R_SQUARED = 0.9
+def report_created_db(db):
+    """Say on stderr where a database is, the first time a command creates it."""
+    if db.created:
+        print(f"lensmotion: created the calibration database {db.path} (choose another with --db)", file=sys.stderr)
 
 
 def moving_layers(metadata):
     """Names of the scene layers with a non-zero velocity in a capture sidecar written by ``lensmotion capture``."""
     layers = metadata.get("scene", {}).get("layers", []) if isinstance(metadata, dict) else []
     return [layer.get("name", "?") for layer in layers if any(v != 0 for v in layer.get("velocity_px_per_s", ()))]
+
+
+def _lens_moves(metadata):
+    """Whether the program in a capture sidecar moves the lens during the exposure (None without a program)."""
+    from lensmotion.program import MotionProgram, ProgramError
+
+    try:
+        positions = MotionProgram.from_dict(metadata["program"]).exposure_path(rate_hz=1000)[1]
+    except (KeyError, TypeError, ProgramError):
+        return None
+    return bool(np.ptp(positions, axis=0).max() > 0)
 
 
 def _read(path, what):
@@ -116,7 +166,7 @@ def key_for(key_from, capture_metadata):
 
 def run(args):
     """Handler of ``lensmotion calibrate``."""
-    from lensmotion.calibrate import calibrate
+    from lensmotion.calibrate import calibrate, fit_problems
     from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256
 
     reference, reference_metadata = _read(args.reference, "reference")
@@ -133,22 +183,28 @@ def run(args):
         options["n_range"] = (low, high)
     if args.max_shift_px is not None:
         options["max_shift_px"] = args.max_shift_px
+    if _lens_moves(reference_metadata) and _lens_moves(capture_metadata) is False:
+        print(f"lensmotion calibrate: warning: the pair looks swapped: {args.reference}'s sidecar records lens motion "
+              f"and {args.capture}'s a stationary lens; --reference is the stationary-lens image", file=sys.stderr)
     for path, metadata in ((args.reference, reference_metadata), (args.capture, capture_metadata)):
         moving = moving_layers(metadata)
         if moving:
             print(f"lensmotion calibrate: warning: {path} shows moving layers ({', '.join(moving)}); calibrate from a "
                   "still scene (lensmotion capture --static)", file=sys.stderr)
     result = calibrate(reference, captured, method=args.method, axis=args.axis, **options)
-    if result.r_squared < POOR_FIT_R_SQUARED:
-        print(f"lensmotion calibrate: warning: poor fit (R^2 = {result.r_squared:.3f} < {POOR_FIT_R_SQUARED}): the "
-              "pair may not show the same still scene, or the motion is not along --axis", file=sys.stderr)
+    problems = fit_problems(result)
     vertex = result.vertex_shift_px
     summary = {"method": result.method, "axis": result.axis, "n_px": result.n_px, "shift_px": list(result.shift_px),
                "vertex_shift_px": list(vertex) if vertex is not None else None,
                "centroid_shift_px": list(result.centroid_shift_px),
                "gain": result.gain, "offset": result.offset, "rms_residual": result.rms_residual,
-               "relative_residual": result.relative_residual, "r_squared": result.r_squared, "stored_id": None}
-    if not args.no_store:
+               "relative_residual": result.relative_residual, "r_squared": result.r_squared, "problems": problems,
+               "stored_id": None}
+    refused = bool(problems) and not args.accept_poor_fit
+    if problems and not refused:
+        print(f"lensmotion calibrate: warning: poor fit ({'; '.join(problems)}), stored because of "
+              "--accept-poor-fit", file=sys.stderr)
+    if not args.no_store and not refused:
         key, program = key_for(args.key_from, capture_metadata)
         if key is None:
             raise CliError("no key to store the calibration under: pass --key-from PROGRAM.json, a capture with a "
@@ -159,6 +215,7 @@ def run(args):
             with CalibrationDB(args.db) as db:
                 summary["stored_id"] = db.store(result, key, sources=sources, program=program)
                 summary["db"] = str(db.path)
+                report_created_db(db)
         except CalibrationDBError as error:
             raise CliError(str(error)) from None
     if args.json:
@@ -173,4 +230,9 @@ def run(args):
               f"R^2 {result.r_squared:.5f}")
         if summary["stored_id"] is not None:
             print(f"stored as calibration {summary['stored_id']} in {summary['db']}")
+    if refused:
+        print(f"lensmotion calibrate: error: poor fit ({'; '.join(problems)}); nothing stored. The pair may be "
+              "swapped (--reference is the stationary-lens image) or not show the same still scene, or the motion "
+              "is not along --axis; pass --accept-poor-fit to store it anyway", file=sys.stderr)
+        return 1
     return 0

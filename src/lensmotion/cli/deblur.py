@@ -28,8 +28,9 @@ def register(subparsers):
                         "or an object with a 'kernel' list)")
     source.add_argument("--psf-length", type=int, metavar="N", help="the paper's 1/sqrt(i) PSF of N pixels (eq. 2)")
     source.add_argument("--calibration", metavar="ID|auto",
-                        help="a stored calibration: its id, or 'auto' for the latest one matching the input's "
-                             "program (from its sidecar or --key-from); its global shift is undone too")
+                        help="a stored calibration: its id, or 'auto' for the best one matching the input's "
+                             "program (from its sidecar or --key-from; see `lensmotion calibrations --help`); its "
+                             "global shift is undone too")
     parser.add_argument("--db", type=Path, help="calibration database for --calibration (default in the user data "
                         "directory)")
     parser.add_argument("--key-from", type=Path, metavar="PROGRAM.json",
@@ -98,9 +99,16 @@ def _stored_calibration(args, input_metadata):
                 key, _ = key_for(args.key_from, input_metadata)
                 if key is None:
                     raise CliError("--calibration auto needs the input's program: a lensmotion sidecar or --key-from")
-                found = db.find(key)
-                if found is None:
+                candidates = db.matching(key)
+                if not candidates:
                     raise CliError(f"no calibration in {db.path} for {key.canonical()}; run `lensmotion calibrate`")
+                found = candidates[0]
+                size = f"N = {found.n_px}" if found.n_px is not None else "free kernel"
+                quality = f"R^2 {found.r_squared:.4f}" + (f", POOR: {'; '.join(found.problems)}" if found.problems
+                                                          else "")
+                print(f"lensmotion deblur: using calibration {found.metadata['id']} ({found.method}, {size}, {quality}, "
+                      f"made {found.metadata['created_utc']}), the best of {len(candidates)} for this key in {db.path}",
+                      file=sys.stderr)
                 return found
             try:
                 calibration_id = int(args.calibration)
