@@ -105,3 +105,32 @@ def test_user_errors_are_clear(tmp_path, blurred_file):
     with pytest.raises(CliError, match="--iterations"):
         run([str(path), "--out", str(tmp_path / "o.tif"), "--psf-length", "5", "--iterations", "0"])
     assert not (tmp_path / "o.tif").exists()
+
+
+def test_a_broken_sidecar_only_warns_when_no_metadata_is_needed(tmp_path, blurred_file, capsys):
+    path, blurred = blurred_file
+    (tmp_path / "blurred.tif.json").write_text("{broken", encoding="utf-8")
+    out = tmp_path / "sharp.tif"
+    assert run([str(path), "--out", str(out), "--psf-length", "15", "--iterations", "3"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "not valid JSON" in err and "ignored" in err
+    image, metadata = read_image(out)
+    np.testing.assert_allclose(image, richardson_lucy(blurred, sqrt_psf(15), 3), rtol=1e-6, atol=1e-7)
+    assert "capture" not in metadata and metadata["deblur"]["psf"]["length_px"] == 15
+    with pytest.raises(ValueError, match="not valid JSON"):
+        run([str(path), "--out", str(tmp_path / "auto.tif"), "--calibration", "auto",
+             "--db", str(tmp_path / "none.sqlite")])
+    assert not (tmp_path / "auto.tif").exists()
+
+
+def test_a_colour_input_is_deblurred_as_its_luminance(tmp_path, capsys):
+    import tifffile
+
+    grey = (np.random.default_rng(1).random((30, 64)) * 4000).astype(np.uint16)
+    tifffile.imwrite(tmp_path / "rgb.tif", np.stack([grey] * 3, axis=-1), photometric="rgb")
+    write_image(tmp_path / "grey.tif", grey)
+    for name in ("rgb", "grey"):
+        assert run([str(tmp_path / f"{name}.tif"), "--out", str(tmp_path / f"{name}-out.tif"), "--psf-length", "9",
+                    "--iterations", "3"]) == 0
+    assert "Rec. 709 luminance" in capsys.readouterr().err
+    np.testing.assert_array_equal(read_image(tmp_path / "rgb-out.tif")[0], read_image(tmp_path / "grey-out.tif")[0])

@@ -168,3 +168,20 @@ def test_calibrate_db_in_a_missing_folder_is_refused(pair, capsys, tmp_path):
                          "--db", tmp_path / "nodir" / "cal.sqlite")
     assert status == 2 and "folder" in err and "does not exist" in err
     assert not (tmp_path / "nodir").exists(), "like --out and --save, --db never creates folders"
+
+
+def test_a_colour_background_captures_like_its_greyscale_twin(pair, capsys, tmp_path):
+    import imageio.v3 as iio
+
+    grey = (np.random.default_rng(4).random((64, 96)) * 200).astype(np.uint8)
+    iio.imwrite(tmp_path / "rgb.png", np.stack([grey] * 3, axis=-1))
+    iio.imwrite(tmp_path / "grey.png", grey)
+    frames = {}
+    for name in ("rgb", "grey"):
+        status, out, err = run(capsys, "capture", "--background", tmp_path / f"{name}.png", "--program",
+                               pair / "hold.json", "--no-noise", "--out", tmp_path / f"{name}.tif", "--json")
+        assert status == 0
+        assert json.loads(out)["saturated_fraction"] == 0.0
+        frames[name] = read_image(tmp_path / f"{name}.tif")[0]
+        assert ("Rec. 709 luminance" in err) == (name == "rgb")
+    np.testing.assert_array_equal(frames["rgb"], frames["grey"])

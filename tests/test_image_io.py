@@ -119,7 +119,85 @@ def test_colour_is_refused_or_converted_to_luminance(tmp_path):
         with pytest.raises(ValueError, match="colour image"):
             read_image(tmp_path / name)
         grey, _ = read_image(tmp_path / name, colour="luminance")
-        np.testing.assert_allclose(grey, 0.2126 * 100 + 0.7152 * 200 + 0.0722 * 50, rtol=1e-6)
+        assert grey.dtype == np.uint8, "luminance keeps the file's scale, as a greyscale file of that dtype"
+        np.testing.assert_array_equal(grey, round(0.2126 * 100 + 0.7152 * 200 + 0.0722 * 50))
+        assert image_io.is_colour(tmp_path / name)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_colour_files_scale_like_greyscale_files(tmp_path, dtype):
+    from lensmotion.scenes import image_to_radiance
+
+    grey = ramp(dtype)
+    suffix = ".png" if dtype == np.uint8 else ".tif"
+    write = iio.imwrite if suffix == ".png" else lambda path, data: tifffile.imwrite(path, data, photometric="rgb")
+    write(tmp_path / f"rgb{suffix}", np.stack([grey] * 3, axis=-1))
+    write(tmp_path / f"rgba{suffix}", np.stack([grey] * 3 + [np.full_like(grey, 7)], axis=-1))
+    write_image(tmp_path / f"grey{suffix}", grey)
+    expected = image_to_radiance(read_image(tmp_path / f"grey{suffix}")[0])
+    assert not image_io.is_colour(tmp_path / f"grey{suffix}")
+    for name in (f"rgb{suffix}", f"rgba{suffix}"):
+        luminance, _ = read_image(tmp_path / name, colour="luminance")
+        np.testing.assert_array_equal(image_to_radiance(luminance), expected)
+
+
+def test_palette_files_are_converted_through_their_colour_map(tmp_path):
+    from PIL import Image
+
+    rgb = np.zeros((5, 8, 3), np.uint8)
+    rgb[:, :4] = (255, 0, 0)
+    rgb[:, 4:] = (0, 0, 255)
+    for name in ("p.png", "p.tif"):
+        Image.fromarray(rgb).convert("P").save(tmp_path / name)
+        luminance, _ = read_image(tmp_path / name, colour="luminance")
+        top = np.iinfo(luminance.dtype).max
+        np.testing.assert_allclose(luminance[:, :4] / top, 0.2126, atol=1 / 255)
+        np.testing.assert_allclose(luminance[:, 4:] / top, 0.0722, atol=1 / 255)
+
+
+@pytest.mark.parametrize("compression", ["tiff_lzw", "tiff_adobe_deflate", "packbits", "jpeg"])
+def test_compressed_tiffs_from_other_software_open(tmp_path, compression):
+    from PIL import Image
+
+    grey = ramp(np.uint8, (48, 64))
+    Image.fromarray(grey).save(tmp_path / "g.tif", compression=compression)
+    back, _ = read_image(tmp_path / "g.tif")
+    if compression == "jpeg":
+        assert np.abs(back.astype(int) - grey).mean() < 3, "lossy, but the same picture"
+    else:
+        np.testing.assert_array_equal(back, grey)
+
+
+def test_a_missing_codec_is_named(tmp_path):
+    import subprocess
+    import sys
+
+    from PIL import Image
+
+    Image.fromarray(ramp(np.uint8)).save(tmp_path / "g.tif", compression="tiff_lzw")
+    script = ("import sys; sys.modules['imagecodecs'] = None\n"
+              "from lensmotion.image_io import read_image\n"
+              f"read_image({str(tmp_path / 'g.tif')!r})")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert result.returncode != 0
+    assert "compressed with LZW, which needs the imagecodecs package" in result.stderr
+
+
+def test_a_folder_is_not_reported_as_missing(tmp_path):
+    (tmp_path / "d.tif").mkdir()
+    with pytest.raises(IsADirectoryError, match="is a folder, not an image file"):
+        read_image(tmp_path / "d.tif")
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        read_image(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no such image file"):
+        read_image(tmp_path / "missing.tif")
+
+
+def test_the_sidecar_can_be_skipped(tmp_path):
+    write_image(tmp_path / "ok.tif", ramp(np.uint8))
+    sidecar_path(tmp_path / "ok.tif").write_text("{broken", encoding="utf-8")
+    image, metadata = read_image(tmp_path / "ok.tif", sidecar="ignore")
+    assert metadata == {} and image.shape == (37, 53)
 
 
 @pytest.mark.parametrize("image, path, message", [

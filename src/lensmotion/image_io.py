@@ -11,8 +11,11 @@ written atomically (temporary files in the same folder, then ``os.replace``): a 
 any existing file untouched.
 
 lensmotion works on monochrome images. Colour files are refused unless ``colour="luminance"``
-is passed to :func:`read_image`, which forms the Rec. 709 luminance ``0.2126 R + 0.7152 G +
-0.0722 B`` (alpha dropped; channels taken as linear) in float32.
+is passed to :func:`read_image` (every ``lensmotion`` command does, and says so on stderr), which
+forms the Rec. 709 luminance ``0.2126 R + 0.7152 G + 0.0722 B`` (alpha dropped; channels taken as
+linear, like every file) and returns it in the file's own dtype, rounded for integer files: an 8-bit
+RGB PNG gives uint8 luminance on the same 0..255 scale as an 8-bit greyscale PNG, so everything
+downstream scales both alike.
 """
 
 from __future__ import annotations
@@ -23,8 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from lensmotion.atomic import atomic_path
+from lensmotion.paths import input_file
 
-__all__ = ["FORMAT_DTYPES", "check_format", "read_image", "write_image", "sidecar_path", "read_metadata"]
+__all__ = ["FORMAT_DTYPES", "LUMINANCE_WEIGHTS", "check_format", "is_colour", "read_image", "write_image",
+           "sidecar_path", "read_metadata"]
 
 #: File dtypes each format stores (by lower-case extension).
 FORMAT_DTYPES = {
@@ -75,6 +80,9 @@ def read_metadata(path):
     return metadata
 
 
+#: TIFF photometric interpretations (tifffile.PHOTOMETRIC values) that hold colour: RGB, palette, CMYK, YCbCr.
+_COLOUR_PHOTOMETRICS = (2, 3, 5, 6)
+
 _PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
@@ -89,17 +97,29 @@ def _read_png(path):
     return image, image.ndim == 3
 
 
+class _MissingCodecError(ValueError):
+    """A TIFF's compression needs a codec that is not installed (the message names both)."""
+
+
 def _read_tiff(path):
     import tifffile
 
     with tifffile.TiffFile(path) as tiff:
         if not tiff.pages:
             raise ValueError("no image pages")
-        photometric = tiff.pages[0].photometric
-        image = tiff.asarray()
-    colour = photometric in (tifffile.PHOTOMETRIC.RGB, tifffile.PHOTOMETRIC.YCBCR,
-                             tifffile.PHOTOMETRIC.PALETTE, tifffile.PHOTOMETRIC.SEPARATED)
-    return image, colour
+        page = tiff.pages[0]
+        photometric = page.photometric
+        try:
+            image = tiff.asarray()
+        except ValueError as error:
+            if "requires" in str(error) and "package" in str(error):
+                compression = getattr(page.compression, "name", str(page.compression))
+                raise _MissingCodecError(f"{path}: compressed with {compression}, which needs the imagecodecs "
+                                         "package (pip install imagecodecs); it is not installed") from None
+            raise
+        if photometric == tifffile.PHOTOMETRIC.PALETTE and page.colormap is not None and image.ndim == 2:
+            image = np.moveaxis(np.asarray(page.colormap)[:, image], 0, -1)  # indices -> 16-bit RGB
+    return image, photometric in _COLOUR_PHOTOMETRICS
 
 
 def _to_monochrome(image, path, colour):
@@ -111,11 +131,46 @@ def _to_monochrome(image, path, colour):
         return image[..., 0]
     if channels not in (3, 4):
         raise ValueError(f"{path}: cannot interpret {channels} colour channels")
-    rgb = image[..., :3].astype(np.float32)
-    return np.tensordot(rgb, np.asarray(LUMINANCE_WEIGHTS, dtype=np.float32), axes=([-1], [0]))
+    luminance = np.tensordot(image[..., :3].astype(np.float64), np.asarray(LUMINANCE_WEIGHTS), axes=([-1], [0]))
+    if image.dtype.kind in "ui":
+        info = np.iinfo(image.dtype)
+        return np.clip(np.rint(luminance), info.min, info.max).astype(image.dtype)
+    return luminance.astype(image.dtype)
 
 
-def read_image(path, *, colour="refuse"):
+def is_colour(path):
+    """Whether an image file holds colour (RGB, RGBA, palette, YCbCr, CMYK) rather than monochrome data.
+
+    Reads only the file's header.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.png``, ``.tif`` or ``.tiff`` file.
+
+    Returns
+    -------
+    bool
+    """
+    path = Path(path)
+    if path.is_dir():
+        input_file(path, "image file")
+    suffix = _extension(path)
+    path = input_file(path, "image file")
+    try:
+        if suffix == ".png":
+            import imageio.v3 as iio
+
+            return len(iio.improps(path).shape) == 3
+        import tifffile
+
+        with tifffile.TiffFile(path) as tiff:
+            return bool(tiff.pages) and tiff.pages[0].photometric in _COLOUR_PHOTOMETRICS
+    except (OSError, ValueError, SyntaxError, KeyError, IndexError, EOFError) as error:
+        raise ValueError(f"{path}: cannot read the image header ({type(error).__name__}: {error})") from None
+
+
+def read_image(path, *, colour="refuse", sidecar="read"):
     """Read a monochrome PNG or TIFF and its metadata sidecar.
 
     Parameters
@@ -123,7 +178,10 @@ def read_image(path, *, colour="refuse"):
     path : str or os.PathLike
         ``.png``, ``.tif`` or ``.tiff`` file.
     colour : {'refuse', 'luminance'}, optional
-        What to do with a colour file: raise (default) or convert to Rec. 709 luminance (float32).
+        What to do with a colour file: raise (default) or convert to Rec. 709 luminance in the file's dtype
+        (rounded for integer files).
+    sidecar : {'read', 'ignore'}, optional
+        Read ``<path>.json`` (default) or skip it and return ``{}`` (read it with :func:`read_metadata`).
 
     Returns
     -------
@@ -143,13 +201,18 @@ def read_image(path, *, colour="refuse"):
     """
     if colour not in ("refuse", "luminance"):
         raise ValueError(f"colour must be 'refuse' or 'luminance', got {colour!r}")
+    if sidecar not in ("read", "ignore"):
+        raise ValueError(f"sidecar must be 'read' or 'ignore', got {sidecar!r}")
     path = Path(path)
+    if path.is_dir():
+        input_file(path, "image file")
     suffix = _extension(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such image file")
+    path = input_file(path, "image file")
     reader = _read_png if suffix == ".png" else _read_tiff
     try:
         image, is_colour = reader(path)
+    except _MissingCodecError:
+        raise
     except (OSError, ValueError, SyntaxError, KeyError, IndexError, EOFError) as error:
         raise ValueError(f"{path}: cannot read image; the file is corrupt, truncated or not a {suffix[1:].upper()} "
                          f"({type(error).__name__}: {error})") from None
@@ -160,7 +223,7 @@ def read_image(path, *, colour="refuse"):
         raise ValueError(f"{path}: expected a 2D image or a stack of them, got shape {image.shape}")
     if image.dtype.kind == "f" and not np.all(np.isfinite(image)):
         raise ValueError(f"{path}: image contains NaN or infinite values")
-    return image, read_metadata(path)
+    return image, read_metadata(path) if sidecar == "read" else {}
 
 
 def check_format(path, dtype):

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -464,7 +463,9 @@ class MotionProgram:
     @classmethod
     def load(cls, path, limits=None):
         """Read and check a program file against ``limits`` (default: the file's own, else ``ActuatorLimits()``)."""
-        path = Path(path)
+        from lensmotion.paths import input_file
+
+        path = input_file(path, "program file")
         try:
             text = path.read_text(encoding="utf-8")
         except UnicodeDecodeError as error:

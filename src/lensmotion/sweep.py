@@ -45,6 +45,7 @@ import numpy as np
 
 from lensmotion import units
 from lensmotion.atomic import write_bytes_atomic, write_text_atomic
+from lensmotion.paths import input_file
 
 __all__ = [
     "METRICS",
@@ -361,9 +362,7 @@ def load_config(path):
     -------
     SweepConfig
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"sweep configuration {path} does not exist")
+    path = input_file(path, "sweep configuration")
     suffix = path.suffix.lower()
     text = path.read_text(encoding="utf-8")
     if suffix == ".toml":

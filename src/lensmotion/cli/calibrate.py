@@ -123,14 +123,9 @@ def _lens_moves(metadata):
 
 
 def _read(path, what):
-    from lensmotion.image_io import read_image
+    from lensmotion.cli.inputs import read_input_image
 
-    if not path.is_file():
-        raise CliError(f"{path}: no such {what} image")
-    image, metadata = read_image(path)
-    if image.ndim != 2:
-        raise CliError(f"{path}: the {what} must be one monochrome image, got shape {image.shape}")
-    return image, metadata
+    return read_input_image(path, what, "calibrate")
 
 
 def key_for(key_from, capture_metadata):
@@ -153,8 +148,6 @@ def key_for(key_from, capture_metadata):
     from lensmotion.units import Optics
 
     if key_from is not None:
-        if not key_from.is_file():
-            raise CliError(f"{key_from}: no such program file")
         program = MotionProgram.load(key_from)
     elif "program" in capture_metadata:
         program = MotionProgram.from_dict(capture_metadata["program"])

@@ -103,6 +103,10 @@ def _scene(args):
     if not (len(args.layer) == len(args.matte) == len(velocities)):
         raise CliError(f"every --layer needs one --matte and one velocity: got {len(args.layer)} layers, "
                        f"{len(args.matte)} mattes, {len(velocities)} velocities")
+    from lensmotion.cli.inputs import note_colour
+
+    for path in (args.background, *args.layer, *args.matte):
+        note_colour(path, "capture")
     scene = scenes.load_scene(args.background, list(zip(args.layer, args.matte, velocities)))
     if args.shape and parse_shape(args.shape) != scene.shape:
         raise CliError(f"--shape {args.shape} does not match the background's {scene.shape[0]},{scene.shape[1]}")
@@ -117,8 +121,6 @@ def run(args):
 
     if args.out.suffix.lower() not in (".tif", ".tiff", ".png"):
         raise CliError(f"--out must end in .tif, .tiff or .png, got {args.out}")
-    if not args.program.is_file():
-        raise CliError(f"{args.program}: no such program file")
     program = MotionProgram.load(args.program)
     scene = _scene(args)
     result = capture_program(scene, program, path_source=args.path, seed=args.seed, optics=optics_from_args(args),

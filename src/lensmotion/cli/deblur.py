@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from lensmotion.cli import CliError
+from lensmotion.paths import input_file
 
 METHODS = ("rl", "wiener", "tv")
 
@@ -56,17 +57,16 @@ def load_psf_file(path):
     """Read a PSF from ``.npy``, ``.tif``/``.tiff`` or ``.json``; return a float64 1D or 2D array."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such PSF file")
+    input_file(path, "PSF file")
     if suffix == ".npy":
         try:
             kernel = np.load(path, allow_pickle=False)
         except (ValueError, OSError, EOFError) as error:
             raise CliError(f"{path}: cannot read the .npy PSF ({error})") from None
     elif suffix in (".tif", ".tiff"):
-        from lensmotion.image_io import read_image
+        from lensmotion.cli.inputs import read_input_image
 
-        kernel, _ = read_image(path)
+        kernel, _ = read_input_image(path, "PSF", "deblur", sidecar="optional")
     elif suffix == ".json":
         try:
             content = json.loads(path.read_text(encoding="utf-8"))
@@ -170,7 +170,8 @@ def run(args):
     """Handler of ``lensmotion deblur``: read, deconvolve, write atomically with a sidecar."""
     from tqdm import tqdm
 
-    from lensmotion.image_io import check_format, read_image, write_image
+    from lensmotion.cli.inputs import read_input_image
+    from lensmotion.image_io import check_format, write_image
 
     if args.boundary is None:
         args.boundary = "reflect" if args.method == "wiener" else "valid"
@@ -178,7 +179,9 @@ def run(args):
         raise CliError("--boundary valid has no closed-form Wiener solution; use reflect, zero or periodic")
     output_dtype = args.dtype or "float32"
     check_format(args.out, output_dtype)
-    image, input_metadata = read_image(args.input)
+    needs_metadata = args.calibration == "auto" and args.key_from is None
+    image, input_metadata = read_input_image(args.input, "input", "deblur",
+                                             sidecar="required" if needs_metadata else "optional")
     psf, psf_description = resolve_psf(args, input_metadata)
     if image.dtype.kind in "ui":
         image = image.astype(np.float32)

@@ -10,6 +10,7 @@ import numpy as np
 from lensmotion import designers, units
 from lensmotion.cli import argtypes
 from lensmotion.invariance import summarize_program
+from lensmotion.paths import input_file
 
 __all__ = ["register", "add_optics_arguments", "optics_from_args", "add_limit_arguments", "limits_from_args"]
 
@@ -153,8 +154,7 @@ def _read_points(path):
     from pathlib import Path
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such points file")
+    input_file(path, "points file")
     text = path.read_text(encoding="utf-8")
     if path.suffix.lower() == ".json":
         try:
@@ -198,9 +198,9 @@ def build_program(args):
                                 settle_s=args.settle_s, limits=limits)
     if args.designer == "kernel":
         if args.image is not None:
-            from lensmotion.image_io import read_image
+            from lensmotion.cli.inputs import read_input_image
 
-            kernel, _ = read_image(args.image, colour="luminance")
+            kernel, _ = read_input_image(args.image, "kernel", "design", sidecar="optional")
         else:
             kernel = designers.shape_kernel(args.shape, args.size_px)
         return designers.from_kernel(kernel, args.exposure_s, optics=optics_from_args(args), n_points=args.points,

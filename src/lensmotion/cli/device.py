@@ -57,8 +57,6 @@ def _load_program(path):
     from lensmotion.program import MotionProgram
 
     path = Path(path)
-    if not path.is_file():
-        raise CliError(f"program file {path} does not exist")
     return MotionProgram.load(path)
 
 

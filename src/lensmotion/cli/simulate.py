@@ -68,8 +68,6 @@ def run(args):
     from lensmotion.program import MotionProgram
 
     path = Path(args.program)
-    if not path.is_file():
-        raise CliError(f"program file {path} does not exist")
     program = MotionProgram.load(path)
     if not math.isfinite(args.camera_roll_deg):
         raise CliError("--camera-roll-deg must be finite")
