@@ -199,3 +199,15 @@ def test_hil_path_gives_a_kernel_close_to_the_ideal_one():
     ideal_profile = ideal.kernels["background"].profile("x")
     assert abs(hil_profile.size - ideal_profile.size) < 0.2 * ideal_profile.size
     assert abs(hil.kernels["background"].shift_px[0] - ideal.kernels["background"].shift_px[0]) < 10.0
+
+
+def test_a_capture_without_a_seed_records_one_that_repeats_it():
+    scene = Scene(np.full((64, 96), 0.3))
+    lens_path = lens_path_from_program(designers.hold(0.3))
+    first = capture(scene, lens_path)
+    seed = first.metadata["seed"]
+    assert isinstance(seed, int)
+    np.testing.assert_array_equal(capture(scene, lens_path, rng=seed).dn, first.dn)
+    assert capture(scene, lens_path, rng=np.random.default_rng(1)).metadata["seed"] == "Generator"
+    with pytest.raises(ValueError, match="a seed must be a whole number"):
+        capture(scene, lens_path, rng=-3)

@@ -435,4 +435,12 @@ def test_device_cli_errors_are_clear(tmp_path):
     assert result.returncode == 2
     assert "cannot open serial port" in result.stderr
     result = _cli("device", "dump", str(tmp_path / "missing.json"))
-    assert result.returncode == 2 and "does not exist" in result.stderr
+    assert result.returncode == 2 and "no such program file" in result.stderr
+
+
+def test_an_emulator_without_a_seed_records_the_one_it_drew(tmp_path):
+    emulator = Emulator(_NullPort(), record=True)
+    assert isinstance(emulator.seed, int) and emulator.stats.to_dict()["seed"] == emulator.seed
+    emulator.step()
+    rec = load_recording(emulator.save_recording(tmp_path / "record.npz"))
+    assert int(rec["seed"]) == emulator.seed and rec["stats"]["seed"] == emulator.seed

@@ -170,3 +170,27 @@ def test_save_plot_and_cli(tmp_path, capsys):
     assert isinstance(report["faults"], list) and isinstance(report["exposure_trigger_tick"], int)
     assert (tmp_path / "out" / "prog-hil.npz").is_file() and (tmp_path / "out" / "prog-hil.png").is_file()
     assert main(["simulate-lens", str(tmp_path / "missing.json")]) == 2
+
+
+def test_a_run_without_a_seed_records_one_that_repeats_it(tmp_path, capsys):
+    from lensmotion.cli import main
+
+    program = _parabola(250, 8)
+    first = simulate_program(program)
+    assert isinstance(first.seed, int) and first.summary()["seed"] == first.seed
+    again = simulate_program(program, seed=first.seed)
+    np.testing.assert_array_equal(again.true_positions, first.true_positions)
+    assert simulate_program(program).seed != first.seed, "fresh seeds differ"
+
+    program_path = tmp_path / "prog.json"
+    program.save(program_path)
+    assert main(["simulate-lens", str(program_path), "--out", str(tmp_path / "a"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert isinstance(report["seed"], int)
+    with np.load(tmp_path / "a" / "prog-hil.npz") as trace:
+        assert json.loads(str(trace["summary_json"]))["seed"] == report["seed"], "the trace file records it too"
+        recorded = trace["true_positions"]
+    assert main(["simulate-lens", str(program_path), "--seed", str(report["seed"]), "--out", str(tmp_path / "b")]) == 0
+    assert f"--seed {report['seed']}" in capsys.readouterr().out
+    with np.load(tmp_path / "b" / "prog-hil.npz") as trace:
+        np.testing.assert_array_equal(trace["true_positions"], recorded)

@@ -33,6 +33,7 @@ from scipy.special import ndtr
 
 from lensmotion import units
 from lensmotion.psf import PathPSF, path_psf
+from lensmotion.seeding import recordable_seed, resolve_seed
 from lensmotion.sensor import SensorParams, expose, prnu_pattern
 
 __all__ = [
@@ -462,7 +463,8 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
     optics = optics or units.Optics()
     sensor = sensor or SensorParams()
     workers = workers or _default_workers()
-    seed_info = rng if isinstance(rng, (int, np.integer)) or rng is None else "Generator"
+    rng = resolve_seed(rng)
+    seed_info = recordable_seed(rng) if recordable_seed(rng) is not None else "Generator"
     generator = np.random.default_rng(rng)
     started = time.perf_counter()
     steps = ["background"] + [layer.name for layer in scene.layers] + ["optics", "sensor"]

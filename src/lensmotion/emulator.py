@@ -38,6 +38,7 @@ import numpy as np
 
 from lensmotion import protocol, units
 from lensmotion.atomic import atomic_path
+from lensmotion.seeding import recordable_seed, resolve_seed
 
 __all__ = [
     "FaultConfig",
@@ -259,6 +260,8 @@ class EmulatorStats:
         Tick from which the host's bytes were dropped (``cut_host_after_s``; None: not cut).
     host_bytes_cut : int
         Bytes from the host dropped by the cut (not counted in ``rx_bytes``).
+    seed : int or None
+        Seed of the lens model and the fault draws (None when a Generator was given).
     """
 
     ticks: int = 0
@@ -273,6 +276,7 @@ class EmulatorStats:
     faults_f2h: dict = field(default_factory=dict)
     host_cut_tick: int = None
     host_bytes_cut: int = 0
+    seed: int = None
 
     def to_dict(self):
         """The statistics as a JSON-ready dict."""
@@ -317,6 +321,7 @@ class Emulator:
         from lensmotion.lens_model import LensModel, LensParams
 
         self.port = port
+        seed = resolve_seed(seed)
         self.seed = seed
         self.lens = LensModel(LensParams() if lens is None else lens, rng=seed, record=False)
         self.firmware = Firmware()
@@ -342,7 +347,7 @@ class Emulator:
                 self._cut_tick = self._cut_ticks
         self.clock = clock
         self.sleep = sleep
-        self.stats = EmulatorStats()
+        self.stats = EmulatorStats(seed=recordable_seed(seed))
         self._records = {name: [] for name in _RECORD_FIELDS}
         self._rx_log = []
         self._compute_s = 0.0

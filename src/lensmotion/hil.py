@@ -30,6 +30,7 @@ import numpy as np
 from lensmotion import protocol, units
 from lensmotion.atomic import atomic_path, write_text_atomic
 from lensmotion.lens_model import LensModel, LensParams
+from lensmotion.seeding import recordable_seed, resolve_seed
 
 __all__ = [
     "HilError",
@@ -581,7 +582,8 @@ def simulate_program(
     lens : LensParams, optional
         Lens model parameters.
     seed : int or numpy.random.Generator, optional
-        Seed of the lens model's randomness.
+        Seed of the lens model's randomness (default a fresh one from :func:`lensmotion.seeding.fresh_seed`,
+        recorded in the result, so every run can be repeated).
     firmware : lensmotion.firmware.Firmware, optional
         Firmware instance to use (default a fresh one).
     idle_s : float, optional
@@ -607,6 +609,7 @@ def simulate_program(
     HilError
         If the firmware refuses a configuration frame.
     """
+    seed = resolve_seed(seed)
     session = HilSession(lens=lens, seed=seed, firmware=firmware)
     if telemetry:
         session.send("telemetry_enable", enable=1, decimation_ticks=1)
@@ -702,7 +705,7 @@ def _build_result(session, program, load_tick, trigger_delay_ticks, refusals, co
         refusals=refusals,
         completed=completed,
         saturated_ticks=trace.saturated.sum(axis=0).astype(np.int64),
-        seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None,
+        seed=recordable_seed(seed),
         program_name=getattr(program, "name", ""),
         metadata={"friction_n": trace.coulomb_friction_n.tolist(), "end_stop_hits": trace.end_stop_hits.tolist()},
     )

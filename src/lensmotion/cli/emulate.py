@@ -31,7 +31,8 @@ def register(subparsers):
     line.add_argument("--port", metavar="PATH", help="use this serial port or pyserial URL instead of a pty")
     parser.add_argument("--baudrate", type=int, default=115200, help="baud rate with --port (default %(default)s)")
     parser.add_argument("--seed", type=seed, default=None,
-                        help="seed of the lens model and the fault draws (a whole number >= 0)")
+                        help="seed of the lens model and the fault draws (a whole number >= 0; default a fresh "
+                             "one, recorded in the exit statistics and --record)")
     parser.add_argument("--drop-rate", type=probability, default=0.0, metavar="P",
                         help="probability a byte is lost, each direction")
     parser.add_argument("--corrupt-rate", type=probability, default=0.0, metavar="P",
@@ -87,6 +88,7 @@ def run(args):
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         print(port.path, flush=True)
+        print(f"lensmotion emulate: seed {emulator.seed}", file=sys.stderr, flush=True)
         stats = emulator.run(duration_s=args.exit_after_s, stop=stopping.is_set)
         if args.record:
             emulator.save_recording(args.record)

@@ -23,7 +23,8 @@ def register(subparsers):
                     "the loop), print the tracking figures over the exposure, and write the trace and a plot.",
     )
     parser.add_argument("program", metavar="PROGRAM.json", help="motion program file (from `lensmotion design --save`)")
-    parser.add_argument("--seed", type=argtypes.seed, default=None, help="seed of the lens model's randomness (default: random)")
+    parser.add_argument("--seed", type=argtypes.seed, default=None, help="seed of the lens model's randomness (default: a fresh one, printed and recorded so "
+                        "the run can be repeated)")
     parser.add_argument("--out", metavar="DIR", help="write trace and plot into this folder (created if missing)")
     parser.add_argument("--format", choices=("npz", "csv"), default="npz", help="trace format (default %(default)s)")
     parser.add_argument("--camera-roll-deg", type=float, default=0.0,
@@ -42,6 +43,7 @@ def _format_table(summary):
     rms, peak, mean = by_axis["rms"], by_axis["max"], by_axis["mean"]
     rows = [
         ("program", summary["program"] or "-"),
+        ("seed", f"{summary['seed']} (repeat with --seed {summary['seed']})"),
         ("completed", "yes" if summary["completed"] else "no"),
         ("faults", ", ".join(summary["faults"]) or "none"),
         ("refused frames", ", ".join(f"{name}: {result}" for name, result in summary["refusals"]) or "none"),
