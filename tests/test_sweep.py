@@ -83,6 +83,25 @@ def test_bad_configurations_are_named(grid, extra, message):
         sweep.SweepConfig(grid=grid, **extra)
 
 
+@pytest.mark.parametrize("name", ["../../escape", "a/b", "/abs", "..", "a\\b", "", ".hidden", "x" * 101, 7,
+                                  "ok..no"])
+def test_names_that_would_leave_the_output_folder_are_refused(name):
+    grid = {"exposure_s": [0.3], "displacement_positions": [1], "n_segments": [20]}
+    with pytest.raises(ValueError, match="name must be a plain file name"):
+        sweep.SweepConfig(grid=grid, name=name)
+    assert sweep.SweepConfig(grid=grid, name="exposure_vs_speed-2.v1").name == "exposure_vs_speed-2.v1"
+
+
+def test_an_escaping_name_writes_nothing(tmp_path, capsys):
+    from lensmotion.cli import main
+
+    (tmp_path / "deep").mkdir()
+    config = _write(tmp_path / "deep", "a.toml", CONFIG_TOML.replace('name = "t"', 'name = "../../escape"'))
+    assert main(["sweep", str(config), "--workers", "0", "--out", str(tmp_path / "deep" / "o")]) == 2
+    assert "name must be a plain file name" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.toml", "deep"]
+
+
 def test_bad_files(tmp_path):
     with pytest.raises(ValueError, match="not valid TOML"):
         sweep.load_config(_write(tmp_path, "b.toml", "[grid\n"))
@@ -176,7 +195,7 @@ def test_cli_json(tmp_path):
     assert len(report["rows"]) == 4 and all(Path(path).exists() for path in report["files"])
     bad = subprocess.run([sys.executable, "-m", "lensmotion", "sweep", str(tmp_path / "none.toml")],
                          capture_output=True, text=True, check=False)
-    assert bad.returncode == 2 and "does not exist" in bad.stderr
+    assert bad.returncode == 2 and "no such sweep configuration" in bad.stderr
 
 
 def test_parabolic_design_used_by_tasks_is_the_designer():

@@ -37,6 +37,7 @@ import itertools
 import json
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -308,6 +309,10 @@ class SweepConfig:
             raise ValueError(f"axis must be 'x' or 'y', got {self.axis!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not (isinstance(self.name, str) and _NAME_PATTERN.fullmatch(self.name) and ".." not in self.name):
+            raise ValueError(f"name must be a plain file name (letters, digits, '.', '_' and '-', starting with a "
+                             f"letter or digit, at most 100 characters, no '..' and no folder separators), since it "
+                             f"names the output files inside --out; got {self.name!r}")
 
     @property
     def velocity_key(self):
@@ -331,6 +336,10 @@ class SweepConfig:
                 tasks.append({**point, "velocity_px_per_s": velocity_px_per_s, "repeat": repeat, "path": self.path,
                               "axis": self.axis, "metrics": list(self.metrics), "optics": self.optics.to_dict()})
         return tasks
+
+
+#: What a sweep ``name`` may be: it becomes ``<name>.csv`` and ``<name>_<metric>.png`` inside the output folder.
+_NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 
 def _yaml_error_line(error):
