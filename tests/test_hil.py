@@ -194,3 +194,33 @@ def test_a_run_without_a_seed_records_one_that_repeats_it(tmp_path, capsys):
     assert f"--seed {report['seed']}" in capsys.readouterr().out
     with np.load(tmp_path / "b" / "prog-hil.npz") as trace:
         np.testing.assert_array_equal(trace["true_positions"], recorded)
+
+
+def test_axis_config_from_configure_axis_fields_is_accepted_and_bad_ones_are_named():
+    from lensmotion.pid_reference import configure_axis_fields, default_fixed_gains
+
+    program = _parabola(250, 8)
+    no_gravity = replace(default_fixed_gains(1), feedforward_duty=0)
+    with_axis = simulate_program(program, seed=3, axis_config={1: configure_axis_fields(1, no_gravity)})
+    without_axis = simulate_program(program, seed=3, axis_config={
+        1: {k: v for k, v in configure_axis_fields(1, no_gravity).items() if k != "axis"}})
+    np.testing.assert_array_equal(with_axis.true_positions, without_axis.true_positions)
+    default = simulate_program(program, seed=3)
+    assert not np.array_equal(with_axis.true_positions, default.true_positions), "the configuration took effect"
+
+    fields = configure_axis_fields(1, no_gravity)
+    with pytest.raises(ValueError, match=r"axis_config\[0\] names axis 1"):
+        simulate_program(program, seed=3, axis_config={0: fields})
+    with pytest.raises(ValueError, match=r"unknown field\(s\) kp; missing kp_q16"):
+        simulate_program(program, seed=3, axis_config={1: {**{k: v for k, v in fields.items() if k != "kp_q16"},
+                                                           "kp": 1}})
+    with pytest.raises(ValueError, match="the axis must be 0 \\(X\\) or 1 \\(Y\\)"):
+        simulate_program(program, seed=3, axis_config={"y": fields})
+
+
+def test_a_lens_too_heavy_for_its_coil_is_named():
+    lens = LensParams()
+    heavy = replace(lens, mechanics=replace(lens.mechanics, mass_kg=0.030))
+    with pytest.raises(ValueError, match=r"mechanics.mass_kg = 0.03 kg needs a drive duty of \d+ on Y.*at most "
+                                         r"2\d\.\d g"):
+        simulate_program(_parabola(250, 8), lens=heavy, seed=1)

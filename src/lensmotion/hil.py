@@ -554,10 +554,50 @@ def gravity_axis_config(lens=None):
     for axis, holding_duty in enumerate(lens.gravity_offset_duty):
         fixed = default_fixed_gains(axis)
         duty = int(round(float(holding_duty)))
+        if abs(duty) > fixed.duty_limit:
+            heaviest_kg = lens.mechanics.mass_kg * fixed.duty_limit / abs(float(holding_duty))
+            raise ValueError(
+                f"the lens cannot hold itself: mechanics.mass_kg = {lens.mechanics.mass_kg:g} kg needs a drive duty "
+                f"of {duty} on {'XY'[axis]} against gravity, beyond the firmware's duty limit {fixed.duty_limit}; with "
+                f"this coil (coil.force_constant_n_per_a = {lens.coil.force_constant_n_per_a:g}, "
+                f"coil.resistance_ohm = {lens.coil.resistance_ohm:g}) and driver.supply_v = "
+                f"{lens.driver.supply_v:g} the element may weigh at most {heaviest_kg * 1e3:.1f} g")
         if duty != fixed.feedforward_duty:
             fields = configure_axis_fields(axis, replace(fixed, feedforward_duty=duty))
             config[axis] = {name: value for name, value in fields.items() if name != "axis"}
     return config
+
+
+def _checked_axis_config(axis_config):
+    """``{axis: fields}`` with every ``configure_axis`` field but ``axis``, or a ValueError naming what is wrong.
+
+    The fields may include ``axis`` (as :func:`~lensmotion.pid_reference.configure_axis_fields` gives them) when it
+    equals the key.
+    """
+    if not isinstance(axis_config, dict):
+        raise ValueError(f"axis_config must be a dict {{axis_index: fields}}, got {type(axis_config).__name__}")
+    names = [f.name for f in protocol.SPEC.message("configure_axis").fields if f.name != "axis"]
+    checked = {}
+    for axis, fields in axis_config.items():
+        if isinstance(axis, bool) or axis not in (0, 1):
+            raise ValueError(f"axis_config key {axis!r}: the axis must be 0 (X) or 1 (Y)")
+        if not isinstance(fields, dict):
+            raise ValueError(f"axis_config[{axis}] must be a dict of configure_axis fields, got "
+                             f"{type(fields).__name__}")
+        fields = dict(fields)
+        named_axis = fields.pop("axis", axis)
+        if named_axis != axis:
+            raise ValueError(f"axis_config[{axis}] names axis {named_axis!r} in its fields; the key and the field "
+                             "must agree")
+        unknown = sorted(set(fields) - set(names))
+        missing = [name for name in names if name not in fields]
+        if unknown or missing:
+            problem = "; ".join(part for part in (f"unknown field(s) {', '.join(unknown)}" if unknown else "",
+                                                  f"missing {', '.join(missing)}" if missing else "") if part)
+            raise ValueError(f"axis_config[{axis}]: {problem}; build the fields with "
+                             "lensmotion.pid_reference.configure_axis_fields(axis, fixed_gains)")
+        checked[int(axis)] = fields
+    return checked
 
 
 def simulate_program(
@@ -591,8 +631,9 @@ def simulate_program(
     tail_s : float, optional
         Time simulated after the firmware reports the program done (default 0.05 s).
     axis_config : dict, optional
-        Extra ``configure_axis`` messages sent before the program: ``{axis_index: fields}`` with the message's
-        fields (see docs/protocol.md), e.g. to set the Y gravity feed-forward to 0. Default
+        Extra ``configure_axis`` messages sent before the program: ``{axis_index: fields}`` with every field of
+        the message (see docs/protocol.md), e.g. ``{1: configure_axis_fields(1, fixed_gains)}`` (its ``axis``
+        entry may stay when it equals the key) to set the Y gravity feed-forward to 0. Default
         :func:`gravity_axis_config` of the lens (nothing in landscape; the gravity offset follows a rolled
         camera).
     telemetry : bool, optional
@@ -608,6 +649,9 @@ def simulate_program(
     ------
     HilError
         If the firmware refuses a configuration frame.
+    ValueError
+        A malformed ``axis_config``, or a lens too heavy for its coil to hold against gravity (the message names
+        the parameter).
     """
     seed = resolve_seed(seed)
     session = HilSession(lens=lens, seed=seed, firmware=firmware)
@@ -616,8 +660,8 @@ def simulate_program(
     config_seqs = []
     if axis_config is None:
         axis_config = gravity_axis_config(lens)
-    for axis, fields in axis_config.items():
-        config_seqs.append(("configure_axis", session.send("configure_axis", axis=int(axis), **fields)))
+    for axis, fields in _checked_axis_config(axis_config).items():
+        config_seqs.append(("configure_axis", session.send("configure_axis", axis=axis, **fields)))
     idle_ticks = max(1, units.seconds_to_ticks(idle_s, strict=False))
     session.run_ticks(idle_ticks, heartbeat_ticks=heartbeat_ticks)
     for name, seq in config_seqs:
