@@ -4,18 +4,18 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= demo-out
 
-.PHONY: demo test install venv toolchains bench clean
+.PHONY: demo test install venv toolchains bench wheel clean
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q "scikit-build-core>=0.10"
+	$(PY) -m pip install -q "scikit-build-core>=0.11"
 	touch $@
 
 venv: $(VENV)/.created
 
 install: venv
-	$(PY) -m pip install -q --no-build-isolation ".[test]"
+	$(PY) -m pip install -q --no-build-isolation ".[test,dev]"
 
 demo: install
 	$(VENV)/bin/lensmotion demo --out $(OUT)
@@ -28,8 +28,16 @@ test: install toolchains
 	$(VENV)/bin/ruff check src tests benchmarks scripts
 	LENSMOTION_REQUIRE_NATIVE=1 $(PY) -m pytest -q
 
+# A platform wheel (manylinux, via auditwheel) in dist/, installed into a fresh venv and run from there.
+wheel: venv
+	rm -rf dist build/wheel-raw
+	$(PY) -m pip install -q "auditwheel>=6" patchelf
+	$(PY) -m pip wheel -q --no-build-isolation --no-deps -w build/wheel-raw .
+	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/auditwheel repair -w dist build/wheel-raw/*.whl
+	bash scripts/check-wheel.sh dist/*.whl
+
 bench: install
 	$(PY) benchmarks/bench_richardson_lucy.py
 
 clean:
-	rm -rf build $(VENV) $(OUT)
+	rm -rf build dist $(VENV) $(OUT)

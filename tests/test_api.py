@@ -53,3 +53,20 @@ def test_public_functions_document_their_parameters(module_name):
         if missing:
             problems.append(f"{name}: parameters not documented: {', '.join(missing)}")
     assert not problems, "\n".join(problems)
+
+
+def test_every_submodule_is_reachable_from_the_package_lazily():
+    import subprocess
+    import sys
+
+    found = sorted(name for _, name, _ in pkgutil.iter_modules(lensmotion.__path__)
+                   if not name.startswith("_") and name != "cli" and not name.startswith("lib"))
+    assert sorted(lensmotion.SUBMODULES) == found
+    script = ("import sys, lensmotion\n"
+              "assert 'lensmotion.restoration' not in sys.modules, 'nothing heavy at import'\n"
+              "assert callable(lensmotion.restoration.richardson_lucy)\n"
+              "assert 'restoration' in dir(lensmotion)\n"
+              "try:\n    lensmotion.nonsense\nexcept AttributeError as error:\n    print(error)\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "has no attribute 'nonsense'" in result.stdout

@@ -11,7 +11,7 @@ import pytest
 
 from lensmotion import designers, psf, units
 from lensmotion.reproduce import Context, ExperimentResult, FigureRef, Table, resolve_names, run_experiment, write_report
-from lensmotion.reproduce.fitting import fit_sqrt_length
+from lensmotion.calibrate import fit_sqrt_length
 from lensmotion.reproduce.report import render_html
 
 KEYS = {"experiment", "quantity", "paper", "lensmotion", "tolerance", "agrees"}

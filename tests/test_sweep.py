@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from lensmotion import designers, sweep, units
+from lensmotion.tasks import open_runner, task_seed_sequence
 
 CONFIG_TOML = """
 [sweep]
@@ -47,17 +48,6 @@ def _write(tmp_path, name, text):
     path = tmp_path / name
     path.write_text(text)
     return path
-
-
-def test_seed_depends_on_parameters_only():
-    first = sweep.task_seed_sequence(3, {"d": 1000, "n": 20})
-    again = sweep.task_seed_sequence(3, {"n": 20, "d": 1000.0})
-    other = sweep.task_seed_sequence(3, {"d": 1000, "n": 21})
-    assert np.array_equal(first.generate_state(4), again.generate_state(4))
-    assert not np.array_equal(first.generate_state(4), other.generate_state(4))
-    assert not np.array_equal(first.generate_state(4), sweep.task_seed_sequence(4, {"d": 1000, "n": 20}).generate_state(4))
-    with pytest.raises(ValueError, match="non-negative integer"):
-        sweep.task_seed_sequence(-1, {})
 
 
 def test_toml_and_yaml_configs_are_the_same(tmp_path):
@@ -172,18 +162,10 @@ def test_results_do_not_depend_on_worker_count(tmp_path):
     serial, _ = sweep.run_sweep(config, tmp_path / "serial", progress=False)
     results = []
     for workers in (1, 2):
-        with sweep.dask_client(workers=workers) as client:
-            rows, _ = sweep.run_sweep(config, tmp_path / f"w{workers}", client=client, progress=False)
+        with open_runner(workers=workers) as runner:
+            rows, _ = sweep.run_sweep(config, tmp_path / f"w{workers}", runner=runner, progress=False)
         results.append(rows)
     assert results[0] == results[1] == serial
-
-
-def test_run_tasks_keeps_order_and_seeds():
-    def echo(params, seed):
-        return (params["i"], int(seed.generate_state(1)[0]))
-
-    expected = [(i, int(sweep.task_seed_sequence(5, {"i": i}).generate_state(1)[0])) for i in range(5)]
-    assert sweep.run_tasks(echo, [{"i": i} for i in range(5)], base_seed=5, progress=False) == expected
 
 
 def test_cli_json(tmp_path):
@@ -201,7 +183,7 @@ def test_cli_json(tmp_path):
 def test_parabolic_design_used_by_tasks_is_the_designer():
     params = sweep.SweepConfig(grid={"exposure_s": [0.4], "displacement_positions": [800], "n_segments": [10]},
                                metrics=("psf_length",)).tasks()[0]
-    result = sweep.sweep_task(params, sweep.task_seed_sequence(0, params))
+    result = sweep.sweep_task(params, task_seed_sequence(0, params))
     program = designers.parabolic(0.4, 800, 10)
     _, positions = program.exposure_path()
     assert result["psf_length_px"] == pytest.approx(0.178 * np.ptp(positions[:, 0]))

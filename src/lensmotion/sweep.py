@@ -1,15 +1,12 @@
-"""Parameter sweeps over lens-motion designs on Dask: a seeded task engine, the sweep configuration, and its table.
+"""Parameter sweeps over lens-motion designs: the sweep configuration, its task and its table.
 
-Every task is a plain function ``function(params, seed_sequence) -> dict`` of a JSON-like parameter dict. Its
-randomness comes only from ``seed_sequence = SeedSequence(base_seed, spawn_key=hash(params))``, never from
-the worker or the order of execution, so a sweep gives the same numbers on 1 or 16 workers, on a
-``distributed.LocalCluster`` or on a remote scheduler. Tasks run on Dask (``client.map``) or, without a client,
-in this process.
+Every grid point and repeat is one seeded task of :mod:`lensmotion.tasks`, so a sweep gives the same numbers
+in this process, on a local pool of 1 or 16 workers, or on a remote Dask scheduler.
 
-A sweep configuration (TOML read with the standard library's ``tomllib``, or YAML with pyyaml) names the grid
-of parabolic designs (``exposure_s``, ``displacement_positions``, ``n_segments``, ``velocity_px_per_s`` or
-``velocity_m_per_s``), the number of ``repeats`` per grid point, the lens ``path`` (``ideal``: the commanded
-program; ``hil``: the firmware-in-the-loop simulation) and the ``metrics`` to record::
+A sweep configuration (TOML read with the standard library's ``tomllib``, or YAML with pyyaml, the ``yaml``
+extra) names the grid of parabolic designs (``exposure_s``, ``displacement_positions``, ``n_segments``,
+``velocity_px_per_s`` or ``velocity_m_per_s``), the number of ``repeats`` per grid point, the lens ``path``
+(``ideal``: the commanded program; ``hil``: the firmware-in-the-loop simulation) and the ``metrics`` to record::
 
     [sweep]
     path = "hil"
@@ -29,14 +26,10 @@ grid point, and one PNG plot per metric, ``<name>_<metric>.png``; ``<name>`` is 
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import hashlib
 import io
 import itertools
-import json
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -47,13 +40,11 @@ import numpy as np
 from lensmotion import units
 from lensmotion.atomic import write_bytes_atomic, write_text_atomic
 from lensmotion.paths import input_file
+from lensmotion.tasks import run_tasks
 
 __all__ = [
     "METRICS",
     "GRID_KEYS",
-    "task_seed_sequence",
-    "run_tasks",
-    "dask_client",
     "SweepConfig",
     "load_config",
     "sweep_task",
@@ -77,161 +68,6 @@ GRID_KEYS = ("exposure_s", "displacement_positions", "n_segments", "velocity_px_
 _PATHS = ("ideal", "hil")
 #: Task parameters that determine a sweep run's random draws.
 _SEED_KEYS = ("exposure_s", "displacement_positions", "n_segments", "velocity_px_per_s", "repeat", "path", "axis")
-
-
-# ---------------------------------------------------------------------------------------------- seeding
-def _canonical(params):
-    """Stable text of a parameter dict (sorted keys, floats by repr), the input of the seed hash."""
-    def convert(value):
-        if isinstance(value, dict):
-            return {str(key): convert(item) for key, item in value.items()}
-        if isinstance(value, (list, tuple)):
-            return [convert(item) for item in value]
-        if isinstance(value, (np.integer, int)) and not isinstance(value, bool):
-            return int(value)
-        if isinstance(value, (np.floating, float)):
-            value = float(value)
-            return int(value) if value.is_integer() else repr(value)
-        return value
-
-    return json.dumps(convert(params), sort_keys=True, separators=(",", ":"))
-
-
-def task_seed_sequence(base_seed, params):
-    """The seed of one task: ``SeedSequence(base_seed, spawn_key=words of sha256(params))``.
-
-    Parameters
-    ----------
-    base_seed : int
-        Non-negative base seed of the run.
-    params : dict
-        The task's parameters (JSON-like). Integral floats hash like ints (``1000.0`` and ``1000`` give
-        the same seed).
-
-    Returns
-    -------
-    numpy.random.SeedSequence
-        Independent of worker, process and execution order.
-    """
-    if not (isinstance(base_seed, (int, np.integer)) and not isinstance(base_seed, bool) and base_seed >= 0):
-        raise ValueError(f"base seed must be a non-negative integer, got {base_seed!r}")
-    digest = hashlib.sha256(_canonical(params).encode()).digest()
-    words = tuple(int.from_bytes(digest[i:i + 4], "little") for i in range(0, 16, 4))
-    return np.random.SeedSequence(int(base_seed), spawn_key=words)
-
-
-def _call(function, params, seed_sequence):
-    return function(params, seed_sequence)
-
-
-def run_tasks(function, parameter_list, *, base_seed=0, client=None, progress=True, description="tasks",
-              seed_keys=None):
-    """Run ``function(params, seed_sequence)`` for every parameter dict, on Dask when ``client`` is given.
-
-    Parameters
-    ----------
-    function : callable
-        A module-level (picklable) function of ``(params, numpy.random.SeedSequence)``.
-    parameter_list : sequence of dict
-        One dict per task.
-    base_seed : int, optional
-        Base seed (see :func:`task_seed_sequence`).
-    client : distributed.Client, optional
-        Dask client; None runs the tasks here, one after the other.
-    progress : bool, optional
-        Show a tqdm bar on stderr as tasks complete.
-    description : str, optional
-        Label of the progress bar.
-    seed_keys : sequence of str, optional
-        Only these parameters enter the seed (default all), so options that do not change the physics
-        (e.g. which metrics to record) do not change the random draws.
-
-    Returns
-    -------
-    list
-        The results in the order of ``parameter_list``.
-    """
-    from tqdm.auto import tqdm
-
-    parameter_list = list(parameter_list)
-    seeds = [task_seed_sequence(base_seed, params if seed_keys is None else {key: params[key] for key in seed_keys})
-             for params in parameter_list]
-    bar = tqdm(total=len(parameter_list), desc=description, disable=not progress, leave=False)
-    try:
-        if client is None:
-            results = []
-            for params, seed in zip(parameter_list, seeds):
-                results.append(function(params, seed))
-                bar.update()
-            return results
-        from distributed import as_completed
-
-        futures = client.map(_call, [function] * len(parameter_list), parameter_list, seeds, pure=False)
-        index_of = {future.key: index for index, future in enumerate(futures)}
-        results = [None] * len(futures)
-        for future in as_completed(futures):
-            results[index_of[future.key]] = future.result()
-            bar.update()
-        return results
-    finally:
-        bar.close()
-
-
-@contextlib.contextmanager
-def dask_client(scheduler=None, workers=None, *, processes=True):
-    """A Dask client: connected to ``scheduler``, or on a new ``distributed.LocalCluster``.
-
-    Parameters
-    ----------
-    scheduler : str, optional
-        Address of a running scheduler (``tcp://host:8786``); when given, ``workers`` is ignored.
-    workers : int, optional
-        Worker processes of the local cluster (default: all cores), one thread each. ``0`` yields None
-        (run in this process, no Dask).
-    processes : bool, optional
-        Worker processes (default; the lens simulation holds the GIL) or threads.
-
-    Yields
-    ------
-    distributed.Client or None
-    """
-    if scheduler is None and workers == 0:
-        yield None
-        return
-    import logging
-
-    from distributed import Client, LocalCluster
-
-    if scheduler is not None:
-        client = Client(scheduler)
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    if workers is not None and workers < 0:
-        raise ValueError(f"workers must be >= 0, got {workers}")
-    n_workers = workers or os.cpu_count() or 1
-    # Each task is single threaded; keep numerical libraries from spawning a thread per core in every worker.
-    # The cluster stays on loopback; its dashboard takes any free port (8787 may be taken by another cluster).
-    env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    previous = {key: os.environ.get(key) for key in env}
-    os.environ.update(env)
-    try:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
-    finally:
-        for key, value in previous.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-    client = Client(cluster)
-    try:
-        yield client
-    finally:
-        client.close()
-        cluster.close()
 
 
 # ---------------------------------------------------------------------------------------------- configuration
@@ -380,7 +216,11 @@ def load_config(path):
         except tomllib.TOMLDecodeError as error:
             raise ValueError(f"{path}: not valid TOML: {error}") from None
     elif suffix in (".yaml", ".yml"):
-        import yaml
+        try:
+            import yaml
+        except ImportError:
+            raise ValueError(f"{path}: YAML configurations need pyyaml, which is not installed: pip install "
+                             "'lensmotion[yaml]', or write the configuration as TOML") from None
 
         try:
             data = yaml.safe_load(text)
@@ -467,7 +307,7 @@ def sweep_task(params, seed_sequence):
     from lensmotion import designers
     from lensmotion.invariance import invariance_distance
     from lensmotion.psf import path_psf
-    from lensmotion.reproduce.fitting import fit_sqrt_length
+    from lensmotion.calibrate import fit_sqrt_length
 
     optics = units.Optics(**params["optics"])
     metrics = set(params["metrics"])
@@ -619,7 +459,7 @@ def _plot_metrics(config, rows, out_dir):
     return written
 
 
-def run_sweep(config, out_dir, *, client=None, progress=True):
+def run_sweep(config, out_dir, *, runner=None, progress=True):
     """Run a sweep and write its table and plots.
 
     Parameters
@@ -627,8 +467,8 @@ def run_sweep(config, out_dir, *, client=None, progress=True):
     config : SweepConfig
     out_dir : str or pathlib.Path
         Output folder (created if missing).
-    client : distributed.Client, optional
-        Dask client (None: run here).
+    runner : optional
+        From :func:`lensmotion.tasks.open_runner` (None: run here).
     progress : bool, optional
         Progress bar on stderr.
 
@@ -642,7 +482,7 @@ def run_sweep(config, out_dir, *, client=None, progress=True):
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = config.tasks()
-    results = run_tasks(sweep_task, tasks, base_seed=config.seed, client=client, progress=progress,
+    results = run_tasks(sweep_task, tasks, base_seed=config.seed, runner=runner, progress=progress,
                         description=config.name, seed_keys=_SEED_KEYS)
     rows = _aggregate(config, tasks, results)
     files = write_table(rows, out_dir, stem=config.name)

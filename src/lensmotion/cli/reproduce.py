@@ -8,7 +8,7 @@ from pathlib import Path
 
 from lensmotion.cli import CliError, argtypes
 from lensmotion.cli.design import add_optics_arguments, optics_from_args
-from lensmotion.cli.sweep import add_dask_arguments
+from lensmotion.cli.sweep import add_runner_arguments
 
 __all__ = ["register"]
 
@@ -18,7 +18,7 @@ def _handle(args):
     from lensmotion.reproduce.base import Context
     from lensmotion.reproduce.registry import resolve_names, run_experiments
     from lensmotion.reproduce.report import write_report
-    from lensmotion.sweep import dask_client
+    from lensmotion.tasks import open_runner
 
     names = resolve_names(args.experiments)
     if args.seed < 0:
@@ -30,11 +30,9 @@ def _handle(args):
     if out_dir.exists() and not out_dir.is_dir():
         raise CliError(f"--out {out_dir} exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
-    with dask_client(args.scheduler, args.workers) as client:
-        dask_text = ("none (in-process)" if client is None else
-                     f"{args.scheduler}" if args.scheduler else f"local cluster, {len(client.scheduler_info()['workers'])} "
-                                                              "worker processes")
-        context = Context(out_dir=out_dir, quick=args.quick, seed=args.seed, optics=optics, client=client,
+    with open_runner(args.scheduler, args.workers) as runner:
+        runner_text = "this process" if runner is None else runner.describe()
+        context = Context(out_dir=out_dir, quick=args.quick, seed=args.seed, optics=optics, runner=runner,
                           progress=not args.json)
 
         def announce(name):
@@ -42,7 +40,7 @@ def _handle(args):
                 print(f"reproduce: running {name}", file=sys.stderr)
 
         results = run_experiments(names, context, progress=announce)
-    run_info = {"quick": args.quick, "seed": args.seed, "optics": optics.to_dict(), "dask": dask_text,
+    run_info = {"quick": args.quick, "seed": args.seed, "optics": optics.to_dict(), "runner": runner_text,
                 "version": __version__, "experiments": names}
     paths = write_report(results, out_dir, run_info)
     failed = [result.name for result in results if result.error]
@@ -82,6 +80,6 @@ def register(subparsers):
                         help="reduced versions (fewer repetitions, smaller images) for tests and CI")
     parser.add_argument("--seed", type=argtypes.seed, default=2011, help="base seed of every random draw (default %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (summary and files) on stdout")
-    add_dask_arguments(parser)
+    add_runner_arguments(parser)
     add_optics_arguments(parser)
     parser.set_defaults(handler=_handle)

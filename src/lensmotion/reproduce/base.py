@@ -153,7 +153,7 @@ class ExperimentResult:
 
 @dataclass
 class Context:
-    """What every experiment gets: where to write, how big to run, the seed, optics and the Dask client.
+    """What every experiment gets: where to write, how big to run, the seed, optics and the task runner.
 
     Parameters
     ----------
@@ -162,11 +162,11 @@ class Context:
     quick : bool
         Run the reduced version (fewer repetitions, smaller images).
     seed : int
-        Base seed; every random draw derives from it and the task's parameters (see :mod:`lensmotion.sweep`).
+        Base seed; every random draw derives from it and the task's parameters (see :mod:`lensmotion.tasks`).
     optics : Optics
         Lens-to-image geometry.
-    client : distributed.Client or None
-        Dask client for sweeps; None runs tasks in this process.
+    runner : optional
+        Task runner from :func:`lensmotion.tasks.open_runner` (local pool or Dask); None runs tasks here.
     progress : bool
         Show progress bars on stderr.
     """
@@ -175,7 +175,7 @@ class Context:
     quick: bool = False
     seed: int = 0
     optics: units.Optics = field(default_factory=units.Optics)
-    client: object = None
+    runner: object = None
     progress: bool = True
 
     def __post_init__(self):
@@ -189,22 +189,22 @@ class Context:
         return FigureRef(filename, caption)
 
     def map(self, function, parameter_list, *, description="tasks"):
-        """Run ``function(params, seed_sequence)`` for each parameter dict (Dask when a client is set).
+        """Run ``function(params, seed_sequence)`` for each parameter dict (on the runner when one is set).
 
         Results come back in the order of ``parameter_list`` and do not depend on the number of workers.
 
         Parameters
         ----------
         function : callable
-            ``function(params, seed_sequence)``, importable by Dask workers.
+            ``function(params, seed_sequence)``, importable by worker processes.
         parameter_list : list of dict
             One dict per task; each task's seed derives from the base seed and its dict.
         description : str, optional
             Label of the progress bar.
         """
-        from lensmotion.sweep import run_tasks
+        from lensmotion.tasks import run_tasks
 
-        return run_tasks(function, parameter_list, base_seed=self.seed, client=self.client,
+        return run_tasks(function, parameter_list, base_seed=self.seed, runner=self.runner,
                          progress=self.progress, description=description)
 
     def clock(self):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lensmotion.sweep import task_seed_sequence
+from lensmotion.tasks import task_seed_sequence
 
 __all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x"]
 

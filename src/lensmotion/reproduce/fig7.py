@@ -28,7 +28,7 @@ from lensmotion.invariance import invariance_distance
 from lensmotion.psf import sqrt_psf
 from lensmotion.reproduce.base import ExperimentResult, Table
 from lensmotion.reproduce.common import derived_seed, dn_to_radiance, lens_path, show_image
-from lensmotion.reproduce.fitting import fit_sqrt_length
+from lensmotion.calibrate import fit_sqrt_length
 from lensmotion.restoration import richardson_lucy
 from lensmotion.scenes import head_scene
 

@@ -17,7 +17,7 @@ from lensmotion.capture import capture
 from lensmotion.psf import mtf, path_psf, sqrt_psf
 from lensmotion.reproduce.base import ExperimentResult, Table
 from lensmotion.reproduce.common import best_shift_x, derived_seed, dn_to_radiance, lens_path, show_image
-from lensmotion.reproduce.fitting import fit_sqrt_length
+from lensmotion.calibrate import fit_sqrt_length
 from lensmotion.restoration import richardson_lucy
 from lensmotion.scenes import head_scene
 

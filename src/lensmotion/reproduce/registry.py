@@ -59,7 +59,7 @@ def run_experiment(name, context):
     name : str
         Experiment name.
     context : Context
-        Settings, seed, Dask client and output folder of the run.
+        Settings, seed, task runner and output folder of the run.
 
     Returns
     -------

@@ -58,7 +58,7 @@ def _run_facts(results, run_info):
     total = sum(len(r.comparisons) for r in results)
     facts = [("mode", "quick (reduced sizes and repetitions)" if run_info.get("quick") else "full"),
              ("seed", run_info.get("seed")), ("optics", run_info.get("optics")),
-             ("Dask", run_info.get("dask")), ("lensmotion version", run_info.get("version")),
+             ("tasks ran on", run_info.get("runner")), ("lensmotion version", run_info.get("version")),
              ("written", run_info.get("written")), ("compared quantities agreeing", f"{agreed} of {total}")]
     return facts
 
@@ -168,7 +168,7 @@ def write_report(results, out_dir, run_info):
     out_dir : str or pathlib.Path
         The folder the experiments wrote their figures into.
     run_info : dict
-        Run facts shown at the top (quick, seed, optics, dask, version); ``written`` is added.
+        Run facts shown at the top (quick, seed, optics, runner, version); ``written`` is added.
 
     Returns
     -------

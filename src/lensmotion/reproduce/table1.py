@@ -1,4 +1,4 @@
-"""Table 1: motion repeatability against d and N_s, with the firmware in the loop, as a Dask sweep.
+"""Table 1: motion repeatability against d and N_s, with the firmware in the loop, as a seeded task sweep.
 
 Each task simulates one capture: the parabola (T = 300 ms) runs on the compiled firmware against the lens model
 with its own seed (friction draw, sensor noise, sample jitter), and a tall bright bar (the Fig. 6 feature, 256
@@ -253,7 +253,7 @@ def _relative_change(x, y):
 
 
 def run(context):
-    """Run the repeatability sweep on Dask and compare trends and the position-domain proxy with Table 1."""
+    """Run the repeatability sweep (local workers or Dask) and compare trends and the position-domain proxy with Table 1."""
     result = ExperimentResult("table1", TITLE)
     if context.quick:
         d_values, even_ns, odd_ns, repeats = (500, 1500, 2500), (12, 20, 28), (13, 21), 3
@@ -369,7 +369,7 @@ def run(context):
     result.summary += [
         f"{repeats} captures per (d, N_s) cell at T = {_EXPOSURE_S * 1e3:g} ms, each its own firmware-in-the-loop "
         f"simulation (seeded from the base seed and the task's parameters, so the numbers do not depend on the "
-        f"number of Dask workers). The Fig. 6 feature is a bar {_BAR_WIDTH_PX} px wide and {_BAR_HEIGHT_PX} rows "
+        f"number of workers). The Fig. 6 feature is a bar {_BAR_WIDTH_PX} px wide and {_BAR_HEIGHT_PX} rows "
         f"tall (radiance {_BAR_LEVEL:g} on {_BACKGROUND_LEVEL:g}), captured with CCD noise; the frame is cropped to "
         "the bar, the fit's search range and the blur. The scan line is the mean over the bar's "
         f"{_BAR_HEIGHT_PX - 2 * _EDGE_ROWS_PX} interior rows, the stationary reference's the same way: the residual "
