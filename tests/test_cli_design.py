@@ -74,11 +74,11 @@ def test_polyline_from_csv_and_json(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["design", "parabolic", "--displacement", "4000"], "outside the safe window"),
+    (["design", "parabolic", "--displacement", "4000"], "does not fit the safe window"),
     (["design", "parabolic", "--exposure-s", "0.3005"], "whole number"),
-    (["design", "parabolic", "--segments", "1"], "n_segments"),
+    (["design", "parabolic", "--segments", "1"], "--segments"),
     (["design", "cross", "--exposure-s", "0.3", "--arm-length", "300"], "actuator limit"),
-    (["design", "kernel", "--shape", "disk", "--size-px", "1"], "size_px"),
+    (["design", "kernel", "--shape", "disk", "--size-px", "1"], "--size-px"),
     (["design", "linear", "--start", "1800", "--end", "2300,2048"], "X,Y"),
 ])
 def test_impossible_designs_fail_with_a_clear_message(argv, message, capsys):

@@ -1,5 +1,6 @@
 """Bad input on the command line: one clear line and exit status 2, no traceback, nothing half-written."""
 
+import argparse
 import json
 
 import pytest
@@ -53,7 +54,7 @@ def test_outputs_that_are_folders_or_files_in_the_way(tmp_path, program_file, ca
 
 
 def test_impossible_sizes_are_refused_not_allocated(tmp_path, program_file, capsys):
-    fails(capsys, ["design", "kernel", "--shape", "heart", "--size-px", "1e6"], "size_px must be between 2 and 1000")
+    fails(capsys, ["design", "kernel", "--shape", "heart", "--size-px", "1e6"], "--size-px must be between 2 and 1000")
     fails(capsys, ["capture", "--scene", "head", "--shape", "64,64", "--program", program_file,
                    "--velocity-px-per-s", "1e12,0", "--out", tmp_path / "x.tif"], "more than four sensors")
     fails(capsys, ["simulate-lens", program_file, "--idle-s", "1e9"], "--idle-s must be between")
@@ -68,3 +69,60 @@ def test_type_errors_name_the_expected_form(capsys):
     with pytest.raises(SystemExit):
         main(["demo", "--shape", "big"])
     assert "expected ROWS,COLS (two integers), got 'big'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["design", "parabolic", "--exposure-s", "-1"], "--exposure-s must be a positive finite number"),
+    (["design", "parabolic", "--exposure-s", "1e6"], "--exposure-s = 1e+06 s is longer than the 600 s"),
+    (["design", "parabolic", "--segments", "1"], "--segments must be an integer >= 2"),
+    (["design", "parabolic", "--displacement", "5000"], "--displacement = 5000 does not fit the safe window"),
+    (["design", "parabolic", "--plot", "plotnoext"], "a figure file must end in .png, .svg, .pdf; this name has no "
+                                                     "file extension"),
+    (["design", "cross", "--arm-length", "-3"], "--arm-length must be"),
+])
+def test_errors_name_the_options_the_user_typed(argv, message, capsys):
+    fails(capsys, argv, message)
+
+
+def test_a_folder_given_as_a_file_is_called_a_folder(tmp_path, capsys):
+    for argv in (["simulate-lens", tmp_path], ["device", "dump", tmp_path],
+                 ["capture", "--scene", "bar", "--program", tmp_path, "--out", tmp_path / "x.tif"]):
+        fails(capsys, argv, "is a folder, not a program file")
+    fails(capsys, ["deblur", tmp_path, "--psf-length", "3", "--out", tmp_path / "x.tif"], "is a folder, not an image")
+
+
+def _parsers():
+    from lensmotion.cli import build_parser
+
+    pending = [("lensmotion", build_parser())]
+    while pending:
+        name, parser = pending.pop()
+        yield name, parser
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                pending += [(f"{name} {choice}", sub) for choice, sub in action.choices.items()]
+
+
+def test_every_option_of_every_command_says_what_it_does():
+    missing = [f"{name} {action.option_strings[-1]}" for name, parser in _parsers() for action in parser._actions
+               if action.option_strings and action.help in (None, "") and action.dest != "help"]
+    assert missing == []
+
+
+def test_help_is_written_for_users_not_developers():
+    import importlib
+    import pkgutil
+
+    from lensmotion import cli
+
+    docstrings = {importlib.import_module(f"lensmotion.cli.{name}").__doc__.strip()
+                  for _, name, _ in pkgutil.iter_modules(cli.__path__)} | {cli.__doc__.strip()}
+    for name, parser in _parsers():
+        description = (parser.description or "").strip()
+        assert description and description not in docstrings, f"{name} shows a module docstring, or nothing"
+    assert "Lens positions are the 12-bit readings" in build_help("lensmotion")
+    assert "Lens positions are the 12-bit readings" in build_help("lensmotion design")
+
+
+def build_help(command):
+    return dict(_parsers())[command].format_help()

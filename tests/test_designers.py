@@ -262,7 +262,9 @@ def test_from_kernel_is_reproducible_and_uses_the_optics():
 @pytest.mark.parametrize(
     "call,message",
     [
-        (lambda: designers.parabolic(0.3, 3500, 20), "outside the safe window"),
+        (lambda: designers.parabolic(0.3, 3500, 20), "displacement_positions = 3500 does not fit the safe window"),
+        (lambda: designers.parabolic(0.3, 3000, 20, centre_positions=(1000.0, 2048.0)), "outside the safe window"),
+        (lambda: designers.hold(700.0), "exposure_s = 700 s is longer than the 600 s"),
         (lambda: designers.parabolic(0.01, 100, 20), "20 segments do not fit in 10 ms"),
         (lambda: designers.parabolic(0.3, 1000, 1), "n_segments must be an integer >= 2"),
         (lambda: designers.parabolic(0.3, 1000, 20.0), "n_segments must be an integer >= 2"),

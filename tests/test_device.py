@@ -137,3 +137,32 @@ def test_trace_csv_holds_every_sample_exactly(lens, tmp_path):
     np.testing.assert_array_equal(table[:, 9].astype(bool), result.telemetry.running)
     summary = json.loads("\n".join(line[2:] for line in path.read_text().splitlines() if line.startswith("#")))
     assert summary["telemetry_samples"] == len(lines) - 1
+
+
+def test_one_baud_rate_default_matches_the_controller_firmware():
+    import argparse
+    import re
+    from pathlib import Path
+
+    from lensmotion.cli import device as device_cli
+    from lensmotion.cli import emulate as emulate_cli
+    from lensmotion.link import DEFAULT_BAUDRATE
+
+    source = (Path(__file__).resolve().parents[1] / "firmware" / "port" / "cortex-m" / "hal_stm32f4.c").read_text()
+    assert int(re.search(r"#define UART_BAUD (\d+)u", source).group(1)) == DEFAULT_BAUDRATE
+    for module, argv in ((device_cli, ["device", "status", "--port", "x"]), (emulate_cli, ["emulate"])):
+        parser = argparse.ArgumentParser()
+        module.register(parser.add_subparsers(dest="command"))
+        assert parser.parse_args(argv).baudrate == DEFAULT_BAUDRATE
+
+
+def test_device_status_table_speaks_positions_not_firmware_fixed_point():
+    from lensmotion.cli.device import status_rows
+
+    status = {"state": "idle", "fault": "none", "queue_depth": 0, "tick": 1500, "ref_x_counts_q8": 2048 * 256 + 128,
+              "ref_y_counts_q8": 1000 * 256, "pos_x_counts": 2049, "pos_y_counts": 999, "drive_x_duty": -12,
+              "drive_y_duty": 140, "trigger": 0, "telemetry_dropped": 0}
+    rows = dict(status_rows(status))
+    assert rows["reference position"] == "X 2048.50  Y 1000.00 positions"
+    assert rows["controller tick"].startswith("1500 (1.500 s")
+    assert not any("q8" in name for name in rows)

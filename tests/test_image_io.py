@@ -236,3 +236,19 @@ def test_sidecar_is_valid_json_on_disk(tmp_path):
     write_image(tmp_path / "a.tif", ramp(np.uint8), metadata={"k": 1})
     assert json.loads(sidecar_path(tmp_path / "a.tif").read_text()) == {"k": 1}
     assert image_io.FORMAT_DTYPES[".png"] == (np.dtype(np.uint8), np.dtype(np.uint16))
+
+
+def test_planar_rgb_tiffs_are_read_channel_by_channel(tmp_path):
+    planes = np.stack([np.full((4, 5), value, np.uint16) for value in (10, 20, 30)])
+    tifffile.imwrite(tmp_path / "sep.tif", planes, photometric="rgb", planarconfig="separate")
+    luminance, _ = read_image(tmp_path / "sep.tif", colour="luminance")
+    assert luminance.shape == (4, 5)
+    np.testing.assert_array_equal(luminance, round(0.2126 * 10 + 0.7152 * 20 + 0.0722 * 30))
+
+
+def test_tifffile_complaints_do_not_leak_onto_stderr(tmp_path, capfd):
+    with open(tmp_path / "empty.tif", "wb") as handle:
+        handle.write(b"II*\x00\x00\x00\x00\x00")
+    with pytest.raises(ValueError, match="corrupt, truncated or not a TIF"):
+        read_image(tmp_path / "empty.tif")
+    assert capfd.readouterr().err == ""

@@ -1,13 +1,18 @@
-"""Atomic file output: write beside the target, then rename over it, so no reader sees a half-written file."""
+"""Atomic output: files written beside the target and renamed over it, folders of outputs staged and moved in whole.
+
+No reader sees a half-written file, and a command that fails or is interrupted leaves neither a partial file nor
+a partly written output folder behind.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_bytes_atomic", "write_text_atomic"]
+__all__ = ["atomic_path", "write_bytes_atomic", "write_text_atomic", "StagedFolder", "staged_folder"]
 
 
 def _current_umask():
@@ -60,3 +65,85 @@ def write_text_atomic(path, text):
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     with atomic_path(path) as temporary:
         temporary.write_text(text, encoding="utf-8")
+
+
+class StagedFolder:
+    """Where a command writes the files of an output folder before they are moved into it together.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The staging folder to write into (hidden, beside the output folder's nearest existing ancestor).
+    target : pathlib.Path
+        The output folder the files end up in.
+    """
+
+    def __init__(self, path, target):
+        self.path = Path(path)
+        self.target = Path(target)
+
+    def final(self, path):
+        """The path a staged file will have in the output folder.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A path inside :attr:`path`.
+
+        Returns
+        -------
+        pathlib.Path
+        """
+        return self.target / Path(path).relative_to(self.path)
+
+
+def _nearest_existing_folder(path):
+    path = Path(path).absolute()
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            if not candidate.is_dir():
+                raise NotADirectoryError(f"{candidate} exists and is not a folder")
+            return candidate
+    return Path("/")
+
+
+@contextlib.contextmanager
+def staged_folder(target):
+    """Stage the files of an output folder; move them in on success, discard them on any failure or interrupt.
+
+    On success every staged file replaces the file of the same name in ``target`` (created, with its parents,
+    if missing) by ``os.replace``; other files already there are kept. On an exception, Ctrl-C included,
+    the staged files are deleted and ``target`` is left exactly as it was (not created if it did not exist).
+
+    Parameters
+    ----------
+    target : str or os.PathLike
+        The output folder.
+
+    Yields
+    ------
+    StagedFolder
+
+    Raises
+    ------
+    NotADirectoryError
+        ``target`` or one of its ancestors exists and is not a folder.
+    """
+    target = Path(target)
+    if target.exists() and not target.is_dir():
+        raise NotADirectoryError(f"{target} exists and is not a folder")
+    base = _nearest_existing_folder(target)
+    staging = Path(tempfile.mkdtemp(dir=base, prefix=f".{target.name or 'out'}.partial-"))
+    try:
+        yield StagedFolder(staging, target)
+        target.mkdir(parents=True, exist_ok=True)
+        mask = _current_umask()
+        for source in sorted(staging.rglob("*")):
+            destination = target / source.relative_to(staging)
+            if source.is_dir():
+                destination.mkdir(exist_ok=True)
+            else:
+                os.chmod(source, 0o666 & ~mask)
+                os.replace(source, destination)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

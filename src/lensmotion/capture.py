@@ -460,6 +460,8 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         raise ValueError(f"lens_path must be a LensPath, got {type(lens_path).__name__}")
     if not (math.isfinite(full_scale_photons_per_s) and full_scale_photons_per_s > 0):
         raise ValueError(f"full_scale_photons_per_s must be positive, got {full_scale_photons_per_s!r}")
+    if not (math.isfinite(optics_sigma_px) and optics_sigma_px >= 0):
+        raise ValueError(f"optics_sigma_px must be a finite number >= 0, got {optics_sigma_px!r}")
     optics = optics or units.Optics()
     sensor = sensor or SensorParams()
     workers = workers or _default_workers()

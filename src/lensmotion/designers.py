@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from lensmotion import units
-from lensmotion.program import ActuatorLimits, MotionProgram, ProgramError, Segment
+from lensmotion.program import MAX_PROGRAM_DURATION_S, ActuatorLimits, MotionProgram, ProgramError, Segment
 
 __all__ = [
     "DEFAULT_SETTLE_S",
@@ -81,6 +81,10 @@ def _check_timing(exposure_s, settle_s):
     _check_positive(exposure_s, "exposure_s")
     if not (math.isfinite(settle_s) and settle_s >= units.TICK_S):
         raise ProgramError(f"settle_s must be at least one control tick, got {settle_s!r}")
+    for name, value in (("exposure_s", exposure_s), ("settle_s", settle_s)):
+        if value > MAX_PROGRAM_DURATION_S:
+            raise ProgramError(f"{name} = {value:g} s is longer than the {MAX_PROGRAM_DURATION_S:g} s a program may "
+                               "last")
     for name, value in (("exposure_s", exposure_s), ("settle_s", settle_s)):
         if not units.is_tick_aligned(value):
             raise ProgramError(f"{name} = {value:g} s is not a whole number of {units.TICK_S * 1e3:g} ms ticks")
@@ -160,6 +164,11 @@ def parabolic(
         raise ProgramError(f"direction must be +1 or -1, got {direction!r}")
     unit = _axis_vector(axis) * direction
     centre = np.asarray(centre_positions, dtype=float)
+    window = units.SAFE_MAX_POSITION - units.SAFE_MIN_POSITION
+    if displacement_positions > window:
+        raise ProgramError(f"displacement_positions = {displacement_positions:g} does not fit the safe window "
+                           f"[{units.SAFE_MIN_POSITION}, {units.SAFE_MAX_POSITION}] that the lens may travel ({window} "
+                           "positions wide)")
     vertex = centre - unit * displacement_positions / 2.0
     boundaries_s = _snapped_boundaries_s(settle_s, exposure_s, int(n_segments))
     phase = (boundaries_s - settle_s) / exposure_s

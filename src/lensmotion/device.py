@@ -25,7 +25,7 @@ import numpy as np
 
 from lensmotion import protocol, units
 from lensmotion.atomic import write_text_atomic
-from lensmotion.link import Link, LinkError
+from lensmotion.link import DEFAULT_BAUDRATE, Link, LinkError
 
 __all__ = [
     "TELEMETRY_FLAG_TRIGGER",
@@ -282,7 +282,7 @@ class RunResult:
         return path
 
 
-def open_port(url, baudrate=500000, read_timeout_s=0.002):
+def open_port(url, baudrate=DEFAULT_BAUDRATE, read_timeout_s=0.002):
     """Open a serial port (device path or pyserial URL such as ``socket://host:port``) for :class:`Device`.
 
     Parameters
@@ -290,7 +290,7 @@ def open_port(url, baudrate=500000, read_timeout_s=0.002):
     url : str
         Device path (``/dev/ttyUSB0``, a pty) or pyserial URL.
     baudrate : int, optional
-        Line rate (bit/s; default 500000, the Cortex-M port's).
+        Line rate (bit/s; default :data:`lensmotion.link.DEFAULT_BAUDRATE`, the controller's).
     read_timeout_s : float, optional
         Timeout of one read call (s).
 
@@ -315,7 +315,7 @@ class Device:
     port : str or serial.Serial
         Device path / pyserial URL (opened with :func:`open_port`), or an open port.
     baudrate : int, optional
-        Line speed when opening ``port`` (default 500000, the Cortex-M port's rate; 1 kHz telemetry is
+        Line speed when opening ``port`` (default :data:`lensmotion.link.DEFAULT_BAUDRATE`; 1 kHz telemetry is
         27 kB/s, so at 115200 baud use ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
     ack_timeout_s : float, optional
         Retransmission timeout (see :class:`lensmotion.link.Link`; default 0.05 s).
@@ -327,7 +327,7 @@ class Device:
         watchdog's default is 0.5 s).
     """
 
-    def __init__(self, port, *, baudrate=500000, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0,
+    def __init__(self, port, *, baudrate=DEFAULT_BAUDRATE, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0,
                  heartbeat_s=0.1):
         if not heartbeat_s > 0:
             raise ValueError(f"heartbeat_s must be positive, got {heartbeat_s!r}")

@@ -38,6 +38,7 @@ import numpy as np
 
 from lensmotion import protocol, units
 from lensmotion.atomic import atomic_path
+from lensmotion.link import DEFAULT_BAUDRATE
 from lensmotion.seeding import recordable_seed, resolve_seed
 
 __all__ = [
@@ -205,7 +206,7 @@ class PtyPort:
 class SerialPort:
     """An existing serial port (a real UART adapter, a pyserial URL) as the emulator's line."""
 
-    def __init__(self, url, baudrate=115200):
+    def __init__(self, url, baudrate=DEFAULT_BAUDRATE):
         import serial
 
         try:

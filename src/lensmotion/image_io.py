@@ -20,7 +20,9 @@ downstream scales both alike.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -101,10 +103,22 @@ class _MissingCodecError(ValueError):
     """A TIFF's compression needs a codec that is not installed (the message names both)."""
 
 
+@contextlib.contextmanager
+def _quiet_tifffile():
+    """tifffile logs its complaints about odd files on stderr; lensmotion raises one clear error instead."""
+    logger = logging.getLogger("tifffile")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
 def _read_tiff(path):
     import tifffile
 
-    with tifffile.TiffFile(path) as tiff:
+    with _quiet_tifffile(), tifffile.TiffFile(path) as tiff:
         if not tiff.pages:
             raise ValueError("no image pages")
         page = tiff.pages[0]
@@ -119,6 +133,8 @@ def _read_tiff(path):
             raise
         if photometric == tifffile.PHOTOMETRIC.PALETTE and page.colormap is not None and image.ndim == 2:
             image = np.moveaxis(np.asarray(page.colormap)[:, image], 0, -1)  # indices -> 16-bit RGB
+        elif photometric in _COLOUR_PHOTOMETRICS and page.planarconfig == tifffile.PLANARCONFIG.SEPARATE:
+            image = np.moveaxis(image, -3, -1)  # one plane per channel -> channels last
     return image, photometric in _COLOUR_PHOTOMETRICS
 
 
@@ -164,7 +180,7 @@ def is_colour(path):
             return len(iio.improps(path).shape) == 3
         import tifffile
 
-        with tifffile.TiffFile(path) as tiff:
+        with _quiet_tifffile(), tifffile.TiffFile(path) as tiff:
             return bool(tiff.pages) and tiff.pages[0].photometric in _COLOUR_PHOTOMETRICS
     except (OSError, ValueError, SyntaxError, KeyError, IndexError, EOFError) as error:
         raise ValueError(f"{path}: cannot read the image header ({type(error).__name__}: {error})") from None

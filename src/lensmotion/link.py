@@ -29,7 +29,12 @@ __all__ = [
     "LinkStats",
     "Link",
     "RETRANSMIT_ERRORS",
+    "DEFAULT_BAUDRATE",
 ]
+
+#: Line speed of the controller's UART (the Cortex-M port's ``UART_BAUD``, checked by a test): the default of
+#: every command and class that opens a serial port. A pseudo-terminal ignores it.
+DEFAULT_BAUDRATE = 500_000
 
 #: ``nak`` errors that mean "the frame arrived damaged": the host sends it again.
 RETRANSMIT_ERRORS = frozenset({"bad_crc", "truncated", "bad_length", "oversized"})

@@ -3,19 +3,45 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
 from lensmotion import units
 from lensmotion.atomic import atomic_path
 
-__all__ = ["design_figure", "save_figure", "display_image", "scanline_figure", "psf_figure", "image_grid_figure", "mtf_figure"]
+__all__ = ["FIGURE_SUFFIXES", "check_figure_path", "design_figure", "save_figure", "display_image", "scanline_figure", "psf_figure", "image_grid_figure", "mtf_figure"]
+
+
+#: Figure file formats, by suffix.
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def check_figure_path(path):
+    """Raise ``ValueError`` unless ``path`` ends in a figure suffix (check before a long computation).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The figure file to be written.
+
+    Returns
+    -------
+    str
+        The matplotlib format name (``'png'``, ``'svg'`` or ``'pdf'``).
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in FIGURE_SUFFIXES:
+        found = f"ends in {suffix!r}" if suffix else "has no file extension"
+        raise ValueError(f"{path}: a figure file must end in {', '.join(FIGURE_SUFFIXES)}; this name {found}")
+    return suffix[1:]
 
 
 def save_figure(figure, path, *, dpi=110):
-    """Save a matplotlib figure atomically (PNG, SVG or PDF by the file's suffix)."""
+    """Save a matplotlib figure atomically (PNG, SVG or PDF by the file's suffix, see :func:`check_figure_path`)."""
+    figure_format = check_figure_path(path)
     with atomic_path(path) as temporary:
-        figure.savefig(temporary, dpi=dpi, format=str(path).rsplit(".", 1)[-1].lower())
+        figure.savefig(temporary, dpi=dpi, format=figure_format)
 
 
 def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.2), rate_hz=20_000):

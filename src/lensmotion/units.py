@@ -21,6 +21,7 @@ __all__ = [
     "MICRONS_PER_POSITION",
     "CENTRE_POSITION",
     "SAFE_WINDOW_POSITIONS",
+    "POSITIONS_EXPLAINED",
     "SAFE_MIN_POSITION",
     "SAFE_MAX_POSITION",
     "CONTROL_RATE_HZ",
@@ -69,6 +70,15 @@ SENSOR_HEIGHT_PX = 3248
 PIXEL_PITCH_UM = 7.4
 #: Image shift per lens position, g = N/d from the paper's calibrations (theory reference 2.3).
 DEFAULT_PX_PER_POSITION = 0.178
+
+#: The lens unit in plain words, for help texts and reports.
+POSITIONS_EXPLAINED = (
+    f"Lens positions are the 12-bit readings of the image-stabiliser element's position sensor, per axis: "
+    f"{LENS_POSITIONS_PER_AXIS} positions over about {LENS_TRAVEL_MM:g} mm ({MICRONS_PER_POSITION:.4f} um each), "
+    f"{CENTRE_POSITION} is the centre, and motion stays in the safe window {SAFE_MIN_POSITION}..{SAFE_MAX_POSITION}. "
+    f"One position shifts the image by about {DEFAULT_PX_PER_POSITION} px (--px-per-position), so a parabola of "
+    f"displacement d blurs a still point over N = {DEFAULT_PX_PER_POSITION} d pixels."
+)
 
 _TICK_TOLERANCE = 1e-9
 

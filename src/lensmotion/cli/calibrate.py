@@ -16,7 +16,13 @@ __all__ = ["register", "key_for", "moving_layers", "report_created_db"]
 def register(subparsers):
     """Add the ``calibrate`` sub-command."""
     parser = subparsers.add_parser(
-        "calibrate", help="calibrate the motion PSF from an image pair", description=__doc__,
+        "calibrate", help="calibrate the motion PSF from an image pair",
+        description="Fit the PSF of lens motion from two images of the same still scene: --reference taken with "
+                    "the lens held still, --capture with the lens moving. The paper's 1/sqrt(i) model gives N, the "
+                    "blur length in pixels, and the global shift; the result is stored in the calibration database "
+                    "under the capture's motion program, where `lensmotion deblur --calibration auto` finds it. A "
+                    "poor fit (R^2 below 0.9, or N on the edge of the searched range) is refused unless "
+                    "--accept-poor-fit.",
         epilog="Shifts are (dx, dy) px from zero displacement: vertex_shift_px is the 1/sqrt model's vertex "
                "(sqrt only, null otherwise), centroid_shift_px the kernel's centroid (both methods). shift_px "
                "(in --json and the database) is the fitted model's placement: the vertex for sqrt, the "

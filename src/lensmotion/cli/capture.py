@@ -36,8 +36,13 @@ def register(subparsers):
     """Add the ``capture`` sub-command."""
     from lensmotion.scenes import BUILTIN_SCENES
 
-    parser = subparsers.add_parser("capture", help="simulate a capture through a motion program",
-                                   description=__doc__)
+    parser = subparsers.add_parser(
+        "capture", help="simulate a capture through a motion program",
+        description="Simulate what the camera records while the lens follows --program: a built-in scene or your "
+                    "own image files (a background, moving layers with mattes), blurred by each layer's PSF, through "
+                    "the optics and a CCD with noise. Writes a 16-bit TIFF or PNG with a JSON sidecar that records "
+                    "the program and optics (calibrate and deblur read it). Colour files are used as their Rec. 709 "
+                    "luminance.")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--scene", choices=sorted(BUILTIN_SCENES), help="built-in scene")
     source.add_argument("--background", type=Path, help="background image file (PNG/TIFF, linear)")

@@ -32,8 +32,10 @@ def register(subparsers):
     size.add_argument("--full-size", action="store_true",
                       help=f"simulate the whole {units.SENSOR_WIDTH_PX}x{units.SENSOR_HEIGHT_PX} sensor")
     parser.add_argument("--exposure-s", type=float, default=0.3, help="exposure T (s, default %(default)s)")
-    parser.add_argument("--displacement", type=float, default=1000.0, help="parabola d (positions, default %(default)s)")
-    parser.add_argument("--segments", type=int, default=20, help="N_s (default %(default)s)")
+    parser.add_argument("--displacement", dest="displacement_positions", metavar="POSITIONS", type=float, default=1000.0,
+                        help="parabola displacement d (positions, default %(default)s)")
+    parser.add_argument("--segments", dest="n_segments", metavar="N_S", type=int, default=20,
+                        help="parabola segments N_s (default %(default)s)")
     parser.add_argument("--head-velocity-m-per-s", type=float, default=0.3, help="head speed (default %(default)s)")
     parser.add_argument("--path", choices=("hil", "ideal"), default="hil",
                         help="lens path: firmware-in-the-loop simulation or the ideal path (default %(default)s)")
@@ -49,7 +51,8 @@ def run(args):
     from lensmotion.demo import DemoConfig, run_demo
 
     shape = (units.SENSOR_HEIGHT_PX, units.SENSOR_WIDTH_PX) if args.full_size else args.shape
-    options = dict(exposure_s=args.exposure_s, displacement_positions=args.displacement, n_segments=args.segments,
+    options = dict(exposure_s=args.exposure_s, displacement_positions=args.displacement_positions,
+                   n_segments=args.n_segments,
                    head_velocity_m_per_s=args.head_velocity_m_per_s, path_source=args.path,
                    iterations=args.iterations, seed=args.seed)
     if shape is not None:

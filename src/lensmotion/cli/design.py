@@ -87,54 +87,94 @@ def register(subparsers):
     """Add the ``design`` sub-command and its designers."""
     parser = subparsers.add_parser("design", help="design a lens motion program and analyse it",
                                    description="Design a lens motion program, print v_max, PSF length and the "
-                                               "invariance range, and optionally plot and save it.")
+                                               "invariance range, and optionally plot and save it. "
+                                               "`lensmotion design DESIGNER --help` lists a designer's options.",
+                                   epilog=units.POSITIONS_EXPLAINED)
     designer_parsers = parser.add_subparsers(dest="designer", metavar="DESIGNER", required=True)
 
-    parabolic = designer_parsers.add_parser("parabolic", help="motion-invariant parabola in N_s segments")
-    parabolic.add_argument("--displacement", type=float, default=1000.0,
-                           help="displacement d (positions, default %(default)s)")
-    parabolic.add_argument("--segments", type=int, default=20, help="number of segments N_s (default %(default)s)")
-    parabolic.add_argument("--axis", choices=("x", "y"), default="x")
-    parabolic.add_argument("--direction", type=int, choices=(1, -1), default=1)
-    parabolic.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre of the path")
+    parabolic = designer_parsers.add_parser(
+        "parabolic", help="motion-invariant parabola in N_s segments",
+        description="The paper's motion-invariant path: the lens starts d positions from the vertex, slows to rest "
+                    "at mid-exposure and returns, a parabola approximated by N_s constant-velocity segments, so that "
+                    "objects moving up to v_max share one PSF.")
+    parabolic.add_argument("--displacement", dest="displacement_positions", metavar="POSITIONS", type=float, default=1000.0,
+                           help="displacement d: how far the lens travels (positions, default %(default)s)")
+    parabolic.add_argument("--segments", dest="n_segments", metavar="N_S", type=int, default=20,
+                           help="number of constant-velocity segments N_s (default %(default)s)")
+    parabolic.add_argument("--axis", choices=("x", "y"), default="x",
+                           help="lens axis the parabola moves along: x = along image rows (horizontal motion "
+                                "invariance), y = along columns (default %(default)s)")
+    parabolic.add_argument("--direction", type=int, choices=(1, -1), default=1,
+                           help="+1: the lens moves towards increasing positions, -1: the mirror-image path "
+                                "(default %(default)s)")
+    parabolic.add_argument("--centre", dest="centre_positions", metavar="X,Y", type=_parse_pair, default=(2048.0, 2048.0),
+                           help="X,Y centre of the path (positions, default 2048,2048)")
     _common(parabolic)
 
-    linear = designer_parsers.add_parser("linear", help="constant velocity from START to END")
-    linear.add_argument("--start", type=_parse_pair, required=True, help="X,Y start position (counts)")
-    linear.add_argument("--end", type=_parse_pair, required=True, help="X,Y end position (counts)")
+    linear = designer_parsers.add_parser(
+        "linear", help="constant velocity from START to END",
+        description="The lens moves at constant velocity from --start to --end during the exposure (a linear "
+                    "motion blur, or tracking a subject that moves at that speed).")
+    linear.add_argument("--start", dest="start_positions", metavar="X,Y", type=_parse_pair, required=True,
+                        help="X,Y start position (positions)")
+    linear.add_argument("--end", dest="end_positions", metavar="X,Y", type=_parse_pair, required=True,
+                        help="X,Y end position (positions)")
     _common(linear)
 
-    hold = designer_parsers.add_parser("hold", help="stationary lens (reference capture)")
-    hold.add_argument("--position", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y position (counts)")
+    hold = designer_parsers.add_parser(
+        "hold", help="stationary lens (reference capture)",
+        description="The lens holds still at --position: the reference image of a calibration pair.")
+    hold.add_argument("--position", metavar="X,Y", type=_parse_pair, default=(2048.0, 2048.0),
+                      help="X,Y position (positions, default 2048,2048)")
     _common(hold)
 
     for name, help_text in (("cross", "cross-screen '+' burst"), ("star", "star burst of k arms")):
-        burst = designer_parsers.add_parser(name, help=help_text)
-        burst.add_argument("--arm-length", type=float, default=250.0, help="arm length (positions, default %(default)s)")
+        burst = designer_parsers.add_parser(
+            name, help=help_text,
+            description=f"Custom blur: the lens holds still for most of the exposure and, for --fraction of it, draws "
+                        f"{'a +' if name == 'cross' else 'a star of --arms arms'} of --arm-length positions, which "
+                        "turns every highlight into a cross-screen-filter star (paper, section 6).")
+        burst.add_argument("--arm-length", dest="arm_length_positions", metavar="POSITIONS", type=float, default=250.0,
+                           help="arm length (positions, default %(default)s)")
         burst.add_argument("--fraction", type=float, default=0.1, help="share of the exposure moving (default %(default)s)")
-        burst.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
+        burst.add_argument("--centre", dest="centre_positions", metavar="X,Y", type=_parse_pair, default=(2048.0, 2048.0),
+                           help="X,Y centre (positions)")
         if name == "star":
-            burst.add_argument("--arms", type=int, default=6, help="number of arms (default %(default)s)")
+            burst.add_argument("--arms", dest="n_arms", metavar="K", type=int, default=6, help="number of arms (default %(default)s)")
             burst.add_argument("--angle-deg", type=float, default=0.0, help="direction of the first arm (degrees)")
         _common(burst)
 
-    circle = designer_parsers.add_parser("circle", help="constant-speed circle (ring PSF)")
-    circle.add_argument("--radius", type=float, default=100.0, help="radius (positions, default %(default)s)")
-    circle.add_argument("--vertices", type=int, default=64, help="polygon vertices per turn")
-    circle.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
+    circle = designer_parsers.add_parser(
+        "circle", help="constant-speed circle (ring PSF)",
+        description="The lens runs once around a circle of --radius positions at constant speed, drawing a ring "
+                    "PSF.")
+    circle.add_argument("--radius", dest="radius_positions", metavar="POSITIONS", type=float, default=100.0,
+                        help="radius (positions, default %(default)s)")
+    circle.add_argument("--vertices", dest="n_vertices", metavar="N", type=int, default=64,
+                        help="polygon vertices per turn (default %(default)s)")
+    circle.add_argument("--centre", dest="centre_positions", metavar="X,Y", type=_parse_pair, default=(2048.0, 2048.0),
+                        help="X,Y centre (positions)")
     _common(circle)
 
-    kernel = designer_parsers.add_parser("kernel", help="custom blur: a path whose dwell time draws a kernel image")
+    kernel = designer_parsers.add_parser(
+        "kernel", help="custom blur: a path whose dwell time draws a kernel image",
+        description="Custom blur from any kernel: a built-in --shape or your own --image (brighter means more "
+                    "time); the lens visits its pixels so that the time spent near each is proportional to its "
+                    "brightness.")
     source = kernel.add_mutually_exclusive_group(required=True)
     source.add_argument("--image", help="grayscale kernel image (PNG/TIFF; brighter = more dwell time)")
     source.add_argument("--shape", choices=designers.SHAPE_KERNELS, help="a built-in shape")
     kernel.add_argument("--size-px", type=float, default=12.0, help="radius of a built-in shape (px, default %(default)s)")
-    kernel.add_argument("--points", type=int, help="waypoints (default one per 3 ticks of the exposure)")
-    kernel.add_argument("--centre", type=_parse_pair, default=(2048.0, 2048.0), help="X,Y centre")
+    kernel.add_argument("--points", dest="n_points", metavar="N", type=int, help="waypoints (default one per 3 ticks of the exposure)")
+    kernel.add_argument("--centre", dest="centre_positions", metavar="X,Y", type=_parse_pair, default=(2048.0, 2048.0),
+                        help="X,Y centre (positions)")
     kernel.add_argument("--seed", type=argtypes.seed, default=0, help="seed of the sampling jitter")
     _common(kernel)
 
-    poly = designer_parsers.add_parser("polyline", help="arbitrary points reached at given times")
+    poly = designer_parsers.add_parser(
+        "polyline", help="arbitrary points reached at given times",
+        description="Any path: the lens moves in straight lines between the points of --points, reaching each at "
+                    "its time.")
     poly.add_argument("--points", required=True,
                       help="JSON file: a list of [t_s, x, y] rows (t from the exposure start, x/y in positions), "
                            "or a CSV file with columns t_s,x,y")
@@ -179,22 +219,24 @@ def build_program(args):
     """Build the program that the parsed ``design`` arguments describe (checked against their actuator limits)."""
     limits = limits_from_args(args)
     if args.designer == "parabolic":
-        return designers.parabolic(args.exposure_s, args.displacement, args.segments, axis=args.axis,
-                                   direction=args.direction, centre_positions=args.centre, settle_s=args.settle_s,
-                                   limits=limits)
+        return designers.parabolic(args.exposure_s, args.displacement_positions, args.n_segments, axis=args.axis,
+                                   direction=args.direction, centre_positions=args.centre_positions,
+                                   settle_s=args.settle_s, limits=limits)
     if args.designer == "linear":
-        return designers.linear(args.exposure_s, args.start, args.end, settle_s=args.settle_s, limits=limits)
+        return designers.linear(args.exposure_s, args.start_positions, args.end_positions, settle_s=args.settle_s,
+                                limits=limits)
     if args.designer == "hold":
         return designers.hold(args.exposure_s, args.position, settle_s=args.settle_s)
     if args.designer == "cross":
-        return designers.cross(args.exposure_s, args.arm_length, fraction=args.fraction, centre_positions=args.centre,
-                               settle_s=args.settle_s, limits=limits)
+        return designers.cross(args.exposure_s, args.arm_length_positions, fraction=args.fraction,
+                               centre_positions=args.centre_positions, settle_s=args.settle_s, limits=limits)
     if args.designer == "star":
-        return designers.star(args.exposure_s, args.arm_length, args.arms, fraction=args.fraction,
-                              angle_deg=args.angle_deg, centre_positions=args.centre, settle_s=args.settle_s,
-                                   limits=limits)
+        return designers.star(args.exposure_s, args.arm_length_positions, args.n_arms, fraction=args.fraction,
+                              angle_deg=args.angle_deg, centre_positions=args.centre_positions, settle_s=args.settle_s,
+                              limits=limits)
     if args.designer == "circle":
-        return designers.circle(args.exposure_s, args.radius, n_vertices=args.vertices, centre_positions=args.centre,
+        return designers.circle(args.exposure_s, args.radius_positions, n_vertices=args.n_vertices,
+                                centre_positions=args.centre_positions,
                                 settle_s=args.settle_s, limits=limits)
     if args.designer == "kernel":
         if args.image is not None:
@@ -203,8 +245,8 @@ def build_program(args):
             kernel, _ = read_input_image(args.image, "kernel", "design", sidecar="optional")
         else:
             kernel = designers.shape_kernel(args.shape, args.size_px)
-        return designers.from_kernel(kernel, args.exposure_s, optics=optics_from_args(args), n_points=args.points,
-                                     centre_positions=args.centre, settle_s=args.settle_s, rng=args.seed,
+        return designers.from_kernel(kernel, args.exposure_s, optics=optics_from_args(args), n_points=args.n_points,
+                                     centre_positions=args.centre_positions, settle_s=args.settle_s, rng=args.seed,
                                      limits=limits)
     points = _read_points(args.points)
     return designers.polyline(points[:, 1:], points[:, 0], settle_s=args.settle_s, limits=limits)
@@ -241,6 +283,10 @@ def format_summary(summary, program):
 
 def run(args):
     """Handle ``lensmotion design``."""
+    if args.plot:
+        from lensmotion.plots import check_figure_path
+
+        check_figure_path(args.plot)
     optics = optics_from_args(args)
     program = build_program(args)
     summary = summarize_program(program, optics=optics)

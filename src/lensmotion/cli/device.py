@@ -7,14 +7,16 @@ import sys
 from pathlib import Path
 
 from lensmotion.cli import CliError
+from lensmotion.link import DEFAULT_BAUDRATE
 
-__all__ = ["register", "run_program", "show_status", "dump_program"]
+__all__ = ["register", "run_program", "show_status", "status_rows", "dump_program"]
 
 
 def _add_link_options(parser):
     parser.add_argument("--port", required=True, metavar="PATH",
                         help="serial port or pyserial URL (e.g. the path `lensmotion emulate` prints)")
-    parser.add_argument("--baudrate", type=int, default=500000, help="line speed (default %(default)s, the Cortex-M port's)")
+    parser.add_argument("--baudrate", type=int, default=DEFAULT_BAUDRATE,
+                        help="line speed (default %(default)s, the controller's; a pseudo-terminal ignores it)")
     parser.add_argument("--ack-timeout-ms", type=float, default=50.0, metavar="MS",
                         help="retransmit a frame not acknowledged within this time (default %(default)s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -41,11 +43,17 @@ def register(subparsers):
     run.add_argument("--clear-fault", action="store_true", help="clear a latched controller fault before running")
     run.set_defaults(handler=run_program)
 
-    status = actions.add_parser("status", help="print the controller's identity and status")
+    status = actions.add_parser("status", help="print the controller's identity and status",
+                                description="Identify the controller (firmware version, protocol hash) and print its "
+                                            "state, fault, queued commands, reference and measured lens position "
+                                            "(in positions) and coil drive; --json gives the raw firmware fields.")
     _add_link_options(status)
     status.set_defaults(handler=show_status)
 
-    dump = actions.add_parser("dump", help="print the frames a program is sent as, byte by byte and decoded")
+    dump = actions.add_parser("dump", help="print the frames a program is sent as, byte by byte and decoded",
+                              description="Print the protocol frames that `device run` sends for PROGRAM.json (the "
+                                          "move commands and the start with its exposure trigger), byte by byte "
+                                          "and decoded, without opening any port.")
     dump.add_argument("program", metavar="PROGRAM.json", help="motion program file")
     dump.add_argument("--first-seq", type=int, default=3, metavar="N",
                       help="sequence number of the first command (default %(default)s: what `device run` uses on "
@@ -117,6 +125,34 @@ def run_program(args):
     return 0 if result.ok else 1
 
 
+def status_rows(status):
+    """The controller's status (``Device.status()``) as (name, text) rows in lens positions and plain words.
+
+    Parameters
+    ----------
+    status : dict
+        Fields of the ``status`` message, enums decoded (``--json`` prints them as they are, in firmware units).
+
+    Returns
+    -------
+    list of (str, str)
+    """
+    from lensmotion import units
+
+    reference = [units.fixed_to_positions(status[f"ref_{axis}_counts_q8"]) for axis in "xy"]
+    return [
+        ("state", status["state"]),
+        ("fault", status["fault"]),
+        ("queued commands", str(status["queue_depth"])),
+        ("controller tick", f"{status['tick']} ({status['tick'] * units.TICK_S:.3f} s since reset)"),
+        ("reference position", f"X {reference[0]:.2f}  Y {reference[1]:.2f} positions"),
+        ("measured position", f"X {status['pos_x_counts']}  Y {status['pos_y_counts']} positions"),
+        ("coil drive", f"X {status['drive_x_duty']:+d}  Y {status['drive_y_duty']:+d} (PWM duty counts)"),
+        ("exposure trigger", "on" if status["trigger"] else "off"),
+        ("telemetry dropped", f"{status['telemetry_dropped']} samples"),
+    ]
+
+
 def show_status(args):
     """Handle ``lensmotion device status``."""
     from lensmotion.device import DeviceError
@@ -133,7 +169,7 @@ def show_status(args):
         return 0
     rows = [(key, value) for key, value in identity.to_dict().items()]
     rows[1] = ("protocol_hash", f"{identity.protocol_hash:#010x}")
-    rows += list(status.items())
+    rows += status_rows(status)
     width = max(len(name) for name, _ in rows)
     print("\n".join(f"{name:<{width}}  {value}" for name, value in rows))
     return 0

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from lensmotion.cli import CliError
 from lensmotion.cli.argtypes import probability, seed
+from lensmotion.link import DEFAULT_BAUDRATE
 
 __all__ = ["register", "run"]
 
@@ -29,7 +30,8 @@ def register(subparsers):
     line = parser.add_mutually_exclusive_group()
     line.add_argument("--pty", action="store_true", help="expose the emulator on a new pseudo-terminal (default)")
     line.add_argument("--port", metavar="PATH", help="use this serial port or pyserial URL instead of a pty")
-    parser.add_argument("--baudrate", type=int, default=115200, help="baud rate with --port (default %(default)s)")
+    parser.add_argument("--baudrate", type=int, default=DEFAULT_BAUDRATE,
+                        help="line speed with --port (default %(default)s, the controller's)")
     parser.add_argument("--seed", type=seed, default=None,
                         help="seed of the lens model and the fault draws (a whole number >= 0; default a fresh "
                              "one, recorded in the exit statistics and --record)")

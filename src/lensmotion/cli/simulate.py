@@ -82,19 +82,20 @@ def run(args):
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise CliError(f"--out {out} exists and is not a folder")
-        out.mkdir(parents=True, exist_ok=True)
     try:
         result = simulate_program(program, lens=params, seed=args.seed, idle_s=args.idle_s)
     except (ImportError, OSError) as error:
         raise CliError(f"the firmware host library is not available: {error}") from error
     summary = result.summary()
     if out is not None:
-        stem = path.stem
-        trace_path = result.save(out / f"{stem}-hil.{args.format}")
-        figure_path = out / f"{stem}-hil.png"
-        result.plot(figure_path)
-        summary["trace"] = str(trace_path)
-        summary["plot"] = str(figure_path)
+        from lensmotion.atomic import staged_folder
+
+        with staged_folder(out) as stage:
+            trace_path = result.save(stage.path / f"{path.stem}-hil.{args.format}")
+            figure_path = stage.path / f"{path.stem}-hil.png"
+            result.plot(figure_path)
+        summary["trace"] = str(stage.final(trace_path))
+        summary["plot"] = str(stage.final(figure_path))
     if args.json:
         print(json.dumps(summary, allow_nan=False))
     else:

@@ -48,9 +48,12 @@ def _handle(args):
         config = replace(config, seed=args.seed)
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    from lensmotion.atomic import staged_folder
+
     out_dir = Path(args.out)
-    with open_runner(args.scheduler, args.workers) as runner:
-        rows, files = run_sweep(config, out_dir, runner=runner, progress=not args.json)
+    with open_runner(args.scheduler, args.workers) as runner, staged_folder(out_dir) as stage:
+        rows, staged_files = run_sweep(config, stage.path, runner=runner, progress=not args.json)
+        files = [stage.final(path) for path in staged_files]
     if args.json:
         print(json.dumps({"config": str(args.config), "out": str(out_dir), "rows": rows,
                           "files": [str(path) for path in files]}))
