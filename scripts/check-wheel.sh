@@ -6,6 +6,9 @@ case "$(basename "$wheel")" in
   *-manylinux*) ;;
   *) echo "check-wheel: $wheel has no manylinux platform tag" >&2; exit 1 ;;
 esac
+if ! python3 -m zipfile -l "$wheel" | grep -q "dist-info/licenses/LICENSE"; then
+  echo "check-wheel: $wheel carries no LICENSE" >&2; exit 1
+fi
 scratch="$(mktemp -d)"
 trap 'rm -rf "$scratch"' EXIT
 python3 -m venv "$scratch/venv"

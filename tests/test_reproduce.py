@@ -120,6 +120,18 @@ def test_cli_reproduce_eq3(tmp_path):
 
 
 @pytest.mark.native
+def test_strict_fails_a_run_with_a_disagreeing_row(tmp_path, capsys):
+    from lensmotion.cli import main
+
+    argv = ["reproduce", "eq3", "--quick", "--workers", "0", "--focal-length-mm", "50", "--json"]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 0, "disagreements are reported, not an error"
+    report = json.loads(capsys.readouterr().out)
+    assert [d["experiment"] for d in report["disagreements"]] == ["eq3"]
+    assert main([*argv, "--strict", "--out", str(tmp_path / "b")]) == 1
+    assert "1 comparison(s) disagree with the paper (--strict)" in capsys.readouterr().err
+    assert main(["reproduce", "eq3", "--quick", "--workers", "0", "--strict", "--out", str(tmp_path / "c")]) == 0
+
+
 def test_fig4_ringing_visible(quick):
     result = quick("fig4")
     for comparison in result.comparisons:

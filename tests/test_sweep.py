@@ -187,3 +187,20 @@ def test_parabolic_design_used_by_tasks_is_the_designer():
     program = designers.parabolic(0.4, 800, 10)
     _, positions = program.exposure_path()
     assert result["psf_length_px"] == pytest.approx(0.178 * np.ptp(positions[:, 0]))
+
+
+def test_the_shipped_example_runs_and_its_table_is_aligned(tmp_path, capsys):
+    from lensmotion.cli import main
+
+    assert main(["sweep", "--example"]) == 0
+    example = capsys.readouterr().out
+    config_path = _write(tmp_path, "sweep.toml", example.replace('"psnr_deblurred"', '"psf_length"'))
+    assert sweep.load_config(config_path).name == "exposure_vs_speed"
+    assert main(["sweep", str(config_path), "--workers", "0", "--out", str(tmp_path / "o")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    header, rule, rows = lines[0], lines[1], lines[2:]
+    assert len(rows) == 9 and set(rule) == {"-", " "}
+    starts = [index for index, char in enumerate(rule) if char == "-" and (index == 0 or rule[index - 1] == " ")]
+    for line in [header, *rows]:
+        assert all(line[index - 2:index] == "  " for index in starts[1:]), f"columns start where the rule does: {line}"
+    assert main(["sweep"]) == 2 and "lensmotion sweep --example > sweep.toml" in capsys.readouterr().err
