@@ -86,3 +86,50 @@ def test_load_scene_from_files(tmp_path):
     write_image(tmp_path / "small.tif", np.zeros((5, 5), np.uint16))
     with pytest.raises(ValueError, match="must match"):
         load_scene(tmp_path / "bg.tif", [(tmp_path / "small.tif", tmp_path / "matte.tif", (0.0, 0.0))])
+
+
+def _largest_repeat(image, axis):
+    """Largest normalised autocorrelation of ``image`` along ``axis`` at lags from 1/8 to 1/2 of its extent."""
+    lines = np.moveaxis(image, axis, -1)
+    lines = lines - lines.mean(axis=-1, keepdims=True)
+    size = lines.shape[-1]
+    spectrum = np.fft.rfft(lines, n=2 * size, axis=-1)
+    correlation = np.fft.irfft(np.abs(spectrum) ** 2, axis=-1)[..., :size].reshape(-1, size).sum(axis=0)
+    correlation /= size - np.arange(size)
+    correlation /= correlation[0]
+    return float(correlation[size // 8:size // 2 + 1].max())
+
+
+@pytest.mark.parametrize("shape", [(1200, 1600), (256, 1400)])
+def test_head_background_is_not_tiled(shape):
+    """A tiled texture repeats itself exactly; bricks with their own grain only share the mortar pattern."""
+    background = head_scene(shape).background
+    assert _largest_repeat(background, axis=1) < 0.5, "the texture repeats along x: it is tiled"
+    if shape[0] >= 1024:
+        assert _largest_repeat(background, axis=0) < 0.75, "the texture repeats along y: it is tiled"
+
+
+@pytest.mark.parametrize("shape", [(1200, 1600), (256, 1400), (240, 360)])
+def test_head_background_has_no_seam_down_the_frame(shape):
+    """No straight discontinuity runs down the frame: a vertical seam, blurred along x, leaves a ghost.
+
+    A running-bond wall staggers its head joints, so a column crosses a joint in about half the courses; the
+    25th percentile over rows of the jump across a column boundary then stays near the texture's own level
+    (at most about 5 times the median column here; the tiled photograph reached 160 to 185). Rows through the
+    white calibration bars are left out: their edges are meant to be there.
+    """
+    background = head_scene(shape).background
+    background = background[~np.any(background == 0.55, axis=1)]
+    jump = np.percentile(np.abs(background[:, 3:] - background[:, :-3]), 25, axis=0)
+    assert jump.max() < 10 * np.median(jump)
+
+
+def test_head_background_keeps_its_level_and_names_its_source():
+    scene = head_scene((240, 360), background_level=0.3, bar_level=0.9)
+    wall = scene.background[scene.background != 0.9]
+    assert wall.mean() == pytest.approx(0.3, rel=0.05)
+    assert wall.std() > 0.15 * wall.mean(), "a textured wall, not a flat field"
+    source = scene.metadata["background"]
+    assert source.startswith("brick_wall") and "skimage.data.gravel" in source
+    np.testing.assert_array_equal(scene.background, head_scene((240, 360), background_level=0.3,
+                                                               bar_level=0.9).background)

@@ -9,13 +9,15 @@ background with static white bars, as in Fig. 7):
 4. calibrate the PSF length N and the global shift from that pair (the paper's procedure, shift automatic);
 5. capture the moving head through the stationary lens (ordinary motion blur) and through the parabola;
 6. deblur the motion-invariant captures with the calibrated PSF (Richardson-Lucy);
-7. write images, plots, ``summary.json`` and an HTML report.
+7. write images, zoomed before/after crops, plots, ``summary.json`` and an HTML report (``report.html``, a
+   self-contained folder with relative links, readable on any screen width).
 """
 
 from __future__ import annotations
 
 import html
 import json
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +25,136 @@ from pathlib import Path
 import numpy as np
 
 from lensmotion import designers, units
-from lensmotion.atomic import write_text_atomic
+from lensmotion.atomic import staged_folder, write_text_atomic
 
 __all__ = ["DemoConfig", "run_demo", "psnr_db"]
+
+
+#: Display exponent of the 8-bit previews and crops.
+DISPLAY_GAMMA = 1 / 2.2
+#: Width of the head crop window as a fraction of the head's width, and the crops' target size (px).
+HEAD_CROP_FRACTION = 0.27
+CROP_TARGET_PX = 560
+#: Centre of the head crop (an eye) relative to the head's centre, as fractions of its (rows, cols).
+HEAD_CROP_OFFSET_RC = (-0.03, 0.125)
+#: The images of each zoomed crop, in the order shown: (full-frame name, title).
+CROP_IMAGES = (("moving-static-lens", "stationary lens"), ("moving-motion-invariant", "moving lens (parabola)"),
+               ("moving-motion-invariant-deblurred", "moving lens, deblurred"), ("reference", "sharp reference"))
+REFERENCE_SOURCES = {"head": "the sharp scene with the head moved by {shift_px} px along x, where the "
+                                "deblurred image shows it",
+                     "bar": "sharp-scene.tif"}
+CROP_REGION_TITLES = {"head": "The moving head (an eye)", "bar": "A static white bar on the wall"}
+CROP_REGION_NOTES = {
+    "head":
+        "Through the stationary lens the head is smeared along its motion; with the moving lens it gets the "
+        "wall's blur, which deblurring removes. Deblurred, the head appears {shift_px} px right of where it "
+        "started: its blur, like the wall's, has its sharp peak at the moment the moving lens kept pace with it, "
+        "and that is where the lens imaged it then. The window follows it there, and so does the reference.",
+    "bar":
+        "The stationary lens keeps the still bar sharp; the moving lens blurs it like everything else, and "
+        "deblurring brings it back (near the frame edge, where deblurring has less to work with).",
+}
+#: The full frames of the report, in two groups: (heading, image names).
+FRAME_GROUPS = (("The moving head", ("sharp-scene", "moving-static-lens", "moving-motion-invariant",
+                                     "moving-motion-invariant-deblurred")),
+                ("The still scene: calibration pair and its deblurred capture",
+                 ("reference-static-lens", "static-motion-invariant", "static-motion-invariant-deblurred")))
+IMAGE_CAPTIONS = {
+    "sharp-scene": "The sharp scene at the start of the exposure: a head in front of a brick wall with four white "
+                   "bars.",
+    "reference-static-lens": "Still scene, stationary lens: the reference for the calibration.",
+    "static-motion-invariant": "Still scene, moving lens: every point gets the same blur, whose length and shift the "
+                               "calibration measures against the reference.",
+    "moving-static-lens": "Moving head, stationary lens: the wall is sharp, the head smeared (ordinary motion blur, "
+                          "different for every speed).",
+    "moving-motion-invariant": "Moving head, moving lens: head and wall share one blur.",
+    "moving-motion-invariant-deblurred": "That capture deblurred with the calibrated blur.",
+    "static-motion-invariant-deblurred": "The still-scene capture deblurred with the calibrated blur.",
+}
+OVERVIEW_ALT = ("Four panels: the sharp scene; the moving head smeared through a stationary lens; head and wall "
+                "equally blurred through the moving lens; and that image deblurred.")
+OVERVIEW_CAPTION = ("Top left: the sharp scene. Top right: a stationary lens keeps the wall sharp but smears the "
+                    "moving head. Bottom left: with the lens sweeping along the parabola, head and wall get the same "
+                    "blur. Bottom right: that capture deblurred with the one calibrated blur; head and wall are sharp "
+                    "again.")
+PLOT_CAPTIONS = (
+    ("design", "Three plots of the lens program: lens position against time, blur profiles at several speeds, and "
+               "their contrast against spatial frequency.",
+     "<b>The lens program.</b> Left: lens position against time (grey: the exposure). Middle: the blur (PSF) of "
+     "objects at several speeds, as fractions of v<sub>max</sub>; up to v<sub>max</sub> they share the same sharp "
+     "peak. Right: how much contrast each blur keeps at each spatial frequency (MTF)."),
+    ("lens-simulation", "Commanded and simulated lens path, tracking error and coil drive against time.",
+     "<b>The lens, simulated with the firmware in the loop.</b> Commanded against true path on each axis, the "
+     "tracking error, and the drive of the voice coil."),
+    ("scanline", "Brightness along one row through a white bar in three images.",
+     "<b>One row through a white bar</b> (cf. the paper's Fig. 6): stationary lens, moving lens, and the "
+     "stationary-lens image blurred with the fitted blur, which matches the moving-lens one."),
+    ("psf", "Blur profiles against displacement on a log scale.",
+     "<b>The blurs (PSFs):</b> the wall's (from the lens path the captures used), the moving head's, and the "
+     "calibrated 1/&radic; model, each at its true offset. Within the invariance range the head's blur keeps the "
+     "same sharp peak; its faint tail differs."),
+    ("mtf", "Contrast kept against spatial frequency for the three blurs.",
+     "<b>Their MTFs:</b> the contrast each blur keeps at each spatial frequency. None falls to zero, so no detail "
+     "is lost for good and deblurring is stable; contrast falls off roughly as 1/&radic;f."),
+)
+#: Terms the page uses, in plain words.
+GLOSSARY = (
+    ("PSF (blur)", "Point spread function: the small streak a single bright point becomes in the image; the blur of "
+                   "the whole image is every point spread that way."),
+    ("1/&radic; blur", "The PSF of parabolic lens motion: bright at one end (the vertex, where the lens moved with "
+                       "the object) and fading as one over the square root of the distance."),
+    ("N", "Length of the blur in pixels, fitted from the calibration pair."),
+    ("d, lens position", "Full travel of the lens; lens positions are the controller's position units, "
+                         "each shifting the image by a fixed number of pixels."),
+    ("N<sub>s</sub>", "Number of constant-speed segments the controller uses to approximate the parabola."),
+    ("v<sub>max</sub>", "The fastest object speed the lens motion covers; slower objects get the same blur."),
+    ("Firmware in the loop", "A simulation in which the controller's own C code runs against a physical model of "
+                             "the lens, tick by tick, instead of assuming the lens follows commands perfectly."),
+    ("PSNR", "Peak signal-to-noise ratio, in decibels (dB): 10 log10(1 / mean squared error) against the sharp "
+             "scene, with 1 the sensor's full scale. Higher is better; +6 dB halves the typical (root-mean-square) "
+             "error."),
+    ("L1 distance", "The summed absolute difference of two PSFs (each summing to 1) after the best shift: 0 for "
+                    "identical, 2 for non-overlapping."),
+    ("MTF", "Modulation transfer function: the fraction of contrast a blur keeps at each spatial frequency."),
+    ("Richardson-Lucy", "The iterative deblurring method used here."),
+    ("px, px/s", "Sensor pixels, and image speed in pixels per second."),
+)
+REPORT_CSS = """
+:root{color-scheme:light;--ink:#1f2328;--muted:#57606a;--line:#d0d7de;--accent:#0b5cad}
+*{box-sizing:border-box}
+body{margin:0 auto;max-width:1200px;padding:1rem clamp(0.75rem,3vw,2rem) 3rem;font:16px/1.55 system-ui,-apple-system,
+"Segoe UI",Roboto,"DejaVu Sans",sans-serif;color:var(--ink);background:#fff}
+h1{font-size:clamp(1.5rem,3.5vw,2.2rem);line-height:1.2;margin:0.5rem 0}
+h2{margin-top:2.5rem;border-bottom:1px solid var(--line);padding-bottom:0.25rem}
+h3{margin-bottom:0.25rem}
+a{color:var(--accent)}
+.lead{font-size:1.08rem;max-width:75ch}
+.result{font-size:1.15rem;font-weight:600;padding:0.6rem 0.9rem;border-left:4px solid var(--accent);
+background:#f3f7fb;max-width:75ch}
+nav{margin:1rem 0;color:var(--muted)}
+figure{margin:0}
+img{display:block;max-width:100%;height:auto;background:#eee}
+figcaption{font-size:0.9rem;color:var(--muted);margin-top:0.35rem}
+.grid{display:grid;gap:1rem;align-items:start}
+.frames{grid-template-columns:repeat(auto-fit,minmax(min(100%,250px),1fr))}
+.frames img{width:100%}
+.crops{grid-template-columns:repeat(auto-fit,minmax(min(100%,250px),1fr))}
+.crops img{width:100%;image-rendering:pixelated}
+.plot{margin:1.25rem 0}
+.plot img{margin:0 auto}
+.note{color:var(--muted);max-width:90ch}
+.table{overflow-x:auto}
+table{border-collapse:collapse;width:100%}
+th,td{border-bottom:1px solid var(--line);padding:0.45rem 0.6rem;text-align:left;vertical-align:top}
+tbody th{font-weight:600;width:22%}
+td:nth-child(2){white-space:nowrap}
+td:nth-child(3){color:var(--muted)}
+dl{display:grid;grid-template-columns:minmax(8rem,max-content) 1fr;gap:0.35rem 1.25rem}
+dt{font-weight:600}
+dd{margin:0}
+@media (max-width:640px){td:nth-child(2){white-space:normal}dl{grid-template-columns:1fr}dd{margin-bottom:0.5rem}}
+footer{margin-top:3rem;color:var(--muted);font-size:0.9rem}
+"""
 
 
 @dataclass(frozen=True)
@@ -246,60 +375,175 @@ def run_demo(out_dir, config=None, *, progress=True):
         "elapsed_s": None,
     }
 
-    out.mkdir(parents=True, exist_ok=True)
-    program.save(out / "program.json")
-    plots.save_figure(plots.design_figure(program, optics=config.optics), out / "design.png")
-    if config.path_source == "hil":
-        simulation.plot(out / "lens-simulation.png")
-    metadata = {"demo": config.to_dict(), "calibration": calibration.to_dict() | {"kernel": None}}
-    images = {
-        "sharp-scene": (moving_scene.composite(), "float"),
-        "reference-static-lens": (reference.dn, "dn"),
-        "static-motion-invariant": (static_capture.dn, "dn"),
-        "moving-static-lens": (conventional.dn, "dn"),
-        "moving-motion-invariant": (moving_capture.dn, "dn"),
-        "moving-motion-invariant-deblurred": (deblurred_moving, "float"),
-        "static-motion-invariant-deblurred": (deblurred_static, "float"),
-    }
-    white = float(np.percentile(reference_radiance, 99.5))
-    previews = {}
-    for name, (image, kind) in images.items():
-        if kind == "dn":
-            image_io.write_image(out / f"{name}.tif", image, metadata=metadata)
-            preview = reference.to_radiance(image)
-        else:
-            image_io.write_image(out / f"{name}.tif", np.asarray(image, dtype=np.float32), metadata=metadata)
-            preview = image
-        previews[name] = plots.display_image(preview, white=white)
-        image_io.write_image(out / f"{name}.png", previews[name])
-    overview = {"sharp scene (head moving at %.0f px/s)" % head_velocity_px_per_s: previews["sharp-scene"],
-                "stationary lens: ordinary motion blur": previews["moving-static-lens"],
-                "parabolic lens motion: one PSF for head and background": previews["moving-motion-invariant"],
-                f"deblurred with the calibrated PSF (N = {calibration.n_px})":
-                    previews["moving-motion-invariant-deblurred"]}
-    plots.save_figure(plots.image_grid_figure(overview), out / "overview.png")
-    plots.save_figure(plots.scanline_figure(
-        {"stationary lens": reference_radiance, "parabolic motion": static_radiance,
-         "stationary, blurred with the fitted PSF": capture_module.apply_psf(reference_radiance, calibrated_psf)},
-        row=_bar_row(static_scene), title=f"Scan line through a bar (fitted N = {calibration.n_px})"),
-        out / "scanline.png")
-    kernels = {"true static PSF (simulated lens path)": true_kernel,
-               f"PSF on the moving head ({head_velocity_px_per_s:.0f} px/s)": moving_kernel,
-               f"calibrated 1/sqrt PSF, N = {calibration.n_px}": calibrated_psf}
-    plots.save_figure(plots.psf_figure(kernels), out / "psf.png")
-    plots.save_figure(plots.mtf_figure(kernels), out / "mtf.png")
-    summary["elapsed_s"] = time.perf_counter() - started
-    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
-    write_text_atomic(out / "report.html", _report_html(summary, list(images), out))
+    with staged_folder(out) as stage:  # files move into out together, or not at all
+        folder = stage.path
+        program.save(folder / "program.json")
+        plots.save_figure(plots.design_figure(program, optics=config.optics), folder / "design.png")
+        if config.path_source == "hil":
+            simulation.plot(folder / "lens-simulation.png")
+        metadata = {"demo": config.to_dict(), "calibration": calibration.to_dict() | {"kernel": None}}
+        images = {
+            "sharp-scene": (moving_scene.composite(), "float"),
+            "reference-static-lens": (reference.dn, "dn"),
+            "static-motion-invariant": (static_capture.dn, "dn"),
+            "moving-static-lens": (conventional.dn, "dn"),
+            "moving-motion-invariant": (moving_capture.dn, "dn"),
+            "moving-motion-invariant-deblurred": (deblurred_moving, "float"),
+            "static-motion-invariant-deblurred": (deblurred_static, "float"),
+        }
+        white = float(np.percentile(reference_radiance, 99.5))
+        display = {"white_radiance": white, "gamma": DISPLAY_GAMMA,
+                   "mapping": "8-bit display preview: radiance / white_radiance clipped to [0, 1], raised to gamma, "
+                              "times 255; not linear data (use the TIFF)"}
+        previews = {}
+        linear = {}
+        for name, (image, kind) in images.items():
+            if kind == "dn":
+                image_io.write_image(folder / f"{name}.tif", image, metadata=metadata)
+                linear[name] = reference.to_radiance(image)
+            else:
+                image_io.write_image(folder / f"{name}.tif", np.asarray(image, dtype=np.float32), metadata=metadata)
+                linear[name] = image
+            previews[name] = plots.display_image(linear[name], white=white, gamma=DISPLAY_GAMMA)
+            image_io.write_image(folder / f"{name}.png", previews[name],
+                                 metadata=metadata | {"preview": {"of": f"{name}.tif", "shows": IMAGE_CAPTIONS[name],
+                                                                  "display": display}})
+        head_shift_px = int(round(_vertex_offset_px(moving_kernel) - _vertex_offset_px(calibrated_psf)))
+        head_centre_rc = moving_scene.metadata["head_centre_rc"]
+        shifted_head_scene = scenes.head_scene(config.shape, velocity_px_per_s=(0.0, 0.0),
+                                               head_centre_rc=(head_centre_rc[0], head_centre_rc[1] + head_shift_px))
+        references = {"head": shifted_head_scene.composite(), "bar": moving_scene.composite()}
+        crops = _write_crops(folder, moving_scene, linear, references, head_shift_px=head_shift_px, white=white,
+                             display=display, metadata=metadata)
+        summary["head_shift_in_deblurred_px"] = head_shift_px
+        summary["crops"] = crops
+        overview = {f"sharp scene: the head moves right at {config.head_velocity_m_per_s:g} m/s "
+                    f"({head_velocity_px_per_s:.0f} px/s)": previews["sharp-scene"],
+                    "stationary lens: the moving head is smeared": previews["moving-static-lens"],
+                    "lens swept along a parabola: one blur for head and wall": previews["moving-motion-invariant"],
+                    f"deblurred with the one calibrated blur ({calibration.n_px} px long)":
+                        previews["moving-motion-invariant-deblurred"]}
+        plots.save_figure(plots.image_grid_figure(overview), folder / "overview.png")
+        plots.save_figure(plots.scanline_figure(
+            {"stationary lens": reference_radiance, "parabolic motion": static_radiance,
+             "stationary, blurred with the fitted PSF": capture_module.apply_psf(reference_radiance, calibrated_psf)},
+            row=_bar_row(static_scene), title=f"Scan line through a bar (fitted N = {calibration.n_px})"),
+            folder / "scanline.png")
+        kernels = {"true static PSF (simulated lens path)": true_kernel,
+                   f"PSF on the moving head ({head_velocity_px_per_s:.0f} px/s)": moving_kernel,
+                   f"calibrated 1/sqrt PSF, N = {calibration.n_px}": calibrated_psf}
+        plots.save_figure(plots.psf_figure(kernels), folder / "psf.png")
+        plots.save_figure(plots.mtf_figure(kernels), folder / "mtf.png")
+        summary["elapsed_s"] = time.perf_counter() - started
+        write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+        write_text_atomic(folder / "report.html", _report_html(summary, list(images), folder))
     bar.update()
     bar.close()
     return summary
 
 
+def _bar_box(scene):
+    """``(row_start, row_stop, col_start, col_stop)`` of the top-left calibration bar of the head scene.
+
+    The margins are those of :func:`lensmotion.scenes.head_scene` (a twentieth of the frame).
+    """
+    rows, cols = scene.shape
+    height_px, width_px = scene.metadata.get("bar_size_rc", [max(4, rows // 6), max(2, cols // 60)])
+    top, left = max(2, rows // 20), max(2, cols // 20)
+    return top, top + int(height_px), left, left + int(width_px)
+
+
 def _bar_row(scene):
     """A row through the top calibration bars of the head scene."""
-    size = scene.metadata.get("bar_size_rc", [max(4, scene.shape[0] // 6), 0])
-    return int(max(2, scene.shape[0] // 20) + size[0] // 2)
+    top, bottom, _, _ = _bar_box(scene)
+    return int((top + bottom) // 2)
+
+
+def _vertex_offset_px(kernel):
+    """Displacement along x (px) of a PSF's peak (the 1/sqrt vertex) from its zero-displacement origin."""
+    return float((np.argmax(kernel.profile("x")) - kernel.origin_rc[1]) * kernel.bin_px)
+
+
+def _window(centre_rc, size_px, shape):
+    """A ``size_px`` x ``size_px`` window centred on ``centre_rc``, moved inside a frame of ``shape``.
+
+    Returns ``(row_start, row_stop, col_start, col_stop)``.
+    """
+    bounds = []
+    for centre, extent in zip(centre_rc, shape):
+        start = int(np.clip(round(centre - size_px / 2), 0, max(0, extent - size_px)))
+        bounds += [start, min(extent, start + size_px)]
+    return tuple(bounds)
+
+
+def _write_crops(out, scene, linear, references, *, head_shift_px, white, display, metadata):
+    """Write the zoomed before/after crops: PNGs up-scaled by pixel repetition, each with a JSON sidecar.
+
+    Two square windows, ``HEAD_CROP_FRACTION`` of the head's width on a side: an eye of the head, where the
+    deblurred image shows it, and the top end of the top-left calibration bar, the bar near the window's left
+    side and the wall to its right (away from the frame edge, where deconvolution has less to work with).
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        Output folder.
+    scene : Scene
+        The moving-head scene (its head and bar geometry place the windows).
+    linear : dict of str to ndarray, shape (rows, cols)
+        Full frames in radiance units (relative to full scale) by image name.
+    references : dict of str to ndarray, shape (rows, cols)
+        Sharp reference radiance for each region ('head': the head where the deblurred image shows it,
+        'bar': the scene at the start of the exposure).
+    head_shift_px : int
+        Where the deblurred image shows the head, relative to its position at the start of the exposure (px
+        along x).
+    white : float
+        Radiance shown as white in the previews.
+    display : dict
+        The display mapping, recorded in the sidecars.
+    metadata : dict
+        Demo settings and calibration, recorded in the sidecars.
+
+    Returns
+    -------
+    dict
+        For each region: title, window (rows and columns of the frame), up-scaling factor and the crops
+        (file, image, title, PSNR in the window in dB).
+    """
+    from lensmotion import image_io, plots
+
+    head_rows, head_cols = scene.metadata["head_size_rc"]
+    size_px = max(24, int(round(HEAD_CROP_FRACTION * head_cols)))
+    factor = max(2, int(np.ceil(CROP_TARGET_PX / size_px)))
+    centre_r, centre_c = scene.metadata["head_centre_rc"]
+    bar_top, _, bar_left, _ = _bar_box(scene)
+    centres = {"head": (centre_r + HEAD_CROP_OFFSET_RC[0] * head_rows,
+                        centre_c + head_shift_px + HEAD_CROP_OFFSET_RC[1] * head_cols),
+               "bar": (bar_top, bar_left - size_px / 8 + size_px / 2)}
+    regions = {}
+    for region, centre_rc in centres.items():
+        top, bottom, left, right = _window(centre_rc, size_px, scene.shape)
+        mask = np.zeros(scene.shape, dtype=bool)
+        mask[top:bottom, left:right] = True
+        entries = []
+        for name, title in CROP_IMAGES:
+            image = references[region] if name == "reference" else linear[name]
+            preview = plots.display_image(image[top:bottom, left:right], white=white, gamma=DISPLAY_GAMMA)
+            file_name = f"crop-{region}-{name}.png"
+            image_io.write_image(out / file_name, np.repeat(np.repeat(preview, factor, axis=0), factor, axis=1),
+                                 metadata=metadata | {"crop": {
+                                     "of": REFERENCE_SOURCES[region].format(shift_px=head_shift_px)
+                                           if name == "reference" else f"{name}.tif",
+                                     "region": region, "rows": [top, bottom], "cols": [left, right],
+                                     "upscale_factor": factor,
+                                     "resampling": f"nearest neighbour: each frame pixel is a {factor} x {factor} "
+                                                   "block",
+                                     "display": display}})
+            entries.append({"file": file_name, "image": name, "title": title,
+                            "psnr_db": psnr_db(image, references[region], mask) if name != "reference" else None})
+        regions[region] = {"title": CROP_REGION_TITLES[region], "rows": [top, bottom], "cols": [left, right],
+                           "upscale_factor": factor, "crops": entries}
+    return regions
 
 
 def _json_default(value):
@@ -310,75 +554,177 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def _png_size(path):
+    """(width, height) in pixels from a PNG file's IHDR chunk."""
+    with open(path, "rb") as handle:
+        header = handle.read(24)
+    if header[:8] != b"\x89PNG\r\n\x1a\n" or header[12:16] != b"IHDR":
+        raise ValueError(f"{path}: not a PNG file")
+    return struct.unpack(">II", header[16:24])
+
+
+def _figure(src, alt, caption, out, css_class="", *, link=False):
+    """One ``<figure>``: the image with its intrinsic size (so the page keeps its aspect ratio), alt text, caption.
+
+    ``link`` wraps the image in a link to itself (full resolution in the browser).
+    """
+    width, height = _png_size(out / src)
+    klass = f' class="{css_class}"' if css_class else ""
+    image = (f'<img src="{html.escape(src)}" width="{width}" height="{height}" alt="{html.escape(alt)}">')
+    if link:
+        image = f'<a href="{html.escape(src)}">{image}</a>'
+    return f"<figure{klass}>{image}<figcaption>{caption}</figcaption></figure>"
+
+
 def _report_html(summary, image_names, out):
-    """A self-contained HTML page (images referenced beside it) explaining what the demo did and found."""
+    """The report page: responsive, in plain words, with images beside it in ``out`` (relative links only).
+
+    Parameters
+    ----------
+    summary : dict
+        The demo's summary (the content of ``summary.json``, crops included).
+    image_names : list of str
+        Full frames written as ``<name>.png`` (preview) and ``<name>.tif`` (data).
+    out : pathlib.Path
+        The output folder; plots missing from it (the lens simulation of an ideal-path run) are left out.
+
+    Returns
+    -------
+    str
+        The HTML page.
+    """
+    esc = html.escape
     design = summary["design"]
     config = summary["config"]
     low, high = design["invariant_velocity_range_px_per_s"]
+    px_per_position = config["optics"]["px_per_position"]
+    hil = config["path_source"] == "hil"
+    gain_db = summary["psnr_deblurred_db"] - summary["psnr_capture_db"]
+    inside = summary["head_inside_invariance_range"]
+    path_words = ("simulated with the firmware in the loop: the lens controller's real C firmware (1 kHz position "
+                  "control) drives a physical model of the lens (mass, spring, friction, voice coil, position "
+                  "sensor), so the path carries the small tracking errors a real lens would have"
+                  if hil else
+                  "the ideal commanded path, without lens dynamics (the default run simulates the lens with the "
+                  "firmware in the loop)")
     rows = [
-        ("Exposure T", f"{config['exposure_s'] * 1e3:.0f} ms"),
-        ("Displacement d / segments N_s", f"{config['displacement_positions']:g} positions / {config['n_segments']}"),
-        ("v_max (eq. 3)", f"{design['v_max_positions_per_s']:.0f} positions/s = {design['v_max_px_per_s']:.0f} px/s"
-                          f" = {design['v_max_m_per_s']:.3f} m/s"),
-        ("Invariance range", f"[{low:.0f}, {high:.0f}] px/s"),
-        ("Lens path", config["path_source"]),
-        ("Designed PSF length g d", f"{summary['designed_psf_length_px']:.1f} px"),
-        ("True PSF length (simulated path)", f"{summary['true_psf_length_px']:.1f} px"),
-        ("Fitted PSF length N", f"{summary['fitted_psf_length_px']} px (R^2 = {summary['calibration_r_squared']:.4f})"),
-        ("Fitted global shift", f"{summary['fitted_shift_px'][0]:.2f} px (true vertex at "
-                                f"{summary['true_shift_px'][0]:.2f} px)"),
-        ("Head velocity", f"{summary['head_velocity_px_per_s']:.0f} px/s "
-                          f"({'inside' if summary['head_inside_invariance_range'] else 'outside'} the range); "
-                          f"L1 distance of its PSF from the static PSF {summary['head_psf_l1_from_static']:.3f}"),
-        ("PSNR, motion-invariant capture", f"{summary['psnr_capture_db']:.2f} dB"),
-        ("PSNR, deblurred", f"{summary['psnr_deblurred_db']:.2f} dB"),
+        ("Exposure time", f"{config['exposure_s'] * 1e3:.0f} ms", "How long the shutter was open."),
+        ("Lens motion", f"parabola over d = {config['displacement_positions']:g} lens positions, "
+                        f"N<sub>s</sub> = {config['n_segments']} segments",
+         "The stabiliser lens sweeps back and forth along a parabola (speed changing linearly with time), "
+         "built from N<sub>s</sub> constant-speed pieces; d is its full travel in the controller's position "
+         "units."),
+        ("Lens path used", "firmware in the loop" if hil else "ideal",
+         esc(path_words[0].upper() + path_words[1:]) + "."),
+        ("Fastest object speed covered (v<sub>max</sub>)",
+         f"{design['v_max_px_per_s']:.0f} px/s on the sensor = {design['v_max_m_per_s']:.2f} m/s at "
+         f"{config['optics']['subject_distance_m']:g} m",
+         "Objects up to this speed (either direction) are met by the moving lens at some instant, so they get "
+         "the same blur as the static background (eq. 3 of the paper)."),
+        ("Speeds that get the same blur", f"{low:.0f} to {high:.0f} px/s",
+         "The invariance range of the designed lens path: objects at these image speeds keep the sharp peak of "
+         "the static blur."),
+        ("Blur length, designed", f"{summary['designed_psf_length_px']:.1f} px",
+         f"d times {px_per_position:g} px of image shift per lens position."),
+        ("Blur length of the simulated path", f"{summary['true_psf_length_px']:.1f} px",
+         "From the lens path the captures actually used."),
+        ("Blur length fitted, N", f"{summary['fitted_psf_length_px']} px (fit R&sup2; = "
+                                  f"{summary['calibration_r_squared']:.4f})",
+         "Measured from a still scene photographed with the lens still and with the lens moving; "
+         "R&sup2; = 1 would be a perfect fit of the 1/&radic; blur model."),
+        ("Image shift fitted", f"{summary['fitted_shift_px'][0]:.2f} px (true {summary['true_shift_px'][0]:.2f} px)",
+         "The lens motion also moves the whole image; the calibration finds the shift so the deblurred image "
+         "lines up with the still-lens one."),
+        ("Head speed", f"{summary['head_velocity_px_per_s']:.0f} px/s ({config['head_velocity_m_per_s']:g} m/s), "
+                       f"{'inside' if inside else 'outside'} the range",
+         f"Its blur differs from the wall's by L1 = {summary['head_psf_l1_from_static']:.3f} (0: identical, 2: no "
+         "overlap); " + ("it keeps the wall blur's sharp peak, only the faint tail differs, so the wall's blur "
+                         "deblurs it." if inside else "it is too fast to keep the wall blur's sharp peak, so the "
+                                                      "wall's blur cannot deblur it well.")),
+        ("Image quality of the wall, moving-head shot", f"{summary['psnr_capture_db']:.1f} dB captured &rarr; "
+                                                        f"{summary['psnr_deblurred_db']:.1f} dB deblurred "
+                                                        f"({gain_db:+.1f} dB)",
+         "PSNR against the sharp scene, measured on the wall away from the head and the frame edges; "
+         "higher is better; +6 dB halves the typical (root-mean-square) error."),
+        ("Image quality, still-scene shot", f"{summary['psnr_static_capture_db']:.1f} dB &rarr; "
+                                            f"{summary['psnr_static_deblurred_db']:.1f} dB",
+         "The same for the calibration capture of the still scene."),
+        ("Deblurring", f"Richardson-Lucy, {config['iterations']} iterations",
+         "An iterative deconvolution that keeps the image non-negative."),
+        ("Run time", f"{summary['elapsed_s']:.0f} s", f"{config['shape'][0]} x {config['shape'][1]} pixel frames."),
     ]
-    table = "\n".join(f"<tr><th>{html.escape(a)}</th><td>{html.escape(b)}</td></tr>" for a, b in rows)
-    captions = {
-        "sharp-scene": "The sharp scene at the start of the exposure.",
-        "reference-static-lens": "Static scene, stationary lens: the calibration reference.",
-        "static-motion-invariant": "Static scene through parabolic lens motion: every point blurred by the same 1/sqrt PSF.",
-        "moving-static-lens": "Moving head, stationary lens: ordinary motion blur that depends on velocity.",
-        "moving-motion-invariant": "Moving head through parabolic lens motion: head and background share one PSF.",
-        "moving-motion-invariant-deblurred": "The capture above, deblurred with the calibrated PSF (Richardson-Lucy).",
-        "static-motion-invariant-deblurred": "The static motion-invariant capture, deblurred.",
-    }
-    figures = "\n".join(
-        f'<figure><img src="{name}.png" alt="{html.escape(captions[name])}"><figcaption>{html.escape(captions[name])}'
-        f' (<a href="{name}.tif">16-bit/float TIFF</a>)</figcaption></figure>' for name in image_names)
-    plots_html = "\n".join(
-        f'<figure><img src="{name}.png" alt="{alt}"><figcaption>{alt}</figcaption></figure>'
-        for name, alt in (("overview", "Overview: the moving head through a stationary lens and through lens motion, deblurred."),
-                          ("design", "The lens program: path, PSFs at several velocities, MTFs."),
-                          ("lens-simulation", "Firmware-in-the-loop lens simulation: commanded vs true path."),
-                          ("scanline", "Scan line through a bar (cf. the paper's Fig. 6)."),
-                          ("psf", "True, moving-object and calibrated PSFs."),
-                          ("mtf", "Their MTFs: no zeros, so deconvolution is stable; contrast falls as 1/sqrt(f)."))
-        if (out / f"{name}.png").is_file())
+    table = "\n".join(f"<tr><th scope=\"row\">{a}</th><td>{b}</td><td>{c}</td></tr>" for a, b, c in rows)
+    glossary = "\n".join(f"<dt>{term}</dt><dd>{meaning}</dd>" for term, meaning in GLOSSARY)
+    crop_sections = []
+    for key, region in summary["crops"].items():
+        note = CROP_REGION_NOTES[key].format(shift_px=summary["head_shift_in_deblurred_px"])
+        top, bottom = region["rows"]
+        left, right = region["cols"]
+        figures = []
+        for crop in region["crops"]:
+            quality = ("" if crop["psnr_db"] is None else f": PSNR {crop['psnr_db']:.1f} dB in this window")
+            figures.append(_figure(crop["file"], f"{region['title']}, {crop['title']}, enlarged "
+                                                 f"{region['upscale_factor']} times",
+                                   f"<b>{esc(crop['title'])}</b>{quality}", out))
+        crop_sections.append(
+            f"<h3>{esc(region['title'])}</h3><p class=\"note\">{note} Frame rows "
+            f"{top}&ndash;{bottom}, columns {left}&ndash;{right}.</p>"
+            f"<div class=\"grid crops\">{''.join(figures)}</div>")
+    frames = []
+    for group, names in FRAME_GROUPS:
+        figures = "\n".join(_figure(f"{name}.png", IMAGE_CAPTIONS[name], f"{esc(IMAGE_CAPTIONS[name])} "
+                                     f"<a href=\"{name}.tif\">data (TIFF)</a>", out, link=True)
+                             for name in names if name in image_names)
+        frames.append(f"<h3>{esc(group)}</h3><div class=\"grid frames\">{figures}</div>")
+    frames = "\n".join(frames)
+    plots_html = "\n".join(_figure(f"{name}.png", alt, caption, out, "plot") for name, alt, caption in PLOT_CAPTIONS
+                           if (out / f"{name}.png").is_file())
+    overview = _figure("overview.png", OVERVIEW_ALT, OVERVIEW_CAPTION, out, "plot")
+    factor = next(iter(summary["crops"].values()))["upscale_factor"]
     return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>lensmotion demo</title>
-<style>body{{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}}
-table{{border-collapse:collapse}}th,td{{border:1px solid #ccc;padding:4px 8px;text-align:left}}
-figure{{display:inline-block;width:48%;margin:0.5%}}img{{width:100%}}figcaption{{font-size:90%}}</style></head>
-<body><h1>lensmotion demo: motion invariance from lens motion</h1>
-<p>A parabolic program drove the simulated image-stabiliser element (the firmware's C code in the loop with a
-physical model of the lens). A static scene captured through a stationary lens and through the parabola
-calibrated the PSF (its length N and the global shift, fitted automatically); a head moving at
-{summary['head_velocity_px_per_s']:.0f} px/s was then captured and deblurred with that one PSF, without
-estimating its motion.</p>
-<table>{table}</table>
-<h2>Reading the numbers</h2>
-<ul>
-<li><b>Invariance.</b> A scene point is inside the invariance range when its motion relative to the moving lens
-comes to rest during the exposure; its PSF then keeps the static 1/sqrt vertex. The L1 distance of the head's PSF
-from the static one (after the best shift) is |v|/v_max for an ideal parabola: it measures how much light the
-motion moves into the kernel's tail, not whether the vertex is kept.</li>
-<li><b>Calibration.</b> N and the global shift (which the paper removed by hand) are fitted to the static pair;
-the true values come from the simulated lens path.</li>
-<li><b>PSNR.</b> {html.escape(summary['psnr_region'])}; against the sharp scene.</li>
-</ul>
-<h2>Images</h2>{figures}
-<h2>Plots</h2>{plots_html}
-<p>All numbers are in <code>summary.json</code>; every TIFF has a JSON sidecar with the parameters that made it.</p>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>lensmotion demo: one blur for still and moving objects</title>
+<style>{REPORT_CSS}</style></head>
+<body>
+<header><h1>One blur for still and moving objects, then deblurring</h1>
+<p class="lead">During a {config['exposure_s'] * 1e3:.0f} ms exposure the camera's image-stabiliser lens was swept
+along a parabola. That motion blurs the static brick wall and a head moving across it at
+{config['head_velocity_m_per_s']:g} m/s in nearly the same way, so one blur, calibrated beforehand on a still
+scene, removes both, without measuring how the head moved (McCloskey, Muldoon and Venkatesha, <i>Motion Invariance
+and Custom Blur from Lens Motion</i>, ICCP 2011). Everything here is simulated; the lens path is
+{esc(path_words)}.</p>
+<p class="result">Deblurring raised the image quality (PSNR) of the wall from {summary['psnr_capture_db']:.1f} dB
+to {summary['psnr_deblurred_db']:.1f} dB ({gain_db:+.1f} dB; higher is better).</p>
+<nav><a href="#overview">Overview</a> &middot; <a href="#zoom">Zoomed in</a> &middot;
+<a href="#numbers">Numbers</a> &middot; <a href="#words">Words used</a> &middot; <a href="#frames">Full frames</a>
+&middot; <a href="#plots">Plots</a></nav></header>
+<main>
+<section id="overview"><h2>Overview</h2>{overview}</section>
+<section id="zoom"><h2>Zoomed in: what deblurring gained</h2>
+<p>Each row shows one small window of the frame in the four images, enlarged {factor} times without smoothing: every
+sensor pixel is a {factor} &times; {factor} block. Quality is the PSNR against the sharp reference in that window
+(higher is better).</p>
+{''.join(crop_sections)}</section>
+<section id="numbers"><h2>The numbers</h2>
+<div class="table"><table><thead><tr><th scope="col">What</th><th scope="col">Value</th>
+<th scope="col">What it means</th></tr></thead><tbody>
+{table}
+</tbody></table></div></section>
+<section id="words"><h2>Words used on this page</h2><dl>
+{glossary}
+</dl></section>
+<section id="frames"><h2>Full frames</h2>
+<p>Click an image for every pixel; the data (linear, 16-bit counts or float radiance) are in the TIFFs.</p>
+{frames}
+</section>
+<section id="plots"><h2>Plots</h2>
+{plots_html}
+</section></main>
+<footer><p>Every number is in <a href="summary.json">summary.json</a>. Every image file (TIFF data, PNG previews
+and crops) has a JSON sidecar named after it (<code>moving-motion-invariant.tif.json</code>) with the settings and
+the calibration that made it; a preview's or crop's sidecar also records its source, its window and how radiance
+was mapped to grey levels. The plots have no sidecar: the settings behind them are in summary.json.</p></footer>
 </body></html>
 """
+

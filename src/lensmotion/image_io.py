@@ -183,7 +183,8 @@ def is_colour(path):
         with _quiet_tifffile(), tifffile.TiffFile(path) as tiff:
             return bool(tiff.pages) and tiff.pages[0].photometric in _COLOUR_PHOTOMETRICS
     except (OSError, ValueError, SyntaxError, KeyError, IndexError, EOFError) as error:
-        raise ValueError(f"{path}: cannot read the image header ({type(error).__name__}: {error})") from None
+        raise ValueError(f"{path}: cannot read image; the file is corrupt, truncated or not a {suffix[1:].upper()} "
+                         f"({type(error).__name__}: {error})") from None
 
 
 def read_image(path, *, colour="refuse", sidecar="read"):

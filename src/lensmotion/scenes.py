@@ -9,15 +9,15 @@ moved by ``(vx t, vy t)`` at time t.
 Built-ins (each takes a ``shape`` so tests can use small frames and the demo the full 3248 x 4872 sensor):
 
 - ``bar``: a bright bar on a dark background (the paper's Fig. 6 calibration feature);
-- ``head``: a head (the face of ``skimage.data.astronaut`` in an elliptical matte) crossing a textured
-  background (``skimage.data.brick``), with white calibration bars in the corners (Fig. 7);
+- ``head``: a head (the face of ``skimage.data.astronaut`` in an elliptical matte) crossing a brick wall
+  (running bond, brick faces textured with ``skimage.data.gravel``, no seams), with white calibration bars in the
+  corners (Fig. 7);
 - ``led``: an LED point moving horizontally on black (Fig. 4);
 - ``night``: a dark street with ~100x saturating highlights and small text (Fig. 9).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +32,7 @@ __all__ = [
     "builtin_scene",
     "bar_scene",
     "head_scene",
+    "brick_wall",
     "led_scene",
     "night_scene",
     "load_scene",
@@ -288,13 +289,76 @@ def _ellipse_matte(shape, centre_rc, semi_axes_rc, edge_px=1.5):
     return np.clip(0.5 + distance_px / (2.0 * edge_px), 0.0, 1.0)
 
 
+#: Seed of the built-in brick wall (each brick's albedo and grain crop): the head scene is the same on every call.
+BRICK_WALL_SEED = 2011
+#: Bricks across the frame's width (mortar included); a course is a third of a brick length high.
+BRICKS_PER_WIDTH = 16
+#: Gaussian pre-filter of the rendered wall (px): anti-aliasing, so the 1 px mortar steps and the photograph's
+#: finest grain do not alias at the pixel grid (the sub-pixel shifts of calibration assume a band-limited scene).
+WALL_ANTIALIAS_SIGMA_PX = 1.0
+
+
+def brick_wall(shape, *, seed=BRICK_WALL_SEED):
+    """A running-bond brick wall without seams: relative radiance for the head scene's background.
+
+    Each brick face is its own crop of ``skimage.data.gravel`` (linearised from sRGB and resized once, so that a
+    brick length spans 120 of the photograph's pixels, about six stones), times a per-brick albedo; the mortar
+    is flat and brighter. Crops change only at mortar joints, where a wall is discontinuous anyway, and the head
+    joints of alternate courses are offset by half a brick, so no straight line runs down the wall (only the
+    horizontal bed joints run across it): the texture has no tile seams and no repetition, at any ``shape``.
+    Brick length is ``cols / BRICKS_PER_WIDTH`` (clipped to 6..1024 px), course height a third of it, so the
+    wall scales with the frame as the head does. The rendered wall goes through a Gaussian of
+    ``WALL_ANTIALIAS_SIGMA_PX`` (anti-aliasing).
+
+    Parameters
+    ----------
+    shape : tuple of int
+        (rows, cols).
+    seed : int, optional
+        Seed of the per-brick albedo and crop positions.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols), float64
+        Relative radiance (positive, mean about 1).
+    """
+    from scipy.ndimage import gaussian_filter
+    from skimage import data
+
+    rows, cols = _check_shape(shape)
+    rng = np.random.default_rng(seed)
+    brick_length_px = int(np.clip(round(cols / BRICKS_PER_WIDTH), 6, 1024))
+    course_height_px = max(3, round(brick_length_px / 3))
+    mortar_px = max(1, round(course_height_px * 2 / 15))
+    grain = _srgb_to_linear(_grey(data.gravel()))
+    grain_size_px = max(brick_length_px, round(grain.shape[0] * brick_length_px / 120))
+    grain = _resize(grain, (grain_size_px, grain_size_px))
+    grain /= grain.mean()
+    wall = np.empty((rows, cols))
+    columns = np.arange(cols)
+    for course, top in enumerate(range(0, rows, course_height_px)):
+        local_rows = np.arange(min(course_height_px, rows - top))
+        along = columns + (brick_length_px // 2 if course % 2 else 0)
+        brick = along // brick_length_px
+        local_cols = along % brick_length_px
+        count = int(brick[-1]) + 1
+        crop_rows = rng.integers(0, grain_size_px - course_height_px + 1, count)
+        crop_cols = rng.integers(0, grain_size_px - brick_length_px + 1, count)
+        albedo = rng.uniform(0.4, 1.4, count)
+        face = grain[crop_rows[brick][None, :] + local_rows[:, None], crop_cols[brick][None, :] + local_cols[None, :]]
+        face = albedo[brick][None, :] * (1.0 + 0.6 * (face - 1.0))
+        mortar = (local_rows[:, None] < mortar_px) | (local_cols[None, :] < mortar_px)
+        wall[top:top + local_rows.size] = np.where(mortar, 1.5, face)
+    return gaussian_filter(wall, WALL_ANTIALIAS_SIGMA_PX, mode="reflect")
+
+
 def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=None, optics=None,
                head_height_fraction=0.55, head_centre_rc=None, background_level=0.25, head_level=0.4,
                bar_level=0.55):
     """A head crossing a textured background, with white static calibration bars in the corners (Fig. 7).
 
     The head is the face of ``skimage.data.astronaut`` (linearised from sRGB) in an elliptical matte; the
-    background is ``skimage.data.brick`` scaled to a mean radiance of ``background_level``.
+    background is :func:`brick_wall` (no seams, no repetition) scaled to a mean radiance of ``background_level``.
 
     Parameters
     ----------
@@ -324,10 +388,7 @@ def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=
     rows, cols = _check_shape(shape)
     if velocity_px_per_s is not None and velocity_m_per_s is not None:
         raise ValueError("give velocity_px_per_s or velocity_m_per_s, not both")
-    texture = _srgb_to_linear(_grey(data.brick()))
-    tiles = (math.ceil(rows / texture.shape[0] / 2) or 1, math.ceil(cols / texture.shape[1] / 2) or 1)
-    tiled = np.tile(texture, tiles) if max(tiles) > 1 else texture
-    background = _resize(tiled, (rows, cols))
+    background = brick_wall((rows, cols))
     background *= background_level / background.mean()
     np.minimum(background, 1.0, out=background)
     bar_width = max(2, cols // 60)
@@ -354,7 +415,8 @@ def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=
     else:
         layer = Layer(image, alpha, (1500.0, 0.0) if velocity_px_per_s is None else velocity_px_per_s, "head")
     meta = {"builtin": "head", "head_centre_rc": list(centre), "head_size_rc": [head_rows, head_cols],
-            "velocity_px_per_s": list(layer.velocity_px_per_s), "background": "skimage.data.brick",
+            "velocity_px_per_s": list(layer.velocity_px_per_s),
+            "background": f"brick_wall (running bond, faces from skimage.data.gravel, seed {BRICK_WALL_SEED})",
             "head": "skimage.data.astronaut[10:200, 145:305]", "bar_size_rc": [bar_height, bar_width]}
     return Scene(background, (layer,), "head", meta)
 
