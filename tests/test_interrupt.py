@@ -54,3 +54,9 @@ def test_a_failing_run_leaves_no_output_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert status == 2 and "tcp://127.0.0.1:9" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_during_the_demo_leaves_no_partial_report(tmp_path):
+    status, _, err = _interrupt_after(["demo", "--out", "demo-out", "--path", "ideal", "--quiet"], 6.0, tmp_path)
+    assert status == 130 and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == [], "neither demo-out nor its staging folder is left"
