@@ -29,8 +29,8 @@ def test_telemetry_flag_bits_are_one_definition_for_host_and_firmware():
 
 
 def _sample(tick, flags=0, x_q8=CENTRE_Q8):
-    return {"tick": tick, "ref_x_counts_q8": x_q8, "ref_y_counts_q8": CENTRE_Q8, "pos_x_counts": 2048,
-            "pos_y_counts": 2049, "drive_x_duty": -3, "drive_y_duty": 200, "flags": flags}
+    return {"tick": tick, "ref_x_positions_q8": x_q8, "ref_y_positions_q8": CENTRE_Q8, "measured_x_positions": 2048,
+            "measured_y_positions": 2049, "drive_x_duty": -3, "drive_y_duty": 200, "flags": flags}
 
 
 def test_telemetry_from_samples_sorts_deduplicates_and_counts_gaps():
@@ -100,7 +100,7 @@ def test_run_aligns_the_trigger_window_with_the_program(lens):
     np.testing.assert_array_equal(tel.program_tick[tel.trigger], np.arange(5, 15))
     np.testing.assert_array_equal(tel.program_tick[tel.running], np.arange(41))
     running = tel.reference[tel.running, 0]
-    # The ramp: one tick of the move_now, then 40 ticks of linear interpolation to +20 counts.
+    # The ramp: one tick of the move_now, then 40 ticks of linear interpolation to +20 positions.
     np.testing.assert_allclose(running, units.CENTRE_POSITION + 20 * np.r_[0, np.arange(1, 41) / 40], atol=1 / 256)
     assert result.status["state"] == "idle"
     json.dumps(result.to_dict())
@@ -119,7 +119,7 @@ def test_refused_command_is_reported_and_nothing_runs(lens):
 def test_faulted_controller_needs_an_explicit_clear(lens):
     lens.connect()
     with pytest.raises(DeviceError, match="bad_argument"):
-        lens.command("move_linear", x_counts_q8=CENTRE_Q8, y_counts_q8=CENTRE_Q8, duration_ticks=0)
+        lens.command("move_linear", x_positions_q8=CENTRE_Q8, y_positions_q8=CENTRE_Q8, duration_ticks=0)
     commands = [MoveNow(CENTRE_Q8, CENTRE_Q8)]
     with pytest.raises(DeviceError, match="fault 'bad_command'"):
         lens.run_commands(commands)
@@ -159,8 +159,8 @@ def test_one_baud_rate_default_matches_the_controller_firmware():
 def test_device_status_table_speaks_positions_not_firmware_fixed_point():
     from lensmotion.cli.device import status_rows
 
-    status = {"state": "idle", "fault": "none", "queue_depth": 0, "tick": 1500, "ref_x_counts_q8": 2048 * 256 + 128,
-              "ref_y_counts_q8": 1000 * 256, "pos_x_counts": 2049, "pos_y_counts": 999, "drive_x_duty": -12,
+    status = {"state": "idle", "fault": "none", "queue_depth": 0, "tick": 1500, "ref_x_positions_q8": 2048 * 256 + 128,
+              "ref_y_positions_q8": 1000 * 256, "measured_x_positions": 2049, "measured_y_positions": 999, "drive_x_duty": -12,
               "drive_y_duty": 140, "trigger": 0, "telemetry_dropped": 0}
     rows = dict(status_rows(status))
     assert rows["reference position"] == "X 2048.50  Y 1000.00 positions"

@@ -175,8 +175,8 @@ def test_replay_of_the_received_bytes_is_bit_identical(parabola_run):
     samples = {fields["tick"]: fields for _, fields in session.telemetry_samples}
     for k, tick in enumerate(trace["firmware_tick"].astype(int)):
         fields = samples[tick]
-        assert units.fixed_to_positions(fields["ref_x_counts_q8"]) == trace["ref_x"][k]
-        assert (fields["pos_x_counts"], fields["pos_y_counts"]) == (trace["pos_x"][k], trace["pos_y"][k])
+        assert units.fixed_to_positions(fields["ref_x_positions_q8"]) == trace["ref_x"][k]
+        assert (fields["measured_x_positions"], fields["measured_y_positions"]) == (trace["pos_x"][k], trace["pos_y"][k])
         assert (fields["drive_x_duty"], fields["drive_y_duty"]) == (trace["drive_x_duty"][k], trace["drive_y_duty"][k])
 
 
@@ -239,8 +239,8 @@ from lensmotion.device import Device
 device = Device(sys.argv[1])
 device.connect()
 q8 = units.positions_to_fixed
-device.command("move_now", x_counts_q8=q8(1400), y_counts_q8=q8(2048))
-device.command("move_linear", x_counts_q8=q8(2700), y_counts_q8=q8(2048), duration_ticks=5000)
+device.command("move_now", x_positions_q8=q8(1400), y_positions_q8=q8(2048))
+device.command("move_linear", x_positions_q8=q8(2700), y_positions_q8=q8(2048), duration_ticks=5000)
 device.command("start", trigger_delay_ticks=0, trigger_ticks=0)
 print("started", flush=True)
 while True:
@@ -365,7 +365,7 @@ def test_device_run_table_reports_a_lost_link(tmp_path):
 # ---------------------------------------------------------------------------------------------- malformed frames
 def _malformed_frames():
     good = protocol.encode_frame("heartbeat", 9)
-    bad_crc = bytearray(protocol.encode_frame("move_now", 9, x_counts_q8=CENTRE_Q8, y_counts_q8=CENTRE_Q8))
+    bad_crc = bytearray(protocol.encode_frame("move_now", 9, x_positions_q8=CENTRE_Q8, y_positions_q8=CENTRE_Q8))
     bad_crc[-1] ^= 0x55
     unknown = bytes([0x7E, 6, 9, 200])
     unknown += protocol.crc16(unknown[1:]).to_bytes(2, "little")
@@ -427,7 +427,7 @@ def test_device_status_cli_reads_the_controller_after_the_run(parabola_run):
     assert data["identity"]["protocol_hash"] == protocol.PROTOCOL_HASH
     assert data["status"]["state"] == "idle" and data["status"]["fault"] == "none"
     final = parabola_run["program"].segments[-1].target_positions
-    assert data["status"]["ref_x_counts_q8"] == units.positions_to_fixed(final[0])  # holds the program's end
+    assert data["status"]["ref_x_positions_q8"] == units.positions_to_fixed(final[0])  # holds the program's end
 
 
 def test_device_cli_errors_are_clear(tmp_path):

@@ -45,7 +45,7 @@ def test_identify_reports_protocol_hash_and_defaults(fw):
     assert identity["queue_capacity"] == protocol.SPEC.constants["QUEUE_CAPACITY"]
     status = fw.status()
     assert (status.state, status.fault) == ("idle", "none")
-    assert status.reference_counts_q8 == (units.CENTRE_POSITION * 256,) * 2
+    assert status.reference_positions_q8 == (units.CENTRE_POSITION * 256,) * 2
     for axis in (0, 1):
         config = fw.axis_config(axis)
         assert config[:7] == pid_reference.default_fixed_gains(axis).as_config_vector()
@@ -62,13 +62,13 @@ def test_program_reference_and_trigger_are_exact_to_the_tick(fw):
     total = protocol.program_duration_ticks(commands)
     for n in range(total + 1):
         out = fw.tick((2048, 2048))
-        ref_x, ref_y = fw.status().reference_counts_q8
+        ref_x, ref_y = fw.status().reference_positions_q8
         if n == 0:
             assert (ref_x, ref_y) == (1000 * 256, 2048 * 256)
         elif n <= 30:
             assert ref_x == 1000 * 256 + n * 10 * 256
         elif n < total:
-            # floor interpolation of -100 counts + 77/256 over 7 ticks
+            # floor interpolation of -100 positions + 77/256 over 7 ticks
             assert ref_y == 2048 * 256 + ((-100 * 256 + 77) * (n - 30)) // 7
         assert out.trigger == (5 <= n < 25)
         assert out.drive_duty.shape == (2,)
@@ -80,16 +80,16 @@ def test_program_reference_and_trigger_are_exact_to_the_tick(fw):
 def test_out_of_window_targets_are_refused_and_not_executed(fw):
     encoder = protocol.FrameEncoder()
     for x in (units.SAFE_MIN_POSITION - 1, units.SAFE_MAX_POSITION + 1):
-        replies = _send(fw, encoder, "move_now", x_counts_q8=x * 256, y_counts_q8=2048 * 256)
+        replies = _send(fw, encoder, "move_now", x_positions_q8=x * 256, y_positions_q8=2048 * 256)
         assert replies[0]["result"] == protocol.SPEC.enums["result"]["out_of_window"]
     assert fw.status().queue_depth == 0
-    _send(fw, encoder, "move_now", x_counts_q8=units.SAFE_MAX_POSITION * 256, y_counts_q8=2048 * 256)
+    _send(fw, encoder, "move_now", x_positions_q8=units.SAFE_MAX_POSITION * 256, y_positions_q8=2048 * 256)
     assert fw.status().queue_depth == 1
     assert fw.status().fault == "none"
 
 
 def test_duplicate_frame_is_acked_but_not_executed_twice(fw):
-    frame = protocol.encode_frame("move_now", 0, x_counts_q8=1000 * 256, y_counts_q8=2048 * 256)
+    frame = protocol.encode_frame("move_now", 0, x_positions_q8=1000 * 256, y_positions_q8=2048 * 256)
     fw.receive(frame)
     fw.receive(frame)
     acks = _replies(fw)
@@ -105,8 +105,8 @@ def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
     encoder = protocol.FrameEncoder()
     capacity = protocol.SPEC.constants["QUEUE_CAPACITY"]
     for _ in range(capacity):
-        _send(fw, encoder, "move_linear", x_counts_q8=1000 * 256, y_counts_q8=2048 * 256, duration_ticks=10)
-    replies = _send(fw, encoder, "move_linear", x_counts_q8=1000 * 256, y_counts_q8=2048 * 256, duration_ticks=10)
+        _send(fw, encoder, "move_linear", x_positions_q8=1000 * 256, y_positions_q8=2048 * 256, duration_ticks=10)
+    replies = _send(fw, encoder, "move_linear", x_positions_q8=1000 * 256, y_positions_q8=2048 * 256, duration_ticks=10)
     assert replies[0]["result"] == protocol.SPEC.enums["result"]["queue_full"]
     fw.tick((2048, 2048))
     status = fw.status()
@@ -116,7 +116,7 @@ def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
     assert replies[0]["result"] == protocol.SPEC.enums["result"]["faulted"]
     # Held at the centre: an element displaced in +x is pushed back.
     out = fw.tick((2300, 2048))
-    assert out.drive_duty[0] < 0 and fw.status().reference_counts_q8 == (2048 * 256, 2048 * 256)
+    assert out.drive_duty[0] < 0 and fw.status().reference_positions_q8 == (2048 * 256, 2048 * 256)
     _send(fw, encoder, "clear_fault")
     fw.tick((2048, 2048))
     assert (fw.status().state, fw.status().fault) == ("idle", "none")
@@ -195,7 +195,7 @@ def test_closed_loop_ramp_with_sequencer_slope_matches_python_control(fw, kv_def
     for i in range(n):
         y_fw[i] = (c @ x).item()
         out = fw.tick((2048 + int(round(y_fw[i])), 2048))
-        assert fw.status().reference_counts_q8[0] == (2048 + slope * i) * 256
+        assert fw.status().reference_positions_q8[0] == (2048 + slope * i) * 256
         x = a @ x + b * float(out.drive_duty[0])
     assert np.max(np.abs(y_fw - y_linear)) < 1.5
     lag = np.mean(slope * ticks[5:30] - y_fw[5:30])

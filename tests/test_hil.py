@@ -88,14 +88,14 @@ def test_out_of_window_target_refused_without_motion():
     session = HilSession(seed=4)
     session.run_ticks(50)
     beyond = units.SAFE_MAX_POSITION + 1
-    bad = session.send("move_linear", x_counts_q8=units.positions_to_fixed(beyond),
-                       y_counts_q8=units.positions_to_fixed(2048), duration_ticks=100)
+    bad = session.send("move_linear", x_positions_q8=units.positions_to_fixed(beyond),
+                       y_positions_q8=units.positions_to_fixed(2048), duration_ticks=100)
     session.run_ticks(150)
     assert session.result_for(bad) == "out_of_window"
     positions = session.lens.trace().positions
     assert np.abs(positions[-2000:] - units.CENTRE_POSITION).max() < 3.0
-    good = session.send("move_linear", x_counts_q8=units.positions_to_fixed(units.SAFE_MAX_POSITION),
-                        y_counts_q8=units.positions_to_fixed(2048), duration_ticks=100)
+    good = session.send("move_linear", x_positions_q8=units.positions_to_fixed(units.SAFE_MAX_POSITION),
+                        y_positions_q8=units.positions_to_fixed(2048), duration_ticks=100)
     session.run_ticks(2)
     assert session.result_for(good) == "ok"
 

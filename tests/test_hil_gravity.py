@@ -59,7 +59,7 @@ def test_vertical_motion_is_asymmetric_where_gravity_acts():
     """The paper (section 4): gravity gives vertical motions different accelerations up and down.
 
     The drive saturates on the fast legs; with the weight held by a constant offset, the headroom towards
-    higher counts (against gravity) is smaller than towards lower counts, so the legs overshoot more
+    higher positions (against gravity) is smaller than towards lower positions, so the legs overshoot more
     downwards. Rolling the camera by 90 degrees moves the effect from Y to X.
     """
     landscape = burst_excursions(rolled(0), seed=11)

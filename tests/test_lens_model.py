@@ -37,7 +37,7 @@ def linear_plant(params):
     return signal.StateSpace(a, b, np.eye(3), np.zeros((3, 2)))
 
 
-def float_pid(lens, reference_counts, n_ticks, gravity_offset=True):
+def float_pid(lens, reference_positions, n_ticks, gravity_offset=True):
     """Plain floating-point PID of theory reference 3.6 driving the model (a test harness, not the firmware)."""
     kp, kd, ki = 8.43e-4, 3.76e-6, 3.31e-2
     coil, driver = lens.params.coil, lens.params.driver
@@ -46,10 +46,10 @@ def float_pid(lens, reference_counts, n_ticks, gravity_offset=True):
     offset = lens.params.gravity_offset_duty / scale if gravity_offset else np.zeros(2)
     integral = np.zeros(2)
     derivative = np.zeros(2)
-    counts = lens.reset(reference_counts[0])
-    previous = reference_counts[0] - counts
+    counts = lens.reset(reference_positions[0])
+    previous = reference_positions[0] - counts
     for tick in range(n_ticks):
-        error = reference_counts[tick] - counts
+        error = reference_positions[tick] - counts
         derivative = alpha * derivative + (1 - alpha) * (error - previous) / units.TICK_S
         previous = error
         duty = np.rint((kp * error + integral + kd * derivative + offset) * scale)
@@ -77,10 +77,10 @@ def test_gravity_fall_matches_linear_closed_form():
     times = trace.times_s
     inputs = np.column_stack([np.zeros_like(times), np.full_like(times, -weight_n + friction_n)])
     _, states, _ = signal.lsim(linear_plant(params), inputs, times)
-    expected_counts = units.CENTRE_POSITION + states[:, 0] / METRES_PER_COUNT
+    expected_positions = units.CENTRE_POSITION + states[:, 0] / METRES_PER_COUNT
     drop = units.CENTRE_POSITION - trace.positions[-1, 1]
     assert drop > 500  # it really fell (about 1 mm in 14 ms)
-    np.testing.assert_allclose(trace.positions[:, 1], expected_counts, atol=0.01 * drop)
+    np.testing.assert_allclose(trace.positions[:, 1], expected_positions, atol=0.01 * drop)
     # Free fall over the first 2 ms: x = -(g - F_c/m) t^2 / 2, up to the O(dt) lead of semi-implicit Euler
     # (a * dt * t / 2) and the back-EMF damping that starts with the velocity.
     early = times <= 2e-3
@@ -131,9 +131,9 @@ def test_step_response_matches_second_order_ringing():
     inputs = np.column_stack([np.full_like(times, volts), np.zeros_like(times)])
     inputs[: lens._latency_substeps + 1, 0] = 0.0
     _, states, _ = signal.lsim(linear_plant(params), inputs, times)
-    x_counts = trace.positions[:, 0] - units.CENTRE_POSITION
+    x_positions = trace.positions[:, 0] - units.CENTRE_POSITION
     expected = states[:, 0] / METRES_PER_COUNT
-    np.testing.assert_allclose(x_counts, expected, atol=0.005 * np.abs(expected).max())
+    np.testing.assert_allclose(x_positions, expected, atol=0.005 * np.abs(expected).max())
     mech, coil = params.mechanics, params.coil
     final = coil.force_constant_n_per_a * volts / coil.resistance_ohm / mech.stiffness_n_per_m / METRES_PER_COUNT
     omega_n = math.sqrt(mech.stiffness_n_per_m / mech.mass_kg)
@@ -141,11 +141,11 @@ def test_step_response_matches_second_order_ringing():
         2 * math.sqrt(mech.stiffness_n_per_m * mech.mass_kg)
     )
     omega_d = omega_n * math.sqrt(1 - zeta**2)
-    deviation = x_counts - final
+    deviation = x_positions - final
     crossings = times[1:][np.diff(np.sign(deviation)) != 0]
     half_period = np.mean(np.diff(crossings))
     assert half_period == pytest.approx(math.pi / omega_d, rel=0.01)
-    peak = x_counts.max()
+    peak = x_positions.max()
     assert (peak - final) / final == pytest.approx(math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), rel=0.03)
 
 
@@ -225,11 +225,11 @@ def test_timing_jitter_scales_with_velocity():
     counts = lens.run(np.zeros((80, 2), dtype=int))
     trace = lens.trace()
     true = trace.positions[20::20, 0]
-    speed_counts_per_s = trace.velocities_m_per_s[20::20, 0] / METRES_PER_COUNT
+    speed_positions_per_s = trace.velocities_m_per_s[20::20, 0] / METRES_PER_COUNT
     residual = counts[:, 0] - true
-    np.testing.assert_allclose(residual, speed_counts_per_s * trace.sample_offsets_s, atol=0.51)
+    np.testing.assert_allclose(residual, speed_positions_per_s * trace.sample_offsets_s, atol=0.51)
     assert trace.sample_offsets_s.std() == pytest.approx(sigma_s, rel=0.25)
-    expected = np.sqrt(np.mean(speed_counts_per_s**2)) * sigma_s
+    expected = np.sqrt(np.mean(speed_positions_per_s**2)) * sigma_s
     assert residual.std() == pytest.approx(math.hypot(expected, math.sqrt(1 / 12)), rel=0.25)
 
 
@@ -252,7 +252,7 @@ def test_same_seed_repeats_and_different_seeds_vary():
     reference[60:] = [2300.0, 1800.0]
     runs = [float_pid(LensModel(rng=seed), reference, 120) for seed in (7, 7, 8)]
     np.testing.assert_array_equal(runs[0].positions, runs[1].positions)
-    np.testing.assert_array_equal(runs[0].sensor_counts, runs[1].sensor_counts)
+    np.testing.assert_array_equal(runs[0].sensor_positions, runs[1].sensor_positions)
     assert not np.array_equal(runs[0].positions, runs[2].positions)
     assert not np.array_equal(runs[0].coulomb_friction_n, runs[2].coulomb_friction_n)
 
@@ -267,7 +267,7 @@ def test_batched_ticks_equal_substep_integration():
     second = float_pid(stepped, reference, 200)
     assert 0 < batched.substep_ticks < 200
     np.testing.assert_allclose(first.positions, second.positions, atol=1e-6)
-    np.testing.assert_array_equal(first.sensor_counts, second.sensor_counts)
+    np.testing.assert_array_equal(first.sensor_positions, second.sensor_positions)
 
 
 def test_pid_holds_and_gravity_offset_removes_sag():
@@ -302,6 +302,6 @@ def test_a_model_without_recording_runs_the_same_and_keeps_no_trace():
     duty = np.array([30, 200])
     for _ in range(50):
         assert np.array_equal(recorded.step(duty), unrecorded.step(duty))
-    assert len(recorded.trace().sensor_counts) == 50
+    assert len(recorded.trace().sensor_positions) == 50
     with pytest.raises(ValueError, match="record=False"):
         unrecorded.trace()

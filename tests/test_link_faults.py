@@ -81,7 +81,7 @@ class CorruptFirst(DropFirst):
 
 
 def _move(link):
-    return link.request("move_now", x_counts_q8=CENTRE_Q8, y_counts_q8=CENTRE_Q8)
+    return link.request("move_now", x_positions_q8=CENTRE_Q8, y_positions_q8=CENTRE_Q8)
 
 
 def test_lost_ack_is_retransmitted_and_the_command_executes_once():
@@ -150,7 +150,7 @@ def test_identify_resynchronises_after_another_host():
 
 # ---------------------------------------------------------------------------------------------- over a pty
 def _commands(count):
-    """``count`` move_now commands with distinct consecutive (x, y) targets, at most 50 counts apart."""
+    """``count`` move_now commands with distinct consecutive (x, y) targets, at most 50 positions apart."""
     k = np.arange(count)
     x = CENTRE + (k % 50) - 25
     y = CENTRE + (k // 50) - 10

@@ -96,10 +96,10 @@ def test_reference_loop_matches_python_control_step_response():
     fixed = pr.default_fixed_gains(0)
     kp, ki, kd = (fixed.kp_q16 / 65536, fixed.ki_q16 / 65536, fixed.kd_q16 / 65536)
     alpha = fixed.d_filter_alpha_q15 / 32768
-    # Plant m s^2 + c s + k driven by K_f V_s / (R 511) newtons per duty count, output in lens counts.
-    counts_per_newton_gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
+    # Plant m s^2 + c s + k driven by K_f V_s / (R 511) newtons per duty count, output in positions.
+    positions_per_newton_gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
     for stiffness in (0.0, 20.0):
-        plant = control.c2d(control.tf([counts_per_newton_gain], [0.01, 0.05, stiffness]), 1e-3, "zoh")
+        plant = control.c2d(control.tf([positions_per_newton_gain], [0.01, 0.05, stiffness]), 1e-3, "zoh")
         z = control.tf([1, 0], [1], 1e-3)
         c_ref = kp + ki * z / (z - 1)                      # from the reference (no derivative kick)
         c_meas = c_ref + kd * alpha * (z - 1) / (z - (1 - alpha))  # from the measurement
@@ -121,9 +121,9 @@ def test_reference_loop_matches_python_control_step_response():
 
 
 def _plant(control, stiffness_n_per_m, damping_n_s_per_m=0.05):
-    # m s^2 + c s + k driven by K_f V_s / (R 511) newtons per duty count, output in lens counts, ZOH at 1 kHz.
-    counts_per_newton_gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
-    return control.c2d(control.tf([counts_per_newton_gain], [0.01, damping_n_s_per_m, stiffness_n_per_m]), 1e-3, "zoh")
+    # m s^2 + c s + k driven by K_f V_s / (R 511) newtons per duty count, output in positions, ZOH at 1 kHz.
+    positions_per_newton_gain = 1.0 * 5.0 / (20.0 * 511) / (units.MICRONS_PER_POSITION * 1e-6)
+    return control.c2d(control.tf([positions_per_newton_gain], [0.01, damping_n_s_per_m, stiffness_n_per_m]), 1e-3, "zoh")
 
 
 def _fixed_ramp(plant, fixed, slope_q8, n):

@@ -52,9 +52,9 @@ def test_spec_matches_units_constants():
     from lensmotion import units
 
     c = protocol.SPEC.constants
-    assert c["SAFE_MIN_COUNTS"] == units.SAFE_MIN_POSITION
-    assert c["SAFE_MAX_COUNTS"] == units.SAFE_MAX_POSITION
-    assert c["CENTRE_COUNTS"] == units.CENTRE_POSITION
+    assert c["SAFE_MIN_POSITION"] == units.SAFE_MIN_POSITION
+    assert c["SAFE_MAX_POSITION"] == units.SAFE_MAX_POSITION
+    assert c["CENTRE_POSITION"] == units.CENTRE_POSITION
     assert c["TICK_HZ"] == units.CONTROL_RATE_HZ
     assert c["POSITION_FRACTION_BITS"] == units.POSITION_FRACTION_BITS
 
@@ -91,15 +91,15 @@ def test_golden_frame_built_by_hand():
     payload = struct.pack("<iiI", 1000 * 256, 2048 * 256 + 3, 25)
     body = bytes([6 + len(payload), 17, 9]) + payload
     expected = bytes([0x7E]) + body + struct.pack("<H", crc16_bitwise(body))
-    assert protocol.encode_frame("move_linear", 17, x_counts_q8=256000, y_counts_q8=524291,
+    assert protocol.encode_frame("move_linear", 17, x_positions_q8=256000, y_positions_q8=524291,
                                  duration_ticks=25) == expected
 
 
 def test_golden_dump():
-    data = protocol.encode_frame("move_now", 0, x_counts_q8=524288, y_counts_q8=524288)
+    data = protocol.encode_frame("move_now", 0, x_positions_q8=524288, y_positions_q8=524288)
     data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window")
     assert protocol.dump(b"\x00" + data) == (
-        "7e 0e 00 08 00 00 08 00 00 00 08 00 61 2a  seq=0 move_now x_counts_q8=524288 y_counts_q8=524288\n"
+        "7e 0e 00 08 00 00 08 00 00 00 08 00 61 2a  seq=0 move_now x_positions_q8=524288 y_positions_q8=524288\n"
         "7e 08 03 03 00 08 a5 50  seq=3 ack seq=0 result=out_of_window(8)\n"
         "(1 bytes outside frames skipped)"
     )
@@ -107,7 +107,7 @@ def test_golden_dump():
 
 def test_encode_rejects_bad_fields():
     with pytest.raises(protocol.ProtocolError, match="missing"):
-        protocol.encode_frame("move_now", 0, x_counts_q8=1)
+        protocol.encode_frame("move_now", 0, x_positions_q8=1)
     with pytest.raises(protocol.ProtocolError, match="unknown fields"):
         protocol.encode_frame("heartbeat", 0, speed=1)
     with pytest.raises(protocol.ProtocolError, match="does not fit"):
@@ -120,7 +120,7 @@ def test_encode_rejects_bad_fields():
 
 def test_decoder_resynchronises_and_reports_malformed_frames():
     good = [protocol.encode_frame("heartbeat", i) for i in range(3)]
-    corrupted = bytearray(protocol.encode_frame("move_now", 9, x_counts_q8=0x7E7E7E7E, y_counts_q8=0x7E7E7E7E))
+    corrupted = bytearray(protocol.encode_frame("move_now", 9, x_positions_q8=0x7E7E7E7E, y_positions_q8=0x7E7E7E7E))
     corrupted[-1] ^= 0xFF
     unknown = protocol.encode_frame("heartbeat", 4)
     unknown = unknown[:3] + bytes([250]) + unknown[4:-2]
@@ -164,7 +164,7 @@ def test_commands_to_frames_accepts_program_commands_and_look_alikes():
     decoded = [protocol.decode_frame(f) for f in frames]
     assert [d.seq for d in decoded] == [254, 255, 0]
     assert [d.name for d in decoded] == ["move_now", "move_linear", "move_linear"]
-    assert decoded[2]["duration_ticks"] == 12 and decoded[2]["y_counts_q8"] == 2000 * 256
+    assert decoded[2]["duration_ticks"] == 12 and decoded[2]["y_positions_q8"] == 2000 * 256
     assert protocol.program_duration_ticks(commands) == 1 + 30 + 12
     program = protocol.FrameEncoder(first_seq=5).program(commands, trigger_delay_ticks=3, trigger_ticks=7)
     start = protocol.decode_frame(program[-1])

@@ -5,9 +5,9 @@
 
 #include "lensfw/fixed.h"
 
-#define CENTRE_Q8 ((int32_t)LENSFW_CENTRE_COUNTS * 256)
-#define SAFE_MIN_Q8 ((int32_t)LENSFW_SAFE_MIN_COUNTS * 256)
-#define SAFE_MAX_Q8 ((int32_t)LENSFW_SAFE_MAX_COUNTS * 256)
+#define CENTRE_Q8 ((int32_t)LENSFW_CENTRE_POSITION * 256)
+#define SAFE_MIN_Q8 ((int32_t)LENSFW_SAFE_MIN_POSITION * 256)
+#define SAFE_MAX_Q8 ((int32_t)LENSFW_SAFE_MAX_POSITION * 256)
 #define TELEMETRY_MASK (LENSFW_TELEMETRY_CAPACITY - 1u)
 #define TELEMETRY_WRAP (2u * LENSFW_TELEMETRY_CAPACITY - 1u)
 /* Transmit space kept free for replies when telemetry is sent. */
@@ -22,7 +22,7 @@ static void default_axis(struct lensfw_axis_config *cfg, int16_t feedforward_dut
     cfg->pid.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
     cfg->pid.feedforward_duty = feedforward_duty;
     cfg->pid.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
-    cfg->max_error_counts = LENSFW_DEFAULT_MAX_ERROR_COUNTS;
+    cfg->max_error_positions = LENSFW_DEFAULT_MAX_ERROR_POSITIONS;
     cfg->max_error_ticks = LENSFW_DEFAULT_MAX_ERROR_TICKS;
 }
 
@@ -186,8 +186,8 @@ static void record_telemetry(struct lensfw *fw, uint8_t saturated)
     sample->tick = fw->tick;
     sample->ref_q8[0] = fw->ref_q8[0];
     sample->ref_q8[1] = fw->ref_q8[1];
-    sample->pos_counts[0] = fw->pos_counts[0];
-    sample->pos_counts[1] = fw->pos_counts[1];
+    sample->measured_positions[0] = fw->measured_positions[0];
+    sample->measured_positions[1] = fw->measured_positions[1];
     sample->drive_duty[0] = fw->drive_duty[0];
     sample->drive_duty[1] = fw->drive_duty[1];
     sample->flags = (uint8_t)((fw->trigger ? LENSFW_TELEMETRY_FLAG_TRIGGER : 0u) |
@@ -205,21 +205,21 @@ void lensfw_tick(struct lensfw *fw)
     fw->tick++;
     fw->tick_lo = (uint8_t)(fw->tick & 0xffu);
     for (axis = 0; axis < LENSFW_AXES; ++axis) {
-        fw->pos_counts[axis] = hal_adc_read(fw->hal, axis);
+        fw->measured_positions[axis] = hal_adc_read(fw->hal, axis);
     }
     handle_requests(fw);
     run_program(fw);
     check_watchdog(fw);
     for (axis = 0; axis < LENSFW_AXES; ++axis) {
         const struct lensfw_axis_config *cfg = &fw->axis_cfg[axis];
-        int32_t error_q8 = fw->ref_q8[axis] - (int32_t)fw->pos_counts[axis] * 256;
+        int32_t error_q8 = fw->ref_q8[axis] - (int32_t)fw->measured_positions[axis] * 256;
         int16_t drive = lensfw_pid_step(&cfg->pid, &fw->pid[axis], fw->ref_q8[axis], fw->ref_slope_q8[axis],
-                                        fw->pos_counts[axis]);
+                                        fw->measured_positions[axis]);
         fw->drive_duty[axis] = drive;
         saturated = (uint8_t)(saturated | fw->pid[axis].saturated);
         hal_pwm_write(fw->hal, axis, (uint16_t)(drive < 0 ? -drive : drive), (uint8_t)(drive < 0));
-        if (fw->state != LENSFW_STATE_FAULT && cfg->max_error_counts != 0u &&
-            lensfw_abs32(error_q8) > (int32_t)cfg->max_error_counts * 256) {
+        if (fw->state != LENSFW_STATE_FAULT && cfg->max_error_positions != 0u &&
+            lensfw_abs32(error_q8) > (int32_t)cfg->max_error_positions * 256) {
             if (fw->error_ticks[axis] < 0xffffu) {
                 fw->error_ticks[axis]++;
             }
@@ -296,10 +296,10 @@ static void send_status(struct lensfw *fw)
     msg.fault = fw->fault;
     msg.queue_depth = lensfw_seq_depth(&fw->seq);
     msg.tick = fw->tick;
-    msg.ref_x_counts_q8 = fw->ref_q8[0];
-    msg.ref_y_counts_q8 = fw->ref_q8[1];
-    msg.pos_x_counts = fw->pos_counts[0];
-    msg.pos_y_counts = fw->pos_counts[1];
+    msg.ref_x_positions_q8 = fw->ref_q8[0];
+    msg.ref_y_positions_q8 = fw->ref_q8[1];
+    msg.measured_x_positions = fw->measured_positions[0];
+    msg.measured_y_positions = fw->measured_positions[1];
     msg.drive_x_duty = fw->drive_duty[0];
     msg.drive_y_duty = fw->drive_duty[1];
     msg.trigger = fw->trigger;
@@ -375,7 +375,7 @@ static uint8_t configure_axis(struct lensfw *fw, const struct lensfw_msg_configu
     cfg->pid.d_filter_alpha_q15 = m->d_filter_alpha_q15;
     cfg->pid.feedforward_duty = m->feedforward_duty;
     cfg->pid.duty_limit = m->duty_limit;
-    cfg->max_error_counts = m->max_error_counts;
+    cfg->max_error_positions = m->max_error_positions;
     cfg->max_error_ticks = m->max_error_ticks;
     fw->pid[m->axis].integral_q16 = (int32_t)lensfw_clamp64(fw->pid[m->axis].integral_q16, -limit_q16, limit_q16);
     hal_critical_exit(fw->hal);
@@ -405,12 +405,12 @@ static uint8_t execute(struct lensfw *fw, uint8_t msg_id, const uint8_t *payload
     case LENSFW_MSG_MOVE_NOW: {
         struct lensfw_msg_move_now m;
         lensfw_unpack_move_now(payload, &m);
-        return enqueue_move(fw, m.x_counts_q8, m.y_counts_q8, 1u);
+        return enqueue_move(fw, m.x_positions_q8, m.y_positions_q8, 1u);
     }
     case LENSFW_MSG_MOVE_LINEAR: {
         struct lensfw_msg_move_linear m;
         lensfw_unpack_move_linear(payload, &m);
-        return enqueue_move(fw, m.x_counts_q8, m.y_counts_q8, m.duration_ticks);
+        return enqueue_move(fw, m.x_positions_q8, m.y_positions_q8, m.duration_ticks);
     }
     case LENSFW_MSG_START: {
         struct lensfw_msg_start m;
@@ -555,10 +555,10 @@ static void drain_telemetry(struct lensfw *fw)
         LENSFW_BARRIER();
         sample = &fw->telemetry[tail & TELEMETRY_MASK];
         msg.tick = sample->tick;
-        msg.ref_x_counts_q8 = sample->ref_q8[0];
-        msg.ref_y_counts_q8 = sample->ref_q8[1];
-        msg.pos_x_counts = sample->pos_counts[0];
-        msg.pos_y_counts = sample->pos_counts[1];
+        msg.ref_x_positions_q8 = sample->ref_q8[0];
+        msg.ref_y_positions_q8 = sample->ref_q8[1];
+        msg.measured_x_positions = sample->measured_positions[0];
+        msg.measured_y_positions = sample->measured_positions[1];
         msg.drive_x_duty = sample->drive_duty[0];
         msg.drive_y_duty = sample->drive_duty[1];
         msg.flags = sample->flags;

@@ -7,13 +7,13 @@ void lensfw_pid_reset(struct lensfw_pid_state *state)
 {
     state->integral_q16 = 0;
     state->rate_q8 = 0;
-    state->prev_pos_counts = 0;
+    state->prev_measured_positions = 0;
     state->primed = 0;
     state->saturated = 0;
 }
 
 int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_state *state, int32_t ref_q8,
-                        int32_t ref_slope_q8, int32_t pos_counts)
+                        int32_t ref_slope_q8, int32_t measured_positions)
 {
     const int64_t limit_q16 = (int64_t)cfg->duty_limit * 65536;
     int64_t error_q8;
@@ -27,13 +27,13 @@ int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_s
     int64_t u_no_i_q16;
 
     if (!state->primed) {
-        state->prev_pos_counts = pos_counts;
+        state->prev_measured_positions = measured_positions;
         state->rate_q8 = 0;
         state->primed = 1;
     }
-    error_q8 = (int64_t)ref_q8 - (int64_t)pos_counts * 256;
-    diff_q8 = ((int64_t)pos_counts - (int64_t)state->prev_pos_counts) * 256;
-    state->prev_pos_counts = pos_counts;
+    error_q8 = (int64_t)ref_q8 - (int64_t)measured_positions * 256;
+    diff_q8 = ((int64_t)measured_positions - (int64_t)state->prev_measured_positions) * 256;
+    state->prev_measured_positions = measured_positions;
     state->rate_q8 = lensfw_sat32((int64_t)state->rate_q8 +
                                   lensfw_round_shift((int64_t)cfg->d_filter_alpha_q15 *
                                                          (diff_q8 - (int64_t)state->rate_q8), 15));

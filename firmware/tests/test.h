@@ -43,8 +43,8 @@ TEST_NORETURN int test_pass(const char *name);
         }                                                                                            \
     } while (0)
 
-/* Position in lens counts as Q.8, computed in 32 bits (counts * 256 overflows a 16-bit int). */
-#define Q8(counts) ((int32_t)(counts) * 256)
+/* Position in positions as Q.8, computed in 32 bits (positions * 256 overflows a 16-bit int). */
+#define Q8(positions) ((int32_t)(positions) * 256)
 
 /* Room for the frames sent between two test_take_frames() calls (the tests take them often; overflow fails
  * a check). Small enough for the AVR run. */

@@ -17,8 +17,8 @@ static void setup(void)
     test_hal_init(&hal);
     lensfw_init(&fw, &hal);
     /* The test ADC does not follow the reference: tracking faults are enabled only where tested. */
-    fw.axis_cfg[0].max_error_counts = 0;
-    fw.axis_cfg[1].max_error_counts = 0;
+    fw.axis_cfg[0].max_error_positions = 0;
+    fw.axis_cfg[1].max_error_positions = 0;
     next_seq = 0;
 }
 
@@ -53,8 +53,8 @@ static uint8_t move_linear(int32_t x_q8, int32_t y_q8, uint32_t ticks)
 {
     uint8_t p[LENSFW_MSG_MOVE_LINEAR_SIZE];
     struct lensfw_msg_move_linear m;
-    m.x_counts_q8 = x_q8;
-    m.y_counts_q8 = y_q8;
+    m.x_positions_q8 = x_q8;
+    m.y_positions_q8 = y_q8;
     m.duration_ticks = ticks;
     return command(LENSFW_MSG_MOVE_LINEAR, p, lensfw_pack_move_linear(p, &m));
 }
@@ -63,8 +63,8 @@ static uint8_t move_now(int32_t x_q8, int32_t y_q8)
 {
     uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
     struct lensfw_msg_move_now m;
-    m.x_counts_q8 = x_q8;
-    m.y_counts_q8 = y_q8;
+    m.x_positions_q8 = x_q8;
+    m.y_positions_q8 = y_q8;
     return command(LENSFW_MSG_MOVE_NOW, p, lensfw_pack_move_now(p, &m));
 }
 
@@ -101,8 +101,8 @@ static void test_sequence_numbers(void)
     {
         uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
         struct lensfw_msg_move_now m;
-        m.x_counts_q8 = Q8(1000);
-        m.y_counts_q8 = Q8(2000);
+        m.x_positions_q8 = Q8(1000);
+        m.y_positions_q8 = Q8(2000);
         lensfw_pack_move_now(p, &m);
         test_send_frame(&fw, 2, LENSFW_MSG_MOVE_NOW, p, sizeof(p));
     }
@@ -231,12 +231,12 @@ static uint8_t configure_x(int32_t kv_q16)
     a.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
     a.feedforward_duty = 0;
     a.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
-    a.max_error_counts = 0;
+    a.max_error_positions = 0;
     a.max_error_ticks = LENSFW_DEFAULT_MAX_ERROR_TICKS;
     return command(LENSFW_MSG_CONFIGURE_AXIS, p, lensfw_pack_configure_axis(p, &a));
 }
 
-/* X drive on every tick of: jump to 1000, ramp to 1100 at 2 counts/tick (50 ticks), hold 10 ticks, with the
+/* X drive on every tick of: jump to 1000, ramp to 1100 at 2 positions/tick (50 ticks), hold 10 ticks, with the
  * ADC following the reference exactly, so that only the derivative and the feed-forward act. */
 static void run_ramp(int32_t kv_q16, int32_t drive[61])
 {
@@ -271,7 +271,7 @@ static void test_velocity_feedforward(void)
     /* The jump (move_now, slope 0 checked in run_ramp) feeds nothing forward. */
     CHECK_EQ(without[0], 0);
     CHECK_EQ(with[0], 0);
-    /* Once the rate filter has settled on 2 counts/tick: without K_v the derivative brakes the ramp by
+    /* Once the rate filter has settled on 2 positions/tick: without K_v the derivative brakes the ramp by
      * K_d x 2 = 15.4 duty; with K_v = K_d the feed-forward cancels it exactly. */
     for (t = 20; t <= 50u; ++t) {
         CHECK_EQ(without[t], -15);
@@ -297,7 +297,7 @@ static void test_refusals_and_faults(void)
     uint16_t i;
     uint16_t n;
     setup();
-    /* Out of the safe window (500..3595 counts): refused, not queued, no fault. */
+    /* Out of the safe window (500..3595 positions): refused, not queued, no fault. */
     CHECK_EQ(move_now(Q8(499), Q8(2048)), LENSFW_RESULT_OUT_OF_WINDOW);
     CHECK_EQ(move_linear(Q8(2048), Q8(3595) + 1, 10), LENSFW_RESULT_OUT_OF_WINDOW);
     CHECK_EQ(move_linear(Q8(500), Q8(3595), 10), LENSFW_RESULT_OK);
@@ -362,7 +362,7 @@ static void test_watchdog_and_tracking(void)
     test_ticks(&fw, 1);
     CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
 
-    /* Tracking: the element stuck 300 counts away from the reference for more than 100 ticks. */
+    /* Tracking: the element stuck 300 positions away from the reference for more than 100 ticks. */
     {
         uint8_t q[LENSFW_MSG_CONFIGURE_AXIS_SIZE];
         struct lensfw_msg_configure_axis a;
@@ -374,7 +374,7 @@ static void test_watchdog_and_tracking(void)
         a.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
         a.feedforward_duty = 0;
         a.duty_limit = LENSFW_DEFAULT_DUTY_LIMIT;
-        a.max_error_counts = LENSFW_DEFAULT_MAX_ERROR_COUNTS;
+        a.max_error_positions = LENSFW_DEFAULT_MAX_ERROR_POSITIONS;
         a.max_error_ticks = LENSFW_DEFAULT_MAX_ERROR_TICKS;
         CHECK_EQ(command(LENSFW_MSG_CONFIGURE_AXIS, q, lensfw_pack_configure_axis(q, &a)), LENSFW_RESULT_OK);
         a.duty_limit = 600;

@@ -6,8 +6,8 @@
 void test_hal_init(struct lensfw_hal *hal)
 {
     memset(hal, 0, sizeof(*hal));
-    hal->adc[0] = LENSFW_CENTRE_COUNTS;
-    hal->adc[1] = LENSFW_CENTRE_COUNTS;
+    hal->adc[0] = LENSFW_CENTRE_POSITION;
+    hal->adc[1] = LENSFW_CENTRE_POSITION;
 }
 
 uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis)

@@ -55,7 +55,7 @@ static void test_integral_and_anti_windup(void)
     int i;
     int16_t drive = 0;
     lensfw_pid_reset(&s);
-    /* Constant error of 4 counts: the integrator grows by 1 duty a tick... */
+    /* Constant error of 4 positions: the integrator grows by 1 duty a tick... */
     for (i = 1; i <= 5; ++i) {
         drive = lensfw_pid_step(&c, &s, Q8(2052), 0, 2048);
         CHECK_EQ(drive, i);
@@ -87,9 +87,9 @@ static void test_derivative_on_measurement(void)
     /* A reference step causes no derivative kick. */
     CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2048), 0);
     CHECK_EQ(lensfw_pid_step(&c, &s, Q8(3000), 0, 2048), 0);
-    /* The measurement moving up by 2 counts/tick (no filtering at alpha = 1) opposes with -6. */
+    /* The measurement moving up by 2 positions/tick (no filtering at alpha = 1) opposes with -6. */
     CHECK_EQ(lensfw_pid_step(&c, &s, Q8(3000), 0, 2050), -6);
-    /* With alpha = 1/2 the rate estimate follows halfway: 0 -> 1 -> 1.5 counts/tick. */
+    /* With alpha = 1/2 the rate estimate follows halfway: 0 -> 1 -> 1.5 positions/tick. */
     c.d_filter_alpha_q15 = 16384u;
     lensfw_pid_reset(&s);
     CHECK_EQ(lensfw_pid_step(&c, &s, Q8(2048), 0, 2048), 0);
@@ -118,7 +118,7 @@ static void test_velocity_feedforward_term(void)
 }
 
 /* Closed loop on a mass with viscous and back-EMF damping under voltage drive (theory reference 2.5: m = 10 g,
- * K_f = K_e = 1 N/A, R = 20 ohm, V_s = 5 V, c = 0.05 N s/m, no spring, no friction), in lens counts and ticks,
+ * K_f = K_e = 1 N/A, R = 20 ohm, V_s = 5 V, c = 0.05 N s/m, no spring, no friction), in positions and ticks,
  * integrated with 20 semi-implicit Euler sub-steps per tick. The reference ramps at `slope_q8` from the centre;
  * returns the mean of (reference - true position at the sample instant) over ticks [from_tick, to_tick). */
 static double ramp_mean_error(const struct lensfw_pid_config *c, int32_t slope_q8, int from_tick, int to_tick)
@@ -126,7 +126,7 @@ static double ramp_mean_error(const struct lensfw_pid_config *c, int32_t slope_q
     const double metres_per_count = 0.8545e-6;
     const double tick_s = 1e-3;
     const double newtons_per_duty = 1.0 * 5.0 / (20.0 * 511.0);
-    /* acceleration (counts/tick^2) per duty count; damping c + K_f K_e / R as duty per count/tick */
+    /* acceleration (positions/tick^2) per duty count; damping c + K_f K_e / R as duty per count/tick */
     const double accel_per_duty = newtons_per_duty / 0.010 / metres_per_count * tick_s * tick_s;
     const double damping_duty = (0.05 + 1.0 * 1.0 / 20.0) * metres_per_count / tick_s / newtons_per_duty;
     struct lensfw_pid_state s;
@@ -162,18 +162,18 @@ static void test_ramp_tracking_with_velocity_feedforward(void)
     const double kp = LENSFW_DEFAULT_KP_Q16 / 65536.0;
     const double kd = LENSFW_DEFAULT_KD_Q16 / 65536.0;
     const double b = 0.1 * 0.8545e-3 / (5.0 / (20.0 * 511.0)); /* 0.1747 duty per count/tick */
-    const int32_t slope_q8 = Q8(4);                           /* 4 counts/tick = 3.4 mm/s */
+    const int32_t slope_q8 = Q8(4);                           /* 4 positions/tick = 3.4 mm/s */
     double lag;
     double tracked;
     c.d_filter_alpha_q15 = LENSFW_DEFAULT_D_FILTER_ALPHA_Q15;
     c.kv_q16 = 0;
     lag = ramp_mean_error(&c, slope_q8, 100, 300);
-    CHECK(absolute(lag - (b + kd) * 4.0 / kp) < 0.5); /* 18.3 counts behind */
+    CHECK(absolute(lag - (b + kd) * 4.0 / kp) < 0.5); /* 18.3 positions behind */
     c.kv_q16 = LENSFW_DEFAULT_KD_Q16;
     tracked = ramp_mean_error(&c, slope_q8, 100, 300);
-    CHECK(absolute(tracked - b * 4.0 / kp) < 0.5); /* 0.4 counts */
+    CHECK(absolute(tracked - b * 4.0 / kp) < 0.5); /* 0.4 positions */
     /* The full default PID over the ramp's first 30 ms: without K_v the integrator has to wind up K_d s first
-     * (11 counts behind on average), with K_v = K_d the lag is gone from the start. */
+     * (11 positions behind on average), with K_v = K_d the lag is gone from the start. */
     c.ki_q16 = LENSFW_DEFAULT_KI_Q16;
     c.kv_q16 = 0;
     lag = ramp_mean_error(&c, slope_q8, 5, 30);

@@ -70,7 +70,7 @@ class LensPath:
     times_s : ndarray, shape (n,)
         Sample times relative to the exposure start (s), increasing, in [0, exposure_s].
     positions : ndarray, shape (n, 2)
-        Lens position ``(x, y)`` in counts at those times.
+        Lens position ``(x, y)`` in positions at those times.
     exposure_s : float, optional
         Exposure time T (default ``n`` times the mean sample spacing).
     source : str, optional

@@ -197,7 +197,7 @@ def linear(exposure_s, start_positions, end_positions, *, settle_s=DEFAULT_SETTL
     exposure_s : float
         Exposure time (s), whole ticks.
     start_positions, end_positions : tuple of float
-        ``(x, y)`` lens counts.
+        ``(x, y)`` positions.
     settle_s : float, optional
         Pre-roll hold (s).
     limits : ActuatorLimits, optional
@@ -223,7 +223,7 @@ def hold(exposure_s, position=_CENTRE, *, settle_s=DEFAULT_SETTLE_S):
     exposure_s : float
         Exposure time (s), whole ticks.
     position : tuple of float, optional
-        ``(x, y)`` lens counts (default the centre).
+        ``(x, y)`` positions (default the centre).
     settle_s : float, optional
         Pre-roll hold (s).
 
@@ -373,7 +373,7 @@ def polyline(points_positions, times_s, *, settle_s=DEFAULT_SETTLE_S, limits=Non
     Parameters
     ----------
     points_positions : array_like, shape (n, 2)
-        ``(x, y)`` lens counts; the first is the start point.
+        ``(x, y)`` positions; the first is the start point.
     times_s : array_like, shape (n,)
         Time at which each point is reached, relative to the start of the exposure; the first must be 0
         and the last is the exposure time. Every time must be a whole number of ticks, strictly increasing.
@@ -477,7 +477,7 @@ def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positi
     n_points : int, optional
         Number of waypoints (default: one per 3 ticks of the exposure, at most 1000).
     centre_positions : tuple of float, optional
-        ``(x, y)`` lens counts of the kernel centre.
+        ``(x, y)`` positions of the kernel centre.
     settle_s : float, optional
         Pre-roll hold (s).
     limits : ActuatorLimits, optional

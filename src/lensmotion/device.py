@@ -47,7 +47,7 @@ TELEMETRY_FLAG_RUNNING = protocol.SPEC.constants["TELEMETRY_FLAG_RUNNING"]
 TELEMETRY_FLAG_FAULT = protocol.SPEC.constants["TELEMETRY_FLAG_FAULT"]
 TELEMETRY_FLAG_SATURATED = protocol.SPEC.constants["TELEMETRY_FLAG_SATURATED"]
 
-_TELEMETRY_FIELDS = ("tick", "ref_x_counts_q8", "ref_y_counts_q8", "pos_x_counts", "pos_y_counts", "drive_x_duty",
+_TELEMETRY_FIELDS = ("tick", "ref_x_positions_q8", "ref_y_positions_q8", "measured_x_positions", "measured_y_positions", "drive_x_duty",
                      "drive_y_duty", "flags")
 
 
@@ -85,9 +85,9 @@ class DeviceTelemetry:
     program_tick : ndarray of int64, shape (n,)
         Ticks since the program's first command (negative before it).
     reference : ndarray of float64, shape (n, 2)
-        Controller reference (X, Y), lens counts.
+        Controller reference (X, Y), positions.
     measured : ndarray of int64, shape (n, 2)
-        ADC counts the controller used.
+        ADC readings (positions) the controller used.
     drive : ndarray of int64, shape (n, 2)
         Coil duty the controller output.
     flags : ndarray of int64, shape (n,)
@@ -254,7 +254,7 @@ class RunResult:
     def save_trace(self, path):
         """Write the telemetry as CSV atomically, after ``#`` lines holding :meth:`summary` as JSON.
 
-        Columns: ``firmware_tick, program_tick, ref_x, ref_y`` (counts), ``pos_x, pos_y`` (ADC counts),
+        Columns: ``firmware_tick, program_tick, ref_x, ref_y`` (positions), ``pos_x, pos_y`` (ADC readings (positions)),
         ``drive_x_duty, drive_y_duty, trigger, running, fault, saturated``; the reference is written exactly.
 
         Parameters

@@ -7,7 +7,7 @@ pseudo-terminal, any serial client (``lensmotion device``, pyserial, a terminal 
 hardware.
 
 Each tick ``n`` does what the in-process simulation (:class:`lensmotion.hil.HilSession`) does: deliver the
-bytes that arrived before it, run the firmware tick on the ADC counts of the previous tick, step the lens
+bytes that arrived before it, run the firmware tick on the ADC readings (positions) of the previous tick, step the lens
 model one tick with the resulting drive, and send what the firmware transmitted. With the same seed and the
 same bytes arriving on the same ticks, the firmware and the lens therefore go through exactly the same states
 as the simulation (:func:`replay` checks that from a recording).
@@ -377,8 +377,8 @@ class Emulator:
             status = firmware.status()
             rec = self._records
             rec["tick"].append(status.tick)
-            rec["reference_q8"].append(status.reference_counts_q8)
-            rec["measured"].append(status.position_counts)
+            rec["reference_q8"].append(status.reference_positions_q8)
+            rec["measured"].append(status.measured_positions)
             rec["drive"].append(status.drive_duty)
             rec["trigger"].append(status.trigger)
             rec["state"].append(_STATE_CODES.get(status.state, -1))
@@ -452,7 +452,7 @@ class Emulator:
     def save_recording(self, path):
         """Write the per-tick record, the bytes received and the statistics to ``path`` (``.npz``, atomically).
 
-        Arrays: ``tick`` (firmware tick counter), ``reference_q8`` (n, 2), ``measured`` (n, 2) ADC counts,
+        Arrays: ``tick`` (firmware tick counter), ``reference_q8`` (n, 2), ``measured`` (n, 2) ADC readings (positions),
         ``drive`` (n, 2) duty, ``trigger``, ``state`` and ``fault`` (enum codes), ``queue_depth``, ``rx_errors``
         (frames refused with a nak so far);
         ``rx_ticks`` / ``rx_offsets`` / ``rx_bytes``: the emulator tick before which each chunk of bytes

@@ -12,7 +12,7 @@ Typical hardware-in-the-loop use::
     for frame in protocol.program_frames(program.to_commands()):
         fw.receive(frame)
     while True:
-        out = fw.tick(sensor_counts)      # drive_duty for the coils, trigger for the camera
+        out = fw.tick(sensor_positions)      # drive_duty for the coils, trigger for the camera
         ...                              # integrate the plant with out.drive_duty for one tick
         replies = decoder.feed(fw.transmit())
 
@@ -69,7 +69,7 @@ class TickOutput(NamedTuple):
     Attributes
     ----------
     drive_duty : ndarray of int32, shape (2,)
-        Signed PWM duty of the X and Y coils, -511..511 (sign = polarity; positive drives towards higher counts).
+        Signed PWM duty of the X and Y coils, -511..511 (sign = polarity; positive drives towards higher positions).
     trigger : bool
         Camera exposure trigger output.
     """
@@ -89,9 +89,9 @@ class FirmwareStatus(NamedTuple):
         Moves waiting in the queue.
     tick : int
         Ticks executed since reset.
-    reference_counts_q8 : tuple of int
-        (x, y) reference in Q.8 lens counts.
-    position_counts : tuple of int
+    reference_positions_q8 : tuple of int
+        (x, y) reference in Q.8 positions.
+    measured_positions : tuple of int
         (x, y) last ADC samples.
     drive_duty : tuple of int
         (x, y) last drive.
@@ -108,8 +108,8 @@ class FirmwareStatus(NamedTuple):
     fault: str
     queue_depth: int
     tick: int
-    reference_counts_q8: tuple
-    position_counts: tuple
+    reference_positions_q8: tuple
+    measured_positions: tuple
     drive_duty: tuple
     trigger: bool
     telemetry_dropped: int
@@ -129,7 +129,7 @@ class AxisConfig(NamedTuple):
     d_filter_alpha_q15: int
     feedforward_duty: int
     duty_limit: int
-    max_error_counts: int
+    max_error_positions: int
     max_error_ticks: int
 
 
@@ -304,12 +304,12 @@ class Firmware:
                 break
         return b"".join(chunks)
 
-    def tick(self, sensor_counts):
+    def tick(self, sensor_positions):
         """Run one 1 kHz control tick.
 
         Parameters
         ----------
-        sensor_counts : array_like of int, shape (2,)
+        sensor_positions : array_like of int, shape (2,)
             The (x, y) 12-bit ADC samples of this tick (values outside 0..4095 are clipped as an ADC would).
 
         Returns
@@ -318,8 +318,8 @@ class Firmware:
             The coil drive computed from these samples and the trigger output after the tick.
         """
         sensor = self._sensor
-        sensor[0] = int(sensor_counts[0])
-        sensor[1] = int(sensor_counts[1])
+        sensor[0] = int(sensor_positions[0])
+        sensor[1] = int(sensor_positions[1])
         trigger = self._tick(self._checked(), sensor, self._drive)
         return TickOutput(np.array(self._drive, dtype=np.int32), bool(trigger))
 
@@ -332,8 +332,8 @@ class Firmware:
             fault=_enum_name("fault", s[1]),
             queue_depth=s[2],
             tick=s[3] & 0xFFFFFFFF,
-            reference_counts_q8=(s[4], s[5]),
-            position_counts=(s[6], s[7]),
+            reference_positions_q8=(s[4], s[5]),
+            measured_positions=(s[6], s[7]),
             drive_duty=(s[8], s[9]),
             trigger=bool(s[10]),
             telemetry_dropped=s[11],
@@ -351,7 +351,7 @@ class Firmware:
         return AxisConfig(*out)
 
 
-def pid_step_native(config, state, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
+def pid_step_native(config, state, ref_positions_q8, measured_positions, ref_slope_positions_q8=0):
     """Run the C PID step once (``lensfw_pid_step_for_test``), for bit-exact comparisons.
 
     Parameters
@@ -359,13 +359,13 @@ def pid_step_native(config, state, ref_counts_q8, pos_counts, ref_slope_counts_q
     config : sequence of int, length 7
         kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15, feedforward_duty, duty_limit.
     state : sequence of int, length 5
-        integral_q16, rate_q8, prev_pos_counts, primed, saturated.
-    ref_counts_q8 : int
-        Reference, Q.8 counts.
-    pos_counts : int
+        integral_q16, rate_q8, prev_measured_positions, primed, saturated.
+    ref_positions_q8 : int
+        Reference, Q.8 positions.
+    measured_positions : int
         Measurement, counts.
-    ref_slope_counts_q8 : int, optional
-        Reference slope (velocity feed-forward input), Q.8 counts per tick; default 0.
+    ref_slope_positions_q8 : int, optional
+        Reference slope (velocity feed-forward input), Q.8 positions per tick; default 0.
 
     Returns
     -------
@@ -377,5 +377,5 @@ def pid_step_native(config, state, ref_counts_q8, pos_counts, ref_slope_counts_q
         raise ValueError(f"config needs {_PID_CONFIG_WORDS} values and state {_PID_STATE_WORDS}")
     cfg = (ctypes.c_int32 * _PID_CONFIG_WORDS)(*(int(v) for v in config))
     st = (ctypes.c_int32 * _PID_STATE_WORDS)(*(int(v) for v in state))
-    drive = lib.lensfw_pid_step_for_test(cfg, st, int(ref_counts_q8), int(ref_slope_counts_q8), int(pos_counts))
+    drive = lib.lensfw_pid_step_for_test(cfg, st, int(ref_positions_q8), int(ref_slope_positions_q8), int(measured_positions))
     return int(drive), tuple(st)

@@ -3,7 +3,7 @@
 The host side talks to the firmware only through the serial protocol: a motion program becomes protocol frames
 (``protocol.program_frames``) that arrive through ``Firmware.receive``; acknowledgements, telemetry and
 completion reports come back through ``Firmware.transmit`` and are decoded with ``protocol.FrameDecoder``. In
-each 1 kHz tick the firmware reads the ADC counts the lens model sampled at the end of the previous tick and
+each 1 kHz tick the firmware reads the ADC readings (positions) the lens model sampled at the end of the previous tick and
 returns the PWM duty the model applies during this tick::
 
     sensor = lens.reset(centre)
@@ -58,9 +58,9 @@ class Telemetry:
     firmware_tick : ndarray of int64, shape (n,)
         The firmware's own tick counter.
     reference : ndarray, shape (n, 2)
-        Controller reference (X, Y) in counts (from Q.8).
+        Controller reference (X, Y) in positions (from Q.8).
     measured : ndarray of int64, shape (n, 2)
-        ADC counts the controller used.
+        ADC readings (positions) the controller used.
     drive : ndarray of int64, shape (n, 2)
         Duty the controller output.
     flags : ndarray of int64, shape (n,)
@@ -105,7 +105,7 @@ class HilSession:
         self.firmware.reset()
         centre = float(units.CENTRE_POSITION)
         start = (centre, centre) if start_positions is None else start_positions
-        self.sensor_counts = self.lens.reset(start)
+        self.sensor_positions = self.lens.reset(start)
         self.tick = 0
         self._seq = 0
         self._decoder = protocol.FrameDecoder()
@@ -176,9 +176,9 @@ class HilSession:
             if self._pending:
                 firmware.receive(bytes(self._pending))
                 self._pending.clear()
-            output = firmware.tick(self.sensor_counts)
+            output = firmware.tick(self.sensor_positions)
             drive = output.drive_duty
-            self.sensor_counts = lens.step(drive)
+            self.sensor_positions = lens.step(drive)
             self.drive.append((int(drive[0]), int(drive[1])))
             self.trigger.append(bool(output.trigger))
             if self._firmware_tick_base is None:
@@ -222,14 +222,14 @@ class HilSession:
         def column(*names, dtype=np.int64):
             return np.array([[fields[name] for name in names] for _, fields in samples], dtype=dtype).reshape(n, -1)
 
-        reference = column("ref_x_counts_q8", "ref_y_counts_q8", dtype=float)
+        reference = column("ref_x_positions_q8", "ref_y_positions_q8", dtype=float)
         firmware_tick = column("tick")[:, 0]
         base = 0 if self._firmware_tick_base is None else self._firmware_tick_base
         return Telemetry(
             tick=firmware_tick - base,
             firmware_tick=firmware_tick,
             reference=units.fixed_to_positions(reference).reshape(n, 2),
-            measured=column("pos_x_counts", "pos_y_counts"),
+            measured=column("measured_x_positions", "measured_y_positions"),
             drive=column("drive_x_duty", "drive_y_duty"),
             flags=column("flags")[:, 0],
         )
@@ -266,7 +266,7 @@ class HilResult:
     times_s : ndarray, shape (n,)
         Physics time of each sample (20 kHz by default), 0 = first simulated tick.
     true_positions : ndarray, shape (n, 2)
-        True lens position (X, Y) in fractional counts.
+        True lens position (X, Y) in fractional positions.
     commanded_positions : ndarray, shape (n, 2)
         The firmware's reference at the same times: linear between the per-tick references, which the
         sequencer computes as the program's waypoints interpolated to the tick; the idle hold before.
@@ -334,7 +334,7 @@ class HilResult:
         times_s : ndarray, shape (k,)
             Times relative to the exposure start, mid-sample (equal time weights), in (0, exposure).
         positions : ndarray, shape (k, 2)
-            True (X, Y) lens position in counts.
+            True (X, Y) lens position in positions.
         """
         return self.exposure_times_s.copy(), self.exposure_true_positions.copy()
 
@@ -497,8 +497,8 @@ class HilResult:
             for ax in axes:
                 ax.axvspan(self.exposure_trigger_tick, self.exposure_trigger_tick + self.exposure_ticks,
                            color="0.9", zorder=0)
-        axes[0].set_ylabel("lens position (counts)")
-        axes[1].set_ylabel("true - commanded (counts)")
+        axes[0].set_ylabel("lens position (positions)")
+        axes[1].set_ylabel("true - commanded (positions)")
         axes[2].set_ylabel("drive (duty counts)")
         axes[2].set_xlabel("time (ms); shaded: exposure")
         rms = self.rms_tracking_error_positions.get("overall", float("nan"))
@@ -765,7 +765,7 @@ def repeatability(program, seeds, lens=None, *, source="true", **kwargs):
         One lens-model seed per run (at least 2).
     lens : LensParams, optional
     source : {'true', 'sensor'}, optional
-        ``'true'``: the true path during the exposure at the physics rate; ``'sensor'``: the ADC counts the
+        ``'true'``: the true path during the exposure at the physics rate; ``'sensor'``: the ADC readings (positions) the
         firmware measured during the exposure (1 kHz telemetry), the position-domain reading of Table 1 in the
         theory reference section 3.8.
     **kwargs

@@ -8,7 +8,7 @@ driven by an H-bridge whose voltage follows the firmware's signed PWM duty. The 
 and quantised by a 12-bit ADC whose count 2048 means zero lens offset.
 
 Internally the state is in SI units (lens offset from the centre in metres, m/s, A); positions enter and leave
-the model as lens position counts (``lensmotion.units``). The physics runs at ``substeps_per_tick`` sub-steps per
+the model as lens positions (``lensmotion.units``). The physics runs at ``substeps_per_tick`` sub-steps per
 1 kHz control tick (default 20, i.e. 50 us), vectorised over the two axes:
 
 * coil current: exact exponential update of ``L di/dt = V - R i - K_f v`` over the sub-step;
@@ -89,7 +89,7 @@ class MechanicsParams:
     gravity_m_per_s2 : float
         Gravitational acceleration (default 9.80665 m/s^2); 0 removes gravity.
     camera_roll_rad : float
-        Camera roll angle; gravity acts with factor sin(roll) on X and cos(roll) on Y, towards lower counts
+        Camera roll angle; gravity acts with factor sin(roll) on X and cos(roll) on Y, towards lower positions
         (default 0: landscape, all of gravity on Y).
     end_stop_positions : float
         Inelastic end stops at +-this offset from the centre, in lens positions (default 2048, +-1.75 mm).
@@ -214,8 +214,8 @@ class SensorParams:
     Parameters
     ----------
     noise_sigma_lsb : float
-        White noise added before quantisation, in ADC counts (default 0.57, calibrated with the jitter to the
-        d column of Table 1 read as PSD counts; see docs/lens-model.md).
+        White noise added before quantisation, in ADC readings (positions) (default 0.57, calibrated with the jitter to the
+        d column of Table 1 read as PSD readings (positions); see docs/lens-model.md).
     timing_jitter_sigma_s : float
         Standard deviation of the sample instant around the 1 kHz schedule (default 35 us: the closed form of the
         theory reference section 3.8 with the loop's measured noise gain; see docs/lens-model.md).
@@ -303,7 +303,7 @@ class LensParams:
 
     @property
     def gravity_offset_duty(self):
-        """Duty (firmware counts, per axis) that holds the element against gravity at the centre: (2,) float."""
+        """Duty (duty counts, per axis) that holds the element against gravity at the centre: (2,) float."""
         current_a = self.mechanics.mass_kg * self.mechanics.gravity_m_per_s2 * self.mechanics.gravity_factors
         current_a = current_a / self.coil.force_constant_n_per_a
         return current_a * self.coil.resistance_ohm / self.driver.supply_v * self.driver.full_scale_duty
@@ -322,7 +322,7 @@ class LensTrace:
     times_s : ndarray, shape (n,)
         Physics time of each recorded sample (end of each sub-step; the reset state is sample 0).
     positions : ndarray, shape (n, 2)
-        True lens position in (fractional) counts, X then Y; 2048 is the centre.
+        True lens position in (fractional) positions, X then Y; 2048 is the centre.
     velocities_m_per_s : ndarray, shape (n, 2)
         True lens velocity.
     currents_a : ndarray, shape (n, 2)
@@ -332,10 +332,10 @@ class LensTrace:
     drive_duty : ndarray of int, shape (m, 2)
         Duty the firmware requested for each tick.
     applied_duty : ndarray, shape (m, 2)
-        Duty after the driver's saturation and quantisation (firmware counts, fractional when ``pwm_bits``
+        Duty after the driver's saturation and quantisation (duty counts, fractional when ``pwm_bits``
         is below 10).
-    sensor_counts : ndarray of int, shape (m, 2)
-        ADC counts sampled at the end of each tick (the input of the next tick).
+    sensor_positions : ndarray of int, shape (m, 2)
+        ADC readings (positions) sampled at the end of each tick (the input of the next tick).
     sample_offsets_s : ndarray, shape (m,)
         Timing jitter of each ADC sample relative to the end of its tick.
     saturated : ndarray of bool, shape (m, 2)
@@ -353,7 +353,7 @@ class LensTrace:
     tick_times_s: np.ndarray
     drive_duty: np.ndarray
     applied_duty: np.ndarray
-    sensor_counts: np.ndarray
+    sensor_positions: np.ndarray
     sample_offsets_s: np.ndarray
     saturated: np.ndarray
     coulomb_friction_n: np.ndarray
@@ -378,7 +378,7 @@ class LensModel:
     -----
     Call ``reset`` to start a run (it is called once by the constructor at the centre). Each ``step(duty)``
     applies the duty for one 1 ms tick (after ``DriverParams.compute_latency_s`` of the previous duty),
-    integrates ``substeps_per_tick`` sub-steps, and returns the ADC counts sampled at the end of the tick, which
+    integrates ``substeps_per_tick`` sub-steps, and returns the ADC readings (positions) sampled at the end of the tick, which
     the controller uses in the next tick.
 
     Examples
@@ -412,25 +412,25 @@ class LensModel:
         self.reset()
 
     # ------------------------------------------------------------------ state
-    def reset(self, position_counts=(units.CENTRE_POSITION, units.CENTRE_POSITION), velocity_m_per_s=(0.0, 0.0)):
+    def reset(self, measured_positions=(units.CENTRE_POSITION, units.CENTRE_POSITION), velocity_m_per_s=(0.0, 0.0)):
         """Start a new run: place the element, draw this run's friction, clear the trace.
 
         Parameters
         ----------
-        position_counts : array_like, shape (2,)
-            Initial true position (X, Y) in lens counts, inside the end stops.
+        measured_positions : array_like, shape (2,)
+            Initial true position (X, Y) in positions, inside the end stops.
         velocity_m_per_s : array_like, shape (2,)
             Initial velocity.
 
         Returns
         -------
-        sensor_counts : ndarray of int64, shape (2,)
-            ADC counts sampled at time 0 (input of the first control tick).
+        sensor_positions : ndarray of int64, shape (2,)
+            ADC readings (positions) sampled at time 0 (input of the first control tick).
         """
-        position = np.asarray(position_counts, dtype=float)
+        position = np.asarray(measured_positions, dtype=float)
         velocity = np.asarray(velocity_m_per_s, dtype=float)
         if position.shape != (2,) or velocity.shape != (2,):
-            raise ValueError("position_counts and velocity_m_per_s must have shape (2,)")
+            raise ValueError("measured_positions and velocity_m_per_s must have shape (2,)")
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
             raise ValueError("initial position and velocity must be finite")
         offset = position - self._centre
@@ -459,7 +459,7 @@ class LensModel:
         buffer = np.empty((self._n_sub + 1, 2))
         buffer[:] = self._psd
         counts = self._sample(buffer, 0.0)
-        self._initial_counts = counts
+        self._initial_positions = counts
         return counts
 
     @property
@@ -473,8 +473,8 @@ class LensModel:
         return self._tick
 
     @property
-    def position_counts(self):
-        """Current true position (X, Y) in fractional counts: (2,) float."""
+    def measured_positions(self):
+        """Current true position (X, Y) in fractional positions: (2,) float."""
         return self._centre + self._x_m / self._m_per_count
 
     @property
@@ -494,12 +494,12 @@ class LensModel:
         Parameters
         ----------
         drive_duty : array_like of int, shape (2,)
-            Signed duty in firmware counts (full scale ``DriverParams.full_scale_duty``).
+            Signed duty in duty counts (full scale ``DriverParams.full_scale_duty``).
 
         Returns
         -------
         applied : ndarray, shape (2,)
-            Saturated and quantised duty in firmware counts.
+            Saturated and quantised duty in duty counts.
         saturated : ndarray of bool, shape (2,)
             Whether the request exceeded full scale.
         """
@@ -516,13 +516,13 @@ class LensModel:
         steps = driver.pwm_steps
         return np.rint(fraction * steps) / steps * full, saturated
 
-    def _distort(self, offset_counts):
+    def _distort(self, offset_positions):
         sensor = self.params.sensor
-        ratio = offset_counts / sensor.distortion_reference_positions
-        return offset_counts * (1.0 + sensor.distortion_fraction * ratio * ratio)
+        ratio = offset_positions / sensor.distortion_reference_positions
+        return offset_positions * (1.0 + sensor.distortion_fraction * ratio * ratio)
 
     def _sample(self, psd_buffer, jitter_s):
-        """ADC counts from the filtered PSD signal on this tick's sub-step grid, at the tick end + jitter."""
+        """ADC readings (positions) from the filtered PSD signal on this tick's sub-step grid, at the tick end + jitter."""
         sensor = self.params.sensor
         position = self._n_sub + jitter_s / self._dt_s
         index = min(max(int(math.floor(position)), 0), self._n_sub - 1)
@@ -663,13 +663,13 @@ class LensModel:
         Parameters
         ----------
         drive_duty : array_like of int, shape (2,)
-            Signed PWM duty from the firmware (firmware counts, -511..511 by default); values beyond full scale
+            Signed PWM duty from the firmware (duty counts, -511..511 by default); values beyond full scale
             saturate.
 
         Returns
         -------
-        sensor_counts : ndarray of int64, shape (2,)
-            ADC counts (0..4095, centre 2048) sampled at the end of this tick plus timing jitter.
+        sensor_positions : ndarray of int64, shape (2,)
+            ADC readings (positions) (0..4095, centre 2048) sampled at the end of this tick plus timing jitter.
 
         Notes
         -----
@@ -722,7 +722,7 @@ class LensModel:
 
         Returns
         -------
-        sensor_counts : ndarray of int64, shape (n_ticks, 2)
+        sensor_positions : ndarray of int64, shape (n_ticks, 2)
             The counts returned by each ``step``.
         """
         duty = np.asarray(drive_duty)
@@ -753,7 +753,7 @@ class LensModel:
             tick_times_s=(np.arange(m) + 1) * units.TICK_S,
             drive_duty=np.array([np.asarray(t[0]) for t in ticks], dtype=np.int64).reshape(m, 2),
             applied_duty=np.array([t[1] for t in ticks], dtype=float).reshape(m, 2),
-            sensor_counts=np.array([t[2] for t in ticks], dtype=np.int64).reshape(m, 2),
+            sensor_positions=np.array([t[2] for t in ticks], dtype=np.int64).reshape(m, 2),
             sample_offsets_s=np.array([t[3] for t in ticks], dtype=float),
             saturated=np.array([t[4] for t in ticks], dtype=bool).reshape(m, 2),
             coulomb_friction_n=self.coulomb_friction_n.copy(),

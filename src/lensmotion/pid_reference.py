@@ -1,16 +1,16 @@
 """Python reference of the firmware's fixed-point PID: gain conversion from SI units and the bit-exact step.
 
-The firmware (``firmware/src/pid.c``) works in drive units: the output is a signed PWM duty in counts
-(-511..511), the input a lens position in ADC counts, time in 1 kHz ticks. A current ``i`` (A) needs the duty
+The firmware (``firmware/src/pid.c``) works in drive units: the output is a signed PWM duty in positions
+(-511..511), the input a lens position in ADC readings (positions), time in 1 kHz ticks. A current ``i`` (A) needs the duty
 ``R * i / V_s * 511`` under voltage drive, so an SI gain in A per count becomes a gain in duty per count by the
 factor ``R * 511 / V_s`` (2044 duty/A with R = 20 ohm, V_s = 5 V). Gains travel in Q16.16, the derivative-filter
 weight in Q0.15, positions in Q.8 (:mod:`lensmotion.units`); see ``docs/firmware.md``.
 
-The control law, per tick n (e in counts, reference r in Q.8, measurement y in counts, s the reference slope
-the sequencer reports: the current move's delta / K in counts/tick, 0 for ``move_now`` jumps and holds)::
+The control law, per tick n (e in positions, reference r in Q.8, measurement y in positions, s the reference slope
+the sequencer reports: the current move's delta / K in positions/tick, 0 for ``move_now`` jumps and holds)::
 
     e_n     = r_n - y_n
-    rate_n  = rate_{n-1} + alpha * ((y_n - y_{n-1}) - rate_{n-1})      # filtered measurement rate, counts/tick
+    rate_n  = rate_{n-1} + alpha * ((y_n - y_{n-1}) - rate_{n-1})      # filtered measurement rate, positions/tick
     I_n     = clamp(I_{n-1} + K_i e_n, +-limit), frozen while saturated and growing (clamping anti-windup)
     u_n     = K_p e_n + I_n + u_ff + K_v s_n - K_d rate_n,   drive_n = round(clamp(u_n, +-limit))
 
@@ -51,7 +51,7 @@ __all__ = [
 GAIN_FRACTION_BITS = 16
 #: Fraction bits of the derivative-filter weight (Q0.15).
 FILTER_FRACTION_BITS = 15
-#: Full-scale PWM duty in counts (10-bit signed drive).
+#: Full-scale PWM duty in positions (10-bit signed drive).
 DUTY_MAX = 511
 
 
@@ -201,7 +201,7 @@ def default_fixed_gains(axis):
     return gains_to_fixed(DEFAULT_GAINS_X if axis == 0 else DEFAULT_GAINS_Y)
 
 
-def configure_axis_fields(axis, fixed, *, max_error_counts=256, max_error_ticks=100):
+def configure_axis_fields(axis, fixed, *, max_error_positions=256, max_error_ticks=100):
     """Fields of a ``configure_axis`` message (pass to :func:`lensmotion.protocol.encode_frame`).
 
     Parameters
@@ -209,8 +209,8 @@ def configure_axis_fields(axis, fixed, *, max_error_counts=256, max_error_ticks=
     axis : int
         0 (X) or 1 (Y).
     fixed : FixedGains
-    max_error_counts : int, optional
-        Tracking-fault threshold in counts (0 disables), default 256.
+    max_error_positions : int, optional
+        Tracking-fault threshold in positions (0 disables), default 256.
     max_error_ticks : int, optional
         Ticks the error may exceed the threshold before the fault latches, default 100.
     """
@@ -225,25 +225,25 @@ def configure_axis_fields(axis, fixed, *, max_error_counts=256, max_error_ticks=
         "d_filter_alpha_q15": fixed.d_filter_alpha_q15,
         "feedforward_duty": fixed.feedforward_duty,
         "duty_limit": fixed.duty_limit,
-        "max_error_counts": int(max_error_counts),
+        "max_error_positions": int(max_error_positions),
         "max_error_ticks": int(max_error_ticks),
     }
 
 
 @dataclass(frozen=True)
 class PidState:
-    """The PID state (``struct lensfw_pid_state``): integrator (duty, Q16.16), filtered rate (counts/tick, Q.8),
-    previous measurement (counts), primed and saturated flags."""
+    """The PID state (``struct lensfw_pid_state``): integrator (duty, Q16.16), filtered rate (positions/tick, Q.8),
+    previous measurement (positions), primed and saturated flags."""
 
     integral_q16: int = 0
     rate_q8: int = 0
-    prev_pos_counts: int = 0
+    prev_measured_positions: int = 0
     primed: int = 0
     saturated: int = 0
 
     def as_vector(self):
         """The five integers of ``lensfw_pid_step_for_test``'s state."""
-        return (self.integral_q16, self.rate_q8, self.prev_pos_counts, self.primed, self.saturated)
+        return (self.integral_q16, self.rate_q8, self.prev_measured_positions, self.primed, self.saturated)
 
 
 def _round_shift(value, bits):
@@ -255,19 +255,19 @@ def _clamp(value, low, high):
     return low if value < low else high if value > high else value
 
 
-def pid_step(fixed, state, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
+def pid_step(fixed, state, ref_positions_q8, measured_positions, ref_slope_positions_q8=0):
     """One PID step, bit-exact with the firmware's ``lensfw_pid_step``.
 
     Parameters
     ----------
     fixed : FixedGains
     state : PidState
-    ref_counts_q8 : int
-        Reference, Q.8 counts (int32).
-    pos_counts : int
+    ref_positions_q8 : int
+        Reference, Q.8 positions (int32).
+    measured_positions : int
         Measurement, counts (int32).
-    ref_slope_counts_q8 : int, optional
-        Reference slope, Q.8 counts per tick (int32): what the sequencer reports for the current move
+    ref_slope_positions_q8 : int, optional
+        Reference slope, Q.8 positions per tick (int32): what the sequencer reports for the current move
         (0 for jumps and holds, the default).
 
     Returns
@@ -278,16 +278,16 @@ def pid_step(fixed, state, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
     """
     limit_q16 = fixed.duty_limit << 16
     if not state.primed:
-        state = PidState(state.integral_q16, 0, pos_counts, 1, state.saturated)
-    error_q8 = ref_counts_q8 - pos_counts * 256
-    diff_q8 = (pos_counts - state.prev_pos_counts) * 256
+        state = PidState(state.integral_q16, 0, measured_positions, 1, state.saturated)
+    error_q8 = ref_positions_q8 - measured_positions * 256
+    diff_q8 = (measured_positions - state.prev_measured_positions) * 256
     rate_q8 = _clamp(state.rate_q8 + _round_shift(fixed.d_filter_alpha_q15 * (diff_q8 - state.rate_q8), 15),
                      -(2**31), 2**31 - 1)
     p_q16 = _round_shift(fixed.kp_q16 * error_q8, 8)
     d_q16 = _round_shift(fixed.kd_q16 * rate_q8, 8)
     i_step_q16 = _round_shift(fixed.ki_q16 * error_q8, 8)
     i_new_q16 = _clamp(state.integral_q16 + i_step_q16, -limit_q16, limit_q16)
-    ff_q16 = (fixed.feedforward_duty << 16) + _round_shift(fixed.kv_q16 * ref_slope_counts_q8, 8)
+    ff_q16 = (fixed.feedforward_duty << 16) + _round_shift(fixed.kv_q16 * ref_slope_positions_q8, 8)
     u_no_i_q16 = p_q16 + ff_q16 - d_q16
     u_q16 = u_no_i_q16 + i_new_q16
     if (u_q16 > limit_q16 and i_step_q16 > 0) or (u_q16 < -limit_q16 and i_step_q16 < 0):
@@ -295,7 +295,7 @@ def pid_step(fixed, state, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
         u_q16 = u_no_i_q16 + i_new_q16
     saturated = int(u_q16 > limit_q16 or u_q16 < -limit_q16)
     drive = _round_shift(_clamp(u_q16, -limit_q16, limit_q16), 16)
-    return drive, PidState(i_new_q16, rate_q8, pos_counts, 1, saturated)
+    return drive, PidState(i_new_q16, rate_q8, measured_positions, 1, saturated)
 
 
 class FixedPointPid:
@@ -314,8 +314,8 @@ class FixedPointPid:
         """Clear the state (the gains are kept)."""
         self.state = PidState()
 
-    def step(self, ref_counts_q8, pos_counts, ref_slope_counts_q8=0):
-        """Advance one tick (reference and slope in Q.8 counts, counts/tick); return the drive in duty counts."""
-        drive, self.state = pid_step(self.fixed, self.state, int(ref_counts_q8), int(pos_counts),
-                                     int(ref_slope_counts_q8))
+    def step(self, ref_positions_q8, measured_positions, ref_slope_positions_q8=0):
+        """Advance one tick (reference and slope in Q.8 positions, positions/tick); return the drive in duty counts."""
+        drive, self.state = pid_step(self.fixed, self.state, int(ref_positions_q8), int(measured_positions),
+                                     int(ref_slope_positions_q8))
         return drive

@@ -82,7 +82,7 @@ def design_figure(program, *, optics=None, velocity_fractions=(0.0, 0.5, 0.9, 1.
     path_axes.plot(times_s * 1e3, positions[:, 1], label="y")
     start_ms = program.exposure_start_s * 1e3
     path_axes.axvspan(start_ms, start_ms + program.exposure_s * 1e3, color="0.9", label="exposure")
-    path_axes.set(xlabel="time from first command (ms)", ylabel="lens position (counts)",
+    path_axes.set(xlabel="time from first command (ms)", ylabel="lens position (positions)",
                   title=f"{program.name} lens path")
     path_axes.legend(loc="best", fontsize="small")
 

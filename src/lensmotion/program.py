@@ -2,7 +2,7 @@
 
 A :class:`MotionProgram` is what the host sends to the lens controller, in the paper's two commands: one
 "move to the start position now" (the firmware triggers the camera exposure when it executes it) followed by
-segments "move linearly to a position over a time window". Positions are lens counts (0..4095 per axis, see
+segments "move linearly to a position over a time window". Positions are positions (0..4095 per axis, see
 :mod:`lensmotion.units`); times are seconds relative to the first command. The exposure window is
 ``[exposure_start_s, exposure_start_s + exposure_s]`` on that clock.
 
@@ -64,7 +64,7 @@ class ActuatorLimits:
 
 @dataclass(frozen=True)
 class MoveNow:
-    """Firmware command: jump the reference to a position now (Q.8 fixed-point lens counts)."""
+    """Firmware command: jump the reference to a position now (Q.8 fixed-point positions)."""
 
     x_fixed: int
     y_fixed: int
@@ -94,7 +94,7 @@ class Segment:
     Parameters
     ----------
     target_positions : tuple of float
-        ``(x, y)`` lens position (counts) reached at the end of the segment.
+        ``(x, y)`` lens position (positions) reached at the end of the segment.
     duration_s : float
         Time taken to get there, a whole number of control ticks.
     """
@@ -153,7 +153,7 @@ class MotionProgram:
     Parameters
     ----------
     start_positions : tuple of float
-        ``(x, y)`` lens position (counts) the first command jumps to.
+        ``(x, y)`` lens position (positions) the first command jumps to.
     segments : sequence of Segment
         The segments, in order; at least one.
     exposure_start_s : float
@@ -249,7 +249,7 @@ class MotionProgram:
 
     @property
     def waypoint_positions(self):
-        """Start point and segment targets, shape (n_segments + 1, 2), lens counts (x, y)."""
+        """Start point and segment targets, shape (n_segments + 1, 2), positions (x, y)."""
         return np.array([self.start_positions] + [segment.target_positions for segment in self.segments])
 
     def segment_velocities_positions_per_s(self):
@@ -321,7 +321,7 @@ class MotionProgram:
         Returns
         -------
         positions : ndarray, shape (n, 2)
-            ``(x, y)`` lens counts.
+            ``(x, y)`` positions.
         """
         times_s = np.asarray(times_s, dtype=float)
         waypoint_times = self.waypoint_times_s
@@ -341,7 +341,7 @@ class MotionProgram:
         times_s : ndarray, shape (n,)
             Sample times from the first command, ``0, 1/rate_hz, ...`` up to the program's end.
         positions : ndarray, shape (n, 2)
-            ``(x, y)`` lens counts.
+            ``(x, y)`` positions.
         """
         count = int(math.floor(self.duration_s * rate_hz + 1e-9)) + 1
         times_s = np.arange(count) / rate_hz
@@ -360,7 +360,7 @@ class MotionProgram:
         times_s : ndarray, shape (n,)
             Times relative to the start of the exposure, ``(i + 0.5) / rate_hz``, in (0, exposure_s).
         positions : ndarray, shape (n, 2)
-            ``(x, y)`` lens counts.
+            ``(x, y)`` positions.
         """
         count = max(1, int(round(self.exposure_s * rate_hz)))
         times_s = (np.arange(count) + 0.5) * (self.exposure_s / count)
@@ -369,7 +369,7 @@ class MotionProgram:
     def to_commands(self):
         """The exact command list the firmware receives: one :class:`MoveNow`, then one :class:`MoveLinear` each.
 
-        Positions become Q.8 fixed-point counts and durations whole ticks.
+        Positions become Q.8 fixed-point positions and durations whole ticks.
         """
         commands = [MoveNow(*(units.positions_to_fixed(v) for v in self.start_positions))]
         for segment in self.segments:

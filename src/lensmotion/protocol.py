@@ -136,7 +136,7 @@ class MessageDef:
 
     @property
     def format_string(self):
-        """The message's line in Klipper-like notation, e.g. ``move_now x_counts_q8=%i y_counts_q8=%i``."""
+        """The message's line in Klipper-like notation, e.g. ``move_now x_positions_q8=%i y_positions_q8=%i``."""
         return " ".join([self.name] + [f"{f.name}={f.fmt}" for f in self.fields])
 
 
@@ -524,7 +524,7 @@ def dump(data):
     Returns
     -------
     str
-        Lines like ``7e 0e 00 08 00 00 08 00 00 00 08 00 c2 1d  seq=0 move_now x_counts_q8=524288 ...``.
+        Lines like ``7e 0e 00 08 00 00 08 00 00 00 08 00 c2 1d  seq=0 move_now x_positions_q8=524288 ...``.
     """
     decoder = FrameDecoder()
     events = decoder.feed(data) + decoder.finish()
@@ -587,7 +587,7 @@ def commands_to_frames(commands, *, first_seq=0):
     Parameters
     ----------
     commands : sequence
-        Objects with ``x_fixed``, ``y_fixed`` (Q.8 lens counts) and, for linear moves, ``duration_ticks``
+        Objects with ``x_fixed``, ``y_fixed`` (Q.8 positions) and, for linear moves, ``duration_ticks``
         (a whole number in 1..``MOVE_LINEAR_MAX_TICKS`` = 2^31-1); the kind is read from a ``kind`` attribute
         (``"move_now"`` / ``"move_linear"``) or the class name.
     first_seq : int, optional
@@ -608,7 +608,7 @@ def commands_to_frames(commands, *, first_seq=0):
     for index, command in enumerate(commands):
         seq = (first_seq + index) & 0xFF
         kind = _command_kind(command)
-        fields = {"x_counts_q8": command.x_fixed, "y_counts_q8": command.y_fixed}
+        fields = {"x_positions_q8": command.x_fixed, "y_positions_q8": command.y_fixed}
         if kind == "move_linear":
             fields["duration_ticks"] = _move_linear_ticks(index, command.duration_ticks)
             frames.append(encode_frame("move_linear", seq, **fields))

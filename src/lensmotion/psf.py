@@ -188,7 +188,7 @@ def relative_displacement_px(times_s, lens_positions, velocity_px_per_s=(0.0, 0.
     times_s : ndarray, shape (n,)
         Sample times within the exposure (s).
     lens_positions : ndarray, shape (n, 2) or (n,)
-        Lens path in counts ``(x, y)`` (1D: x only).
+        Lens path in positions ``(x, y)`` (1D: x only).
     velocity_px_per_s : float or tuple of float, optional
         Scene point image velocity ``(vx, vy)`` (a scalar is vx).
     optics : Optics, optional
@@ -228,7 +228,7 @@ def path_psf(times_s, lens_positions, velocity_px_per_s=(0.0, 0.0), *, optics=No
     times_s : ndarray, shape (n,)
         Sample times within the exposure (s).
     lens_positions : ndarray, shape (n, 2)
-        Lens path in counts.
+        Lens path in positions.
     velocity_px_per_s : float or tuple of float, optional
         Scene image velocity ``(vx, vy)`` in px/s.
     optics, reference_positions

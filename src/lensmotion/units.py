@@ -135,12 +135,12 @@ def is_tick_aligned(duration_s):
 
 
 def positions_to_microns(positions):
-    """Convert lens position counts (or differences of them) to micrometres of lens shift."""
+    """Convert lens positions (or differences of them) to micrometres of lens shift."""
     return np.asarray(positions, dtype=float) * MICRONS_PER_POSITION
 
 
 def microns_to_positions(microns):
-    """Convert micrometres of lens shift to lens position counts (float)."""
+    """Convert micrometres of lens shift to lens positions (float)."""
     return np.asarray(microns, dtype=float) / MICRONS_PER_POSITION
 
 
@@ -181,7 +181,7 @@ def to_fixed(value, fraction_bits, *, bits=32, signed=True):
 
 
 def positions_to_fixed(positions):
-    """Convert a lens position (counts, float) to the firmware's Q.8 integer representation."""
+    """Convert a lens position (positions, float) to the firmware's Q.8 integer representation."""
     return to_fixed(float(positions), POSITION_FRACTION_BITS)
 
 

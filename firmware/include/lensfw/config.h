@@ -14,8 +14,8 @@
 #define LENSFW_DEFAULT_FEEDFORWARD_X_DUTY 0
 #define LENSFW_DEFAULT_FEEDFORWARD_Y_DUTY 200
 #define LENSFW_DEFAULT_DUTY_LIMIT 511
-/* Tracking fault: |reference - measurement| above this many counts for more than this many ticks. */
-#define LENSFW_DEFAULT_MAX_ERROR_COUNTS 256u
+/* Tracking fault: |reference - measurement| above this many positions for more than this many ticks. */
+#define LENSFW_DEFAULT_MAX_ERROR_POSITIONS 256u
 #define LENSFW_DEFAULT_MAX_ERROR_TICKS 100u
 /* Version of the host library's C ABI (lensfw_host.h); bump on any change of an exported signature. */
 #define LENSFW_ABI_VERSION 2u

@@ -10,7 +10,7 @@ struct lensfw_hal;
 
 /* 12-bit ADC sample (0..4095) of the PSD of `axis` (0 = X, 1 = Y) for the current tick. */
 uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis);
-/* Coil drive of `axis`: PWM duty magnitude 0..511 and polarity (reverse = 1 drives towards lower counts). */
+/* Coil drive of `axis`: PWM duty magnitude 0..511 and polarity (reverse = 1 drives towards lower positions). */
 void hal_pwm_write(struct lensfw_hal *hal, uint8_t axis, uint16_t duty, uint8_t reverse);
 /* Camera exposure trigger output (1 = asserted). */
 void hal_trigger_write(struct lensfw_hal *hal, uint8_t asserted);

@@ -19,14 +19,14 @@
 
 struct lensfw_axis_config {
     struct lensfw_pid_config pid;
-    uint16_t max_error_counts; /* 0 disables the tracking fault */
+    uint16_t max_error_positions; /* 0 disables the tracking fault */
     uint16_t max_error_ticks;
 };
 
 struct lensfw_telemetry_sample {
     uint32_t tick;
     int32_t ref_q8[2];
-    uint16_t pos_counts[2];
+    uint16_t measured_positions[2];
     int16_t drive_duty[2];
     uint8_t flags;
 };
@@ -41,8 +41,8 @@ struct lensfw {
     /* control state (tick) */
     struct lensfw_pid_state pid[2];
     int32_t ref_q8[2];
-    int32_t ref_slope_q8[2];        /* slope of the move that produced ref_q8, counts/tick Q.8; 0 when none */
-    uint16_t pos_counts[2];
+    int32_t ref_slope_q8[2];        /* slope of the move that produced ref_q8, positions/tick Q.8; 0 when none */
+    uint16_t measured_positions[2];
     int16_t drive_duty[2];
     uint16_t error_ticks[2];
     uint32_t tick;

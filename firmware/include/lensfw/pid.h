@@ -20,18 +20,18 @@ struct lensfw_pid_config {
 /* State, cleared by lensfw_pid_reset(); the configuration is kept apart. */
 struct lensfw_pid_state {
     int32_t integral_q16;   /* integrator, duty counts Q16.16, within +-duty_limit */
-    int32_t rate_q8;        /* filtered measurement difference, counts/tick Q24.8 */
-    int32_t prev_pos_counts;
+    int32_t rate_q8;        /* filtered measurement difference, positions/tick Q24.8 */
+    int32_t prev_measured_positions;
     uint8_t primed;         /* 0 until the first measurement has been seen */
     uint8_t saturated;      /* 1 when the last output was clamped */
 };
 
 void lensfw_pid_reset(struct lensfw_pid_state *state);
 
-/* One control step. ref_q8: reference (counts, Q.8); ref_slope_q8: the reference's velocity (counts/tick, Q.8;
- * the sequencer's slope of the current move, 0 for jumps and holds); pos_counts: measurement (counts).
+/* One control step. ref_q8: reference (positions, Q.8); ref_slope_q8: the reference's velocity (positions/tick, Q.8;
+ * the sequencer's slope of the current move, 0 for jumps and holds); measured_positions: measurement (positions).
  * Returns the drive in duty counts, within +-duty_limit. Integer arithmetic only, no division. */
 int16_t lensfw_pid_step(const struct lensfw_pid_config *cfg, struct lensfw_pid_state *state, int32_t ref_q8,
-                        int32_t ref_slope_q8, int32_t pos_counts);
+                        int32_t ref_slope_q8, int32_t measured_positions);
 
 #endif /* LENSFW_PID_H */

@@ -5,8 +5,8 @@
 
 #include <stdint.h>
 
-#define LENSFW_PROTOCOL_HASH 0x07160123ul
-#define LENSFW_PROTOCOL_VERSION 1
+#define LENSFW_PROTOCOL_HASH 0xa2db91aeul
+#define LENSFW_PROTOCOL_VERSION 2
 #define LENSFW_FRAME_SYNC 126
 #define LENSFW_FRAME_HEADER_BYTES 4
 #define LENSFW_FRAME_CRC_BYTES 2
@@ -17,9 +17,9 @@
 #define LENSFW_QUEUE_CAPACITY 64
 #define LENSFW_TELEMETRY_CAPACITY 128
 #define LENSFW_POSITION_FRACTION_BITS 8
-#define LENSFW_CENTRE_COUNTS 2048
-#define LENSFW_SAFE_MIN_COUNTS 500
-#define LENSFW_SAFE_MAX_COUNTS 3595
+#define LENSFW_CENTRE_POSITION 2048
+#define LENSFW_SAFE_MIN_POSITION 500
+#define LENSFW_SAFE_MAX_POSITION 3595
 #define LENSFW_DUTY_MAX 511
 #define LENSFW_GAIN_FRACTION_BITS 16
 #define LENSFW_FILTER_FRACTION_BITS 15
@@ -73,16 +73,16 @@
 /* h2f 5: heartbeat */
 #define LENSFW_MSG_HEARTBEAT 5u
 #define LENSFW_MSG_HEARTBEAT_SIZE 0u
-/* h2f 6: configure_axis axis=%c kp_q16=%i ki_q16=%i kd_q16=%i kv_q16=%i d_filter_alpha_q15=%hu feedforward_duty=%hi duty_limit=%hi max_error_counts=%hu max_error_ticks=%hu */
+/* h2f 6: configure_axis axis=%c kp_q16=%i ki_q16=%i kd_q16=%i kv_q16=%i d_filter_alpha_q15=%hu feedforward_duty=%hi duty_limit=%hi max_error_positions=%hu max_error_ticks=%hu */
 #define LENSFW_MSG_CONFIGURE_AXIS 6u
 #define LENSFW_MSG_CONFIGURE_AXIS_SIZE 27u
 /* h2f 7: configure_system watchdog_ticks=%hu */
 #define LENSFW_MSG_CONFIGURE_SYSTEM 7u
 #define LENSFW_MSG_CONFIGURE_SYSTEM_SIZE 2u
-/* h2f 8: move_now x_counts_q8=%i y_counts_q8=%i */
+/* h2f 8: move_now x_positions_q8=%i y_positions_q8=%i */
 #define LENSFW_MSG_MOVE_NOW 8u
 #define LENSFW_MSG_MOVE_NOW_SIZE 8u
-/* h2f 9: move_linear x_counts_q8=%i y_counts_q8=%i duration_ticks=%u */
+/* h2f 9: move_linear x_positions_q8=%i y_positions_q8=%i duration_ticks=%u */
 #define LENSFW_MSG_MOVE_LINEAR 9u
 #define LENSFW_MSG_MOVE_LINEAR_SIZE 12u
 /* h2f 10: start trigger_delay_ticks=%u trigger_ticks=%u */
@@ -97,13 +97,13 @@
 /* h2f 13: get_status */
 #define LENSFW_MSG_GET_STATUS 13u
 #define LENSFW_MSG_GET_STATUS_SIZE 0u
-/* f2h 14: status state=%c fault=%c queue_depth=%hu tick=%u ref_x_counts_q8=%i ref_y_counts_q8=%i pos_x_counts=%hu pos_y_counts=%hu drive_x_duty=%hi drive_y_duty=%hi trigger=%c telemetry_dropped=%hu */
+/* f2h 14: status state=%c fault=%c queue_depth=%hu tick=%u ref_x_positions_q8=%i ref_y_positions_q8=%i measured_x_positions=%hu measured_y_positions=%hu drive_x_duty=%hi drive_y_duty=%hi trigger=%c telemetry_dropped=%hu */
 #define LENSFW_MSG_STATUS 14u
 #define LENSFW_MSG_STATUS_SIZE 27u
 /* h2f 15: telemetry_enable enable=%c decimation_ticks=%hu */
 #define LENSFW_MSG_TELEMETRY_ENABLE 15u
 #define LENSFW_MSG_TELEMETRY_ENABLE_SIZE 3u
-/* f2h 16: telemetry tick=%u ref_x_counts_q8=%i ref_y_counts_q8=%i pos_x_counts=%hu pos_y_counts=%hu drive_x_duty=%hi drive_y_duty=%hi flags=%c */
+/* f2h 16: telemetry tick=%u ref_x_positions_q8=%i ref_y_positions_q8=%i measured_x_positions=%hu measured_y_positions=%hu drive_x_duty=%hi drive_y_duty=%hi flags=%c */
 #define LENSFW_MSG_TELEMETRY 16u
 #define LENSFW_MSG_TELEMETRY_SIZE 21u
 /* f2h 17: program_done tick=%u reason=%c fault=%c commands=%hu */
@@ -205,7 +205,7 @@ struct lensfw_msg_configure_axis {
     uint16_t d_filter_alpha_q15;
     int16_t feedforward_duty;
     int16_t duty_limit;
-    uint16_t max_error_counts;
+    uint16_t max_error_positions;
     uint16_t max_error_ticks;
 };
 static inline void lensfw_unpack_configure_axis(const uint8_t *p, struct lensfw_msg_configure_axis *m)
@@ -218,7 +218,7 @@ static inline void lensfw_unpack_configure_axis(const uint8_t *p, struct lensfw_
     m->d_filter_alpha_q15 = lensfw_get_u16(p + 17);
     m->feedforward_duty = lensfw_get_i16(p + 19);
     m->duty_limit = lensfw_get_i16(p + 21);
-    m->max_error_counts = lensfw_get_u16(p + 23);
+    m->max_error_positions = lensfw_get_u16(p + 23);
     m->max_error_ticks = lensfw_get_u16(p + 25);
 }
 static inline uint8_t lensfw_pack_configure_axis(uint8_t *p, const struct lensfw_msg_configure_axis *m)
@@ -231,7 +231,7 @@ static inline uint8_t lensfw_pack_configure_axis(uint8_t *p, const struct lensfw
     lensfw_put_u16(p + 17, m->d_filter_alpha_q15);
     lensfw_put_u16(p + 19, (uint16_t)m->feedforward_duty);
     lensfw_put_u16(p + 21, (uint16_t)m->duty_limit);
-    lensfw_put_u16(p + 23, m->max_error_counts);
+    lensfw_put_u16(p + 23, m->max_error_positions);
     lensfw_put_u16(p + 25, m->max_error_ticks);
     return 27u;
 }
@@ -250,36 +250,36 @@ static inline uint8_t lensfw_pack_configure_system(uint8_t *p, const struct lens
 }
 
 struct lensfw_msg_move_now {
-    int32_t x_counts_q8;
-    int32_t y_counts_q8;
+    int32_t x_positions_q8;
+    int32_t y_positions_q8;
 };
 static inline void lensfw_unpack_move_now(const uint8_t *p, struct lensfw_msg_move_now *m)
 {
-    m->x_counts_q8 = lensfw_get_i32(p + 0);
-    m->y_counts_q8 = lensfw_get_i32(p + 4);
+    m->x_positions_q8 = lensfw_get_i32(p + 0);
+    m->y_positions_q8 = lensfw_get_i32(p + 4);
 }
 static inline uint8_t lensfw_pack_move_now(uint8_t *p, const struct lensfw_msg_move_now *m)
 {
-    lensfw_put_u32(p + 0, (uint32_t)m->x_counts_q8);
-    lensfw_put_u32(p + 4, (uint32_t)m->y_counts_q8);
+    lensfw_put_u32(p + 0, (uint32_t)m->x_positions_q8);
+    lensfw_put_u32(p + 4, (uint32_t)m->y_positions_q8);
     return 8u;
 }
 
 struct lensfw_msg_move_linear {
-    int32_t x_counts_q8;
-    int32_t y_counts_q8;
+    int32_t x_positions_q8;
+    int32_t y_positions_q8;
     uint32_t duration_ticks;
 };
 static inline void lensfw_unpack_move_linear(const uint8_t *p, struct lensfw_msg_move_linear *m)
 {
-    m->x_counts_q8 = lensfw_get_i32(p + 0);
-    m->y_counts_q8 = lensfw_get_i32(p + 4);
+    m->x_positions_q8 = lensfw_get_i32(p + 0);
+    m->y_positions_q8 = lensfw_get_i32(p + 4);
     m->duration_ticks = lensfw_get_u32(p + 8);
 }
 static inline uint8_t lensfw_pack_move_linear(uint8_t *p, const struct lensfw_msg_move_linear *m)
 {
-    lensfw_put_u32(p + 0, (uint32_t)m->x_counts_q8);
-    lensfw_put_u32(p + 4, (uint32_t)m->y_counts_q8);
+    lensfw_put_u32(p + 0, (uint32_t)m->x_positions_q8);
+    lensfw_put_u32(p + 4, (uint32_t)m->y_positions_q8);
     lensfw_put_u32(p + 8, m->duration_ticks);
     return 12u;
 }
@@ -305,10 +305,10 @@ struct lensfw_msg_status {
     uint8_t fault;
     uint16_t queue_depth;
     uint32_t tick;
-    int32_t ref_x_counts_q8;
-    int32_t ref_y_counts_q8;
-    uint16_t pos_x_counts;
-    uint16_t pos_y_counts;
+    int32_t ref_x_positions_q8;
+    int32_t ref_y_positions_q8;
+    uint16_t measured_x_positions;
+    uint16_t measured_y_positions;
     int16_t drive_x_duty;
     int16_t drive_y_duty;
     uint8_t trigger;
@@ -320,10 +320,10 @@ static inline void lensfw_unpack_status(const uint8_t *p, struct lensfw_msg_stat
     m->fault = p[1];
     m->queue_depth = lensfw_get_u16(p + 2);
     m->tick = lensfw_get_u32(p + 4);
-    m->ref_x_counts_q8 = lensfw_get_i32(p + 8);
-    m->ref_y_counts_q8 = lensfw_get_i32(p + 12);
-    m->pos_x_counts = lensfw_get_u16(p + 16);
-    m->pos_y_counts = lensfw_get_u16(p + 18);
+    m->ref_x_positions_q8 = lensfw_get_i32(p + 8);
+    m->ref_y_positions_q8 = lensfw_get_i32(p + 12);
+    m->measured_x_positions = lensfw_get_u16(p + 16);
+    m->measured_y_positions = lensfw_get_u16(p + 18);
     m->drive_x_duty = lensfw_get_i16(p + 20);
     m->drive_y_duty = lensfw_get_i16(p + 22);
     m->trigger = p[24];
@@ -335,10 +335,10 @@ static inline uint8_t lensfw_pack_status(uint8_t *p, const struct lensfw_msg_sta
     p[1] = m->fault;
     lensfw_put_u16(p + 2, m->queue_depth);
     lensfw_put_u32(p + 4, m->tick);
-    lensfw_put_u32(p + 8, (uint32_t)m->ref_x_counts_q8);
-    lensfw_put_u32(p + 12, (uint32_t)m->ref_y_counts_q8);
-    lensfw_put_u16(p + 16, m->pos_x_counts);
-    lensfw_put_u16(p + 18, m->pos_y_counts);
+    lensfw_put_u32(p + 8, (uint32_t)m->ref_x_positions_q8);
+    lensfw_put_u32(p + 12, (uint32_t)m->ref_y_positions_q8);
+    lensfw_put_u16(p + 16, m->measured_x_positions);
+    lensfw_put_u16(p + 18, m->measured_y_positions);
     lensfw_put_u16(p + 20, (uint16_t)m->drive_x_duty);
     lensfw_put_u16(p + 22, (uint16_t)m->drive_y_duty);
     p[24] = m->trigger;
@@ -364,10 +364,10 @@ static inline uint8_t lensfw_pack_telemetry_enable(uint8_t *p, const struct lens
 
 struct lensfw_msg_telemetry {
     uint32_t tick;
-    int32_t ref_x_counts_q8;
-    int32_t ref_y_counts_q8;
-    uint16_t pos_x_counts;
-    uint16_t pos_y_counts;
+    int32_t ref_x_positions_q8;
+    int32_t ref_y_positions_q8;
+    uint16_t measured_x_positions;
+    uint16_t measured_y_positions;
     int16_t drive_x_duty;
     int16_t drive_y_duty;
     uint8_t flags;
@@ -375,10 +375,10 @@ struct lensfw_msg_telemetry {
 static inline void lensfw_unpack_telemetry(const uint8_t *p, struct lensfw_msg_telemetry *m)
 {
     m->tick = lensfw_get_u32(p + 0);
-    m->ref_x_counts_q8 = lensfw_get_i32(p + 4);
-    m->ref_y_counts_q8 = lensfw_get_i32(p + 8);
-    m->pos_x_counts = lensfw_get_u16(p + 12);
-    m->pos_y_counts = lensfw_get_u16(p + 14);
+    m->ref_x_positions_q8 = lensfw_get_i32(p + 4);
+    m->ref_y_positions_q8 = lensfw_get_i32(p + 8);
+    m->measured_x_positions = lensfw_get_u16(p + 12);
+    m->measured_y_positions = lensfw_get_u16(p + 14);
     m->drive_x_duty = lensfw_get_i16(p + 16);
     m->drive_y_duty = lensfw_get_i16(p + 18);
     m->flags = p[20];
@@ -386,10 +386,10 @@ static inline void lensfw_unpack_telemetry(const uint8_t *p, struct lensfw_msg_t
 static inline uint8_t lensfw_pack_telemetry(uint8_t *p, const struct lensfw_msg_telemetry *m)
 {
     lensfw_put_u32(p + 0, m->tick);
-    lensfw_put_u32(p + 4, (uint32_t)m->ref_x_counts_q8);
-    lensfw_put_u32(p + 8, (uint32_t)m->ref_y_counts_q8);
-    lensfw_put_u16(p + 12, m->pos_x_counts);
-    lensfw_put_u16(p + 14, m->pos_y_counts);
+    lensfw_put_u32(p + 4, (uint32_t)m->ref_x_positions_q8);
+    lensfw_put_u32(p + 8, (uint32_t)m->ref_y_positions_q8);
+    lensfw_put_u16(p + 12, m->measured_x_positions);
+    lensfw_put_u16(p + 14, m->measured_y_positions);
     lensfw_put_u16(p + 16, (uint16_t)m->drive_x_duty);
     lensfw_put_u16(p + 18, (uint16_t)m->drive_y_duty);
     p[20] = m->flags;

@@ -25,7 +25,7 @@ struct lensfw_sequencer {
     struct lensfw_move current;
     uint32_t elapsed_ticks; /* ticks of `current` done */
     uint32_t acc[2];        /* Bresenham remainder accumulators */
-    int32_t slope_q8[2];    /* slope of `current`, counts/tick Q.8 (0 for a one-tick move) */
+    int32_t slope_q8[2];    /* slope of `current`, positions/tick Q.8 (0 for a one-tick move) */
     uint8_t active;         /* 1 while `current` executes */
     uint16_t executed;      /* moves started since the program began */
 };
@@ -38,7 +38,7 @@ uint8_t lensfw_seq_push(struct lensfw_sequencer *seq, const int32_t from_q8[2], 
                         uint32_t duration_ticks);
 /* Tick: drop every queued move (the tick is the only consumer). */
 void lensfw_seq_clear(struct lensfw_sequencer *seq);
-/* Tick: advance one tick, updating ref_q8 and writing slope_q8, the slope (counts/tick, Q.8) of the move that
+/* Tick: advance one tick, updating ref_q8 and writing slope_q8, the slope (positions/tick, Q.8) of the move that
  * produced this tick's reference (0 for a one-tick move). Returns 1 if a move produced this tick's reference,
  * 0 when the queue ran dry (the program is over; ref_q8 unchanged, slope_q8 set to 0). */
 uint8_t lensfw_seq_step(struct lensfw_sequencer *seq, int32_t ref_q8[2], int32_t slope_q8[2]);

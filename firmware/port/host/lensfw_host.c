@@ -107,8 +107,8 @@ void lensfw_host_free(struct lensfw_host *host)
 void lensfw_host_reset(struct lensfw_host *host)
 {
     memset(&host->hal, 0, sizeof(host->hal));
-    host->hal.adc[0] = LENSFW_CENTRE_COUNTS;
-    host->hal.adc[1] = LENSFW_CENTRE_COUNTS;
+    host->hal.adc[0] = LENSFW_CENTRE_POSITION;
+    host->hal.adc[1] = LENSFW_CENTRE_POSITION;
     lensfw_init(&host->fw, &host->hal);
 }
 
@@ -160,8 +160,8 @@ void lensfw_host_status(const struct lensfw_host *host, int32_t *out)
     out[3] = (int32_t)fw->tick;
     out[4] = fw->ref_q8[0];
     out[5] = fw->ref_q8[1];
-    out[6] = fw->pos_counts[0];
-    out[7] = fw->pos_counts[1];
+    out[6] = fw->measured_positions[0];
+    out[7] = fw->measured_positions[1];
     out[8] = fw->drive_duty[0];
     out[9] = fw->drive_duty[1];
     out[10] = fw->trigger;
@@ -186,13 +186,13 @@ int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, in
     out[4] = cfg->pid.d_filter_alpha_q15;
     out[5] = cfg->pid.feedforward_duty;
     out[6] = cfg->pid.duty_limit;
-    out[7] = cfg->max_error_counts;
+    out[7] = cfg->max_error_positions;
     out[8] = cfg->max_error_ticks;
     return 0;
 }
 
 int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t ref_slope_q8,
-                                 int32_t pos_counts)
+                                 int32_t measured_positions)
 {
     struct lensfw_pid_config c;
     struct lensfw_pid_state s;
@@ -206,13 +206,13 @@ int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref
     c.duty_limit = (int16_t)cfg[6];
     s.integral_q16 = state[0];
     s.rate_q8 = state[1];
-    s.prev_pos_counts = state[2];
+    s.prev_measured_positions = state[2];
     s.primed = (uint8_t)state[3];
     s.saturated = (uint8_t)state[4];
-    drive = lensfw_pid_step(&c, &s, ref_q8, ref_slope_q8, pos_counts);
+    drive = lensfw_pid_step(&c, &s, ref_q8, ref_slope_q8, measured_positions);
     state[0] = s.integral_q16;
     state[1] = s.rate_q8;
-    state[2] = s.prev_pos_counts;
+    state[2] = s.prev_measured_positions;
     state[3] = s.primed;
     state[4] = s.saturated;
     return drive;

@@ -28,7 +28,7 @@ LENSFW_EXPORT void lensfw_host_reset(struct lensfw_host *host);
 LENSFW_EXPORT int32_t lensfw_host_rx(struct lensfw_host *host, const uint8_t *data, int32_t len);
 /* Copy up to maxlen pending transmit bytes into out; returns the number copied. */
 LENSFW_EXPORT int32_t lensfw_host_tx(struct lensfw_host *host, uint8_t *out, int32_t maxlen);
-/* One 1 kHz step: sensor[2] are this tick's ADC counts (clipped to 0..4095); writes drive[2] (signed duty)
+/* One 1 kHz step: sensor[2] are this tick's ADC readings (positions) (clipped to 0..4095); writes drive[2] (signed duty)
  * and returns the trigger output (0/1). Runs the main loop once, then the tick, then the main loop again. */
 LENSFW_EXPORT int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *sensor, int32_t *drive);
 /* Snapshot: state, fault, queue_depth, tick, ref_x_q8, ref_y_q8, pos_x, pos_y, drive_x, drive_y, trigger,
@@ -38,12 +38,12 @@ LENSFW_EXPORT void lensfw_host_status(const struct lensfw_host *host, int32_t *o
 #define LENSFW_HOST_AXIS_CONFIG_WORDS 9
 
 /* Axis configuration: kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15, feedforward_duty, duty_limit,
- * max_error_counts, max_error_ticks (the configure_axis fields). Returns 0, or -1 for a bad axis. */
+ * max_error_positions, max_error_ticks (the configure_axis fields). Returns 0, or -1 for a bad axis. */
 LENSFW_EXPORT int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, int32_t *out);
 /* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15,
- * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_pos_counts, primed, saturated
- * (updated in place); ref_slope_q8 the reference slope (counts/tick, Q.8). Returns the drive. */
+ * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_measured_positions, primed, saturated
+ * (updated in place); ref_slope_q8 the reference slope (positions/tick, Q.8). Returns the drive. */
 LENSFW_EXPORT int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8,
-                                               int32_t ref_slope_q8, int32_t pos_counts);
+                                               int32_t ref_slope_q8, int32_t measured_positions);
 
 #endif /* LENSFW_HOST_H */

@@ -139,14 +139,14 @@ def status_rows(status):
     """
     from lensmotion import units
 
-    reference = [units.fixed_to_positions(status[f"ref_{axis}_counts_q8"]) for axis in "xy"]
+    reference = [units.fixed_to_positions(status[f"ref_{axis}_positions_q8"]) for axis in "xy"]
     return [
         ("state", status["state"]),
         ("fault", status["fault"]),
         ("queued commands", str(status["queue_depth"])),
         ("controller tick", f"{status['tick']} ({status['tick'] * units.TICK_S:.3f} s since reset)"),
         ("reference position", f"X {reference[0]:.2f}  Y {reference[1]:.2f} positions"),
-        ("measured position", f"X {status['pos_x_counts']}  Y {status['pos_y_counts']} positions"),
+        ("measured position", f"X {status['measured_x_positions']}  Y {status['measured_y_positions']} positions"),
         ("coil drive", f"X {status['drive_x_duty']:+d}  Y {status['drive_y_duty']:+d} (PWM duty counts)"),
         ("exposure trigger", "on" if status["trigger"] else "off"),
         ("telemetry dropped", f"{status['telemetry_dropped']} samples"),

@@ -17,7 +17,7 @@ the segmented design, the lens motion and noise; the commanded path's own misfit
 is reported in its own, labelled tables, columns and comparison rows; the paper's figure stays the compared one.
 
 The position-domain proxy (theory reference 3.8) is the RMS deviation of each run's PSD readings (the firmware's
-12-bit telemetry ``measured`` during the exposure) from the cell's mean reading, in counts; the true path's
+12-bit telemetry ``measured`` during the exposure) from the cell's mean reading, in positions; the true path's
 figure is reported beside it.
 """
 
@@ -91,7 +91,7 @@ def _scan_line(dn, scene):
     return np.asarray(dn, dtype=np.float64)[top + _EDGE_ROWS_PX:bottom - _EDGE_ROWS_PX].mean(axis=0)
 
 
-def _exposure_counts(result):
+def _exposure_positions(result):
     """The PSD readings (firmware telemetry ``measured``, x axis) during the exposure, float64 counts."""
     tel = result.telemetry
     start = result.exposure_trigger_tick
@@ -112,7 +112,7 @@ def capture_task(params, seed_sequence):
     -------
     dict
         ``scan_line`` (cols,) float64 DN of the noisy capture, ``scan_line_noise_free`` (cols,) the same without
-        sensor noise, ``measured_counts`` (k,) PSD readings during the exposure (counts), ``path_positions`` (m,)
+        sensor noise, ``measured_positions`` (k,) PSD readings during the exposure (positions), ``path_positions`` (m,)
         true x path (positions), ``tracking_rms`` (positions).
     """
     lens_seed, noise_seed = (int(s.generate_state(1)[0]) for s in seed_sequence.spawn(2))
@@ -125,7 +125,7 @@ def capture_task(params, seed_sequence):
     noisy = capture(scene, path, optics=optics, rng=noise_seed, workers=1)
     clean = capture(scene, path, optics=optics, noise=False, workers=1)
     return {"scan_line": _scan_line(noisy.dn, scene), "scan_line_noise_free": _scan_line(clean.dn, scene),
-            "measured_counts": _exposure_counts(result), "path_positions": path.positions[:, 0].copy(),
+            "measured_positions": _exposure_positions(result), "path_positions": path.positions[:, 0].copy(),
             "tracking_rms": result.rms_tracking_error_positions["x"]}
 
 
@@ -160,7 +160,7 @@ def _image_figures(references, lines, clean, scene, n_range, max_shift, kind):
 
 
 def _cell(references, runs, scene, displacement_positions, px_per_position):
-    """Joint best-fit PSFs over the runs, image RMSEs (DN) and position RMSEs (counts) of one cell.
+    """Joint best-fit PSFs over the runs, image RMSEs (DN) and position RMSEs (positions) of one cell.
 
     ``references`` holds the noisy and the noise-free reference scan lines. The image figures of the paper's
     sampled model are the top-level keys; those of the pixel-integrated model (additional, not in the paper)
@@ -173,7 +173,7 @@ def _cell(references, runs, scene, displacement_positions, px_per_position):
     figures = _image_figures(references, lines, clean, scene, n_range, max_shift, "sampled")
     figures["pixel_integrated"] = _image_figures(references, lines, clean, scene, n_range, max_shift,
                                                  "pixel_integrated")
-    figures.update({"position_rmse_counts": _rms_about_mean([run["measured_counts"] for run in runs]),
+    figures.update({"position_rmse_positions": _rms_about_mean([run["measured_positions"] for run in runs]),
                     "true_path_rmse_positions": _rms_about_mean([run["path_positions"] for run in runs]),
                     "tracking_rms_positions": float(np.mean([run["tracking_rms"] for run in runs]))})
     return figures
@@ -281,22 +281,22 @@ def run(context):
                                                                                            commanded[kind])]
                           for kind, figures_d in (("sampled", column),
                                                   ("pixel_integrated", [f["pixel_integrated"] for f in column])))
-    position_rows = [(d, _PAPER_D.get(d), f["position_rmse_counts"], f["true_path_rmse_positions"],
+    position_rows = [(d, _PAPER_D.get(d), f["position_rmse_positions"], f["true_path_rmse_positions"],
                       f["tracking_rms_positions"]) for d, f in zip(d_values, column)]
     image_slope = _slope(d_values, [f["image_rmse_dn"] for f in column])
-    position_slope = _slope(d_values, [f["position_rmse_counts"] for f in column])
+    position_slope = _slope(d_values, [f["position_rmse_positions"] for f in column])
     paper_slope = _slope(list(_PAPER_D), list(_PAPER_D.values()))
     result.compare(f"slope of image-domain RMSE with d (N_s = {_D_COLUMN_NS}; DN per position)",
                    f"positive ({paper_slope:.3g} per position, paper units)", image_slope, "> 0", image_slope > 0)
     relative_slope = _slope(d_values, [f["relative_image_rmse"] for f in column])
     result.compare(f"slope of image-domain RMSE / blurred bar contrast with d (N_s = {_D_COLUMN_NS}; per position)",
                    "positive", relative_slope, "> 0", relative_slope > 0)
-    result.compare(f"slope of position-domain RMSE (PSD counts) with d (N_s = {_D_COLUMN_NS}; counts per position)",
+    result.compare(f"slope of position-domain RMSE (PSD readings (positions)) with d (N_s = {_D_COLUMN_NS}; counts per position)",
                    paper_slope, position_slope, "> 0", position_slope > 0)
     for d, f in zip(d_values, column):
-        result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD counts about the mean reading; "
-                       "paper's RMSE read as counts)", _PAPER_D[d], f["position_rmse_counts"], "within 10%",
-                       abs(f["position_rmse_counts"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d])
+        result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD readings (positions) about the mean reading; "
+                       "paper's RMSE read as positions)", _PAPER_D[d], f["position_rmse_positions"], "within 10%",
+                       abs(f["position_rmse_positions"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d])
     ns_tables, exact_changes, position_changes = [], [], []
     ns_scene, ns_references = references[_NS_COLUMN_D]
     commanded_ns = {n: _commanded_misfit(ns_references, ns_scene, _NS_COLUMN_D, g, "pixel_integrated",
@@ -304,13 +304,13 @@ def run(context):
                     for n in even_ns + odd_ns}
     for label, ns_values, paper_values in (("table's even N_s", even_ns, _PAPER_NS), ("text's odd N_s", odd_ns, None)):
         rows = [(n, paper_values.get(n) if paper_values else None, figures[(_NS_COLUMN_D, n)]["image_rmse_dn"],
-                 figures[(_NS_COLUMN_D, n)]["position_rmse_counts"], figures[(_NS_COLUMN_D, n)]["n_px"],
+                 figures[(_NS_COLUMN_D, n)]["position_rmse_positions"], figures[(_NS_COLUMN_D, n)]["n_px"],
                  figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["image_rmse_dn"],
                  figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["noise_free_rmse_dn"],
                  commanded_ns[n], figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["n_px"])
                 for n in ns_values]
         ns_tables.append(Table(f"RMSE against N_s at d = {_NS_COLUMN_D} ({label})",
-                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD counts)", "best-fit N",
+                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD readings (positions))", "best-fit N",
                                 "image RMSE, pixel-integrated model (DN; not in the paper)",
                                 "same, noise-free captures (not in the paper)",
                                 "same, commanded path, noise-free (not in the paper)",
@@ -343,7 +343,7 @@ def run(context):
         tuple(exact_rows)))
     result.tables.append(Table(
         f"Position domain against d (N_s = {_D_COLUMN_NS})",
-        ("d", "paper RMSE", "PSD counts about the mean reading", "true path about the mean (positions)",
+        ("d", "paper RMSE", "PSD readings (positions) about the mean reading", "true path about the mean (positions)",
          "tracking rms (positions)"), tuple(position_rows)))
     result.tables.extend(ns_tables)
     if not context.quick:
@@ -411,16 +411,16 @@ def run(context):
         "the position-domain RMSE changes by " + " and ".join(f"{change:.0%}" for change in position_changes)
         + " over the same ranges (trend relative to the mean).",
         "Position domain (theory reference 3.8): RMS deviation of each run's PSD readings (the firmware's 12-bit "
-        "telemetry during the exposure) from the cell's mean reading, in counts, the plain RMS over the cell's "
-        "runs as in the paper's protocol, compared with the paper's numbers read as counts; the true path's figure "
+        "telemetry during the exposure) from the cell's mean reading, in positions, the plain RMS over the cell's "
+        "runs as in the paper's protocol, compared with the paper's numbers read as positions; the true path's figure "
         "(20 kHz, about the mean path) is beside it. The lens model's sensor defaults are calibrated to this "
         f"proxy: noise {sensor.noise_sigma_lsb:g} LSB and sample jitter {sensor.timing_jitter_sigma_s * 1e6:g} us "
-        "(docs/lens-model.md). The closed form of 3.8, RMSE^2 = sigma_0^2 + (4 d sigma_j / (T sqrt 3))^2, counts the "
+        "(docs/lens-model.md). The closed form of 3.8, RMSE^2 = sigma_0^2 + (4 d sigma_j / (T sqrt 3))^2, positions the "
         "jitter once in the reading; the loop feeds the reading's error back into the true path, and the "
         "simulation measures that this doubles its variance (gain 1.97 for white sensor noise, 2.0 for the "
         "jitter), so the calibration is sigma_j = sqrt((RMSE^2 n/(n-1) - sigma_0^2) / 1.97) T sqrt 3 / (4 d) "
         "with n = 10 runs, fitted over the five d values (least squares in RMSE^2 against d^2), and "
-        "sigma_0^2 = 0.265 + 1.97 sigma_n^2 counts^2 (quantisation, friction draw and the fed-back noise, measured "
+        "sigma_0^2 = 0.265 + 1.97 sigma_n^2 positions^2 (quantisation, friction draw and the fed-back noise, measured "
         "with sigma_j = 0).",
         f"The paper gives neither the N_s of its d column nor the d of its N_s column; the d column here uses "
         f"N_s = {_D_COLUMN_NS} and the N_s column d = {_NS_COLUMN_D} (theory reference section 0: the N_s column's "
@@ -443,10 +443,10 @@ def _figure(context, result, d_values, column, ns_tables):
     figure = Figure(figsize=(12, 4), layout="constrained")
     left, middle, right = figure.subplots(1, 3)
     left.plot(list(_PAPER_D), list(_PAPER_D.values()), "ks--", label="paper Table 1")
-    left.plot(d_values, [f["position_rmse_counts"] for f in column], "o-", label="PSD counts about the mean")
+    left.plot(d_values, [f["position_rmse_positions"] for f in column], "o-", label="PSD readings (positions) about the mean")
     left.plot(d_values, [f["true_path_rmse_positions"] for f in column], "^:", label="true path about the mean")
     left.set_xlabel("d (positions)")
-    left.set_ylabel("RMSE (counts)")
+    left.set_ylabel("RMSE (positions)")
     left.legend(fontsize=8)
     left.set_title(f"position domain against d (N_s = {_D_COLUMN_NS})")
     middle.plot(d_values, [f["image_rmse_dn"] for f in column], "o-", color="tab:green", label="eq. 2 (paper), noisy captures")
@@ -463,11 +463,11 @@ def _figure(context, result, d_values, column, ns_tables):
     for table, marker, label in zip(ns_tables, ("o-", "^-"), ("table's even N_s", "text's odd N_s")):
         right.plot([row[0] for row in table.rows], [row[3] for row in table.rows], marker, label=label)
     right.set_xlabel("N_s")
-    right.set_ylabel("position RMSE (PSD counts)")
+    right.set_ylabel("position RMSE (PSD readings (positions))")
     right.legend(fontsize=7)
     right.set_title(f"against N_s (d = {_NS_COLUMN_D})")
     result.figures.append(context.save_figure(
-        figure, "table1_repeatability.png", "Repeatability: position-domain RMSE (PSD counts, and the true path) "
+        figure, "table1_repeatability.png", "Repeatability: position-domain RMSE (PSD readings (positions), and the true path) "
         "against d beside Table 1 (left), image-domain scan-line RMSE of the bar against d, noisy and noise-free "
         "captures with the paper's sampled eq. 2, and (additional, not in the paper) noisy captures with the "
         "pixel-integrated model and the run-to-run part (centre), and position RMSE against N_s (right)."))
