@@ -13,7 +13,6 @@ from lensmotion import device as device_module
 from lensmotion import protocol, units
 from lensmotion.device import Device, DeviceError, DeviceTelemetry, ProtocolMismatchError
 from lensmotion.emulator import InlinePort
-from lensmotion.program import MoveLinear, MoveNow
 
 CENTRE_Q8 = units.positions_to_fixed(units.CENTRE_POSITION)
 HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw" / "protocol_gen.h"
@@ -83,6 +82,18 @@ def test_silent_port_gives_a_clear_error():
         Device(ScriptedPort(lambda data: b""), ack_timeout_s=0.002, max_attempts=2, give_up_s=0.0).connect()
 
 
+def move_now(x_q8, y_q8):
+    return protocol.Message("move_now", x_positions_q8=x_q8, y_positions_q8=y_q8)
+
+
+def move_linear(x_q8, y_q8, ticks):
+    return protocol.Message("move_linear", x_positions_q8=x_q8, y_positions_q8=y_q8, duration_ticks=ticks)
+
+
+def start(delay_ticks=0, ticks=0):
+    return protocol.Message("start", trigger_delay_ticks=delay_ticks, trigger_ticks=ticks)
+
+
 @pytest.fixture
 def lens():
     port = InlinePort(seed=5)
@@ -91,8 +102,8 @@ def lens():
 
 
 def test_run_aligns_the_trigger_window_with_the_program(lens):
-    commands = [MoveNow(CENTRE_Q8, CENTRE_Q8), MoveLinear(CENTRE_Q8 + 20 * 256, CENTRE_Q8, 40)]
-    result = lens.run_commands(commands, trigger_delay_ticks=5, trigger_ticks=10)
+    messages = [move_now(CENTRE_Q8, CENTRE_Q8), move_linear(CENTRE_Q8 + 20 * 256, CENTRE_Q8, 40), start(5, 10)]
+    result = lens.run_messages(messages)
     assert result.ok and result.completed and result.faults == [] and result.refusals == []
     assert result.program_done == {"tick": result.program_start_tick + 41, "reason": "completed", "fault": "none",
                                    "commands": 2}
@@ -108,7 +119,7 @@ def test_run_aligns_the_trigger_window_with_the_program(lens):
 
 def test_refused_command_is_reported_and_nothing_runs(lens):
     outside = units.positions_to_fixed(units.SAFE_MAX_POSITION + 10)
-    result = lens.run_commands([MoveNow(CENTRE_Q8, CENTRE_Q8), MoveNow(outside, CENTRE_Q8)])
+    result = lens.run_messages([move_now(CENTRE_Q8, CENTRE_Q8), move_now(outside, CENTRE_Q8), start()])
     assert not result.ok and not result.completed
     assert result.refusals == [("move_now", "out_of_window")]
     assert result.commands_sent == 1
@@ -120,14 +131,15 @@ def test_faulted_controller_needs_an_explicit_clear(lens):
     lens.connect()
     with pytest.raises(DeviceError, match="bad_argument"):
         lens.command("move_linear", x_positions_q8=CENTRE_Q8, y_positions_q8=CENTRE_Q8, duration_ticks=0)
-    commands = [MoveNow(CENTRE_Q8, CENTRE_Q8)]
+    messages = [move_now(CENTRE_Q8, CENTRE_Q8), start()]
     with pytest.raises(DeviceError, match="fault 'bad_command'"):
-        lens.run_commands(commands)
-    assert lens.run_commands(commands, clear_fault=True).ok
+        lens.run_messages(messages)
+    assert lens.run_messages(messages, clear_fault=True).ok
 
 
 def test_trace_csv_holds_every_sample_exactly(lens, tmp_path):
-    result = lens.run_commands([MoveNow(CENTRE_Q8 + 77, CENTRE_Q8), MoveLinear(CENTRE_Q8 + 1000, CENTRE_Q8, 10)])
+    result = lens.run_messages([move_now(CENTRE_Q8 + 77, CENTRE_Q8), move_linear(CENTRE_Q8 + 1000, CENTRE_Q8, 10),
+                                start()])
     path = result.save_trace(tmp_path / "trace.csv")
     lines = [line for line in path.read_text().splitlines() if not line.startswith("#")]
     assert lines[0].split(",")[:4] == ["firmware_tick", "program_tick", "ref_x", "ref_y"]

@@ -147,7 +147,7 @@ def test_device_run_reports_success_and_counts(parabola_run):
     # emulator is starved of CPU for longer than the 50 ms ack timeout (it then catches up).
     assert summary["link"]["naks"] == 0 and summary["link"]["frame_errors"] == 0
     assert summary["retransmissions"] == summary["link"]["ack_timeouts"]
-    assert summary["commands_sent"] == len(parabola_run["program"].to_commands())
+    assert summary["commands_sent"] == len(parabola_run["program"].to_messages()) - 1  # the moves, not the start
     assert summary["telemetry_samples"] == len(parabola_run["trace"]["firmware_tick"])
     assert summary["telemetry_lost"] == 0
     assert summary["program_done"]["commands"] == summary["commands_sent"]
@@ -218,7 +218,7 @@ def test_dump_shows_the_exact_bytes_sent(parabola_run):
     assert dump.returncode == 0, dump.stderr
     lines = dump.stdout.strip().splitlines()
     program = parabola_run["program"]
-    assert len(lines) == len(program.to_commands()) + 1
+    assert len(lines) == len(program.to_messages())
     received = b"".join(data for _, data in parabola_run["recording"]["rx"])
     position = 0
     for number, line in enumerate(lines):

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from lensmotion import pid_reference, protocol, units
-from lensmotion.program import MoveLinear, MoveNow
 
 pytestmark = pytest.mark.native
 
@@ -27,8 +26,25 @@ def _replies(fw):
     return [e for e in protocol.FrameDecoder().feed(fw.transmit())]
 
 
+def move_now(x_q8, y_q8):
+    return protocol.Message("move_now", x_positions_q8=x_q8, y_positions_q8=y_q8)
+
+
+def move_linear(x_q8, y_q8, ticks):
+    return protocol.Message("move_linear", x_positions_q8=x_q8, y_positions_q8=y_q8, duration_ticks=ticks)
+
+
+def start(delay_ticks=0, ticks=0):
+    return protocol.Message("start", trigger_delay_ticks=delay_ticks, trigger_ticks=ticks)
+
+
+def _load(fw, encoder, messages):
+    for message in messages:
+        fw.receive(encoder.encode(message))
+
+
 def _send(fw, encoder, name, **fields):
-    fw.receive(encoder.frame(name, **fields))
+    fw.receive(encoder.encode(protocol.Message(name, **fields)))
     replies = _replies(fw)
     assert replies and replies[0].name == "ack", replies
     return replies
@@ -37,7 +53,7 @@ def _send(fw, encoder, name, **fields):
 def test_identify_reports_protocol_hash_and_defaults(fw):
     from lensmotion import firmware
 
-    encoder = protocol.FrameEncoder()
+    encoder = protocol.Encoder()
     ack, identity = _send(fw, encoder, "identify")
     assert identity.name == "identify_response"
     assert identity["protocol_hash"] == protocol.PROTOCOL_HASH
@@ -53,13 +69,11 @@ def test_identify_reports_protocol_hash_and_defaults(fw):
 
 
 def test_program_reference_and_trigger_are_exact_to_the_tick(fw):
-    commands = [MoveNow(1000 * 256, 2048 * 256), MoveLinear(1300 * 256, 2048 * 256, 30),
-                MoveLinear(1300 * 256, 1948 * 256 + 77, 7)]
-    encoder = protocol.FrameEncoder()
-    for frame in encoder.program(commands, trigger_delay_ticks=5, trigger_ticks=20):
-        fw.receive(frame)
+    commands = [move_now(1000 * 256, 2048 * 256), move_linear(1300 * 256, 2048 * 256, 30),
+                move_linear(1300 * 256, 1948 * 256 + 77, 7)]
+    _load(fw, protocol.Encoder(), commands + [start(5, 20)])
     assert all(r.name == "ack" and r["result"] == 0 for r in _replies(fw))
-    total = protocol.program_duration_ticks(commands)
+    total = protocol.moves_duration_ticks(commands)
     for n in range(total + 1):
         out = fw.tick((2048, 2048))
         ref_x, ref_y = fw.status().reference_positions_q8
@@ -78,7 +92,7 @@ def test_program_reference_and_trigger_are_exact_to_the_tick(fw):
 
 
 def test_out_of_window_targets_are_refused_and_not_executed(fw):
-    encoder = protocol.FrameEncoder()
+    encoder = protocol.Encoder()
     for x in (units.SAFE_MIN_POSITION - 1, units.SAFE_MAX_POSITION + 1):
         replies = _send(fw, encoder, "move_now", x_positions_q8=x * 256, y_positions_q8=2048 * 256)
         assert replies[0]["result"] == protocol.SPEC.enums["result"]["out_of_window"]
@@ -102,7 +116,7 @@ def test_duplicate_frame_is_acked_but_not_executed_twice(fw):
 
 
 def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
-    encoder = protocol.FrameEncoder()
+    encoder = protocol.Encoder()
     capacity = protocol.SPEC.constants["QUEUE_CAPACITY"]
     for _ in range(capacity):
         _send(fw, encoder, "move_linear", x_positions_q8=1000 * 256, y_positions_q8=2048 * 256, duration_ticks=10)
@@ -123,10 +137,9 @@ def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
 
 
 def test_lost_link_latches_fault_during_a_program(fw):
-    encoder = protocol.FrameEncoder()
+    encoder = protocol.Encoder()
     _send(fw, encoder, "configure_system", watchdog_ticks=20)
-    for frame in encoder.program([MoveNow(2048 * 256, 2048 * 256), MoveLinear(2048 * 256, 2048 * 256, 500)]):
-        fw.receive(frame)
+    _load(fw, encoder, [move_now(2048 * 256, 2048 * 256), move_linear(2048 * 256, 2048 * 256, 500), start()])
     for _ in range(19):
         fw.tick((2048, 2048))
     assert fw.status().state == "running"
@@ -156,8 +169,7 @@ def test_closed_loop_step_with_c_firmware_matches_python_control(fw):
     ss = control.ss(plant)
     a, b, c = np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C)
     x = np.zeros((a.shape[0], 1))
-    for frame in protocol.program_frames([MoveNow((2048 + step) * 256, 2048 * 256)]):
-        fw.receive(frame)
+    _load(fw, protocol.Encoder(), [move_now((2048 + step) * 256, 2048 * 256), start()])
     y_fw = np.empty(n)
     for i in range(n):
         y_fw[i] = (c @ x).item()
@@ -175,7 +187,7 @@ def _ramp_loop(control, kv):
 @pytest.mark.parametrize("kv_default", [False, True])
 def test_closed_loop_ramp_with_sequencer_slope_matches_python_control(fw, kv_default):
     # A move_linear ramp: the sequencer feeds its slope forward (K_v = K_d by default), a move_now none.
-    encoder = protocol.FrameEncoder()
+    encoder = protocol.Encoder()
     fields = fw.axis_config(0)._asdict()
     if not kv_default:
         fields["kv_q16"] = 0
@@ -188,9 +200,8 @@ def test_closed_loop_ramp_with_sequencer_slope_matches_python_control(fw, kv_def
     ss = control.ss(plant)
     a, b, c = np.asarray(ss.A), np.asarray(ss.B), np.asarray(ss.C)
     x = np.zeros((a.shape[0], 1))
-    commands = [MoveNow(2048 * 256, 2048 * 256), MoveLinear((2048 + slope * n) * 256, 2048 * 256, n)]
-    for frame in encoder.program(commands):
-        fw.receive(frame)
+    _load(fw, encoder, [move_now(2048 * 256, 2048 * 256), move_linear((2048 + slope * n) * 256, 2048 * 256, n),
+                        start()])
     y_fw = np.empty(n)
     for i in range(n):
         y_fw[i] = (c @ x).item()

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from lensmotion import designers, protocol, units
+from lensmotion import designers, units
 from lensmotion.lens_model import LensParams, MechanicsParams
 
 try:
@@ -108,8 +108,8 @@ def test_blocked_element_latches_tracking_fault():
     assert result.exposure_trigger_tick is None  # faulted during the pre-roll, before the exposure
     # The latched fault refuses further programs until clear_fault.
     session = HilSession(lens=stuck, seed=5)
-    frames = protocol.program_frames(_parabola().to_commands(), first_seq=session.next_seq())
-    session.send_frames(frames, len(frames))
+    for message in _parabola().to_messages():
+        session.send(message)
     session.run_ticks(400, until=lambda s: bool(s.faults()))
     assert session.faults() == ["tracking"]
     start = session.send("start", trigger_delay_ticks=0, trigger_ticks=0)

@@ -12,7 +12,6 @@ from lensmotion.device import Device
 from lensmotion.emulator import EmulatorProcess, load_recording
 from lensmotion.firmware import Firmware
 from lensmotion.link import Link, LinkRefusedError, LinkTimeoutError
-from lensmotion.program import MoveNow
 
 CENTRE = units.CENTRE_POSITION
 CENTRE_Q8 = units.positions_to_fixed(CENTRE)
@@ -154,7 +153,8 @@ def _commands(count):
     k = np.arange(count)
     x = CENTRE + (k % 50) - 25
     y = CENTRE + (k // 50) - 10
-    return [MoveNow(units.positions_to_fixed(a), units.positions_to_fixed(b)) for a, b in zip(x, y)]
+    return [protocol.Message("move_now", x_positions_q8=units.positions_to_fixed(a),
+                             y_positions_q8=units.positions_to_fixed(b)) for a, b in zip(x, y)]
 
 
 def _executed(recording):
@@ -168,7 +168,8 @@ def _run_batches(path, commands, batch, ack_timeout_s):
     with Device(path, ack_timeout_s=ack_timeout_s) as device:
         device.connect()
         for first in range(0, len(commands), batch):
-            results.append(device.run_commands(commands[first : first + batch], telemetry=False))
+            start = protocol.Message("start", trigger_delay_ticks=0, trigger_ticks=0)
+            results.append(device.run_messages([*commands[first : first + batch], start], telemetry=False))
         link = device.link.stats
     return results, link
 
@@ -188,7 +189,7 @@ def test_commands_arrive_exactly_once_and_in_order(tmp_path, faults, count):
     with EmulatorProcess("--seed", 11, "--record", record, *faults) as emulator:
         results, link = _run_batches(emulator.path, commands, 50, ack_timeout_s=0.01)
         stats = emulator.stop()
-    expected = [(c.x_fixed, c.y_fixed) for c in commands]
+    expected = [(c["x_positions_q8"], c["y_positions_q8"]) for c in commands]
     assert _executed(load_recording(record)) == expected
     assert all(result.completed and not result.faults and not result.refusals for result in results)
     assert sum(result.commands_sent for result in results) == count

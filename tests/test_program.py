@@ -16,8 +16,6 @@ from lensmotion.program import (
     PROGRAM_VERSION,
     ActuatorLimits,
     MotionProgram,
-    MoveLinear,
-    MoveNow,
     ProgramError,
     Segment,
 )
@@ -88,32 +86,37 @@ def test_sample_and_exposure_path():
 # --- commands ------------------------------------------------------------------------------------------------------
 
 
-def test_command_list_format(rng):
+def test_message_list_format(rng):
     program = random_program(rng)
-    commands = program.to_commands()
-    assert isinstance(commands[0], MoveNow)
-    assert (commands[0].x_fixed, commands[0].y_fixed) == tuple(units.positions_to_fixed(v)
-                                                               for v in program.start_positions)
-    assert all(isinstance(command, MoveLinear) for command in commands[1:])
-    assert len(commands) == len(program.segments) + 1
-    assert sum(command.duration_ticks for command in commands[1:]) == units.seconds_to_ticks(program.duration_s)
-    for command, segment in zip(commands[1:], program.segments):
-        assert abs(command.x_fixed / 256 - segment.target_positions[0]) <= 1 / 512
-        assert abs(command.y_fixed / 256 - segment.target_positions[1]) <= 1 / 512
+    messages = program.to_messages()
+    moves, start = messages[:-1], messages[-1]
+    assert moves[0].name == "move_now"
+    assert (moves[0]["x_positions_q8"], moves[0]["y_positions_q8"]) == tuple(units.positions_to_fixed(v)
+                                                                           for v in program.start_positions)
+    assert all(message.name == "move_linear" for message in moves[1:])
+    assert len(moves) == len(program.segments) + 1
+    assert sum(message["duration_ticks"] for message in moves[1:]) == units.seconds_to_ticks(program.duration_s)
+    assert program.duration_ticks == 1 + units.seconds_to_ticks(program.duration_s)
+    for message, segment in zip(moves[1:], program.segments):
+        assert abs(message["x_positions_q8"] / 256 - segment.target_positions[0]) <= 1 / 512
+        assert abs(message["y_positions_q8"] / 256 - segment.target_positions[1]) <= 1 / 512
+    assert (start.name, start["trigger_delay_ticks"], start["trigger_ticks"]) == (
+        "start", units.seconds_to_ticks(program.exposure_start_s), units.seconds_to_ticks(program.exposure_s))
     lines = program.format_commands().splitlines()
-    assert lines[0] == f"move_now x={commands[0].x_fixed} y={commands[0].y_fixed}"
-    assert lines[1] == (f"move_linear x={commands[1].x_fixed} y={commands[1].y_fixed} "
-                        f"duration_ticks={commands[1].duration_ticks}")
-    assert commands[0].kind == "move_now" and commands[1].kind == "move_linear"
+    assert lines[0] == f"move_now x_positions_q8={moves[0]['x_positions_q8']} y_positions_q8={moves[0]['y_positions_q8']}"
+    assert lines[1] == (f"move_linear x_positions_q8={moves[1]['x_positions_q8']} "
+                        f"y_positions_q8={moves[1]['y_positions_q8']} duration_ticks={moves[1]['duration_ticks']}")
+    assert lines[-1] == (f"start trigger_delay_ticks={start['trigger_delay_ticks']} "
+                         f"trigger_ticks={start['trigger_ticks']}")
 
 
-def test_paper_parabola_commands():
+def test_paper_parabola_messages():
     program = designers.parabolic(0.3, 1000, 20)
-    commands = program.to_commands()
+    moves = program.to_messages()[:-1]
     # Pre-roll hold, then 20 segments of 15 ticks.
-    assert [command.duration_ticks for command in commands[1:]] == [200] + [15] * 20
-    assert commands[0].x_fixed == commands[1].x_fixed == (2048 + 500) * 256
-    assert commands[11].x_fixed == (2048 - 500) * 256
+    assert [message["duration_ticks"] for message in moves[1:]] == [200] + [15] * 20
+    assert moves[0]["x_positions_q8"] == moves[1]["x_positions_q8"] == (2048 + 500) * 256
+    assert moves[11]["x_positions_q8"] == (2048 - 500) * 256
 
 
 # --- files ---------------------------------------------------------------------------------------------------------

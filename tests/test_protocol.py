@@ -3,14 +3,12 @@
 import struct
 import subprocess
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from lensmotion import protocol
-from lensmotion.program import MoveLinear, MoveNow
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -149,42 +147,52 @@ def test_truncated_frame_reported_at_end_of_stream():
         protocol.decode_frame(frame[:-1])
 
 
-@dataclass
-class _DuckMove:
-    kind: str
-    x_fixed: int
-    y_fixed: int
-    duration_ticks: int = 0
-
-
-def test_commands_to_frames_accepts_program_commands_and_look_alikes():
-    commands = [MoveNow(1000 * 256, 2048 * 256), MoveLinear(1100 * 256, 2048 * 256, 30),
-                _DuckMove("move_linear", 1200 * 256, 2000 * 256, 12)]
-    frames = protocol.commands_to_frames(commands, first_seq=254)
-    decoded = [protocol.decode_frame(f) for f in frames]
-    assert [d.seq for d in decoded] == [254, 255, 0]
+def test_messages_are_checked_against_the_definition_and_framed_by_one_encoder():
+    moves = [protocol.Message("move_now", x_positions_q8=1000 * 256, y_positions_q8=2048 * 256),
+             protocol.Message("move_linear", x_positions_q8=1100 * 256, y_positions_q8=2048 * 256, duration_ticks=30),
+             protocol.Message("move_linear", x_positions_q8=1200 * 256, y_positions_q8=2000 * 256, duration_ticks=12)]
+    encoder = protocol.Encoder(first_seq=254)
+    decoded = [protocol.decode_frame(encoder.encode(m)) for m in moves]
+    assert [d.seq for d in decoded] == [254, 255, 0] and encoder.next_seq == 1
     assert [d.name for d in decoded] == ["move_now", "move_linear", "move_linear"]
+    assert [d.message for d in decoded] == moves
     assert decoded[2]["duration_ticks"] == 12 and decoded[2]["y_positions_q8"] == 2000 * 256
-    assert protocol.program_duration_ticks(commands) == 1 + 30 + 12
-    program = protocol.FrameEncoder(first_seq=5).program(commands, trigger_delay_ticks=3, trigger_ticks=7)
-    start = protocol.decode_frame(program[-1])
-    assert (start.name, start.seq, start["trigger_delay_ticks"], start["trigger_ticks"]) == ("start", 8, 3, 7)
-    with pytest.raises(protocol.ProtocolError, match="unknown command"):
-        protocol.commands_to_frames([object()])
-    with pytest.raises(protocol.ProtocolError, match="queue holds"):
-        protocol.program_frames([MoveNow(0, 0)] * 65)
+    assert protocol.moves_duration_ticks(moves) == 1 + 30 + 12
+    start = protocol.Message("start", trigger_delay_ticks=3, trigger_ticks=7)
+    assert protocol.moves_duration_ticks([*moves, start]) == 43, "start takes no program time"
+    assert str(start) == "start trigger_delay_ticks=3 trigger_ticks=7"
+    assert protocol.Message("ack", seq=1, result="queue_full")["result"] == protocol.SPEC.enums["result"]["queue_full"]
+    with pytest.raises(protocol.ProtocolError, match="missing fields \\['y_positions_q8'\\]"):
+        protocol.Message("move_now", x_positions_q8=0)
+    with pytest.raises(protocol.ProtocolError, match="unknown fields \\['z'\\]"):
+        protocol.Message("move_now", x_positions_q8=0, y_positions_q8=0, z=1)
+    with pytest.raises(protocol.ProtocolError, match="unknown message 'jump'"):
+        protocol.Message("jump")
+    with pytest.raises(protocol.ProtocolError, match="does not fit %hu"):
+        protocol.Message("configure_system", watchdog_ticks=70000)
+    with pytest.raises(TypeError, match="expected a protocol.Message"):
+        encoder.encode(b"raw bytes")
+    with pytest.raises(protocol.ProtocolError, match="queue holds 64"):
+        protocol.check_program([moves[0]] * 65)
+    protocol.check_program([moves[0]] * 64 + [start])
 
 
 def test_move_linear_durations_outside_the_firmware_range_are_refused_before_encoding():
     """The firmware takes 1..INT32_MAX ticks (u32 on the wire): the host refuses 0, 2^31 and up, and fractions."""
     limit = 2**31 - 1
+
+    def move(ticks):
+        return protocol.Message("move_linear", x_positions_q8=0, y_positions_q8=0, duration_ticks=ticks)
+
     assert protocol.MOVE_LINEAR_MAX_TICKS == limit == np.iinfo(np.int32).max
-    last = protocol.decode_frame(protocol.commands_to_frames([MoveLinear(0, 0, limit)])[0])
-    assert last["duration_ticks"] == limit
-    assert protocol.decode_frame(protocol.commands_to_frames([MoveLinear(0, 0, np.int64(1))])[0])["duration_ticks"] == 1
-    for ticks in (0, -1, 2**31, 2**32 - 1):
-        with pytest.raises(protocol.ProtocolError, match=rf"command 1: move_linear duration_ticks {ticks} outside "
+    assert protocol.decode_frame(move(limit).frame(0))["duration_ticks"] == limit
+    assert protocol.decode_frame(move(np.int64(1)).frame(0))["duration_ticks"] == 1
+    protocol.check_program([move(limit)])
+    for ticks in (0, 2**31, 2**32 - 1):
+        with pytest.raises(protocol.ProtocolError, match=rf"message 1: move_linear duration_ticks {ticks} outside "
                                                          r"1\.\.2\^31-1"):
-            protocol.commands_to_frames([MoveNow(0, 0), _DuckMove("move_linear", 0, 0, ticks)])
-    with pytest.raises(protocol.ProtocolError, match="whole number of ticks, got 2.5"):
-        protocol.program_frames([MoveLinear(0, 0, 2.5)])
+            protocol.check_program([move(1), move(ticks)])
+    with pytest.raises(protocol.ProtocolError, match="does not fit %u"):
+        move(-1)
+    with pytest.raises(protocol.ProtocolError, match="must be a whole number, got 2.5"):
+        move(2.5)

@@ -152,8 +152,8 @@ class DeviceTelemetry:
 
 def _status_dict(frame):
     fields = dict(frame.fields)
-    fields["state"] = protocol.SPEC.enum_name("state", fields["state"]) or f"unknown({fields['state']})"
-    fields["fault"] = protocol.SPEC.enum_name("fault", fields["fault"]) or f"unknown({fields['fault']})"
+    fields["state"] = protocol.SPEC.enum_label("state", fields["state"])
+    fields["fault"] = protocol.SPEC.enum_label("fault", fields["fault"])
     fields["trigger"] = bool(fields["trigger"])
     return fields
 
@@ -161,8 +161,8 @@ def _status_dict(frame):
 def _done_dict(frame):
     return {
         "tick": int(frame["tick"]),
-        "reason": protocol.SPEC.enum_name("done_reason", frame["reason"]) or f"unknown({frame['reason']})",
-        "fault": protocol.SPEC.enum_name("fault", frame["fault"]) or f"unknown({frame['fault']})",
+        "reason": protocol.SPEC.enum_label("done_reason", frame["reason"]),
+        "fault": protocol.SPEC.enum_label("fault", frame["fault"]),
         "commands": int(frame["commands"]),
     }
 
@@ -368,21 +368,30 @@ class Device:
             elif frame.name == "program_done":
                 self._done.append(_done_dict(frame))
             elif frame.name == "fault_report":
-                name = protocol.SPEC.enum_name("fault", frame["fault"]) or f"unknown({frame['fault']})"
+                name = protocol.SPEC.enum_label("fault", frame["fault"])
                 self._faults.append(name)
 
-    def _request(self, name, **fields):
+    def _request(self, message, /, **fields):
         try:
-            result = self.link.request(name, **fields)
+            result = self.link.request(message, **fields)
         except LinkError as error:
             raise DeviceError(str(error)) from error
         self._drain()
         return result
 
-    def command(self, name, **fields):
-        """Send one command reliably; raise :class:`DeviceError` unless the controller accepts it (``ok``)."""
-        result = self._request(name, **fields)
+    def command(self, message, /, **fields):
+        """Send one message reliably; raise :class:`DeviceError` unless the controller accepts it (``ok``).
+
+        Parameters
+        ----------
+        message : lensmotion.protocol.Message or str
+            The message, or its name with ``fields``.
+        **fields : int
+            Its fields (firmware units), when ``message`` is a name.
+        """
+        result = self._request(message, **fields)
         if result != "ok":
+            name = message.name if isinstance(message, protocol.Message) else message
             raise DeviceError(f"the controller refused {name}: {result}")
 
     def connect(self):
@@ -474,17 +483,15 @@ class Device:
         self.command("stop")
 
     # ------------------------------------------------------------------ running
-    def run_commands(self, commands, *, trigger_delay_ticks=0, trigger_ticks=0, telemetry=True,
-                     decimation_ticks=1, tail_ticks=20, clear_fault=False, timeout_s=None, program_name=""):
-        """Load a command list, start it, stream telemetry until it ends.
+    def run_messages(self, messages, *, telemetry=True, decimation_ticks=1, tail_ticks=20, clear_fault=False,
+                     timeout_s=None, program_name=""):
+        """Load a program's moves, start it, stream telemetry until it ends.
 
         Parameters
         ----------
-        commands : sequence
-            ``MoveNow`` / ``MoveLinear`` commands (see :func:`lensmotion.protocol.commands_to_frames`), at most
-            the controller's queue capacity.
-        trigger_delay_ticks, trigger_ticks : int, optional
-            Exposure trigger window (see ``start`` in docs/protocol.md).
+        messages : sequence of lensmotion.protocol.Message
+            The moves (``move_now`` / ``move_linear``), at most the controller's queue capacity, then one
+            ``start`` with the exposure trigger window (``MotionProgram.to_messages()`` gives them).
         telemetry : bool, optional
             Stream the controller's telemetry during the run (default True).
         decimation_ticks : int, optional
@@ -505,15 +512,18 @@ class Device:
             result has what it sent until then, ``status`` None and the link's error in ``extra["link_error"]``.
         """
         began = time.monotonic()
-        frames = [protocol.decode_frame(frame) for frame in protocol.program_frames(
-            commands, trigger_delay_ticks=int(trigger_delay_ticks), trigger_ticks=int(trigger_ticks))]
-        moves, start = frames[:-1], frames[-1]
-        program_ticks = protocol.program_duration_ticks(commands)
+        messages = list(messages)
+        if not messages or messages[-1].name != "start" or any(m.name not in ("move_now", "move_linear")
+                                                                for m in messages[:-1]):
+            raise ValueError("messages must be moves (move_now/move_linear) followed by one start")
+        moves, start = messages[:-1], messages[-1]
+        program_ticks = protocol.moves_duration_ticks(moves)
         if self.identity is None:
             self.connect()
-        capacity = self.identity.queue_capacity
-        if len(moves) > capacity:
-            raise DeviceError(f"{len(moves)} commands do not fit the controller's queue of {capacity}")
+        try:
+            protocol.check_program(messages, self.identity.queue_capacity)
+        except protocol.ProtocolError as error:
+            raise DeviceError(f"the controller would refuse this program: {error}") from None
         retransmissions_before = self.link.stats.retransmissions
         self._telemetry, self._faults, self._done = [], [], []
         self._prepare(clear_fault)
@@ -521,14 +531,14 @@ class Device:
             self.command("telemetry_enable", enable=1, decimation_ticks=int(decimation_ticks))
         refusals = []
         sent = 0
-        for frame in moves:
-            result = self._request(frame.name, **frame.fields)
+        for message in moves:
+            result = self._request(message)
             if result != "ok":
-                refusals.append((frame.name, result))
+                refusals.append((message.name, result))
                 break
             sent += 1
         if not refusals:
-            result = self._request("start", **start.fields)
+            result = self._request(start)
             if result != "ok":
                 refusals.append(("start", result))
         link_error = None
@@ -626,23 +636,17 @@ class Device:
         )
 
     def run_program(self, program, **kwargs):
-        """Run a :class:`lensmotion.program.MotionProgram`: its commands, the exposure trigger at
-        ``exposure_start_s`` for ``exposure_s`` (as :func:`lensmotion.hil.simulate_program` does).
+        """Run a :class:`lensmotion.program.MotionProgram`: its messages (``to_messages``: the moves, and the
+        exposure trigger at ``exposure_start_s`` for ``exposure_s``), as :func:`lensmotion.hil.simulate_program`.
 
         Parameters
         ----------
         program : MotionProgram
         **kwargs
-            Passed to :meth:`run_commands`.
+            Passed to :meth:`run_messages`.
 
         Returns
         -------
         RunResult
         """
-        return self.run_commands(
-            program.to_commands(),
-            trigger_delay_ticks=units.seconds_to_ticks(program.exposure_start_s),
-            trigger_ticks=units.seconds_to_ticks(program.exposure_s),
-            program_name=getattr(program, "name", ""),
-            **kwargs,
-        )
+        return self.run_messages(program.to_messages(), program_name=getattr(program, "name", ""), **kwargs)

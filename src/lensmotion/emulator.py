@@ -525,7 +525,7 @@ def replay(rx, n_ticks, seed, lens=None):
     pending = collections.deque(sorted(rx, key=lambda item: item[0]))
     for tick in range(int(n_ticks)):
         while pending and pending[0][0] <= tick:
-            session.send_frames([pending.popleft()[1]], 0)
+            session.deliver(pending.popleft()[1])
         session.run_ticks(1, heartbeat_ticks=0)
     return session
 

@@ -8,9 +8,9 @@ At load, its ABI version and the protocol hash compiled into it are checked agai
 
 Typical hardware-in-the-loop use::
 
-    fw = Firmware()
-    for frame in protocol.program_frames(program.to_commands()):
-        fw.receive(frame)
+    fw, encoder = Firmware(), protocol.Encoder()
+    for message in program.to_messages():
+        fw.receive(encoder.encode(message))
     while True:
         out = fw.tick(sensor_positions)      # drive_duty for the coils, trigger for the camera
         ...                              # integrate the plant with out.drive_duty for one tick
@@ -223,11 +223,6 @@ def load_library():
     return lib
 
 
-def _enum_name(enum, value):
-    name = protocol.SPEC.enum_name(enum, value)
-    return name if name is not None else f"unknown({value})"
-
-
 class Firmware:
     """One simulated lens controller (the firmware core with the host HAL), stepped by the caller.
 
@@ -328,8 +323,8 @@ class Firmware:
         self._lib.lensfw_host_status(self._checked(), self._status)
         s = list(self._status)
         return FirmwareStatus(
-            state=_enum_name("state", s[0]),
-            fault=_enum_name("fault", s[1]),
+            state=protocol.SPEC.enum_label("state", s[0]),
+            fault=protocol.SPEC.enum_label("fault", s[1]),
             queue_depth=s[2],
             tick=s[3] & 0xFFFFFFFF,
             reference_positions_q8=(s[4], s[5]),

@@ -1,8 +1,9 @@
 """Hardware-in-the-loop simulation: the compiled lens firmware drives the physical lens model in simulated time.
 
-The host side talks to the firmware only through the serial protocol: a motion program becomes protocol frames
-(``protocol.program_frames``) that arrive through ``Firmware.receive``; acknowledgements, telemetry and
-completion reports come back through ``Firmware.transmit`` and are decoded with ``protocol.FrameDecoder``. In
+The host side talks to the firmware only through the serial protocol: a motion program becomes protocol messages
+(``MotionProgram.to_messages``), framed by one ``protocol.Encoder``, that arrive through ``Firmware.receive``;
+acknowledgements, telemetry and completion reports come back through ``Firmware.transmit`` and are decoded with
+``protocol.FrameDecoder``. In
 each 1 kHz tick the firmware reads the ADC readings (positions) the lens model sampled at the end of the previous tick and
 returns the PWM duty the model applies during this tick::
 
@@ -107,7 +108,7 @@ class HilSession:
         start = (centre, centre) if start_positions is None else start_positions
         self.sensor_positions = self.lens.reset(start)
         self.tick = 0
-        self._seq = 0
+        self._encoder = protocol.Encoder()
         self._decoder = protocol.FrameDecoder()
         self._pending = bytearray()
         #: Decoded non-telemetry frames from the firmware as (simulation tick, Frame).
@@ -123,33 +124,42 @@ class HilSession:
     # ------------------------------------------------------------------ host -> firmware
     def next_seq(self):
         """Sequence number the next host frame gets (uint8, wraps)."""
-        return self._seq
+        return self._encoder.next_seq
 
-    def send(self, name, **fields):
-        """Encode one host message with the next sequence number and queue it for the firmware.
+    def send(self, message, /, **fields):
+        """Frame one host message with the next sequence number and queue it for the firmware.
 
         Parameters
         ----------
-        name : str
-            Message name from ``protocol/messages.txt``.
+        message : lensmotion.protocol.Message or str
+            The message, or its name from ``protocol/messages.txt`` with ``fields``.
         **fields
-            The message's fields, in firmware units.
+            The message's fields (firmware units), when ``message`` is a name.
 
         Returns
         -------
         int
             The sequence number used.
         """
-        seq = self._seq
-        self._pending += protocol.encode_frame(name, seq, **fields)
-        self._seq = (seq + 1) & 0xFF
+        if not isinstance(message, protocol.Message):
+            message = protocol.Message(message, **fields)
+        elif fields:
+            raise TypeError("give fields only with a message name")
+        seq = self._encoder.next_seq
+        self._pending += self._encoder.encode(message)
         return seq
 
-    def send_frames(self, frames, count):
-        """Queue already encoded frames (``count`` of them, numbered from :meth:`next_seq`)."""
-        for frame in frames:
-            self._pending += frame
-        self._seq = (self._seq + count) & 0xFF
+    def deliver(self, data):
+        """Queue raw line bytes for the firmware as they are (a recording's bytes, garbage, broken frames).
+
+        They bypass the encoder, so its sequence numbering is not advanced.
+
+        Parameters
+        ----------
+        data : bytes-like
+            What arrives on the firmware's UART before the next tick.
+        """
+        self._pending += bytes(data)
 
     # ------------------------------------------------------------------ time
     def run_ticks(self, n_ticks, *, until=None, heartbeat_ticks=100):
@@ -617,8 +627,8 @@ def simulate_program(
     Parameters
     ----------
     program : lensmotion.program.MotionProgram
-        The program; its command list (``to_commands``) is sent as protocol frames, followed by a ``start``
-        whose trigger delay and length put the exposure at ``exposure_start_s`` for ``exposure_s``.
+        The program; its messages (``to_messages``: the moves, then a ``start`` whose trigger window puts the
+        exposure at ``exposure_start_s`` for ``exposure_s``) are sent as protocol frames.
     lens : LensParams, optional
         Lens model parameters.
     seed : int or numpy.random.Generator, optional
@@ -668,17 +678,12 @@ def simulate_program(
         result = session.result_for(seq)
         if result != "ok":
             raise HilError(f"the firmware refused {name} (sequence {seq}): {result}")
-    commands = program.to_commands()
-    trigger_delay_ticks = units.seconds_to_ticks(program.exposure_start_s)
-    exposure_ticks = units.seconds_to_ticks(program.exposure_s)
-    first_seq = session.next_seq()
-    frames = protocol.program_frames(
-        commands, first_seq=first_seq, trigger_delay_ticks=trigger_delay_ticks, trigger_ticks=exposure_ticks
-    )
-    names = [protocol.decode_frame(frame).name for frame in frames]
-    session.send_frames(frames, len(frames))
+    messages = program.to_messages()
+    protocol.check_program(messages)
+    sent = [(message.name, session.send(message)) for message in messages]
+    trigger_delay_ticks = messages[-1]["trigger_delay_ticks"]
     load_tick = session.tick
-    program_ticks = protocol.program_duration_ticks(commands)
+    program_ticks = protocol.moves_duration_ticks(messages)
 
     def finished(s):
         return bool(s.replies_named("program_done")) or bool(s.faults())
@@ -686,8 +691,8 @@ def simulate_program(
     session.run_ticks(program_ticks + 50, until=finished, heartbeat_ticks=heartbeat_ticks)
     session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=heartbeat_ticks)
     refusals = []
-    for offset, name in enumerate(names):
-        result = session.result_for((first_seq + offset) & 0xFF)
+    for name, seq in sent:
+        result = session.result_for(seq)
         if result != "ok":
             refusals.append((name, result if result is not None else "no_reply"))
     done = session.replies_named("program_done")

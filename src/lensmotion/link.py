@@ -103,8 +103,7 @@ class LinkStats:
 
 
 def _result_name(value):
-    name = protocol.SPEC.enum_name("result", value)
-    return name if name is not None else f"unknown({value})"
+    return protocol.SPEC.enum_label("result", value)
 
 
 class Link:
@@ -151,7 +150,7 @@ class Link:
         self.clock = clock
         self.inbox = collections.deque()
         self.stats = LinkStats()
-        self._next_seq = int(first_seq)
+        self._encoder = protocol.Encoder(first_seq)
         self._decoder = protocol.FrameDecoder()
         self._replies = {}
         self._last_rx_seq = None
@@ -159,7 +158,7 @@ class Link:
     @property
     def next_seq(self):
         """Sequence number the next frame will carry."""
-        return self._next_seq
+        return self._encoder.next_seq
 
     # ------------------------------------------------------------------ receiving
     def _write(self, data):
@@ -297,15 +296,15 @@ class Link:
             f"{self.ack_timeout_s * 1e3:g} ms apart: is the controller connected and powered?"
         )
 
-    def request(self, name, **fields):
+    def request(self, message, /, **fields):
         """Send one host message reliably and return the firmware's result for it.
 
         Parameters
         ----------
-        name : str
-            A host-to-firmware message of ``messages.txt`` (not ``identify``: use :meth:`identify`).
+        message : lensmotion.protocol.Message or str
+            A host-to-firmware message (not ``identify``: use :meth:`identify`), or its name with ``fields``.
         **fields : int
-            Its fields.
+            Its fields, when ``message`` is a name.
 
         Returns
         -------
@@ -320,13 +319,27 @@ class Link:
         LinkRefusedError
             A ``nak`` retransmission cannot fix (unknown message, out of order).
         """
-        if name == "identify":
+        if not isinstance(message, protocol.Message):
+            message = protocol.Message(message, **fields)
+        elif fields:
+            raise TypeError("give fields only with a message name")
+        if message.name == "identify":
             raise ValueError("use Link.identify() for the identify handshake")
-        seq = self._next_seq
-        frame = protocol.encode_frame(name, seq, **fields)
-        ack = self._exchange(frame, seq, name)
-        self._next_seq = (seq + 1) & 0xFF
-        return _result_name(ack["result"])
+        return _result_name(self._send(message)["result"])
+
+    def _send(self, message, done=None):
+        """Frame ``message`` with the next sequence number and exchange it until acknowledged; return the ack.
+
+        The sequence number advances only once the firmware has acknowledged the frame, so a failed exchange
+        leaves the numbering where the firmware expects it.
+        """
+        seq = self._encoder.next_seq
+        frame = self._encoder.encode(message)
+        try:
+            return self._exchange(frame, seq, message.name, done)
+        except LinkError:
+            self._encoder.next_seq = seq
+            raise
 
     def identify(self):
         """Handshake: send ``identify`` until both its ack and an ``identify_response`` arrive.
@@ -340,8 +353,6 @@ class Link:
             The ``identify_response``.
         """
         self.discard_input()
-        seq = self._next_seq
-        frame = protocol.encode_frame("identify", seq)
         found = []
 
         def responded():
@@ -351,7 +362,6 @@ class Link:
                     found.append(event)
             return bool(found)
 
-        self._exchange(frame, seq, "identify", done=responded)
-        self._next_seq = (seq + 1) & 0xFF
+        self._send(protocol.Message("identify"), done=responded)
         self.inbox.clear()
         return found[-1]

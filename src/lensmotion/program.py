@@ -1,4 +1,4 @@
-"""Motion programs as data: a start point plus timed constant-velocity segments, their files and command lists.
+"""Motion programs as data: a start point plus timed constant-velocity segments, their files and their messages.
 
 A :class:`MotionProgram` is what the host sends to the lens controller, in the paper's two commands: one
 "move to the start position now" (the firmware triggers the camera exposure when it executes it) followed by
@@ -26,8 +26,6 @@ __all__ = [
     "ActuatorLimits",
     "Segment",
     "MotionProgram",
-    "MoveNow",
-    "MoveLinear",
     "ProgramError",
     "MAX_PROGRAM_DURATION_S",
 ]
@@ -60,31 +58,6 @@ class ActuatorLimits:
 
     max_speed_positions_per_s: float = 1.0e5
     max_acceleration_positions_per_s2: float = 1.5e7
-
-
-@dataclass(frozen=True)
-class MoveNow:
-    """Firmware command: jump the reference to a position now (Q.8 fixed-point positions)."""
-
-    x_fixed: int
-    y_fixed: int
-    kind: str = field(default="move_now", init=False)
-
-    def __str__(self):
-        return f"move_now x={self.x_fixed} y={self.y_fixed}"
-
-
-@dataclass(frozen=True)
-class MoveLinear:
-    """Firmware command: move the reference linearly to a position over ``duration_ticks`` 1 kHz ticks."""
-
-    x_fixed: int
-    y_fixed: int
-    duration_ticks: int
-    kind: str = field(default="move_linear", init=False)
-
-    def __str__(self):
-        return f"move_linear x={self.x_fixed} y={self.y_fixed} duration_ticks={self.duration_ticks}"
 
 
 @dataclass(frozen=True)
@@ -366,20 +339,37 @@ class MotionProgram:
         times_s = (np.arange(count) + 0.5) * (self.exposure_s / count)
         return times_s, self.position_at(self.exposure_start_s + times_s)
 
-    def to_commands(self):
-        """The exact command list the firmware receives: one :class:`MoveNow`, then one :class:`MoveLinear` each.
+    def to_messages(self):
+        """The exact messages the firmware receives: ``move_now`` to the start, one ``move_linear`` a segment, then
+        ``start`` with the exposure trigger at ``exposure_start_s`` for ``exposure_s``.
 
-        Positions become Q.8 fixed-point positions and durations whole ticks.
+        Positions become Q.8 fixed-point positions and times whole ticks; the trigger window is computed here and
+        nowhere else.
+
+        Returns
+        -------
+        list of lensmotion.protocol.Message
         """
-        commands = [MoveNow(*(units.positions_to_fixed(v) for v in self.start_positions))]
+        from lensmotion.protocol import Message
+
+        x_q8, y_q8 = (units.positions_to_fixed(v) for v in self.start_positions)
+        messages = [Message("move_now", x_positions_q8=x_q8, y_positions_q8=y_q8)]
         for segment in self.segments:
-            x_fixed, y_fixed = (units.positions_to_fixed(v) for v in segment.target_positions)
-            commands.append(MoveLinear(x_fixed, y_fixed, units.seconds_to_ticks(segment.duration_s)))
-        return commands
+            x_q8, y_q8 = (units.positions_to_fixed(v) for v in segment.target_positions)
+            messages.append(Message("move_linear", x_positions_q8=x_q8, y_positions_q8=y_q8,
+                                    duration_ticks=units.seconds_to_ticks(segment.duration_s)))
+        messages.append(Message("start", trigger_delay_ticks=units.seconds_to_ticks(self.exposure_start_s),
+                                trigger_ticks=units.seconds_to_ticks(self.exposure_s)))
+        return messages
+
+    @property
+    def duration_ticks(self):
+        """Ticks the firmware runs the program: 1 for the ``move_now`` plus every segment's ticks."""
+        return 1 + sum(units.seconds_to_ticks(segment.duration_s) for segment in self.segments)
 
     def format_commands(self):
-        """The command list as text, one command a line."""
-        return "\n".join(str(command) for command in self.to_commands())
+        """The messages as text, one a line (``move_linear x_positions_q8=... duration_ticks=...``)."""
+        return "\n".join(str(message) for message in self.to_messages())
 
     def to_dict(self):
         """Plain-dict (JSON-ready) form of the program, in the versioned file format."""

@@ -28,13 +28,15 @@ from pathlib import Path
 
 __all__ = [
     "FIELD_FORMATS",
+    "MOVE_LINEAR_MAX_TICKS",
     "FieldDef",
     "MessageDef",
     "ProtocolSpec",
+    "Message",
     "Frame",
     "FrameError",
     "FrameDecoder",
-    "FrameEncoder",
+    "Encoder",
     "ProtocolError",
     "load_spec",
     "spec_path",
@@ -46,10 +48,8 @@ __all__ = [
     "encode_frame",
     "decode_frame",
     "dump",
-    "commands_to_frames",
-    "program_frames",
-    "program_duration_ticks",
-    "MOVE_LINEAR_MAX_TICKS",
+    "moves_duration_ticks",
+    "check_program",
 ]
 
 #: Field format -> (struct code, C type) of the wire formats.
@@ -62,7 +62,7 @@ FIELD_FORMATS = {
 }
 
 #: Longest ``move_linear`` the firmware accepts (``INT32_MAX`` ticks; it refuses 0 and longer ones as
-#: ``bad_argument``). :func:`commands_to_frames` refuses durations outside 1..this before anything is sent.
+#: ``bad_argument``). :func:`check_program` refuses durations outside 1..this before anything is sent.
 MOVE_LINEAR_MAX_TICKS = 2**31 - 1
 
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -174,6 +174,11 @@ class ProtocolSpec:
             if code == value:
                 return member
         return None
+
+    def enum_label(self, enum, value):
+        """Name of ``value`` in enum ``enum``, or ``unknown(value)`` for a code the definition does not know."""
+        name = self.enum_name(enum, value)
+        return name if name is not None else f"unknown({value})"
 
 
 def normalise_spec_text(text):
@@ -319,29 +324,123 @@ def crc16(data):
     return binascii.crc_hqx(bytes(data), 0xFFFF)
 
 
-@dataclass(frozen=True)
-class Frame:
-    """A decoded, CRC-valid frame.
+def _field_value(message, field_def, value):
+    """``value`` as the int the wire carries for ``field_def``, or ProtocolError naming the field."""
+    if isinstance(value, str) and field_def.enum:
+        if value not in SPEC.enums[field_def.enum]:
+            raise ProtocolError(f"{message}.{field_def.name}: {value!r} is not a member of enum {field_def.enum}")
+        return SPEC.enums[field_def.enum][value]
+    try:
+        number = operator.index(value)
+    except TypeError:
+        raise ProtocolError(f"{message}.{field_def.name} must be a whole number, got {value!r}") from None
+    low, high = field_def.value_range
+    if not low <= number <= high:
+        raise ProtocolError(f"{message}.{field_def.name}={number} does not fit {field_def.fmt} ({low}..{high})")
+    return number
 
-    Attributes
+
+class Message:
+    """One protocol message: a name of ``messages.txt`` and every one of its fields, checked and typed.
+
+    Parameters
     ----------
-    seq : int
-        Sequence number.
     name : str
         Message name.
-    fields : dict of str to int
-        Field values.
-    raw : bytes
-        The frame's bytes.
+    **fields : int or str
+        Every field of the message, in firmware units (enum fields also take a member name).
+
+    Raises
+    ------
+    ProtocolError
+        An unknown message, a missing or unknown field, or a value that does not fit its field. (What the
+        firmware would refuse although it fits the wire, a ``move_linear`` of 0 ticks say, is
+        :func:`check_program`'s concern.)
+
+    Examples
+    --------
+    >>> Message("move_linear", x_positions_q8=524288, y_positions_q8=524288, duration_ticks=30).frame(7)[:4].hex()
+    '7e120709'
     """
 
-    seq: int
-    name: str
-    fields: dict
-    raw: bytes
+    __slots__ = ("name", "fields", "definition")
+
+    def __init__(self, name, /, **fields):
+        definition = SPEC.message(name)
+        names = [f.name for f in definition.fields]
+        unknown = sorted(set(fields) - set(names))
+        missing = [n for n in names if n not in fields]
+        if unknown or missing:
+            raise ProtocolError(f"message {name}: unknown fields {unknown}, missing fields {missing} (fields: {names})")
+        values = {f.name: _field_value(name, f, fields[f.name]) for f in definition.fields}
+        object.__setattr__(self, "name", name)
+        object.__setattr__(self, "fields", values)
+        object.__setattr__(self, "definition", definition)
+
+    def __setattr__(self, key, value):
+        raise AttributeError("a Message is immutable")
 
     def __getitem__(self, key):
         return self.fields[key]
+
+    def __eq__(self, other):
+        return isinstance(other, Message) and (self.name, self.fields) == (other.name, other.fields)
+
+    def __hash__(self):
+        return hash((self.name, tuple(self.fields.items())))
+
+    def __repr__(self):
+        return f"Message({self.name!r}, {', '.join(f'{k}={v}' for k, v in self.fields.items())})"
+
+    def __str__(self):
+        return f"{self.name} {_format_fields(self.definition, self.fields)}".rstrip()
+
+    @property
+    def id(self):
+        """The message id byte."""
+        return self.definition.id
+
+    def payload(self):
+        """The payload bytes (fields little-endian, in wire order)."""
+        return self.definition.struct.pack(*(self.fields[f.name] for f in self.definition.fields))
+
+    def frame(self, seq):
+        """The whole frame, SYNC to CRC, with sequence number ``seq`` (0..255)."""
+        if not 0 <= int(seq) <= 255:
+            raise ProtocolError(f"sequence number {seq} outside 0..255")
+        body = bytes([self.definition.payload_size + _C["FRAME_HEADER_BYTES"] + _C["FRAME_CRC_BYTES"], int(seq),
+                      self.id]) + self.payload()
+        return bytes([_C["FRAME_SYNC"]]) + body + struct.pack("<H", crc16(body))
+
+
+class Frame:
+    """A decoded, CRC-valid frame: its sequence number, the :class:`Message` it carries and its bytes.
+
+    ``frame.name``, ``frame.fields`` and ``frame["field"]`` read the message.
+    """
+
+    __slots__ = ("seq", "message", "raw")
+
+    def __init__(self, seq, message, raw):
+        self.seq = seq
+        self.message = message
+        self.raw = raw
+
+    @property
+    def name(self):
+        """The message name."""
+        return self.message.name
+
+    @property
+    def fields(self):
+        """The message's fields."""
+        return self.message.fields
+
+    def __getitem__(self, key):
+        return self.message.fields[key]
+
+    def __repr__(self):
+        return f"Frame(seq={self.seq}, {self.message!r})"
 
 
 @dataclass(frozen=True)
@@ -352,8 +451,42 @@ class FrameError:
     raw: bytes
 
 
+class Encoder:
+    """The host's sender: numbers host-to-firmware frames consecutively, as the firmware requires.
+
+    The one sequence counter of a connection (:class:`lensmotion.link.Link`, the in-process
+    :class:`lensmotion.hil.HilSession`, ``lensmotion device dump``).
+
+    Parameters
+    ----------
+    first_seq : int, optional
+        Sequence number of the next frame (0..255).
+
+    Examples
+    --------
+    >>> encoder = Encoder()
+    >>> hello = encoder.encode(Message("identify"))
+    >>> encoder.next_seq
+    1
+    """
+
+    def __init__(self, first_seq=0):
+        if not 0 <= int(first_seq) <= 255:
+            raise ProtocolError(f"sequence number {first_seq} outside 0..255")
+        #: Sequence number the next frame will carry.
+        self.next_seq = int(first_seq)
+
+    def encode(self, message):
+        """The frame of ``message`` (a :class:`Message`) with the next sequence number, which then advances."""
+        if not isinstance(message, Message):
+            raise TypeError(f"expected a protocol.Message, got {type(message).__name__}")
+        data = message.frame(self.next_seq)
+        self.next_seq = (self.next_seq + 1) & 0xFF
+        return data
+
+
 def encode_frame(name, seq, /, **fields):
-    """Encode one message as a frame.
+    """Encode one message as a frame: ``Message(name, **fields).frame(seq)``.
 
     Parameters
     ----------
@@ -368,35 +501,8 @@ def encode_frame(name, seq, /, **fields):
     -------
     bytes
         The frame, SYNC to CRC.
-
-    Raises
-    ------
-    ProtocolError
-        If the message is unknown, a field is missing or unknown, or a value does not fit its field.
     """
-    message = SPEC.message(name)
-    if not 0 <= int(seq) <= 255:
-        raise ProtocolError(f"sequence number {seq} outside 0..255")
-    names = [f.name for f in message.fields]
-    unknown = sorted(set(fields) - set(names))
-    missing = [n for n in names if n not in fields]
-    if unknown or missing:
-        raise ProtocolError(f"message {name}: unknown fields {unknown}, missing fields {missing} (fields: {names})")
-    values = []
-    for f in message.fields:
-        value = fields[f.name]
-        if isinstance(value, str) and f.enum:
-            if value not in SPEC.enums[f.enum]:
-                raise ProtocolError(f"{name}.{f.name}: {value!r} is not a member of enum {f.enum}")
-            value = SPEC.enums[f.enum][value]
-        value = int(value)
-        low, high = f.value_range
-        if not low <= value <= high:
-            raise ProtocolError(f"{name}.{f.name}={value} does not fit {f.fmt} ({low}..{high})")
-        values.append(value)
-    body = bytes([message.payload_size + _C["FRAME_HEADER_BYTES"] + _C["FRAME_CRC_BYTES"], int(seq), message.id])
-    body += message.struct.pack(*values)
-    return bytes([_C["FRAME_SYNC"]]) + body + struct.pack("<H", crc16(body))
+    return Message(name, **fields).frame(seq)
 
 
 def _check_frame(data):
@@ -412,9 +518,13 @@ def _check_frame(data):
 
 
 def _frame_from_bytes(data):
-    message = SPEC.by_id[data[3]]
-    values = message.struct.unpack(data[_C["FRAME_HEADER_BYTES"] : -_C["FRAME_CRC_BYTES"]])
-    return Frame(data[2], message.name, dict(zip((f.name for f in message.fields), values)), bytes(data))
+    definition = SPEC.by_id[data[3]]
+    values = definition.struct.unpack(data[_C["FRAME_HEADER_BYTES"] : -_C["FRAME_CRC_BYTES"]])
+    message = object.__new__(Message)
+    object.__setattr__(message, "name", definition.name)
+    object.__setattr__(message, "fields", dict(zip((f.name for f in definition.fields), values)))
+    object.__setattr__(message, "definition", definition)
+    return Frame(data[2], message, bytes(data))
 
 
 def decode_frame(data):
@@ -504,9 +614,9 @@ class FrameDecoder:
         return events
 
 
-def _format_fields(message, fields):
+def _format_fields(definition, fields):
     parts = []
-    for f in message.fields:
+    for f in definition.fields:
         value = fields[f.name]
         name = SPEC.enum_name(f.enum, value) if f.enum else None
         parts.append(f"{f.name}={name}({value})" if name else f"{f.name}={value}")
@@ -532,8 +642,7 @@ def dump(data):
     for event in events:
         hex_bytes = event.raw.hex(" ")
         if isinstance(event, Frame):
-            message = SPEC.message(event.name)
-            text = f"seq={event.seq} {event.name} {_format_fields(message, event.fields)}".rstrip()
+            text = f"seq={event.seq} {event.message}"
         else:
             text = f"error {event.reason}"
         lines.append(f"{hex_bytes}  {text}")
@@ -542,141 +651,49 @@ def dump(data):
     return "\n".join(lines)
 
 
-def _command_kind(command):
-    kind = getattr(command, "kind", None) or type(command).__name__
-    normalised = {"move_now": "move_now", "MoveNow": "move_now", "move_linear": "move_linear",
-                  "MoveLinear": "move_linear"}.get(kind)
-    if normalised is None:
-        raise ProtocolError(f"unknown command {command!r}: expected a move_now or move_linear command")
-    return normalised
+def moves_duration_ticks(messages):
+    """Ticks the firmware spends executing the moves among ``messages``: 1 per ``move_now``, each ``duration_ticks``.
 
-
-def program_duration_ticks(commands):
-    """Ticks the firmware spends executing ``commands``: 1 per ``move_now`` plus every ``duration_ticks``.
-
-    The first command executes on tick 0 of the program; the reference at program tick ``n`` is the program's
-    position at ``t = n`` ticks, and the last command ends on tick ``program_duration_ticks(commands) - 1``.
+    The first move executes on tick 0 of the program; the reference at program tick ``n`` is the program's
+    position at ``t = n`` ticks, and the last move ends on tick ``moves_duration_ticks(messages) - 1``.
 
     Parameters
     ----------
-    commands : sequence
-        ``MoveNow`` / ``MoveLinear`` objects or look-alikes.
+    messages : iterable of Message
+        A program's messages (other messages, ``start`` for one, take no program time).
+
+    Returns
+    -------
+    int
     """
     total = 0
-    for command in commands:
-        total += 1 if _command_kind(command) == "move_now" else int(command.duration_ticks)
+    for message in messages:
+        if message.name == "move_now":
+            total += 1
+        elif message.name == "move_linear":
+            total += message["duration_ticks"]
     return total
 
 
-def _move_linear_ticks(index, duration_ticks):
-    """``duration_ticks`` of command ``index`` as an int in 1..MOVE_LINEAR_MAX_TICKS, else ProtocolError."""
-    try:
-        ticks = operator.index(duration_ticks)
-    except TypeError:
-        raise ProtocolError(f"command {index}: move_linear duration_ticks must be a whole number of ticks, got "
-                            f"{duration_ticks!r}") from None
-    if not 1 <= ticks <= MOVE_LINEAR_MAX_TICKS:
-        raise ProtocolError(f"command {index}: move_linear duration_ticks {ticks} outside 1..2^31-1 "
-                            f"({MOVE_LINEAR_MAX_TICKS}); the firmware refuses it")
-    return ticks
-
-
-def commands_to_frames(commands, *, first_seq=0):
-    """Frames for a program's command list (``MoveNow`` / ``MoveLinear`` objects or look-alikes).
+def check_program(messages, capacity=None):
+    """Raise ProtocolError for a program the firmware would refuse: a ``move_linear`` duration outside
+    1..:data:`MOVE_LINEAR_MAX_TICKS`, or more moves than its queue holds.
 
     Parameters
     ----------
-    commands : sequence
-        Objects with ``x_fixed``, ``y_fixed`` (Q.8 positions) and, for linear moves, ``duration_ticks``
-        (a whole number in 1..``MOVE_LINEAR_MAX_TICKS`` = 2^31-1); the kind is read from a ``kind`` attribute
-        (``"move_now"`` / ``"move_linear"``) or the class name.
-    first_seq : int, optional
-        Sequence number of the first frame; later frames count up modulo 256.
-
-    Returns
-    -------
-    list of bytes
-        One frame per command.
-
-    Raises
-    ------
-    ProtocolError
-        An unknown command kind, a ``move_linear`` duration outside 1..2^31-1 or not whole, or a field that
-        does not fit the wire format.
+    messages : iterable of Message
+        The program's messages (moves, and the ``start``).
+    capacity : int, optional
+        The queue's size (default the protocol's ``QUEUE_CAPACITY``; a controller reports its own).
     """
-    frames = []
-    for index, command in enumerate(commands):
-        seq = (first_seq + index) & 0xFF
-        kind = _command_kind(command)
-        fields = {"x_positions_q8": command.x_fixed, "y_positions_q8": command.y_fixed}
-        if kind == "move_linear":
-            fields["duration_ticks"] = _move_linear_ticks(index, command.duration_ticks)
-            frames.append(encode_frame("move_linear", seq, **fields))
-        else:
-            frames.append(encode_frame("move_now", seq, **fields))
-    return frames
-
-
-def program_frames(commands, *, first_seq=0, trigger_delay_ticks=0, trigger_ticks=0):
-    """Frames that load a program and start it: :func:`commands_to_frames` followed by one ``start``.
-
-    Parameters
-    ----------
-    commands : sequence
-        As for :func:`commands_to_frames`; at most ``QUEUE_CAPACITY`` commands (the queue is not streamed).
-    first_seq : int, optional
-        Sequence number of the first frame.
-    trigger_delay_ticks : int, optional
-        Program tick on which the exposure trigger asserts (0: with the first command, as in the paper).
-    trigger_ticks : int, optional
-        Ticks the trigger stays asserted; 0 keeps it asserted until the program ends.
-
-    Returns
-    -------
-    list of bytes
-    """
-    if len(commands) > _C["QUEUE_CAPACITY"]:
-        raise ProtocolError(
-            f"program has {len(commands)} commands; the firmware queue holds {_C['QUEUE_CAPACITY']}"
-        )
-    frames = commands_to_frames(commands, first_seq=first_seq)
-    frames.append(encode_frame("start", (first_seq + len(frames)) & 0xFF, trigger_delay_ticks=trigger_delay_ticks,
-                               trigger_ticks=trigger_ticks))
-    return frames
-
-
-class FrameEncoder:
-    """Host-side sender state: numbers host-to-firmware frames consecutively (the firmware requires it).
-
-    Parameters
-    ----------
-    first_seq : int, optional
-        Sequence number of the next frame (0..255).
-
-    Examples
-    --------
-    >>> encoder = FrameEncoder()
-    >>> hello = encoder.frame("identify")
-    >>> beat = encoder.frame("heartbeat")
-    >>> encoder.next_seq
-    2
-    """
-
-    def __init__(self, first_seq=0):
-        if not 0 <= int(first_seq) <= 255:
-            raise ProtocolError(f"sequence number {first_seq} outside 0..255")
-        #: Sequence number the next frame will carry.
-        self.next_seq = int(first_seq)
-
-    def frame(self, name, /, **fields):
-        """Encode ``name`` with the next sequence number (see :func:`encode_frame`) and advance it."""
-        data = encode_frame(name, self.next_seq, **fields)
-        self.next_seq = (self.next_seq + 1) & 0xFF
-        return data
-
-    def program(self, commands, *, trigger_delay_ticks=0, trigger_ticks=0):
-        """The frames of :func:`program_frames`, numbered from :attr:`next_seq`, which advances past them."""
-        frames = program_frames(commands, first_seq=self.next_seq, trigger_delay_ticks=trigger_delay_ticks,
-                                trigger_ticks=trigger_ticks)
-        self.next_seq = (self.next_seq + len(frames)) & 0xFF
-        return frames
+    capacity = _C["QUEUE_CAPACITY"] if capacity is None else int(capacity)
+    moves = 0
+    for index, message in enumerate(messages):
+        if message.name == "move_linear":
+            ticks = message["duration_ticks"]
+            if not 1 <= ticks <= MOVE_LINEAR_MAX_TICKS:
+                raise ProtocolError(f"message {index}: move_linear duration_ticks {ticks} outside 1..2^31-1 "
+                                    f"({MOVE_LINEAR_MAX_TICKS}); the firmware refuses it")
+        moves += message.name in ("move_now", "move_linear")
+    if moves > capacity:
+        raise ProtocolError(f"program has {moves} commands; the firmware queue holds {capacity}")

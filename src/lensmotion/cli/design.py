@@ -299,7 +299,7 @@ def run(args):
     if args.json:
         data = summary.to_dict()
         if args.commands:
-            data["commands"] = [str(command) for command in program.to_commands()]
+            data["commands"] = [str(message) for message in program.to_messages()]
         print(json.dumps(data))
         return 0
     print(format_summary(summary, program))

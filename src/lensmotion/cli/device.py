@@ -177,16 +177,13 @@ def show_status(args):
 
 def dump_program(args):
     """Handle ``lensmotion device dump``: the program's frames as ``protocol.dump`` prints them."""
-    from lensmotion import protocol, units
+    from lensmotion import protocol
 
     program = _load_program(args.program)
     if not 0 <= args.first_seq <= 255:
         raise CliError("--first-seq must be 0..255")
-    frames = protocol.program_frames(
-        program.to_commands(),
-        first_seq=args.first_seq,
-        trigger_delay_ticks=units.seconds_to_ticks(program.exposure_start_s),
-        trigger_ticks=units.seconds_to_ticks(program.exposure_s),
-    )
-    sys.stdout.write(protocol.dump(b"".join(frames)) + "\n")
+    messages = program.to_messages()
+    protocol.check_program(messages)
+    encoder = protocol.Encoder(args.first_seq)
+    sys.stdout.write(protocol.dump(b"".join(encoder.encode(message) for message in messages)) + "\n")
     return 0
