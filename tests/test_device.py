@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lensmotion import device as device_module
+from lensmotion import telemetry as telemetry_module
 from lensmotion import protocol, units
-from lensmotion.device import Device, DeviceError, DeviceTelemetry, ProtocolMismatchError
+from lensmotion.device import Device, DeviceError, ProtocolMismatchError
+from lensmotion.telemetry import Telemetry
 from lensmotion.emulator import InlinePort
 
 CENTRE_Q8 = units.positions_to_fixed(units.CENTRE_POSITION)
@@ -22,7 +23,7 @@ HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw"
 def test_telemetry_flag_bits_are_one_definition_for_host_and_firmware():
     defined = dict(re.findall(r"#define LENSFW_TELEMETRY_FLAG_(\w+) (\d+)", HEADER.read_text()))
     assert sorted(defined) == ["FAULT", "RUNNING", "SATURATED", "TRIGGER"]
-    values = [getattr(device_module, f"TELEMETRY_FLAG_{name}") for name in defined]
+    values = [getattr(telemetry_module, f"FLAG_{name}") for name in defined]
     assert values == [int(value) for value in defined.values()]
     assert sorted(values) == [1, 2, 4, 8], "distinct single bits"
 
@@ -34,13 +35,13 @@ def _sample(tick, flags=0, x_q8=CENTRE_Q8):
 
 def test_telemetry_from_samples_sorts_deduplicates_and_counts_gaps():
     samples = [_sample(12, flags=2, x_q8=CENTRE_Q8 + 128), _sample(10), _sample(12), _sample(15, flags=3)]
-    tel = DeviceTelemetry.from_samples(samples)
+    tel = Telemetry.from_samples(samples)
     np.testing.assert_array_equal(tel.firmware_tick, [10, 12, 15])
     assert tel.lost_samples == 3  # ticks 11, 13, 14
     np.testing.assert_array_equal(tel.program_tick, [-2, 0, 3])  # first running sample
     assert tel.reference[1, 0] == units.CENTRE_POSITION + 0.5  # the first copy of tick 12 kept, Q.8 decoded
     np.testing.assert_array_equal(tel.trigger, [False, False, True])
-    assert DeviceTelemetry.from_samples([], 0).lost_samples == 0
+    assert Telemetry.from_samples([], 0).lost_samples == 0
 
 
 class ScriptedPort:
@@ -178,3 +179,21 @@ def test_device_status_table_speaks_positions_not_firmware_fixed_point():
     assert rows["reference position"] == "X 2048.50  Y 1000.00 positions"
     assert rows["controller tick"].startswith("1500 (1.500 s")
     assert not any("q8" in name for name in rows)
+
+
+def test_device_and_simulated_runs_share_one_telemetry_type_and_plot(lens, tmp_path):
+    from lensmotion import designers, hil
+
+    program = designers.parabolic(0.1, 100, 4)
+    device_run = lens.run_program(program)
+    simulated = hil.simulate_program(program, seed=1)
+    assert type(device_run.telemetry) is type(simulated.telemetry) is Telemetry
+    for result in (device_run, simulated):
+        tel = result.telemetry
+        running = tel.program_tick[tel.running]
+        np.testing.assert_array_equal(running, np.arange(program.duration_ticks))  # program ticks count from 0
+    figure = device_run.plot(tmp_path / "run.png")
+    assert len(figure.axes) == 3 and (tmp_path / "run.png").stat().st_size > 0
+    simulated.telemetry.save_csv(tmp_path / "sim.csv", header=simulated.summary())
+    lines = [line for line in (tmp_path / "sim.csv").read_text().splitlines() if not line.startswith("#")]
+    assert len(lines) == len(simulated.telemetry) + 1

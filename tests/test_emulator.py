@@ -15,8 +15,8 @@ import pytest
 import serial
 
 from lensmotion import designers, hil, protocol, units
-from lensmotion.device import (TELEMETRY_FLAG_FAULT, TELEMETRY_FLAG_RUNNING, TELEMETRY_FLAG_SATURATED,
-                               TELEMETRY_FLAG_TRIGGER, Device)
+from lensmotion.device import Device
+from lensmotion.telemetry import FLAG_FAULT, FLAG_RUNNING, FLAG_SATURATED, FLAG_TRIGGER
 from lensmotion.emulator import ByteFaults, Emulator, EmulatorProcess, FaultConfig, load_recording, replay
 from lensmotion.link import Link
 
@@ -164,7 +164,7 @@ def test_host_telemetry_is_what_the_firmware_did(parabola_run):
     index = np.searchsorted(rec["tick"], trace["firmware_tick"].astype(np.int64))
     np.testing.assert_array_equal(rec["tick"][index], trace["firmware_tick"])
     np.testing.assert_array_equal(units.fixed_to_positions(rec["reference_q8"][index, 0]), trace["ref_x"])
-    np.testing.assert_array_equal(rec["measured"][index, 0], trace["pos_x"])
+    np.testing.assert_array_equal(rec["measured"][index, 0], trace["measured_x"])
     np.testing.assert_array_equal(rec["drive"][index, 1], trace["drive_y_duty"])
 
 
@@ -176,7 +176,7 @@ def test_replay_of_the_received_bytes_is_bit_identical(parabola_run):
     for k, tick in enumerate(trace["firmware_tick"].astype(int)):
         fields = samples[tick]
         assert units.fixed_to_positions(fields["ref_x_positions_q8"]) == trace["ref_x"][k]
-        assert (fields["measured_x_positions"], fields["measured_y_positions"]) == (trace["pos_x"][k], trace["pos_y"][k])
+        assert (fields["measured_x_positions"], fields["measured_y_positions"]) == (trace["measured_x"][k], trace["measured_y"][k])
         assert (fields["drive_x_duty"], fields["drive_y_duty"]) == (trace["drive_x_duty"][k], trace["drive_y_duty"][k])
 
 
@@ -203,12 +203,11 @@ def test_pty_run_matches_the_in_process_simulation(parabola_run):
     assert ticks[0] < ticks[np.flatnonzero(trace["running"])[0]] and ticks[-1] <= tel.firmware_tick[-1]
     index = np.searchsorted(tel.firmware_tick, ticks)
     np.testing.assert_array_equal(tel.firmware_tick[index], ticks)
-    bits = {"trigger": TELEMETRY_FLAG_TRIGGER, "running": TELEMETRY_FLAG_RUNNING, "fault": TELEMETRY_FLAG_FAULT,
-            "saturated": TELEMETRY_FLAG_SATURATED}
+    bits = {"trigger": FLAG_TRIGGER, "running": FLAG_RUNNING, "fault": FLAG_FAULT, "saturated": FLAG_SATURATED}
     flags = sum(trace[name].astype(np.int64) * bit for name, bit in bits.items())
     np.testing.assert_array_equal(flags, tel.flags[index])
     np.testing.assert_array_equal(np.stack([trace["ref_x"], trace["ref_y"]], axis=1), tel.reference[index])
-    np.testing.assert_array_equal(np.stack([trace["pos_x"], trace["pos_y"]], axis=1), tel.measured[index])
+    np.testing.assert_array_equal(np.stack([trace["measured_x"], trace["measured_y"]], axis=1), tel.measured[index])
     np.testing.assert_array_equal(np.stack([trace["drive_x_duty"], trace["drive_y_duty"]], axis=1), tel.drive[index])
     assert trace["trigger"].sum() == units.seconds_to_ticks(parabola_run["program"].exposure_s)
 
@@ -342,7 +341,7 @@ def test_host_that_disappears_mid_program_faults_link_lost_and_holds_the_centre(
     np.testing.assert_array_equal(trace["ref_x"][after], units.CENTRE_POSITION)
     settled = trace["firmware_tick"] >= fault_tick + 300
     assert settled.sum() >= 200
-    assert np.abs(trace["pos_x"][settled] - units.CENTRE_POSITION).max() <= 3
+    assert np.abs(trace["measured_x"][settled] - units.CENTRE_POSITION).max() <= 3
 
 
 def test_device_run_table_reports_a_lost_link(tmp_path):

@@ -5,15 +5,13 @@ works without a separate ``import lensmotion.restoration``.
 """
 
 import importlib
+import pkgutil
 
 __version__ = "0.1.0"
 
-#: The public submodules, loaded lazily by attribute access (PEP 562).
-SUBMODULES = (
-    "atomic", "calibrate", "calibration_db", "capture", "demo", "designers", "device", "emulator", "firmware", "hil",
-    "image_io", "invariance", "lens_model", "link", "paths", "pid_reference", "plots", "program", "protocol", "psf",
-    "reproduce", "restoration", "scenes", "seeding", "sensor", "sweep", "tasks", "units",
-)
+#: The public submodules (every module of the package but the CLI), loaded lazily by attribute access (PEP 562).
+SUBMODULES = tuple(sorted(name for _, name, _ in pkgutil.iter_modules(__path__)
+                          if not name.startswith(("_", "lib")) and name != "cli"))
 
 __all__ = ["__version__", "SUBMODULES"]
 

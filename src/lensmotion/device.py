@@ -15,41 +15,23 @@ Typical use::
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from lensmotion import protocol, units
-from lensmotion.atomic import write_text_atomic
 from lensmotion.link import DEFAULT_BAUDRATE, Link, LinkError
+from lensmotion.telemetry import Telemetry
 
 __all__ = [
-    "TELEMETRY_FLAG_TRIGGER",
-    "TELEMETRY_FLAG_RUNNING",
-    "TELEMETRY_FLAG_FAULT",
-    "TELEMETRY_FLAG_SATURATED",
     "DeviceError",
     "ProtocolMismatchError",
     "Identity",
-    "DeviceTelemetry",
     "RunResult",
     "Device",
     "open_port",
 ]
-
-#: Bits of the telemetry ``flags`` byte, from the protocol definition (``protocol/messages.txt``).
-TELEMETRY_FLAG_TRIGGER = protocol.SPEC.constants["TELEMETRY_FLAG_TRIGGER"]
-TELEMETRY_FLAG_RUNNING = protocol.SPEC.constants["TELEMETRY_FLAG_RUNNING"]
-TELEMETRY_FLAG_FAULT = protocol.SPEC.constants["TELEMETRY_FLAG_FAULT"]
-TELEMETRY_FLAG_SATURATED = protocol.SPEC.constants["TELEMETRY_FLAG_SATURATED"]
-
-_TELEMETRY_FIELDS = ("tick", "ref_x_positions_q8", "ref_y_positions_q8", "measured_x_positions", "measured_y_positions", "drive_x_duty",
-                     "drive_y_duty", "flags")
-
 
 class DeviceError(RuntimeError):
     """The controller cannot do what was asked (faulted, busy, refused a command) or the link failed."""
@@ -72,82 +54,6 @@ class Identity:
     def to_dict(self):
         """As a plain dict."""
         return dict(self.__dict__)
-
-
-@dataclass(frozen=True)
-class DeviceTelemetry:
-    """Telemetry samples received from the controller.
-
-    Attributes
-    ----------
-    firmware_tick : ndarray of int64, shape (n,)
-        The controller's tick counter of each sample.
-    program_tick : ndarray of int64, shape (n,)
-        Ticks since the program's first command (negative before it).
-    reference : ndarray of float64, shape (n, 2)
-        Controller reference (X, Y), positions.
-    measured : ndarray of int64, shape (n, 2)
-        ADC readings (positions) the controller used.
-    drive : ndarray of int64, shape (n, 2)
-        Coil duty the controller output.
-    flags : ndarray of int64, shape (n,)
-        ``TELEMETRY_FLAG_*`` bits.
-    lost_samples : int
-        Samples missing between the first and last received (gaps in the tick numbers).
-    """
-
-    firmware_tick: np.ndarray
-    program_tick: np.ndarray
-    reference: np.ndarray
-    measured: np.ndarray
-    drive: np.ndarray
-    flags: np.ndarray
-    lost_samples: int = 0
-
-    def __len__(self):
-        return int(self.firmware_tick.size)
-
-    @property
-    def trigger(self):
-        """Exposure trigger output per sample, (n,) bool."""
-        return (self.flags & TELEMETRY_FLAG_TRIGGER) != 0
-
-    @property
-    def running(self):
-        """Whether a program was running, (n,) bool."""
-        return (self.flags & TELEMETRY_FLAG_RUNNING) != 0
-
-    @classmethod
-    def from_samples(cls, samples, program_start_tick=None):
-        """Build from decoded ``telemetry`` field dicts (duplicates by tick removed, sorted by tick).
-
-        Parameters
-        ----------
-        samples : list of dict
-        program_start_tick : int, optional
-            Firmware tick of the program's first command; default the first sample with the running flag.
-        """
-        by_tick = {}
-        for fields in samples:
-            by_tick.setdefault(int(fields["tick"]), fields)
-        ticks = sorted(by_tick)
-        table = np.array([[by_tick[t][name] for name in _TELEMETRY_FIELDS] for t in ticks], dtype=np.int64)
-        table = table.reshape(-1, len(_TELEMETRY_FIELDS))
-        firmware_tick = table[:, 0]
-        flags = table[:, 7]
-        if program_start_tick is None:
-            running = np.flatnonzero(flags & TELEMETRY_FLAG_RUNNING)
-            program_start_tick = int(firmware_tick[running[0]]) if running.size else 0
-        lost = int(firmware_tick[-1] - firmware_tick[0] + 1 - firmware_tick.size) if firmware_tick.size else 0
-        return cls(
-            firmware_tick=firmware_tick,
-            program_tick=firmware_tick - int(program_start_tick),
-            reference=units.fixed_to_positions(table[:, 1:3].astype(np.float64)).reshape(-1, 2),
-            measured=table[:, 3:5].copy(),
-            drive=table[:, 5:7].copy(),
-            flags=flags,
-            lost_samples=lost,
-        )
 
 
 def _status_dict(frame):
@@ -178,7 +84,7 @@ class RunResult:
     completed : bool
         The program ran to its end (``program_done`` reason ``completed``, or, when that notification was
         lost, a ``status`` showing the controller idle with an empty queue and no fault).
-    telemetry : DeviceTelemetry
+    telemetry : lensmotion.telemetry.Telemetry
     faults : list of str
         Fault names the controller reported (``fault_report``, ``program_done``, final ``status``).
     refusals : list of tuple
@@ -202,7 +108,7 @@ class RunResult:
 
     ok: bool
     completed: bool
-    telemetry: DeviceTelemetry
+    telemetry: Telemetry
     faults: list
     refusals: list
     retransmissions: int
@@ -240,46 +146,34 @@ class RunResult:
     def to_dict(self):
         """Everything, telemetry arrays as lists (JSON-ready)."""
         data = self.summary()
-        tel = self.telemetry
-        data["telemetry"] = {
-            "firmware_tick": tel.firmware_tick.tolist(),
-            "program_tick": tel.program_tick.tolist(),
-            "reference": tel.reference.tolist(),
-            "measured": tel.measured.tolist(),
-            "drive": tel.drive.tolist(),
-            "flags": tel.flags.tolist(),
-        }
+        data["telemetry"] = self.telemetry.to_dict()
         return data
 
     def save_trace(self, path):
-        """Write the telemetry as CSV atomically, after ``#`` lines holding :meth:`summary` as JSON.
-
-        Columns: ``firmware_tick, program_tick, ref_x, ref_y`` (positions), ``pos_x, pos_y`` (ADC readings (positions)),
-        ``drive_x_duty, drive_y_duty, trigger, running, fault, saturated``; the reference is written exactly.
+        """Write the telemetry as CSV atomically (:meth:`lensmotion.telemetry.Telemetry.save_csv`), after ``#``
+        lines holding :meth:`summary` as JSON.
 
         Parameters
         ----------
         path : str or os.PathLike
             The CSV file.
         """
-        buffer = io.StringIO()
-        for line in json.dumps(self.summary(), indent=1).splitlines():
-            buffer.write(f"# {line}\n")
-        writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(["firmware_tick", "program_tick", "ref_x", "ref_y", "pos_x", "pos_y", "drive_x_duty",
-                         "drive_y_duty", "trigger", "running", "fault", "saturated"])
-        tel = self.telemetry
-        for k in range(len(tel)):
-            flags = int(tel.flags[k])
-            writer.writerow([
-                int(tel.firmware_tick[k]), int(tel.program_tick[k]),
-                repr(float(tel.reference[k, 0])), repr(float(tel.reference[k, 1])),
-                int(tel.measured[k, 0]), int(tel.measured[k, 1]), int(tel.drive[k, 0]), int(tel.drive[k, 1]),
-                int(bool(flags & TELEMETRY_FLAG_TRIGGER)), int(bool(flags & TELEMETRY_FLAG_RUNNING)),
-                int(bool(flags & TELEMETRY_FLAG_FAULT)), int(bool(flags & TELEMETRY_FLAG_SATURATED)),
-            ])
-        write_text_atomic(path, buffer.getvalue())
-        return path
+        return self.telemetry.save_csv(path, header=self.summary())
+
+    def plot(self, path=None):
+        """Figure of the run's telemetry (:func:`lensmotion.plots.telemetry_figure`), saved to ``path`` when given.
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            PNG, SVG or PDF file.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        status = "ok" if self.ok else f"FAILED ({', '.join(self.faults + [r for _, r in self.refusals]) or 'incomplete'})"
+        return self.telemetry.plot(path, title=f"{self.program_name or 'program'} on the controller: {status}")
 
 
 def open_port(url, baudrate=DEFAULT_BAUDRATE, read_timeout_s=0.002):
@@ -615,7 +509,7 @@ class Device:
         start_tick = None
         if done is not None and completed:
             start_tick = done["tick"] - program_ticks
-        telemetry = DeviceTelemetry.from_samples(self._telemetry, start_tick)
+        telemetry = Telemetry.from_samples(self._telemetry, start_tick)
         if start_tick is None and telemetry.running.any():
             start_tick = int(telemetry.firmware_tick[np.flatnonzero(telemetry.running)[0]])
         return RunResult(

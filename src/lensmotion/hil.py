@@ -32,10 +32,10 @@ from lensmotion import protocol, units
 from lensmotion.atomic import atomic_path, write_text_atomic
 from lensmotion.lens_model import LensModel, LensParams
 from lensmotion.seeding import recordable_seed, resolve_seed
+from lensmotion.telemetry import Telemetry
 
 __all__ = [
     "HilError",
-    "Telemetry",
     "HilSession",
     "gravity_axis_config",
     "HilResult",
@@ -46,34 +46,6 @@ __all__ = [
 
 class HilError(RuntimeError):
     """The simulation could not run the program (firmware refused it, or it never completed)."""
-
-
-@dataclass(frozen=True)
-class Telemetry:
-    """The firmware's 1 kHz telemetry, decoded from its ``telemetry`` messages.
-
-    Attributes
-    ----------
-    tick : ndarray of int64, shape (n,)
-        Simulation tick of each sample (0 = the first simulated tick), from the firmware's tick counter.
-    firmware_tick : ndarray of int64, shape (n,)
-        The firmware's own tick counter.
-    reference : ndarray, shape (n, 2)
-        Controller reference (X, Y) in positions (from Q.8).
-    measured : ndarray of int64, shape (n, 2)
-        ADC readings (positions) the controller used.
-    drive : ndarray of int64, shape (n, 2)
-        Duty the controller output.
-    flags : ndarray of int64, shape (n,)
-        The telemetry flags byte (see docs/protocol.md).
-    """
-
-    tick: np.ndarray
-    firmware_tick: np.ndarray
-    reference: np.ndarray
-    measured: np.ndarray
-    drive: np.ndarray
-    flags: np.ndarray
 
 
 class HilSession:
@@ -224,25 +196,22 @@ class HilSession:
                 return protocol.SPEC.enum_name("result", value)
         return None
 
-    def telemetry(self):
-        """All telemetry received so far as a :class:`Telemetry`."""
-        samples = self.telemetry_samples
-        n = len(samples)
+    def telemetry(self, program_start_tick=None):
+        """All telemetry received so far as a :class:`lensmotion.telemetry.Telemetry`.
 
-        def column(*names, dtype=np.int64):
-            return np.array([[fields[name] for name in names] for _, fields in samples], dtype=dtype).reshape(n, -1)
-
-        reference = column("ref_x_positions_q8", "ref_y_positions_q8", dtype=float)
-        firmware_tick = column("tick")[:, 0]
+        Parameters
+        ----------
+        program_start_tick : int, optional
+            Simulation tick of the program's first command (its ``program_tick`` 0); default the first sample
+            with the running flag.
+        """
         base = 0 if self._firmware_tick_base is None else self._firmware_tick_base
-        return Telemetry(
-            tick=firmware_tick - base,
-            firmware_tick=firmware_tick,
-            reference=units.fixed_to_positions(reference).reshape(n, 2),
-            measured=column("measured_x_positions", "measured_y_positions"),
-            drive=column("drive_x_duty", "drive_y_duty"),
-            flags=column("flags")[:, 0],
-        )
+        start = None if program_start_tick is None else base + int(program_start_tick)
+        return Telemetry.from_samples((fields for _, fields in self.telemetry_samples), start)
+
+    def firmware_tick_of(self, tick):
+        """The firmware's tick counter at simulation tick ``tick`` (the first simulated tick is 0)."""
+        return (0 if self._firmware_tick_base is None else self._firmware_tick_base) + int(tick)
 
     def faults(self):
         """Names of the faults the firmware reported (``fault_report`` / faulted ``program_done``), in order."""
@@ -280,8 +249,9 @@ class HilResult:
     commanded_positions : ndarray, shape (n, 2)
         The firmware's reference at the same times: linear between the per-tick references, which the
         sequencer computes as the program's waypoints interpolated to the tick; the idle hold before.
-    telemetry : Telemetry
-        The firmware's 1 kHz telemetry (tick, reference, measured, drive per axis).
+    telemetry : lensmotion.telemetry.Telemetry
+        The firmware's 1 kHz telemetry (reference, measured, drive per axis; ``program_tick`` counts from
+        ``program_start_tick``).
     drive_duty : ndarray of int64, shape (m, 2)
         Duty the firmware output in every simulated tick.
     trigger : ndarray of bool, shape (m,)
@@ -399,12 +369,7 @@ class HilResult:
             commanded_positions=self.commanded_positions.tolist(),
             drive_duty=self.drive_duty.tolist(),
             trigger=self.trigger.astype(int).tolist(),
-            telemetry={
-                "tick": self.telemetry.tick.tolist(),
-                "reference": self.telemetry.reference.tolist(),
-                "measured": self.telemetry.measured.tolist(),
-                "drive": self.telemetry.drive.tolist(),
-            },
+            telemetry=self.telemetry.to_dict(),
             exposure_times_s=self.exposure_times_s.tolist(),
             exposure_true_positions=self.exposure_true_positions.tolist(),
         )
@@ -438,7 +403,8 @@ class HilResult:
                         commanded_positions=self.commanded_positions,
                         drive_duty=self.drive_duty,
                         trigger=self.trigger,
-                        telemetry_tick=self.telemetry.tick,
+                        telemetry_firmware_tick=self.telemetry.firmware_tick,
+                        telemetry_program_tick=self.telemetry.program_tick,
                         telemetry_reference=self.telemetry.reference,
                         telemetry_measured=self.telemetry.measured,
                         telemetry_drive=self.telemetry.drive,
@@ -477,53 +443,28 @@ class HilResult:
         return path
 
     def plot(self, path=None):
-        """Figure of the run: commanded vs true path per axis, tracking error, and drive.
+        """Figure of the run (:func:`lensmotion.plots.hil_figure`): commanded vs true path, tracking error, drive.
 
         Parameters
         ----------
         path : str or os.PathLike, optional
-            Also save the figure there (PNG, atomically).
+            Also save the figure there (PNG, SVG or PDF, atomically).
 
         Returns
         -------
         matplotlib.figure.Figure
         """
-        from matplotlib.figure import Figure
+        from lensmotion import plots
 
-        figure = Figure(figsize=(10, 8), layout="constrained")
-        axes = figure.subplots(3, 1, sharex=True)
-        t_ms = self.times_s * 1e3
-        colours = ("tab:blue", "tab:orange")
-        for axis, name in enumerate(("X", "Y")):
-            axes[0].plot(t_ms, self.commanded_positions[:, axis], color=colours[axis], lw=1.0, ls="--",
-                         label=f"{name} commanded")
-            axes[0].plot(t_ms, self.true_positions[:, axis], color=colours[axis], lw=1.0, label=f"{name} true")
-            axes[1].plot(t_ms, self.true_positions[:, axis] - self.commanded_positions[:, axis], color=colours[axis],
-                         lw=0.8, label=f"{name}")
-            if len(self.drive_duty):
-                axes[2].step(np.arange(len(self.drive_duty)), self.drive_duty[:, axis], where="post",
-                             color=colours[axis], lw=0.8, label=f"{name}")
-        if self.exposure_trigger_tick is not None:
-            for ax in axes:
-                ax.axvspan(self.exposure_trigger_tick, self.exposure_trigger_tick + self.exposure_ticks,
-                           color="0.9", zorder=0)
-        axes[0].set_ylabel("lens position (positions)")
-        axes[1].set_ylabel("true - commanded (positions)")
-        axes[2].set_ylabel("drive (duty counts)")
-        axes[2].set_xlabel("time (ms); shaded: exposure")
-        rms = self.rms_tracking_error_positions.get("overall", float("nan"))
-        axes[0].set_title(
-            f"{self.program_name or 'program'}: rms tracking error over the exposure {rms:.2f} positions"
-            + (f"; faults: {', '.join(self.faults)}" if self.faults else "")
-        )
-        for ax in axes:
-            ax.legend(loc="upper right", fontsize="small")
-            ax.grid(True, lw=0.3)
+        figure = plots.hil_figure(self)
         if path is not None:
-            from lensmotion.plots import save_figure
-
-            save_figure(figure, path)
+            plots.save_figure(figure, path)
         return figure
+
+    @property
+    def telemetry_ticks(self):
+        """Simulation tick of each telemetry sample (0 = the first simulated tick), (n,) int64."""
+        return self.telemetry.program_tick + self.program_start_tick
 
 
 def _error_figures(error):
@@ -704,19 +645,19 @@ def _build_result(session, program, load_tick, trigger_delay_ticks, refusals, co
     trace = session.lens.trace()
     trigger = np.array(session.trigger, dtype=bool)
     drive = np.array(session.drive, dtype=np.int64).reshape(-1, 2)
-    telemetry = session.telemetry()
     start_tick, exposure_ticks = _trigger_window(trigger)
     if start_tick is not None:
         program_start_tick = start_tick - trigger_delay_ticks
     else:
         program_start_tick = load_tick
+    telemetry = session.telemetry(program_start_tick)
     n_sub = session.lens.params.substeps_per_tick
     dt = session.lens.params.substep_s
     times = trace.times_s
     # Commanded path at the physics rate: the per-tick firmware reference applies from the tick's start.
     commanded = np.empty_like(trace.positions)
-    if telemetry.tick.size:
-        tick_times = telemetry.tick * units.TICK_S
+    if len(telemetry):
+        tick_times = (telemetry.program_tick + program_start_tick) * units.TICK_S
         for axis in range(2):
             commanded[:, axis] = np.interp(times, tick_times, telemetry.reference[:, axis])
     else:
@@ -798,9 +739,8 @@ def repeatability(program, seeds, lens=None, *, source="true", **kwargs):
             paths.append(result.exposure_true_positions)
         else:
             tel = result.telemetry
-            inside = (tel.tick >= result.exposure_trigger_tick) & (
-                tel.tick < result.exposure_trigger_tick + result.exposure_ticks
-            )
+            ticks = result.telemetry_ticks
+            inside = (ticks >= result.exposure_trigger_tick) & (ticks < result.exposure_trigger_tick + result.exposure_ticks)
             paths.append(tel.measured[inside].astype(float))
     length = min(path.shape[0] for path in paths)
     stack = np.stack([path[:length] for path in paths])

@@ -10,7 +10,8 @@ import numpy as np
 from lensmotion import units
 from lensmotion.atomic import atomic_path
 
-__all__ = ["FIGURE_SUFFIXES", "check_figure_path", "design_figure", "save_figure", "display_image", "scanline_figure", "psf_figure", "image_grid_figure", "mtf_figure"]
+__all__ = ["FIGURE_SUFFIXES", "check_figure_path", "design_figure", "save_figure", "display_image", "scanline_figure",
+           "psf_figure", "image_grid_figure", "mtf_figure", "hil_figure", "telemetry_figure"]
 
 
 #: Figure file formats, by suffix.
@@ -264,4 +265,90 @@ def mtf_figure(kernels, *, axis="x"):
         axes.semilogy(frequencies, np.maximum(modulation, 1e-4), label=label)
     axes.set(xlabel=f"spatial frequency along {axis} (cycles/px)", ylabel="MTF", ylim=(1e-4, 1.1), title="MTF")
     axes.legend(fontsize="small")
+    return figure
+
+
+def hil_figure(result):
+    """Figure of a firmware-in-the-loop run: commanded vs true path per axis, tracking error, and drive.
+
+    Parameters
+    ----------
+    result : lensmotion.hil.HilResult
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10, 8), layout="constrained")
+    axes = figure.subplots(3, 1, sharex=True)
+    t_ms = result.times_s * 1e3
+    colours = ("tab:blue", "tab:orange")
+    for axis, name in enumerate(("X", "Y")):
+        axes[0].plot(t_ms, result.commanded_positions[:, axis], color=colours[axis], lw=1.0, ls="--",
+                     label=f"{name} commanded")
+        axes[0].plot(t_ms, result.true_positions[:, axis], color=colours[axis], lw=1.0, label=f"{name} true")
+        axes[1].plot(t_ms, result.true_positions[:, axis] - result.commanded_positions[:, axis], color=colours[axis],
+                     lw=0.8, label=f"{name}")
+        if len(result.drive_duty):
+            axes[2].step(np.arange(len(result.drive_duty)), result.drive_duty[:, axis], where="post",
+                         color=colours[axis], lw=0.8, label=f"{name}")
+    if result.exposure_trigger_tick is not None:
+        for ax in axes:
+            ax.axvspan(result.exposure_trigger_tick, result.exposure_trigger_tick + result.exposure_ticks,
+                       color="0.9", zorder=0)
+    axes[0].set_ylabel("lens position (positions)")
+    axes[1].set_ylabel("true - commanded (positions)")
+    axes[2].set_ylabel("drive (duty counts)")
+    axes[2].set_xlabel("time (ms); shaded: exposure")
+    rms = result.rms_tracking_error_positions.get("overall", float("nan"))
+    axes[0].set_title(
+        f"{result.program_name or 'program'}: rms tracking error over the exposure {rms:.2f} positions"
+        + (f"; faults: {', '.join(result.faults)}" if result.faults else "")
+    )
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize="small")
+        ax.grid(True, lw=0.3)
+    return figure
+
+
+def telemetry_figure(telemetry, *, title=""):
+    """Figure of the controller's telemetry: reference and measured position per axis, their difference, drive.
+
+    Parameters
+    ----------
+    telemetry : lensmotion.telemetry.Telemetry
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(10, 8), layout="constrained")
+    axes = figure.subplots(3, 1, sharex=True)
+    ticks = telemetry.program_tick
+    colours = ("tab:blue", "tab:orange")
+    for axis, name in enumerate(("X", "Y")):
+        axes[0].plot(ticks, telemetry.reference[:, axis], color=colours[axis], lw=1.0, ls="--",
+                     label=f"{name} reference")
+        axes[0].plot(ticks, telemetry.measured[:, axis], color=colours[axis], lw=1.0, label=f"{name} measured")
+        axes[1].plot(ticks, telemetry.measured[:, axis] - telemetry.reference[:, axis], color=colours[axis], lw=0.8,
+                     label=name)
+        axes[2].step(ticks, telemetry.drive[:, axis], where="post", color=colours[axis], lw=0.8, label=name)
+    exposed = np.flatnonzero(telemetry.trigger)
+    if exposed.size:
+        for ax in axes:
+            ax.axvspan(ticks[exposed[0]], ticks[exposed[-1]] + 1, color="0.9", zorder=0)
+    axes[0].set_ylabel("position (positions)")
+    axes[1].set_ylabel("measured - reference (positions)")
+    axes[2].set_ylabel("drive (duty counts)")
+    axes[2].set_xlabel("program tick (1 ms); shaded: exposure trigger")
+    lost = f", {telemetry.lost_samples} samples lost" if telemetry.lost_samples else ""
+    axes[0].set_title(f"{title or 'telemetry'}: {len(telemetry)} samples{lost}")
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize="small")
+        ax.grid(True, lw=0.3)
     return figure

@@ -93,10 +93,9 @@ def _scan_line(dn, scene):
 
 def _exposure_positions(result):
     """The PSD readings (firmware telemetry ``measured``, x axis) during the exposure, float64 counts."""
-    tel = result.telemetry
-    start = result.exposure_trigger_tick
-    inside = (tel.tick >= start) & (tel.tick < start + result.exposure_ticks)
-    return tel.measured[inside, 0].astype(np.float64)
+    ticks, start = result.telemetry_ticks, result.exposure_trigger_tick
+    inside = (ticks >= start) & (ticks < start + result.exposure_ticks)
+    return result.telemetry.measured[inside, 0].astype(np.float64)
 
 
 def capture_task(params, seed_sequence):
