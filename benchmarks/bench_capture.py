@@ -48,7 +48,7 @@ def main(argv=None):
     start = time.perf_counter()
     scene = head_scene(shape)
     scene_s = time.perf_counter() - start
-    lens_path = lens_path_from_program(program, path_source=args.path, seed=1)
+    lens_path = lens_path_from_program(program, path_source=args.path, rng=1)
     result = capture(scene, lens_path, rng=0)
     psf = result.kernels["background"]
     image = scene.background.astype(np.float32)

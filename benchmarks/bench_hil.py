@@ -53,7 +53,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     program = designers.parabolic(args.exposure_s, args.displacement, args.segments)
-    hil_s, result = _best_of(args.repeats, lambda: simulate_program(program, seed=1))
+    hil_s, result = _best_of(args.repeats, lambda: simulate_program(program, rng=1))
     drive = result.drive_duty
     simulated_s = len(drive) * 1e-3
     physics_s, substep_ticks = _best_of(args.repeats, lambda: _replay(drive, substeps_only=False))

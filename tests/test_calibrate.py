@@ -19,12 +19,12 @@ def scene():
 
 @pytest.fixture(scope="module")
 def reference(scene):
-    return capture_program(scene, designers.hold(0.3), seed=1).dn
+    return capture_program(scene, designers.hold(0.3), rng=1).dn
 
 
 def _motion_capture(scene, n_px, seed=2, axis="x"):
     program = designers.parabolic(0.3, n_px / G, 14, axis=axis)
-    return program, capture_program(scene, program, seed=seed).dn
+    return program, capture_program(scene, program, rng=seed).dn
 
 
 @pytest.mark.parametrize("n_px", [40, 100, 178, 270])
@@ -134,7 +134,7 @@ def test_nonparametric_kernel_is_close_to_the_true_path_psf(scene, reference):
 
 def test_y_axis_by_transposition(scene, reference):
     transposed_scene = scenes.Scene(np.ascontiguousarray(scene.background.T))
-    ref_t = capture_program(transposed_scene, designers.hold(0.3), seed=1).dn
+    ref_t = capture_program(transposed_scene, designers.hold(0.3), rng=1).dn
     program, captured = _motion_capture(transposed_scene, 90, axis="y")
     fit = calibrate(ref_t, captured, method="sqrt", axis="y", **SEARCH)
     assert abs(fit.n_px - 90) <= 2 and fit.shift_px[0] == 0.0

@@ -136,13 +136,13 @@ def test_occlusion_boundary_breaks_the_convolution_model(rng):
 def test_noisy_capture_mean_matches_expected_dn():
     scene = Scene(np.full((200, 300), 0.3))
     program = designers.parabolic(0.3, 250, 14)
-    result = capture_program(scene, program, seed=4)
+    result = capture_program(scene, program, rng=4)
     assert result.dn.dtype == np.uint16
     expected = result.expected_dn
     assert result.dn.mean() == pytest.approx(float(expected.mean()), abs=0.5)
     electrons = 0.3 * result.photons_per_unit * 0.45
     assert electrons == pytest.approx(9000.0, rel=1e-9)
-    again = capture_program(scene, program, seed=4)
+    again = capture_program(scene, program, rng=4)
     np.testing.assert_array_equal(result.dn, again.dn)
     assert result.metadata["seed"] == 4 and result.metadata["kernels"]["background"]["shape"][1] > 40
 
@@ -192,7 +192,7 @@ def _firmware_available():
 def test_hil_path_gives_a_kernel_close_to_the_ideal_one():
     scene = Scene(np.zeros((16, 500)))
     program = designers.parabolic(0.3, 1000, 20)
-    hil = capture_program(scene, program, path_source="hil", seed=3, noise=False)
+    hil = capture_program(scene, program, path_source="hil", rng=3, noise=False)
     ideal = capture_program(scene, program, noise=False)
     assert hil.metadata["lens_path"]["source"] == "hil"
     hil_profile = hil.kernels["background"].profile("x")

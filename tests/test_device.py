@@ -13,7 +13,7 @@ from lensmotion import telemetry as telemetry_module
 from lensmotion import protocol, units
 from lensmotion.device import Device, DeviceError, ProtocolMismatchError
 from lensmotion.telemetry import Telemetry
-from lensmotion.emulator import InlinePort
+from lensmotion.ports import InlinePort
 
 CENTRE_Q8 = units.positions_to_fixed(units.CENTRE_POSITION)
 HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw" / "protocol_gen.h"
@@ -97,7 +97,7 @@ def start(delay_ticks=0, ticks=0):
 
 @pytest.fixture
 def lens():
-    port = InlinePort(seed=5)
+    port = InlinePort(rng=5)
     with Device(port, ack_timeout_s=0.05) as device:
         yield device
 
@@ -186,7 +186,7 @@ def test_device_and_simulated_runs_share_one_telemetry_type_and_plot(lens, tmp_p
 
     program = designers.parabolic(0.1, 100, 4)
     device_run = lens.run_program(program)
-    simulated = hil.simulate_program(program, seed=1)
+    simulated = hil.simulate_program(program, rng=1)
     assert type(device_run.telemetry) is type(simulated.telemetry) is Telemetry
     for result in (device_run, simulated):
         tel = result.telemetry

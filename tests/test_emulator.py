@@ -17,7 +17,8 @@ import serial
 from lensmotion import designers, hil, protocol, units
 from lensmotion.device import Device
 from lensmotion.telemetry import FLAG_FAULT, FLAG_RUNNING, FLAG_SATURATED, FLAG_TRIGGER
-from lensmotion.emulator import ByteFaults, Emulator, EmulatorProcess, FaultConfig, load_recording, replay
+from lensmotion.emulator import Emulator, EmulatorProcess, load_recording, replay
+from lensmotion.line_faults import ByteFaults, FaultConfig
 from lensmotion.link import Link
 
 SEED = 3
@@ -117,7 +118,7 @@ def parabola_run(tmp_path_factory):
         "dump": dump,
         "status": status,
         # The in-process simulation with the program's start frame on the emulator's tick (see the test below).
-        "hil": hil.simulate_program(program, seed=SEED, idle_s=start_tick * units.TICK_S),
+        "hil": hil.simulate_program(program, rng=SEED, idle_s=start_tick * units.TICK_S),
     }
 
 
@@ -171,7 +172,7 @@ def test_host_telemetry_is_what_the_firmware_did(parabola_run):
 def test_replay_of_the_received_bytes_is_bit_identical(parabola_run):
     """The same bytes on the same ticks through hil.HilSession (same seed) give identical telemetry."""
     rec, trace = parabola_run["recording"], parabola_run["trace"]
-    session = replay(rec["rx"], int(trace["firmware_tick"][-1]) + 1, seed=SEED)
+    session = replay(rec["rx"], int(trace["firmware_tick"][-1]) + 1, rng=SEED)
     samples = {fields["tick"]: fields for _, fields in session.telemetry_samples}
     for k, tick in enumerate(trace["firmware_tick"].astype(int)):
         fields = samples[tick]
@@ -290,7 +291,7 @@ class _NullPort:
 
 
 def test_cut_host_drops_every_host_byte_from_the_cut_tick(tmp_path):
-    emulator = Emulator(_NullPort(), seed=1, record=True, cut_host_after_s=0.005, cut_host_from="emulator")
+    emulator = Emulator(_NullPort(), rng=1, record=True, cut_host_after_s=0.005, cut_host_from="emulator")
     frame = protocol.encode_frame("heartbeat", 0)
     for _ in range(10):
         emulator.receive(frame)

@@ -228,8 +228,8 @@ def test_feedforward_brings_parabola_tracking_to_the_theory_reference():
     except firmware.FirmwareUnavailableError as error:
         pytest.skip(f"firmware host library unavailable: {error}")
     program = designers.parabolic(0.3, 1000, 16)
-    with_ff = simulate_program(program, seed=1)
-    without_ff = simulate_program(program, seed=1, axis_config={0: dict(fields, kv_q16=0)})
+    with_ff = simulate_program(program, rng=1)
+    without_ff = simulate_program(program, rng=1, axis_config={0: dict(fields, kv_q16=0)})
     assert with_ff.completed and without_ff.completed
     assert with_ff.rms_tracking_error_positions["x"] < 5.5
     assert with_ff.max_tracking_error_positions["x"] < 30.0

@@ -32,7 +32,7 @@ def _parabola(displacement=1000, n_segments=16, exposure_s=0.3):
 
 def test_parabolic_program_tracked_within_tolerance():
     program = _parabola()
-    result = simulate_program(program, seed=1)
+    result = simulate_program(program, rng=1)
     assert result.completed and result.faults == [] and result.refusals == []
     # The trigger asserts exposure_start_s after the first command, for exposure_s.
     assert result.exposure_trigger_tick - result.program_start_tick == units.seconds_to_ticks(program.exposure_start_s)
@@ -73,8 +73,8 @@ def test_gravity_offset_removes_y_sag():
     first_20_ms = slice(0, 20 * 20)
     sag_on, sag_off = [], []
     for seed in (3, 4, 5):
-        with_offset = simulate_program(program, seed=seed)
-        without = simulate_program(program, seed=seed, axis_config=no_offset)
+        with_offset = simulate_program(program, rng=seed)
+        without = simulate_program(program, rng=seed, axis_config=no_offset)
         sag_on.append(np.mean(with_offset.true_positions[first_20_ms, 1] - units.CENTRE_POSITION))
         sag_off.append(np.mean(without.true_positions[first_20_ms, 1] - units.CENTRE_POSITION))
         # With integral action both hold the centre by the exposure.
@@ -85,7 +85,7 @@ def test_gravity_offset_removes_y_sag():
 
 
 def test_out_of_window_target_refused_without_motion():
-    session = HilSession(seed=4)
+    session = HilSession(rng=4)
     session.run_ticks(50)
     beyond = units.SAFE_MAX_POSITION + 1
     bad = session.send("move_linear", x_positions_q8=units.positions_to_fixed(beyond),
@@ -102,12 +102,12 @@ def test_out_of_window_target_refused_without_motion():
 
 def test_blocked_element_latches_tracking_fault():
     stuck = LensParams(mechanics=replace(MechanicsParams(), coulomb_friction_mean_n=1.0, coulomb_friction_sigma_n=0.0))
-    result = simulate_program(_parabola(), lens=stuck, seed=5)
+    result = simulate_program(_parabola(), lens=stuck, rng=5)
     assert result.faults == ["tracking"]
     assert not result.completed
     assert result.exposure_trigger_tick is None  # faulted during the pre-roll, before the exposure
     # The latched fault refuses further programs until clear_fault.
-    session = HilSession(lens=stuck, seed=5)
+    session = HilSession(lens=stuck, rng=5)
     for message in _parabola().to_messages():
         session.send(message)
     session.run_ticks(400, until=lambda s: bool(s.faults()))
@@ -133,15 +133,15 @@ def test_run_to_run_variation_grows_with_displacement_not_segments():
 
 def test_same_seed_repeats_exactly():
     program = _parabola(500)
-    first = simulate_program(program, seed=9)
-    second = simulate_program(program, seed=9)
+    first = simulate_program(program, rng=9)
+    second = simulate_program(program, rng=9)
     np.testing.assert_array_equal(first.true_positions, second.true_positions)
     assert first.summary() == second.summary()
 
 
 def test_save_plot_and_cli(tmp_path, capsys):
     program = _parabola(500)
-    result = simulate_program(program, seed=2)
+    result = simulate_program(program, rng=2)
     npz = result.save(tmp_path / "trace.npz")
     with np.load(npz) as data:
         np.testing.assert_array_equal(data["true_positions"], result.true_positions)
@@ -178,7 +178,7 @@ def test_a_run_without_a_seed_records_one_that_repeats_it(tmp_path, capsys):
     program = _parabola(250, 8)
     first = simulate_program(program)
     assert isinstance(first.seed, int) and first.summary()["seed"] == first.seed
-    again = simulate_program(program, seed=first.seed)
+    again = simulate_program(program, rng=first.seed)
     np.testing.assert_array_equal(again.true_positions, first.true_positions)
     assert simulate_program(program).seed != first.seed, "fresh seeds differ"
 
@@ -201,21 +201,21 @@ def test_axis_config_from_configure_axis_fields_is_accepted_and_bad_ones_are_nam
 
     program = _parabola(250, 8)
     no_gravity = replace(default_fixed_gains(1), feedforward_duty=0)
-    with_axis = simulate_program(program, seed=3, axis_config={1: configure_axis_fields(1, no_gravity)})
-    without_axis = simulate_program(program, seed=3, axis_config={
+    with_axis = simulate_program(program, rng=3, axis_config={1: configure_axis_fields(1, no_gravity)})
+    without_axis = simulate_program(program, rng=3, axis_config={
         1: {k: v for k, v in configure_axis_fields(1, no_gravity).items() if k != "axis"}})
     np.testing.assert_array_equal(with_axis.true_positions, without_axis.true_positions)
-    default = simulate_program(program, seed=3)
+    default = simulate_program(program, rng=3)
     assert not np.array_equal(with_axis.true_positions, default.true_positions), "the configuration took effect"
 
     fields = configure_axis_fields(1, no_gravity)
     with pytest.raises(ValueError, match=r"axis_config\[0\] names axis 1"):
-        simulate_program(program, seed=3, axis_config={0: fields})
+        simulate_program(program, rng=3, axis_config={0: fields})
     with pytest.raises(ValueError, match=r"unknown field\(s\) kp; missing kp_q16"):
-        simulate_program(program, seed=3, axis_config={1: {**{k: v for k, v in fields.items() if k != "kp_q16"},
+        simulate_program(program, rng=3, axis_config={1: {**{k: v for k, v in fields.items() if k != "kp_q16"},
                                                            "kp": 1}})
     with pytest.raises(ValueError, match="the axis must be 0 \\(X\\) or 1 \\(Y\\)"):
-        simulate_program(program, seed=3, axis_config={"y": fields})
+        simulate_program(program, rng=3, axis_config={"y": fields})
 
 
 def test_a_lens_too_heavy_for_its_coil_is_named():
@@ -223,4 +223,4 @@ def test_a_lens_too_heavy_for_its_coil_is_named():
     heavy = replace(lens, mechanics=replace(lens.mechanics, mass_kg=0.030))
     with pytest.raises(ValueError, match=r"mechanics.mass_kg = 0.03 kg needs a drive duty of \d+ on Y.*at most "
                                          r"2\d\.\d g"):
-        simulate_program(_parabola(250, 8), lens=heavy, seed=1)
+        simulate_program(_parabola(250, 8), lens=heavy, rng=1)

@@ -38,7 +38,7 @@ def test_gravity_offset_follows_the_camera_roll():
 def test_a_rolled_camera_holds_still_on_both_axes():
     from lensmotion.hil import simulate_program
 
-    result = simulate_program(designers.hold(0.2, settle_s=0.2), lens=rolled(90), seed=5)
+    result = simulate_program(designers.hold(0.2, settle_s=0.2), lens=rolled(90), rng=5)
     error = result.exposure_true_positions - result.exposure_ideal_positions
     assert result.faults == []
     assert np.all(np.abs(error.mean(axis=0)) < 1.0), "the integrator need not hold the weight: no sag on X"
@@ -49,7 +49,7 @@ def burst_excursions(lens, seed):
     from lensmotion.hil import simulate_program
 
     program = designers.cross(0.3, 150, limits=ActuatorLimits(1e6, 1e9))
-    result = simulate_program(program, lens=lens, seed=seed)
+    result = simulate_program(program, lens=lens, rng=seed)
     assert result.completed and result.faults == []
     offset = result.exposure_true_positions - 2048.0
     return offset[:, 0].max(), -offset[:, 0].min(), offset[:, 1].max(), -offset[:, 1].min()

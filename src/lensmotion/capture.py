@@ -153,7 +153,7 @@ class LensPath:
                 "position_max": self.positions.max(axis=0).tolist(), **self.info}
 
 
-def lens_path_from_program(program, *, path_source="ideal", seed=None, rate_hz=20_000):
+def lens_path_from_program(program, *, path_source="ideal", rng=None, rate_hz=20_000):
     """The lens path of a motion program: the ideal commanded path or the simulated true path.
 
     Parameters
@@ -163,8 +163,8 @@ def lens_path_from_program(program, *, path_source="ideal", seed=None, rate_hz=2
     path_source : {'ideal', 'hil'}, optional
         'ideal': ``program.exposure_path(rate_hz)``. 'hil': the true path of the firmware-in-the-loop
         simulation (:func:`lensmotion.hil.simulate_program`).
-    seed : int, optional
-        Seed of the lens simulation ('hil' only).
+    rng : int or numpy.random.Generator, optional
+        Randomness of the lens simulation ('hil' only; a fresh seed, recorded, by default).
     rate_hz : float, optional
         Sampling rate of the ideal path (default 20 kHz).
 
@@ -182,7 +182,7 @@ def lens_path_from_program(program, *, path_source="ideal", seed=None, rate_hz=2
     except ImportError as error:
         raise ValueError(f"path_source='hil' needs lensmotion.hil, which cannot be imported ({error})") from None
     try:
-        result = hil.simulate_program(program, seed=seed)
+        result = hil.simulate_program(program, rng=rng)
     except (OSError, RuntimeError) as error:
         raise ValueError(f"path_source='hil': the lens simulation could not run ({error})") from None
     return lens_path_from_hil(result, program)
@@ -543,7 +543,7 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
     return CaptureResult(dn, image, kernels, float(photons_per_unit), metadata)
 
 
-def capture_program(scene, program, *, path_source="ideal", seed=None, rate_hz=20_000, rng=None, **kwargs):
+def capture_program(scene, program, *, path_source="ideal", rng=None, rate_hz=20_000, **kwargs):
     """Simulate a capture through a motion program's lens path.
 
     Parameters
@@ -552,12 +552,11 @@ def capture_program(scene, program, *, path_source="ideal", seed=None, rate_hz=2
     program : MotionProgram
     path_source : {'ideal', 'hil'}, optional
         Ideal commanded path or the firmware-in-the-loop simulated true path.
-    seed : int, optional
-        Seed of the lens simulation ('hil'); also the sensor noise seed when ``rng`` is not given.
+    rng : int or numpy.random.Generator, optional
+        Randomness of the lens simulation ('hil') and of the sensor noise: a seed serves both (each starts
+        its own generator from it), a Generator is drawn from by both in turn; default a fresh seed, recorded.
     rate_hz : float, optional
         Sampling rate of the ideal path.
-    rng : int or numpy.random.Generator, optional
-        Sensor noise randomness (default ``seed``).
     **kwargs
         Passed to :func:`capture`.
 
@@ -565,5 +564,6 @@ def capture_program(scene, program, *, path_source="ideal", seed=None, rate_hz=2
     -------
     CaptureResult
     """
-    lens_path = lens_path_from_program(program, path_source=path_source, seed=seed, rate_hz=rate_hz)
-    return capture(scene, lens_path, rng=seed if rng is None else rng, **kwargs)
+    rng = resolve_seed(rng)
+    lens_path = lens_path_from_program(program, path_source=path_source, rng=rng, rate_hz=rate_hz)
+    return capture(scene, lens_path, rng=rng, **kwargs)

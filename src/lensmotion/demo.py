@@ -310,9 +310,9 @@ def run_demo(out_dir, config=None, *, progress=True):
     if config.path_source == "hil":
         from lensmotion import hil
 
-        simulation = hil.simulate_program(program, seed=config.seed)
+        simulation = hil.simulate_program(program, rng=config.seed)
         motion_path = capture_module.lens_path_from_hil(simulation, program)
-        reference_path = capture_module.lens_path_from_hil(hil.simulate_program(reference_program, seed=config.seed + 1),
+        reference_path = capture_module.lens_path_from_hil(hil.simulate_program(reference_program, rng=config.seed + 1),
                                                            reference_program)
     else:
         motion_path = capture_module.lens_path_from_program(program, path_source="ideal")

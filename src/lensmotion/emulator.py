@@ -1,25 +1,19 @@
 """Real-time lens-controller emulator: the host build of the firmware drives the lens model at 1 kHz on the wall clock.
 
-The emulator is a serial device: bytes arriving on its port go to the firmware's UART, bytes the firmware
-sends come out of it, and the firmware's control loop runs against the physical lens twin
-(:class:`lensmotion.lens_model.LensModel`) one tick per millisecond of wall-clock time. Exposed on a
-pseudo-terminal, any serial client (``lensmotion device``, pyserial, a terminal program) talks to it as to
-hardware.
+The emulator is a serial device: bytes arriving on its line (:mod:`lensmotion.ports`) go to the firmware's UART,
+bytes the firmware sends come out of it, and one :class:`lensmotion.rig.Rig` (firmware plus physical lens twin)
+steps once per millisecond of wall-clock time. Exposed on a pseudo-terminal, any serial client
+(``lensmotion device``, pyserial, a terminal program) talks to it as to hardware.
 
-Each tick ``n`` does what the in-process simulation (:class:`lensmotion.hil.HilSession`) does: deliver the
-bytes that arrived before it, run the firmware tick on the ADC readings (positions) of the previous tick, step the lens
-model one tick with the resulting drive, and send what the firmware transmitted. With the same seed and the
-same bytes arriving on the same ticks, the firmware and the lens therefore go through exactly the same states
-as the simulation (:func:`replay` checks that from a recording).
+Each tick is one ``Rig.step``, exactly what the in-process simulation (:class:`lensmotion.hil.HilSession`) runs.
+With the same seed and the same bytes arriving on the same ticks, the firmware and the lens therefore go through
+exactly the same states as the simulation (:func:`replay` checks that from a recording).
 
 Time: tick ``n`` is due at ``start + n`` ms. When the process falls behind (scheduling, a slow tick) the due
 ticks run back to back until it has caught up, so the simulated time stays locked to the wall clock; ticks
 run more than one period late are counted as overruns, with the largest lag.
 
-Fault injection (:class:`ByteFaults`), seeded, independent per direction: each byte is dropped, corrupted
-(XOR with a random non-zero byte) or duplicated with the given probabilities, and delayed by ``delay_ticks``
-(with probability ``delay_rate``; the bytes behind a delayed byte wait with it, as a serial line keeps
-order). A host that disappears (``cut_host_after_s``): from a given tick on, every byte from the host is
+Line faults (:mod:`lensmotion.line_faults`), seeded, independent per direction. A host that disappears (``cut_host_after_s``): from a given tick on, every byte from the host is
 dropped, counted from the tick the firmware starts running a program or from the emulator's start, so the
 firmware's link watchdog has to stop the motion and hold the centre.
 """
@@ -29,210 +23,24 @@ from __future__ import annotations
 import collections
 import json
 import math
-import os
 import time
-import tty
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from lensmotion import protocol, units
 from lensmotion.atomic import atomic_path
-from lensmotion.link import DEFAULT_BAUDRATE
+from lensmotion.line_faults import ByteFaults, FaultConfig
+from lensmotion.rig import Rig
 from lensmotion.seeding import recordable_seed, resolve_seed
 
 __all__ = [
-    "FaultConfig",
-    "ByteFaults",
     "EmulatorStats",
-    "PtyPort",
-    "SerialPort",
     "Emulator",
     "EmulatorProcess",
-    "InlinePort",
     "load_recording",
     "replay",
 ]
-
-
-@dataclass(frozen=True)
-class FaultConfig:
-    """Fault injection of one direction of the line.
-
-    Parameters
-    ----------
-    drop_rate, corrupt_rate, duplicate_rate : float
-        Probability per byte of losing it, of flipping some of its bits, of sending it twice (0..1).
-    delay_ticks : int
-        Latency in 1 ms ticks added to a delayed byte (0: none).
-    delay_rate : float
-        Probability per byte of being delayed (1: a constant latency for every byte).
-    """
-
-    drop_rate: float = 0.0
-    corrupt_rate: float = 0.0
-    duplicate_rate: float = 0.0
-    delay_ticks: int = 0
-    delay_rate: float = 1.0
-
-    def __post_init__(self):
-        for name in ("drop_rate", "corrupt_rate", "duplicate_rate", "delay_rate"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-                raise ValueError(f"{name} must be a probability in 0..1, got {value!r}")
-        if int(self.delay_ticks) != self.delay_ticks or self.delay_ticks < 0:
-            raise ValueError(f"delay_ticks must be a non-negative whole number, got {self.delay_ticks!r}")
-
-    @property
-    def active(self):
-        """Whether any fault is injected."""
-        return bool(self.drop_rate or self.corrupt_rate or self.duplicate_rate or self.delay_ticks)
-
-
-class ByteFaults:
-    """One direction of a faulty serial line: bytes go in on a tick and come out, damaged, on a later tick.
-
-    Parameters
-    ----------
-    config : FaultConfig
-    rng : int or numpy.random.Generator, optional
-        Seed or generator of the fault draws.
-
-    Attributes
-    ----------
-    dropped, corrupted, duplicated, delayed : int
-        Bytes affected so far.
-    """
-
-    def __init__(self, config, rng=None):
-        self.config = config
-        self._rng = np.random.default_rng(rng)
-        self._queue = collections.deque()
-        self._last_release = 0
-        self.dropped = self.corrupted = self.duplicated = self.delayed = 0
-
-    def push(self, data, tick):
-        """Put ``data`` on the line at ``tick``."""
-        if not data:
-            return
-        c = self.config
-        if not c.active:
-            self._queue.append((tick, bytes(data)))
-            return
-        values = np.frombuffer(bytes(data), dtype=np.uint8).copy()
-        draws = self._rng.random((values.size, 4))
-        flips = self._rng.integers(1, 256, size=values.size, dtype=np.uint8)
-        corrupt = draws[:, 1] < c.corrupt_rate
-        values[corrupt] ^= flips[corrupt]
-        keep = draws[:, 0] >= c.drop_rate
-        repeat = np.where(keep, 1 + (draws[:, 2] < c.duplicate_rate), 0)
-        delayed = (draws[:, 3] < c.delay_rate) & keep if c.delay_ticks else np.zeros(values.size, bool)
-        self.dropped += int((~keep).sum())
-        self.corrupted += int((corrupt & keep).sum())
-        self.duplicated += int((repeat == 2).sum())
-        self.delayed += int(delayed.sum())
-        out = np.repeat(values, repeat)
-        release = np.repeat(np.where(delayed, tick + int(c.delay_ticks), tick), repeat)
-        if out.size == 0:
-            return
-        release = np.maximum.accumulate(np.maximum(release, self._last_release))
-        self._last_release = int(release[-1])
-        edges = np.flatnonzero(np.diff(release)) + 1
-        for chunk, at in zip(np.split(out, edges), release[np.r_[0, edges]]):
-            self._queue.append((int(at), chunk.tobytes()))
-
-    def pop(self, tick):
-        """Bytes that leave the line by ``tick`` (in order)."""
-        out = []
-        queue = self._queue
-        while queue and queue[0][0] <= tick:
-            out.append(queue.popleft()[1])
-        return b"".join(out)
-
-    def counts(self):
-        """The fault counters as a dict."""
-        return {"dropped": self.dropped, "corrupted": self.corrupted, "duplicated": self.duplicated,
-                "delayed": self.delayed}
-
-
-class PtyPort:
-    """The device end of a pseudo-terminal: clients open :attr:`path` as a serial port.
-
-    The emulator keeps the client end open itself, so clients may come and go; while none reads, bytes
-    written fill the terminal's buffer and then are lost (counted), as on a UART nobody listens to.
-    """
-
-    def __init__(self):
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        tty.setraw(self._master)
-        os.set_blocking(self._master, False)
-        #: File system path of the client end (``/dev/pts/N``).
-        self.path = os.ttyname(self._slave)
-
-    def read(self):
-        """Everything that arrived (non-blocking; ``b""`` if nothing)."""
-        chunks = []
-        while True:
-            try:
-                data = os.read(self._master, 65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            if not data:
-                break
-            chunks.append(data)
-        return b"".join(chunks)
-
-    def write(self, data):
-        """Send ``data`` without blocking; return the number of bytes that did not fit (lost)."""
-        view = memoryview(data)
-        while view:
-            try:
-                written = os.write(self._master, view)
-            except (BlockingIOError, InterruptedError):
-                return len(view)
-            view = view[written:]
-        return 0
-
-    def close(self):
-        """Close both ends."""
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-
-class SerialPort:
-    """An existing serial port (a real UART adapter, a pyserial URL) as the emulator's line."""
-
-    def __init__(self, url, baudrate=DEFAULT_BAUDRATE):
-        import serial
-
-        try:
-            self._port = serial.serial_for_url(url, baudrate=baudrate, timeout=0, write_timeout=0)
-        except (serial.SerialException, ValueError) as error:
-            raise ValueError(f"cannot open serial port {url!r}: {error}") from error
-        self.path = url
-
-    def read(self):
-        """Everything that arrived (non-blocking)."""
-        waiting = self._port.in_waiting
-        return self._port.read(waiting) if waiting else b""
-
-    def write(self, data):
-        """Send ``data``; return the number of bytes that did not fit."""
-        import serial
-
-        try:
-            written = self._port.write(data) or 0
-        except serial.SerialTimeoutException:
-            written = 0
-        return len(data) - written
-
-    def close(self):
-        """Close the port."""
-        self._port.close()
 
 
 @dataclass
@@ -294,11 +102,11 @@ class Emulator:
 
     Parameters
     ----------
-    port : PtyPort or SerialPort or look-alike
+    port : lensmotion.ports.PtyPort or lensmotion.ports.SerialPort or look-alike
         The line: ``read() -> bytes`` (non-blocking), ``write(data) -> bytes lost``.
-    seed : int or numpy.random.Generator, optional
-        Seed of the lens model (as ``hil.simulate_program(..., seed=)``); the fault draws use generators
-        derived from it.
+    rng : int or numpy.random.Generator, optional
+        Randomness of the lens model (as ``hil.simulate_program(..., rng=)``; default a fresh seed, recorded);
+        the fault draws use generators derived from a seed.
     lens : LensParams, optional
         Lens model parameters.
     h2f, f2h : FaultConfig, optional
@@ -316,19 +124,14 @@ class Emulator:
         Monotonic clock and sleep function (defaults from :mod:`time`).
     """
 
-    def __init__(self, port, *, seed=None, lens=None, h2f=None, f2h=None, record=False, cut_host_after_s=None,
+    def __init__(self, port, *, rng=None, lens=None, h2f=None, f2h=None, record=False, cut_host_after_s=None,
                  cut_host_from="program", clock=time.monotonic, sleep=time.sleep):
-        from lensmotion.firmware import Firmware
-        from lensmotion.lens_model import LensModel, LensParams
-
         self.port = port
-        seed = resolve_seed(seed)
+        seed = resolve_seed(rng)
         self.seed = seed
-        self.lens = LensModel(LensParams() if lens is None else lens, rng=seed, record=False)
-        self.firmware = Firmware()
-        self.firmware.reset()
-        centre = float(units.CENTRE_POSITION)
-        self._sensor = self.lens.reset((centre, centre))
+        self.rig = Rig(lens, seed, record=False)
+        self.firmware = self.rig.firmware
+        self.lens = self.rig.lens
         # The fault draws get their own streams (seed plus a fixed tag), so the lens model's stream is the HIL's.
         fault_seed = None if seed is None or isinstance(seed, np.random.Generator) else [int(seed), 0x4C4E4B]
         h2f_seq, f2h_seq = np.random.SeedSequence(fault_seed).spawn(2)
@@ -358,15 +161,11 @@ class Emulator:
         n = self.stats.ticks
         firmware = self.firmware
         data = self.h2f.pop(n)
-        if data:
-            firmware.receive(data)
-            if self.record:
-                self._rx_log.append((n, data))
-        output = firmware.tick(self._sensor)
-        self._sensor = self.lens.step(output.drive_duty)
+        if data and self.record:
+            self._rx_log.append((n, data))
+        sent = self.rig.step(data)
         if self._cut_ticks is not None and self._cut_tick is None and firmware.status().state == "running":
             self._cut_tick = n + self._cut_ticks
-        sent = firmware.transmit()
         if sent:
             self.stats.tx_bytes += len(sent)
             self.f2h.push(sent, n)
@@ -501,7 +300,7 @@ def load_recording(path):
     return out
 
 
-def replay(rx, n_ticks, seed, lens=None):
+def replay(rx, n_ticks, rng, lens=None):
     """Run the in-process simulation (``hil.HilSession``) on recorded input: the same bytes on the same ticks.
 
     Parameters
@@ -510,8 +309,8 @@ def replay(rx, n_ticks, seed, lens=None):
         Bytes and the tick before which they reached the firmware (``load_recording(...)["rx"]``).
     n_ticks : int
         Ticks to simulate.
-    seed : int
-        Lens model seed of the emulator run.
+    rng : int
+        Lens model seed of the emulator run (its recorded ``seed``).
     lens : LensParams, optional
 
     Returns
@@ -521,7 +320,7 @@ def replay(rx, n_ticks, seed, lens=None):
     """
     from lensmotion.hil import HilSession
 
-    session = HilSession(lens=lens, seed=seed)
+    session = HilSession(lens=lens, rng=rng)
     pending = collections.deque(sorted(rx, key=lambda item: item[0]))
     for tick in range(int(n_ticks)):
         while pending and pending[0][0] <= tick:
@@ -591,78 +390,3 @@ class EmulatorProcess:
         if self.process.poll() is None:
             self.process.kill()
             self.process.communicate()
-
-
-class _Wire:
-    """The emulator's side of an in-memory line: what the host wrote, and a buffer for what the firmware sends."""
-
-    def __init__(self):
-        self.inbound = bytearray()
-        self.outbound = bytearray()
-
-    def read(self):
-        data = bytes(self.inbound)
-        self.inbound.clear()
-        return data
-
-    def write(self, data):
-        self.outbound += data
-        return 0
-
-
-class InlinePort:
-    """A pyserial look-alike with an emulator inside the same process: no pty, no thread.
-
-    Every ``read`` first runs the emulator's ticks that are due by the wall clock (so the firmware ticks at
-    1 kHz of real time while the host reads), then returns what the firmware sent. For tests and notebooks.
-
-    Parameters
-    ----------
-    **kwargs
-        Passed to :class:`Emulator` (``seed``, ``lens``, ``h2f``, ``f2h``, ``record``).
-
-    Attributes
-    ----------
-    emulator : Emulator
-    """
-
-    def __init__(self, clock=time.monotonic, **kwargs):
-        self._wire = _Wire()
-        self.emulator = Emulator(self._wire, clock=clock, **kwargs)
-        self._clock = clock
-        self._start = clock()
-        #: pyserial's port name attribute.
-        self.port = "inline"
-
-    def _catch_up(self):
-        emulator = self.emulator
-        due = int((self._clock() - self._start) / units.TICK_S)
-        while emulator.stats.ticks <= due:
-            emulator.receive(self._wire.read())
-            emulator.step()
-
-    def write(self, data):
-        """Bytes from the host to the controller."""
-        self._wire.inbound += bytes(data)
-        return len(data)
-
-    @property
-    def in_waiting(self):
-        """Bytes ready to read."""
-        self._catch_up()
-        return len(self._wire.outbound)
-
-    def read(self, size=1):
-        """Up to ``size`` bytes from the controller (after running the due ticks)."""
-        self._catch_up()
-        out = bytes(self._wire.outbound[:size])
-        del self._wire.outbound[:size]
-        return out
-
-    def reset_input_buffer(self):
-        """Drop unread bytes."""
-        self._catch_up()
-        self._wire.outbound.clear()
-
-    def close(self):
-        """Nothing to release."""

@@ -30,7 +30,8 @@ import numpy as np
 
 from lensmotion import protocol, units
 from lensmotion.atomic import atomic_path, write_text_atomic
-from lensmotion.lens_model import LensModel, LensParams
+from lensmotion.lens_model import LensParams
+from lensmotion.rig import Rig
 from lensmotion.seeding import recordable_seed, resolve_seed
 from lensmotion.telemetry import Telemetry
 
@@ -49,13 +50,13 @@ class HilError(RuntimeError):
 
 
 class HilSession:
-    """One firmware instance and one lens model, stepped together tick by tick.
+    """A host session with one :class:`~lensmotion.rig.Rig`: messages in, replies and telemetry decoded, tick by tick.
 
     Parameters
     ----------
     lens : LensParams, optional
         Physical parameters of the lens model.
-    seed : int or numpy.random.Generator, optional
+    rng : int or numpy.random.Generator, optional
         Randomness of the lens model (friction draw, sensor noise, jitter).
     firmware : lensmotion.firmware.Firmware, optional
         A firmware instance to use (default: a new one from the host library); it is reset.
@@ -70,16 +71,8 @@ class HilSession:
     fault_report, identify_response) and :attr:`telemetry_samples`.
     """
 
-    def __init__(self, lens=None, seed=None, firmware=None, start_positions=None):
-        from lensmotion.firmware import Firmware
-
-        self.lens = LensModel(LensParams() if lens is None else lens, rng=seed)
-        self.firmware = Firmware() if firmware is None else firmware
-        self.firmware.reset()
-        centre = float(units.CENTRE_POSITION)
-        start = (centre, centre) if start_positions is None else start_positions
-        self.sensor_positions = self.lens.reset(start)
-        self.tick = 0
+    def __init__(self, lens=None, rng=None, firmware=None, start_positions=None):
+        self.rig = Rig(lens, rng, firmware, start_positions)
         self._encoder = protocol.Encoder()
         self._decoder = protocol.FrameDecoder()
         self._pending = bytearray()
@@ -92,6 +85,21 @@ class HilSession:
         self.trigger = []
         self.drive = []
         self._firmware_tick_base = None
+
+    @property
+    def lens(self):
+        """The rig's :class:`~lensmotion.lens_model.LensModel`."""
+        return self.rig.lens
+
+    @property
+    def firmware(self):
+        """The rig's :class:`~lensmotion.firmware.Firmware`."""
+        return self.rig.firmware
+
+    @property
+    def tick(self):
+        """Ticks simulated so far (the next tick's number)."""
+        return self.rig.tick
 
     # ------------------------------------------------------------------ host -> firmware
     def next_seq(self):
@@ -151,37 +159,33 @@ class HilSession:
         int
             Ticks actually run.
         """
-        firmware, lens = self.firmware, self.lens
+        rig = self.rig
         for done in range(int(n_ticks)):
-            if heartbeat_ticks and self.tick % heartbeat_ticks == 0 and self.tick > 0:
+            if heartbeat_ticks and rig.tick % heartbeat_ticks == 0 and rig.tick > 0:
                 self.send("heartbeat")
-            if self._pending:
-                firmware.receive(bytes(self._pending))
-                self._pending.clear()
-            output = firmware.tick(self.sensor_positions)
-            drive = output.drive_duty
-            self.sensor_positions = lens.step(drive)
+            tick = rig.tick
+            sent = rig.step(bytes(self._pending))
+            self._pending.clear()
+            drive = rig.output.drive_duty
             self.drive.append((int(drive[0]), int(drive[1])))
-            self.trigger.append(bool(output.trigger))
+            self.trigger.append(bool(rig.output.trigger))
             if self._firmware_tick_base is None:
-                self._firmware_tick_base = int(firmware.status().tick)
-            self._collect()
-            self.tick += 1
+                self._firmware_tick_base = int(rig.firmware.status().tick)
+            self._collect(sent, tick)
             if until is not None and until(self):
                 return done + 1
         return int(n_ticks)
 
-    def _collect(self):
-        data = self.firmware.transmit()
+    def _collect(self, data, tick):
         if not data:
             return
         for event in self._decoder.feed(data):
             if isinstance(event, protocol.FrameError):
-                self.frame_errors.append((self.tick, event))
+                self.frame_errors.append((tick, event))
             elif event.name == "telemetry":
-                self.telemetry_samples.append((self.tick, event.fields))
+                self.telemetry_samples.append((tick, event.fields))
             else:
-                self.replies.append((self.tick, event))
+                self.replies.append((tick, event))
 
     # ------------------------------------------------------------------ queries
     def replies_named(self, name):
@@ -554,7 +558,7 @@ def _checked_axis_config(axis_config):
 def simulate_program(
     program,
     lens=None,
-    seed=None,
+    rng=None,
     *,
     firmware=None,
     idle_s=0.1,
@@ -572,9 +576,9 @@ def simulate_program(
         exposure at ``exposure_start_s`` for ``exposure_s``) are sent as protocol frames.
     lens : LensParams, optional
         Lens model parameters.
-    seed : int or numpy.random.Generator, optional
-        Seed of the lens model's randomness (default a fresh one from :func:`lensmotion.seeding.fresh_seed`,
-        recorded in the result, so every run can be repeated).
+    rng : int or numpy.random.Generator, optional
+        Randomness of the lens model: a seed or a Generator (default a fresh seed from
+        :func:`lensmotion.seeding.fresh_seed`; a seed is recorded in the result, so every run can be repeated).
     firmware : lensmotion.firmware.Firmware, optional
         Firmware instance to use (default a fresh one).
     idle_s : float, optional
@@ -604,8 +608,8 @@ def simulate_program(
         A malformed ``axis_config``, or a lens too heavy for its coil to hold against gravity (the message names
         the parameter).
     """
-    seed = resolve_seed(seed)
-    session = HilSession(lens=lens, seed=seed, firmware=firmware)
+    seed = resolve_seed(rng)
+    session = HilSession(lens=lens, rng=seed, firmware=firmware)
     if telemetry:
         session.send("telemetry_enable", enable=1, decimation_ticks=1)
     config_seqs = []
@@ -708,7 +712,7 @@ def repeatability(program, seeds, lens=None, *, source="true", **kwargs):
     ----------
     program : MotionProgram
     seeds : sequence of int
-        One lens-model seed per run (at least 2).
+        One lens-model seed (``rng``) per run (at least 2).
     lens : LensParams, optional
     source : {'true', 'sensor'}, optional
         ``'true'``: the true path during the exposure at the physics rate; ``'sensor'``: the ADC readings (positions) the
@@ -730,7 +734,7 @@ def repeatability(program, seeds, lens=None, *, source="true", **kwargs):
         raise ValueError("repeatability needs at least two seeds")
     if source not in ("true", "sensor"):
         raise ValueError(f"source must be 'true' or 'sensor', got {source!r}")
-    results = [simulate_program(program, lens=lens, seed=seed, **kwargs) for seed in seeds]
+    results = [simulate_program(program, lens=lens, rng=seed, **kwargs) for seed in seeds]
     paths = []
     for result in results:
         if result.exposure_trigger_tick is None:

@@ -320,7 +320,7 @@ def sweep_task(params, seed_sequence):
     if params["path"] == "hil":
         from lensmotion import hil
 
-        run = hil.simulate_program(program, seed=int(lens_seed.generate_state(1)[0]))
+        run = hil.simulate_program(program, rng=int(lens_seed.generate_state(1)[0]))
         if run.exposure_trigger_tick is None:
             raise RuntimeError(f"HIL run never exposed (faults: {run.faults}) for {params}")
         times_s, positions = run.exposure_path()

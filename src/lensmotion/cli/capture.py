@@ -128,7 +128,7 @@ def run(args):
         raise CliError(f"--out must end in .tif, .tiff or .png, got {args.out}")
     program = MotionProgram.load(args.program)
     scene = _scene(args)
-    result = capture_program(scene, program, path_source=args.path, seed=args.seed, optics=optics_from_args(args),
+    result = capture_program(scene, program, path_source=args.path, rng=args.seed, optics=optics_from_args(args),
                              optics_sigma_px=args.optics_sigma_px, fill_factor=args.fill_factor,
                              noise=not args.no_noise, progress=sys.stderr.isatty())
     metadata = dict(result.metadata, program_file=str(args.program), program=program.to_dict())

@@ -60,7 +60,9 @@ def register(subparsers):
 
 def run(args):
     """Handle ``lensmotion emulate``."""
-    from lensmotion.emulator import Emulator, FaultConfig, PtyPort, SerialPort
+    from lensmotion.emulator import Emulator
+    from lensmotion.line_faults import FaultConfig
+    from lensmotion.ports import PtyPort, SerialPort
     from lensmotion.firmware import FirmwareUnavailableError
 
     if args.exit_after_s is not None and not (math.isfinite(args.exit_after_s) and args.exit_after_s > 0):
@@ -77,7 +79,7 @@ def run(args):
                          duplicate_rate=args.duplicate_rate, delay_ticks=args.delay_ms, delay_rate=args.delay_rate)
     port = SerialPort(args.port, args.baudrate) if args.port else PtyPort()
     try:
-        emulator = Emulator(port, seed=args.seed, h2f=faults, f2h=faults, record=bool(args.record),
+        emulator = Emulator(port, rng=args.seed, h2f=faults, f2h=faults, record=bool(args.record),
                             cut_host_after_s=args.cut_host_after_s, cut_host_from=args.cut_host_from)
     except FirmwareUnavailableError as error:
         port.close()

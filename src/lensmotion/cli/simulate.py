@@ -83,7 +83,7 @@ def run(args):
         if out.exists() and not out.is_dir():
             raise CliError(f"--out {out} exists and is not a folder")
     try:
-        result = simulate_program(program, lens=params, seed=args.seed, idle_s=args.idle_s)
+        result = simulate_program(program, lens=params, rng=args.seed, idle_s=args.idle_s)
     except (ImportError, OSError) as error:
         raise CliError(f"the firmware host library is not available: {error}") from error
     summary = result.summary()

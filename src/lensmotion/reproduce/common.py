@@ -45,7 +45,7 @@ def lens_path(program, source, seed):
     """
     from lensmotion.capture import lens_path_from_program
 
-    return lens_path_from_program(program, path_source=source, seed=seed)
+    return lens_path_from_program(program, path_source=source, rng=seed)
 
 
 def dn_to_radiance(result):

@@ -118,7 +118,7 @@ def capture_task(params, seed_sequence):
     optics = units.Optics(**params["optics"])
     displacement = float(params["displacement_positions"])
     program = designers.parabolic(_EXPOSURE_S, displacement, int(params["n_segments"]))
-    result = hil.simulate_program(program, seed=lens_seed)
+    result = hil.simulate_program(program, rng=lens_seed)
     path = lens_path_from_hil(result, program)
     scene = _scene(displacement, optics.px_per_position)
     noisy = capture(scene, path, optics=optics, rng=noise_seed, workers=1)
@@ -183,7 +183,7 @@ def _references(context, displacement_positions):
     optics = context.optics
     scene = _scene(displacement_positions, optics.px_per_position)
     hold = designers.hold(_EXPOSURE_S)
-    result = hil.simulate_program(hold, seed=derived_seed(context, experiment="table1", what="hold"))
+    result = hil.simulate_program(hold, rng=derived_seed(context, experiment="table1", what="hold"))
     path = lens_path_from_hil(result, hold)
     lines = [_scan_line(capture(scene, path, optics=optics, workers=2,
                                 rng=derived_seed(context, experiment="table1", what="ref",
