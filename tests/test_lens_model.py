@@ -16,10 +16,10 @@ from lensmotion.lens_model import (
     LensModel,
     LensParams,
     MechanicsParams,
-    SensorParams,
+    PsdParams,
 )
 
-IDEAL_SENSOR = SensorParams(
+IDEAL_PSD = PsdParams(
     noise_sigma_lsb=0.0, timing_jitter_sigma_s=0.0, distortion_fraction=0.0, crosstalk_fraction=0.0,
     lowpass_corner_hz=math.inf,
 )
@@ -66,7 +66,7 @@ def test_gravity_fall_matches_linear_closed_form():
     params = LensParams(
         mechanics=MechanicsParams(coulomb_friction_mean_n=friction_n, coulomb_friction_sigma_n=0.0),
         coil=CoilParams(force_constant_bell_fraction=0.0),
-        sensor=IDEAL_SENSOR,
+        psd=IDEAL_PSD,
     )
     lens = LensModel(params, rng=0)
     lens.reset()
@@ -93,7 +93,7 @@ def test_gravity_fall_matches_linear_closed_form():
 
 
 def test_gravity_fall_stops_inelastically_at_end_stop():
-    lens = LensModel(LensParams(sensor=IDEAL_SENSOR), rng=0)
+    lens = LensModel(LensParams(psd=IDEAL_PSD), rng=0)
     counts = lens.reset()
     for _ in range(60):
         counts = lens.step([0, 0])
@@ -107,7 +107,7 @@ def test_gravity_fall_stops_inelastically_at_end_stop():
 
 
 def test_camera_roll_moves_gravity_to_x():
-    params = LensParams(mechanics=replace(NO_FRICTION, camera_roll_rad=math.pi / 2), sensor=IDEAL_SENSOR)
+    params = LensParams(mechanics=replace(NO_FRICTION, camera_roll_rad=math.pi / 2), psd=IDEAL_PSD)
     lens = LensModel(params, rng=0)
     lens.reset()
     lens.run(np.zeros((5, 2), dtype=int))
@@ -120,7 +120,7 @@ def test_camera_roll_moves_gravity_to_x():
 def test_step_response_matches_second_order_ringing():
     # Frictionless X axis, a constant duty: the spring-mass-damper with back-EMF damping rings at
     # omega_d = omega_n sqrt(1 - zeta^2) towards K_f V / (R k).
-    params = LensParams(mechanics=NO_FRICTION, coil=CoilParams(force_constant_bell_fraction=0.0), sensor=IDEAL_SENSOR)
+    params = LensParams(mechanics=NO_FRICTION, coil=CoilParams(force_constant_bell_fraction=0.0), psd=IDEAL_PSD)
     lens = LensModel(params, rng=0)
     lens.reset()
     duty = 40
@@ -151,7 +151,7 @@ def test_step_response_matches_second_order_ringing():
 
 def test_stiction_holds_under_small_force_and_breaks_above():
     mech = MechanicsParams(coulomb_friction_mean_n=2e-3, coulomb_friction_sigma_n=0.0, stiffness_n_per_m=0.0)
-    params = LensParams(mechanics=mech, coil=CoilParams(force_constant_bell_fraction=0.0), sensor=IDEAL_SENSOR)
+    params = LensParams(mechanics=mech, coil=CoilParams(force_constant_bell_fraction=0.0), psd=IDEAL_PSD)
     newtons_per_duty = params.coil.force_constant_n_per_a * params.driver.supply_v / (
         params.coil.resistance_ohm * params.driver.full_scale_duty
     )
@@ -174,29 +174,29 @@ def test_stiction_holds_under_small_force_and_breaks_above():
 
 
 def test_adc_quantises_and_clips():
-    lens = LensModel(LensParams(sensor=IDEAL_SENSOR), rng=0)
+    lens = LensModel(LensParams(psd=IDEAL_PSD), rng=0)
     assert lens.reset((2148.4, 1000.6)).tolist() == [2148, 1001]
-    distorted = LensModel(LensParams(sensor=replace(IDEAL_SENSOR, distortion_fraction=0.05)), rng=0)
+    distorted = LensModel(LensParams(psd=replace(IDEAL_PSD, distortion_fraction=0.05)), rng=0)
     assert distorted.reset((4095.9, 0.0)).tolist() == [4095, 0]
     # Distortion is cubic: at the reference offset the reading is off by the given fraction.
-    reference = distorted.params.sensor.distortion_reference_positions
+    reference = distorted.params.psd.distortion_reference_positions
     counts = distorted.reset((units.CENTRE_POSITION + reference, units.CENTRE_POSITION))
     assert counts[0] == round(units.CENTRE_POSITION + 1.05 * reference)
     assert counts.dtype == np.int64
 
 
 def test_sensor_noise_crosstalk_and_lowpass():
-    noisy = LensModel(LensParams(sensor=replace(IDEAL_SENSOR, noise_sigma_lsb=0.6)), rng=5)
+    noisy = LensModel(LensParams(psd=replace(IDEAL_PSD, noise_sigma_lsb=0.6)), rng=5)
     samples = np.array([noisy.reset((2048.0, 2048.0)) for _ in range(4000)])
     # Rounded Gaussian: variance sigma^2 + 1/12 (Sheppard) for sigma near 1 LSB.
     assert samples.std(axis=0) == pytest.approx(math.sqrt(0.36 + 1 / 12), rel=0.05)
-    crosstalk = LensModel(LensParams(sensor=replace(IDEAL_SENSOR, crosstalk_fraction=0.005)), rng=0)
+    crosstalk = LensModel(LensParams(psd=replace(IDEAL_PSD, crosstalk_fraction=0.005)), rng=0)
     assert crosstalk.reset((2048.0, 3048.0)).tolist() == [2048 + 5, 3048]
     # A 100 Hz low-pass in front of the ADC: the reading follows scipy.signal.lfilter of the true 20 kHz path
     # through the impulse-invariant first-order filter, and lags a moving element by about v * tau.
     corner_hz = 100.0
     params = LensParams(
-        mechanics=replace(NO_FRICTION, stiffness_n_per_m=0.0), sensor=replace(IDEAL_SENSOR, lowpass_corner_hz=corner_hz)
+        mechanics=replace(NO_FRICTION, stiffness_n_per_m=0.0), psd=replace(IDEAL_PSD, lowpass_corner_hz=corner_hz)
     )
     lens = LensModel(params, rng=0)
     lens.reset((2048.0, 2048.0), velocity_m_per_s=(0.01, 0.0))
@@ -217,7 +217,7 @@ def test_timing_jitter_scales_with_velocity():
     params = LensParams(
         mechanics=replace(NO_FRICTION, stiffness_n_per_m=0.0, damping_n_s_per_m=0.0),
         coil=CoilParams(force_constant_bell_fraction=0.0),
-        sensor=replace(IDEAL_SENSOR, timing_jitter_sigma_s=sigma_s),
+        psd=replace(IDEAL_PSD, timing_jitter_sigma_s=sigma_s),
     )
     lens = LensModel(params, rng=11)
     speed_m_per_s = 0.02
@@ -292,7 +292,7 @@ def test_parameter_validation_names_the_problem():
     with pytest.raises(ValueError, match="compute_latency_s"):
         DriverParams(compute_latency_s=2e-3)
     with pytest.raises(ValueError, match="lowpass_corner_hz"):
-        SensorParams(lowpass_corner_hz=0.0)
+        PsdParams(lowpass_corner_hz=0.0)
     with pytest.raises(ValueError, match="end stops"):
         LensModel(rng=0).reset((5000.0, 2048.0))
 

@@ -32,7 +32,7 @@ __all__ = [
     "MechanicsParams",
     "CoilParams",
     "DriverParams",
-    "SensorParams",
+    "PsdParams",
     "LensParams",
     "LensTrace",
     "LensModel",
@@ -208,7 +208,7 @@ class DriverParams:
 
 
 @dataclass(frozen=True)
-class SensorParams:
+class PsdParams:
     """PSD position sensor, analogue low-pass filter and 12-bit ADC (theory reference 2.6, 3.5, 3.8).
 
     Parameters
@@ -243,20 +243,20 @@ class SensorParams:
 
     def __post_init__(self):
         _check_non_negative(
-            "SensorParams",
+            "PsdParams",
             noise_sigma_lsb=self.noise_sigma_lsb,
             timing_jitter_sigma_s=self.timing_jitter_sigma_s,
         )
         _check_finite(
-            "SensorParams", distortion_fraction=self.distortion_fraction, crosstalk_fraction=self.crosstalk_fraction
+            "PsdParams", distortion_fraction=self.distortion_fraction, crosstalk_fraction=self.crosstalk_fraction
         )
-        _check_positive("SensorParams", distortion_reference_positions=self.distortion_reference_positions)
+        _check_positive("PsdParams", distortion_reference_positions=self.distortion_reference_positions)
         if not self.lowpass_corner_hz > 0:
-            raise ValueError(f"SensorParams.lowpass_corner_hz must be > 0 (inf disables), got {self.lowpass_corner_hz!r}")
+            raise ValueError(f"PsdParams.lowpass_corner_hz must be > 0 (inf disables), got {self.lowpass_corner_hz!r}")
         if self.timing_jitter_sigma_s > units.TICK_S / 4:
-            raise ValueError("SensorParams.timing_jitter_sigma_s must not exceed a quarter of a control tick")
+            raise ValueError("PsdParams.timing_jitter_sigma_s must not exceed a quarter of a control tick")
         if int(self.adc_bits) != self.adc_bits or not 8 <= self.adc_bits <= 16:
-            raise ValueError(f"SensorParams.adc_bits must be an integer in 8..16, got {self.adc_bits!r}")
+            raise ValueError(f"PsdParams.adc_bits must be an integer in 8..16, got {self.adc_bits!r}")
 
     @property
     def max_count(self):
@@ -273,7 +273,8 @@ class LensParams:
     mechanics : MechanicsParams
     coil : CoilParams
     driver : DriverParams
-    sensor : SensorParams
+    psd : PsdParams
+        The position-sensitive detector (PSD) and its 12-bit ADC.
     substeps_per_tick : int
         Physics sub-steps per 1 kHz control tick (default 20: 50 us, 20 kHz).
     """
@@ -281,7 +282,7 @@ class LensParams:
     mechanics: MechanicsParams = field(default_factory=MechanicsParams)
     coil: CoilParams = field(default_factory=CoilParams)
     driver: DriverParams = field(default_factory=DriverParams)
-    sensor: SensorParams = field(default_factory=SensorParams)
+    psd: PsdParams = field(default_factory=PsdParams)
     substeps_per_tick: int = 20
 
     def __post_init__(self):
@@ -291,7 +292,7 @@ class LensParams:
             ("mechanics", MechanicsParams),
             ("coil", CoilParams),
             ("driver", DriverParams),
-            ("sensor", SensorParams),
+            ("psd", PsdParams),
         ):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"LensParams.{name} must be a {kind.__name__}")
@@ -402,10 +403,10 @@ class LensModel:
         self._coil_decay = math.exp(-self._dt_s * p.coil.resistance_ohm / p.coil.inductance_h)
         self._gravity_n = -p.mechanics.mass_kg * p.mechanics.gravity_m_per_s2 * p.mechanics.gravity_factors
         self._latency_substeps = min(self._n_sub, int(round(p.driver.compute_latency_s / self._dt_s)))
-        if math.isinf(p.sensor.lowpass_corner_hz):
+        if math.isinf(p.psd.lowpass_corner_hz):
             self._lowpass_gain = 1.0
         else:
-            self._lowpass_gain = 1.0 - math.exp(-2.0 * math.pi * p.sensor.lowpass_corner_hz * self._dt_s)
+            self._lowpass_gain = 1.0 - math.exp(-2.0 * math.pi * p.psd.lowpass_corner_hz * self._dt_s)
         self._centre = float(units.CENTRE_POSITION)
         self.substep_ticks = 0
         self._build_recurrence()
@@ -517,13 +518,13 @@ class LensModel:
         return np.rint(fraction * steps) / steps * full, saturated
 
     def _distort(self, offset_positions):
-        sensor = self.params.sensor
+        sensor = self.params.psd
         ratio = offset_positions / sensor.distortion_reference_positions
         return offset_positions * (1.0 + sensor.distortion_fraction * ratio * ratio)
 
     def _sample(self, psd_buffer, jitter_s):
         """ADC readings (positions) from the filtered PSD signal on this tick's sub-step grid, at the tick end + jitter."""
-        sensor = self.params.sensor
+        sensor = self.params.psd
         position = self._n_sub + jitter_s / self._dt_s
         index = min(max(int(math.floor(position)), 0), self._n_sub - 1)
         fraction = position - index
@@ -701,7 +702,7 @@ class LensModel:
         self._psd = psd_buffer[-1]
         self._time_s += units.TICK_S
         self._tick += 1
-        sensor = p.sensor
+        sensor = p.psd
         jitter_s = 0.0
         if sensor.timing_jitter_sigma_s > 0:
             jitter_s = float(

@@ -356,7 +356,7 @@ def run(context):
                                    exact_grid))
     scene, first = references[d_values[0]]
     bar_noise, background_noise = _line_noise(first, scene)
-    sensor = LensParams().sensor
+    sensor = LensParams().psd
     trend = {name: _direction([row[index] for row in d_rows])
              for name, index in (("noisy", 2), ("clean", 3), ("run", 5), ("commanded", 6))}
     exact = {name: _direction([row[index] for row in exact_rows])
