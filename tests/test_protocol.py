@@ -196,3 +196,14 @@ def test_move_linear_durations_outside_the_firmware_range_are_refused_before_enc
         move(-1)
     with pytest.raises(protocol.ProtocolError, match="must be a whole number, got 2.5"):
         move(2.5)
+
+
+def test_every_message_is_documented_in_the_definition_and_the_docs_are_generated_from_it():
+    undocumented = [m.name for m in protocol.SPEC.messages.values() if not m.doc]
+    assert undocumented == []
+    docs = (ROOT / "docs" / "protocol.md").read_text()
+    for message in protocol.SPEC.messages.values():
+        assert f"| {message.id} | {message.direction} | {message.name} |" in docs
+    text = (ROOT / "protocol" / "messages.txt").read_text()
+    assert protocol.load_spec(text=text.replace("#: reply `status`", "#: changed")).hash == protocol.PROTOCOL_HASH, \
+        "documentation is not part of the protocol hash"

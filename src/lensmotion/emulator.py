@@ -251,7 +251,7 @@ class Emulator:
     def save_recording(self, path):
         """Write the per-tick record, the bytes received and the statistics to ``path`` (``.npz``, atomically).
 
-        Arrays: ``tick`` (firmware tick counter), ``reference_q8`` (n, 2), ``measured`` (n, 2) ADC readings (positions),
+        Arrays: ``tick`` (firmware tick counter), ``reference_q8`` (n, 2), ``measured`` (n, 2) ADC positions,
         ``drive`` (n, 2) duty, ``trigger``, ``state`` and ``fault`` (enum codes), ``queue_depth``, ``rx_errors``
         (frames refused with a nak so far);
         ``rx_ticks`` / ``rx_offsets`` / ``rx_bytes``: the emulator tick before which each chunk of bytes

@@ -4,7 +4,7 @@ The host side talks to the firmware only through the serial protocol: a motion p
 (``MotionProgram.to_messages``), framed by one ``protocol.Encoder``, that arrive through ``Firmware.receive``;
 acknowledgements, telemetry and completion reports come back through ``Firmware.transmit`` and are decoded with
 ``protocol.FrameDecoder``. In
-each 1 kHz tick the firmware reads the ADC readings (positions) the lens model sampled at the end of the previous tick and
+each 1 kHz tick the firmware reads the ADC positions the lens model sampled at the end of the previous tick and
 returns the PWM duty the model applies during this tick::
 
     sensor = lens.reset(centre)
@@ -715,7 +715,7 @@ def repeatability(program, seeds, lens=None, *, source="true", **kwargs):
         One lens-model seed (``rng``) per run (at least 2).
     lens : LensParams, optional
     source : {'true', 'sensor'}, optional
-        ``'true'``: the true path during the exposure at the physics rate; ``'sensor'``: the ADC readings (positions) the
+        ``'true'``: the true path during the exposure at the physics rate; ``'sensor'``: the ADC positions the
         firmware measured during the exposure (1 kHz telemetry), the position-domain reading of Table 1 in the
         theory reference section 3.8.
     **kwargs

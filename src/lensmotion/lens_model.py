@@ -214,8 +214,8 @@ class PsdParams:
     Parameters
     ----------
     noise_sigma_lsb : float
-        White noise added before quantisation, in ADC readings (positions) (default 0.57, calibrated with the jitter to the
-        d column of Table 1 read as PSD readings (positions); see docs/lens-model.md).
+        White noise added before quantisation, in positions of ADC reading (default 0.57, calibrated with the jitter to the
+        d column of Table 1 read as PSD positions; see docs/lens-model.md).
     timing_jitter_sigma_s : float
         Standard deviation of the sample instant around the 1 kHz schedule (default 35 us: the closed form of the
         theory reference section 3.8 with the loop's measured noise gain; see docs/lens-model.md).
@@ -336,7 +336,7 @@ class LensTrace:
         Duty after the driver's saturation and quantisation (duty counts, fractional when ``pwm_bits``
         is below 10).
     sensor_positions : ndarray of int, shape (m, 2)
-        ADC readings (positions) sampled at the end of each tick (the input of the next tick).
+        ADC positions sampled at the end of each tick (the input of the next tick).
     sample_offsets_s : ndarray, shape (m,)
         Timing jitter of each ADC sample relative to the end of its tick.
     saturated : ndarray of bool, shape (m, 2)
@@ -379,7 +379,7 @@ class LensModel:
     -----
     Call ``reset`` to start a run (it is called once by the constructor at the centre). Each ``step(duty)``
     applies the duty for one 1 ms tick (after ``DriverParams.compute_latency_s`` of the previous duty),
-    integrates ``substeps_per_tick`` sub-steps, and returns the ADC readings (positions) sampled at the end of the tick, which
+    integrates ``substeps_per_tick`` sub-steps, and returns the ADC positions sampled at the end of the tick, which
     the controller uses in the next tick.
 
     Examples
@@ -426,7 +426,7 @@ class LensModel:
         Returns
         -------
         sensor_positions : ndarray of int64, shape (2,)
-            ADC readings (positions) sampled at time 0 (input of the first control tick).
+            ADC positions sampled at time 0 (input of the first control tick).
         """
         position = np.asarray(measured_positions, dtype=float)
         velocity = np.asarray(velocity_m_per_s, dtype=float)
@@ -523,7 +523,7 @@ class LensModel:
         return offset_positions * (1.0 + sensor.distortion_fraction * ratio * ratio)
 
     def _sample(self, psd_buffer, jitter_s):
-        """ADC readings (positions) from the filtered PSD signal on this tick's sub-step grid, at the tick end + jitter."""
+        """ADC positions from the filtered PSD signal on this tick's sub-step grid, at the tick end + jitter."""
         sensor = self.params.psd
         position = self._n_sub + jitter_s / self._dt_s
         index = min(max(int(math.floor(position)), 0), self._n_sub - 1)
@@ -670,7 +670,7 @@ class LensModel:
         Returns
         -------
         sensor_positions : ndarray of int64, shape (2,)
-            ADC readings (positions) (0..4095, centre 2048) sampled at the end of this tick plus timing jitter.
+            Position readings of the ADC (0..4095, centre 2048) sampled at the end of this tick plus timing jitter.
 
         Notes
         -----

@@ -1,7 +1,7 @@
 """Python reference of the firmware's fixed-point PID: gain conversion from SI units and the bit-exact step.
 
-The firmware (``firmware/src/pid.c``) works in drive units: the output is a signed PWM duty in positions
-(-511..511), the input a lens position in ADC readings (positions), time in 1 kHz ticks. A current ``i`` (A) needs the duty
+The firmware (``firmware/src/pid.c``) works in drive units: the output is a signed PWM duty in duty counts
+(-511..511), the input a lens position in positions (the ADC reading), time in 1 kHz ticks. A current ``i`` (A) needs the duty
 ``R * i / V_s * 511`` under voltage drive, so an SI gain in A per count becomes a gain in duty per count by the
 factor ``R * 511 / V_s`` (2044 duty/A with R = 20 ohm, V_s = 5 V). Gains travel in Q16.16, the derivative-filter
 weight in Q0.15, positions in Q.8 (:mod:`lensmotion.units`); see ``docs/firmware.md``.
@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from lensmotion import units
+from lensmotion import protocol, units
 
 __all__ = [
     "GAIN_FRACTION_BITS",
@@ -47,12 +47,12 @@ __all__ = [
     "FixedPointPid",
 ]
 
-#: Fraction bits of the P, I and D gains (Q16.16).
-GAIN_FRACTION_BITS = 16
-#: Fraction bits of the derivative-filter weight (Q0.15).
-FILTER_FRACTION_BITS = 15
-#: Full-scale PWM duty in positions (10-bit signed drive).
-DUTY_MAX = 511
+#: Fraction bits of the P, I and D gains (Q16.16), from the protocol definition (``GAIN_FRACTION_BITS``).
+GAIN_FRACTION_BITS = protocol.SPEC.constants["GAIN_FRACTION_BITS"]
+#: Fraction bits of the derivative-filter weight (Q0.15), from the protocol definition.
+FILTER_FRACTION_BITS = protocol.SPEC.constants["FILTER_FRACTION_BITS"]
+#: Full-scale PWM duty in duty counts (10-bit signed drive), from the protocol definition (``DUTY_MAX``).
+DUTY_MAX = protocol.SPEC.constants["DUTY_MAX"]
 
 
 @dataclass(frozen=True)

@@ -117,12 +117,14 @@ class FieldDef:
 
 @dataclass(frozen=True)
 class MessageDef:
-    """One message: id, direction (``"h2f"`` host to firmware or ``"f2h"``), name and fields in wire order."""
+    """One message: id, direction (``"h2f"`` host to firmware or ``"f2h"``), name, fields in wire order, and
+    what it means (the ``#:`` comment above its line, which is not part of the protocol hash)."""
 
     id: int
     direction: str
     name: str
     fields: tuple[FieldDef, ...]
+    doc: str = field(default="", compare=False)
 
     @property
     def struct(self):
@@ -232,6 +234,21 @@ def _parse_int(token, where):
         raise ProtocolError(f"{where}: {token!r} is not an integer") from None
 
 
+def _message_docs(text):
+    """``{message name: text}`` of the ``#:`` comment lines right above ``msg`` lines."""
+    docs, pending = {}, []
+    for raw in text.splitlines():
+        line = raw.strip()
+        if line.startswith("#:"):
+            pending.append(line[2:].strip())
+            continue
+        words = line.split()
+        if len(words) >= 4 and words[0] == "msg" and pending:
+            docs[words[3]] = " ".join(pending)
+        pending = []
+    return docs
+
+
 def load_spec(path=None, text=None):
     """Parse a protocol definition.
 
@@ -253,7 +270,8 @@ def load_spec(path=None, text=None):
         a frame.
     """
     if text is None:
-        text = Path(path if path is not None else spec_path()).read_text(encoding="ascii")
+        text = Path(path if path is not None else spec_path()).read_text(encoding="utf-8")
+    docs = _message_docs(text)
     constants, enums, messages, by_id = {}, {}, {}, {}
     for number, line in enumerate(normalise_spec_text(text).splitlines(), start=1):
         where = f"messages.txt item {number} ({line!r})"
@@ -296,7 +314,7 @@ def load_spec(path=None, text=None):
                 if enum and (enum not in enums or fmt != "%c"):
                     raise ProtocolError(f"{where}: field {fname} names unknown enum {enum!r} or is not %c")
                 fields.append(FieldDef(fname, fmt, enum or None))
-            message = MessageDef(msg_id, words[2], name, tuple(fields))
+            message = MessageDef(msg_id, words[2], name, tuple(fields), docs.get(name, ""))
             messages[name] = message
             by_id[msg_id] = message
         else:

@@ -28,7 +28,7 @@ LENSFW_EXPORT void lensfw_host_reset(struct lensfw_host *host);
 LENSFW_EXPORT int32_t lensfw_host_rx(struct lensfw_host *host, const uint8_t *data, int32_t len);
 /* Copy up to maxlen pending transmit bytes into out; returns the number copied. */
 LENSFW_EXPORT int32_t lensfw_host_tx(struct lensfw_host *host, uint8_t *out, int32_t maxlen);
-/* One 1 kHz step: sensor[2] are this tick's ADC readings (positions) (clipped to 0..4095); writes drive[2] (signed duty)
+/* One 1 kHz step: sensor[2] are this tick's position readings (clipped to 0..4095); writes drive[2] (signed duty)
  * and returns the trigger output (0/1). Runs the main loop once, then the tick, then the main loop again. */
 LENSFW_EXPORT int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *sensor, int32_t *drive);
 /* Snapshot: state, fault, queue_depth, tick, ref_x_q8, ref_y_q8, pos_x, pos_y, drive_x, drive_y, trigger,

@@ -290,10 +290,10 @@ def run(context):
     relative_slope = _slope(d_values, [f["relative_image_rmse"] for f in column])
     result.compare(f"slope of image-domain RMSE / blurred bar contrast with d (N_s = {_D_COLUMN_NS}; per position)",
                    "positive", relative_slope, "> 0", relative_slope > 0)
-    result.compare(f"slope of position-domain RMSE (PSD readings (positions)) with d (N_s = {_D_COLUMN_NS}; counts per position)",
+    result.compare(f"slope of position-domain RMSE (PSD positions) with d (N_s = {_D_COLUMN_NS}; positions of RMSE per position of d)",
                    paper_slope, position_slope, "> 0", position_slope > 0)
     for d, f in zip(d_values, column):
-        result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD readings (positions) about the mean reading; "
+        result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD positions about the mean reading; "
                        "paper's RMSE read as positions)", _PAPER_D[d], f["position_rmse_positions"], "within 10%",
                        abs(f["position_rmse_positions"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d])
     ns_tables, exact_changes, position_changes = [], [], []
@@ -309,7 +309,7 @@ def run(context):
                  commanded_ns[n], figures[(_NS_COLUMN_D, n)]["pixel_integrated"]["n_px"])
                 for n in ns_values]
         ns_tables.append(Table(f"RMSE against N_s at d = {_NS_COLUMN_D} ({label})",
-                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD readings (positions))", "best-fit N",
+                               ("N_s", "paper RMSE", "image RMSE (DN)", "position RMSE (PSD positions)", "best-fit N",
                                 "image RMSE, pixel-integrated model (DN; not in the paper)",
                                 "same, noise-free captures (not in the paper)",
                                 "same, commanded path, noise-free (not in the paper)",
@@ -342,7 +342,7 @@ def run(context):
         tuple(exact_rows)))
     result.tables.append(Table(
         f"Position domain against d (N_s = {_D_COLUMN_NS})",
-        ("d", "paper RMSE", "PSD readings (positions) about the mean reading", "true path about the mean (positions)",
+        ("d", "paper RMSE", "PSD positions about the mean reading", "true path about the mean (positions)",
          "tracking rms (positions)"), tuple(position_rows)))
     result.tables.extend(ns_tables)
     if not context.quick:
@@ -442,7 +442,7 @@ def _figure(context, result, d_values, column, ns_tables):
     figure = Figure(figsize=(12, 4), layout="constrained")
     left, middle, right = figure.subplots(1, 3)
     left.plot(list(_PAPER_D), list(_PAPER_D.values()), "ks--", label="paper Table 1")
-    left.plot(d_values, [f["position_rmse_positions"] for f in column], "o-", label="PSD readings (positions) about the mean")
+    left.plot(d_values, [f["position_rmse_positions"] for f in column], "o-", label="PSD positions about the mean")
     left.plot(d_values, [f["true_path_rmse_positions"] for f in column], "^:", label="true path about the mean")
     left.set_xlabel("d (positions)")
     left.set_ylabel("RMSE (positions)")
@@ -462,11 +462,11 @@ def _figure(context, result, d_values, column, ns_tables):
     for table, marker, label in zip(ns_tables, ("o-", "^-"), ("table's even N_s", "text's odd N_s")):
         right.plot([row[0] for row in table.rows], [row[3] for row in table.rows], marker, label=label)
     right.set_xlabel("N_s")
-    right.set_ylabel("position RMSE (PSD readings (positions))")
+    right.set_ylabel("position RMSE (PSD positions)")
     right.legend(fontsize=7)
     right.set_title(f"against N_s (d = {_NS_COLUMN_D})")
     result.figures.append(context.save_figure(
-        figure, "table1_repeatability.png", "Repeatability: position-domain RMSE (PSD readings (positions), and the true path) "
+        figure, "table1_repeatability.png", "Repeatability: position-domain RMSE (PSD positions, and the true path) "
         "against d beside Table 1 (left), image-domain scan-line RMSE of the bar against d, noisy and noise-free "
         "captures with the paper's sampled eq. 2, and (additional, not in the paper) noisy captures with the "
         "pixel-integrated model and the run-to-run part (centre), and position RMSE against N_s (right)."))
