@@ -9,7 +9,7 @@ from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 from skimage.restoration import richardson_lucy as skimage_richardson_lucy
 
 from lensmotion.psf import sqrt_psf
-from lensmotion.restoration import fft_length, richardson_lucy, richardson_lucy_tv, wiener, working_dtype
+from lensmotion.restoration import deconvolve, fft_length, richardson_lucy, richardson_lucy_tv, wiener, working_dtype
 
 
 def compact_scene(shape=(48, 80), rng=0):
@@ -144,13 +144,20 @@ def test_tolerance_stops_early_and_progress_is_reported():
     psf = sqrt_psf(9)
     blurred = convolve1d(sharp, psf, axis=1, mode="reflect")
     calls = []
-    result, info = richardson_lucy(blurred, psf, 500, tol=1e-3, return_info=True,
-                                   progress=lambda done, total: calls.append((done, total)))
-    assert info["iterations"] < 500
-    assert info["relative_change"] < 1e-3
-    assert calls == [(k, 500) for k in range(1, info["iterations"] + 1)]
-    step = richardson_lucy(blurred, psf, info["iterations"] + 1)
-    assert np.linalg.norm(step - result) / np.linalg.norm(step) < 1e-3
+    run = deconvolve(blurred, psf, "rl", num_iter=500, tol=1e-3,
+                     progress=lambda done, total: calls.append((done, total)))
+    assert run.iterations < 500 and run.method == "rl"
+    assert run.relative_change < 1e-3
+    assert calls == [(k, 500) for k in range(1, run.iterations + 1)]
+    step = richardson_lucy(blurred, psf, run.iterations + 1)
+    assert np.linalg.norm(step - run.image) / np.linalg.norm(step) < 1e-3
+    np.testing.assert_array_equal(richardson_lucy(blurred, psf, run.iterations), run.image)
+    np.testing.assert_array_equal(deconvolve(blurred, psf, "tv", num_iter=7, regularization=0.01).image,
+                                  richardson_lucy_tv(blurred, psf, 7, regularization=0.01))
+    wiener_run = deconvolve(blurred, psf, "wiener", balance=0.02)
+    assert wiener_run.iterations is None and wiener_run.parameters["boundary"] == "reflect"
+    with pytest.raises(ValueError, match="accelerate is an option of 'rl' only"):
+        deconvolve(blurred, psf, "tv", accelerate=True)
 
 
 def test_threads_do_not_change_the_result():

@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,10 +51,13 @@ except ImportError:  # pragma: no cover - exercised only where ducc0 is not inst
     _ducc_fft = None
 import scipy.fft
 
-__all__ = ["BOUNDARIES", "richardson_lucy", "richardson_lucy_tv", "wiener", "working_dtype", "fft_length"]
+__all__ = ["BOUNDARIES", "METHODS", "Restoration", "deconvolve", "richardson_lucy", "richardson_lucy_tv", "wiener",
+           "working_dtype", "fft_length"]
 
 #: Boundary models accepted by the deconvolution functions.
 BOUNDARIES = ("reflect", "valid", "zero", "periodic")
+#: Methods of :func:`deconvolve`: Richardson-Lucy, TV-regularised Richardson-Lucy, Wiener.
+METHODS = ("rl", "tv", "wiener")
 
 #: Rows per block of the 1D fast path: 16 rows of about 5000 floats keep the block's real and
 #: complex buffers (about 0.6 MB) inside a Zen 4 core's 1 MB L2 cache.
@@ -487,7 +491,7 @@ def _check_iterations(num_iter, tol):
 
 
 def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, accelerate=False, tol=None,
-                    flux_preserving=True, initial=None, workers=None, progress=None, return_info=False):
+                    flux_preserving=True, initial=None, workers=None, progress=None):
     """Richardson-Lucy deconvolution with edge-safe boundaries and a fast path for 1D motion PSFs.
 
     Parameters
@@ -524,17 +528,12 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
         Threads (default: the CPU count, at most 8).
     progress : callable, optional
         Called as ``progress(iteration, num_iter)`` after every iteration.
-    return_info : bool, optional
-        If True, also return a dict with ``iterations`` (done) and ``relative_change`` (the last
-        one; None unless ``tol`` is set).
 
     Returns
     -------
     deconvolved : ([P, ]M, N) ndarray
         Estimate of the sharp image, non-negative, float32 for float16/float32 input and float64
-        otherwise.
-    info : dict
-        Only if ``return_info``.
+        otherwise. (:func:`deconvolve` also says how many iterations ran and the last relative change.)
 
     Notes
     -----
@@ -559,25 +558,30 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
     >>> richardson_lucy(blurred, psf, 50).argmax(axis=1)[0]
     30
     """
+    return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=clip, accelerate=accelerate, tol=tol,
+                            flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress)[0]
+
+
+def _richardson_lucy(image, psf, num_iter, *, boundary, clip, accelerate, tol, flux_preserving, initial, workers,
+                     progress, tv_weight=0.0):
+    """:func:`richardson_lucy` (or, with ``tv_weight``, its TV form): ``(estimate, iterations, relative_change)``."""
     _check_boundary(boundary)
     num_iter = _check_iterations(num_iter, tol)
     problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial)
     if np.any(problem.data < 0):
         raise ValueError("image has negative values; Richardson-Lucy needs non-negative (e.g. dark-subtracted "
                          "and clipped) data")
-    iterations, change = _iterate(problem, num_iter, accelerate, tol, progress)
+    iterations, change = _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=tv_weight)
     problem.data = None
     problem.previous = problem.gradient = None
     result = finish(problem.estimate)
     if clip:
         np.minimum(result, 1, out=result)
-    if return_info:
-        return result, {"iterations": iterations, "relative_change": change}
-    return result
+    return result, iterations, change
 
 
 def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundary="valid", tol=None,
-                       flux_preserving=True, initial=None, workers=None, progress=None, return_info=False):
+                       flux_preserving=True, initial=None, workers=None, progress=None):
     """Total-variation regularised Richardson-Lucy (Dey et al. 2006): edge-preserving, less noise.
 
     Each multiplicative update is divided by ``1 - regularization * div(grad x / |grad x|)`` (the
@@ -586,7 +590,7 @@ def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundar
 
     Parameters
     ----------
-    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress, return_info
+    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress
         As in :func:`richardson_lucy`.
     regularization : float, optional
         TV weight lambda (default 0.002, the order Dey et al. use for data in [0, 1]); 0 gives
@@ -603,18 +607,11 @@ def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundar
     .. [1] N. Dey et al., "Richardson-Lucy algorithm with total variation regularization for 3D
        confocal microscope deconvolution", Microscopy Research and Technique 69, 2006.
     """
-    _check_boundary(boundary)
-    num_iter = _check_iterations(num_iter, tol)
     if not (0 <= regularization < 0.5):
         raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
-    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial)
-    if np.any(problem.data < 0):
-        raise ValueError("image has negative values; Richardson-Lucy needs non-negative data")
-    iterations, change = _iterate(problem, num_iter, False, tol, progress, tv_weight=regularization)
-    result = finish(problem.estimate)
-    if return_info:
-        return result, {"iterations": iterations, "relative_change": change}
-    return result
+    return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=False, accelerate=False, tol=tol,
+                            flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress,
+                            tv_weight=regularization)[0]
 
 
 def wiener(image, psf, balance=0.01, *, boundary="reflect", flux_preserving=True, workers=None):
@@ -665,3 +662,86 @@ def wiener(image, psf, balance=0.01, *, boundary="reflect", flux_preserving=True
     restored = scipy.fft.irfftn(spectrum, s=shape, axes=blurred_axes, workers=workers).astype(float_type)
     result = np.ascontiguousarray(restored[(slice(None),) + tuple(axis.data for axis in axes)])
     return result[0] if image.ndim == 2 else result
+
+
+@dataclass(frozen=True)
+class Restoration:
+    """A deconvolved image and how it was obtained (what :func:`deconvolve` returns).
+
+    Attributes
+    ----------
+    image : ([P, ]M, N) ndarray
+        The estimate of the sharp image.
+    method : str
+        'rl', 'tv' or 'wiener'.
+    iterations : int or None
+        Iterations run (None for Wiener).
+    relative_change : float or None
+        The last ``||x_{k+1} - x_k|| / ||x_{k+1}||`` (only when a ``tol`` was given).
+    parameters : dict
+        The options that made it (JSON-ready).
+    """
+
+    image: np.ndarray
+    method: str
+    iterations: object
+    relative_change: object
+    parameters: dict = field(default_factory=dict)
+
+
+def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerate=False, tol=None, balance=0.01,
+               regularization=0.002, flux_preserving=True, workers=None, progress=None):
+    """Deconvolve with one of :data:`METHODS` and say how it went.
+
+    Parameters
+    ----------
+    image : ([P, ]M, N) ndarray
+        Blurred, linear image.
+    psf : ndarray
+        Point spread function, as in :func:`richardson_lucy`.
+    method : {'rl', 'tv', 'wiener'}, optional
+        :func:`richardson_lucy` (default), :func:`richardson_lucy_tv` or :func:`wiener`.
+    num_iter : int, optional
+        Iterations of 'rl' and 'tv' (default 30).
+    boundary : str, optional
+        Boundary model (default 'valid' for 'rl'/'tv', 'reflect' for 'wiener').
+    accelerate : bool, optional
+        Biggs-Andrews acceleration ('rl' only).
+    tol : float, optional
+        Relative-change stop ('rl', 'tv').
+    balance : float, optional
+        Wiener noise-to-signal ratio.
+    regularization : float, optional
+        TV weight.
+    flux_preserving : bool, optional
+        Normalise the PSF to unit sum (default True).
+    workers : int, optional
+        Threads.
+    progress : callable, optional
+        ``progress(iteration, num_iter)`` after every iteration ('rl', 'tv').
+
+    Returns
+    -------
+    Restoration
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if method == "wiener":
+        if accelerate or tol is not None:
+            raise ValueError("accelerate and tol are options of the iterative methods, not of 'wiener'")
+        boundary = "reflect" if boundary is None else boundary
+        result = wiener(image, psf, balance, boundary=boundary, flux_preserving=flux_preserving, workers=workers)
+        return Restoration(result, method, None, None, {"boundary": boundary, "balance": balance})
+    boundary = "valid" if boundary is None else boundary
+    if method == "tv":
+        if accelerate:
+            raise ValueError("accelerate is an option of 'rl' only")
+        if not (0 <= regularization < 0.5):
+            raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
+    result, iterations, change = _richardson_lucy(
+        image, psf, num_iter, boundary=boundary, clip=False, accelerate=accelerate, tol=tol,
+        flux_preserving=flux_preserving, initial=None, workers=workers, progress=progress,
+        tv_weight=regularization if method == "tv" else 0.0)
+    parameters = {"boundary": boundary, "num_iter": int(num_iter), "tol": tol}
+    parameters.update({"accelerate": accelerate} if method == "rl" else {"regularization": regularization})
+    return Restoration(result, method, iterations, change, parameters)

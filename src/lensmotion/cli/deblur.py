@@ -12,7 +12,6 @@ import numpy as np
 from lensmotion.cli import CliError
 from lensmotion.paths import input_file
 
-METHODS = ("rl", "wiener", "tv")
 
 
 def register(subparsers):
@@ -38,7 +37,8 @@ def register(subparsers):
                         help="with --calibration auto: the program the input was captured with")
     parser.add_argument("--axis", choices=("x", "y"), default="x",
                         help="motion axis of a 1D PSF: x = along rows (default), y = along columns")
-    parser.add_argument("--method", choices=METHODS, default="rl", help="rl (default), wiener or tv (TV-RL)")
+    parser.add_argument("--method", choices=("rl", "wiener", "tv"), default="rl",
+                        help="rl (default), wiener or tv (TV-RL)")
     parser.add_argument("--iterations", type=int, default=30, metavar="K", help="RL/TV iterations (default 30)")
     parser.add_argument("--boundary", default=None, choices=("valid", "reflect", "zero", "periodic"),
                         help="model of the scene beyond the image edges (default: valid for rl/tv, reflect "
@@ -153,17 +153,19 @@ def resolve_psf(args, input_metadata=None):
 def _deconvolve(args, image, psf, progress):
     from lensmotion import restoration
 
-    if args.method == "wiener":
-        return restoration.wiener(image, psf, args.balance, boundary=args.boundary), {"balance": args.balance}
-    if args.iterations < 1:
+    if args.method != "wiener" and args.iterations < 1:
         raise CliError(f"--iterations must be >= 1, got {args.iterations}")
-    common = {"boundary": args.boundary, "tol": args.tol, "progress": progress, "return_info": True}
-    if args.method == "tv":
-        result, info = restoration.richardson_lucy_tv(image, psf, args.iterations,
-                                                      regularization=args.regularization, **common)
-        return result, {"iterations_requested": args.iterations, "regularization": args.regularization, **info}
-    result, info = restoration.richardson_lucy(image, psf, args.iterations, accelerate=args.accelerate, **common)
-    return result, {"iterations_requested": args.iterations, "accelerate": args.accelerate, **info}
+    if args.method != "rl" and args.accelerate:
+        raise CliError("--accelerate goes with --method rl")
+    run = restoration.deconvolve(image, psf, args.method, num_iter=args.iterations, boundary=args.boundary,
+                                 accelerate=args.accelerate, tol=args.tol if args.method != "wiener" else None,
+                                 balance=args.balance, regularization=args.regularization, progress=progress)
+    if args.method == "wiener":
+        return run.image, {"balance": args.balance}
+    details = {"iterations_requested": args.iterations, "iterations": run.iterations,
+               "relative_change": run.relative_change}
+    details.update({"accelerate": args.accelerate} if args.method == "rl" else {"regularization": args.regularization})
+    return run.image, details
 
 
 def run(args):
