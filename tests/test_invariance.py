@@ -160,3 +160,17 @@ def test_two_dimensional_paths_have_no_one_axis_invariance_range():
     hold = summarize_program(designers.hold(0.3))
     assert hold.invariant_velocity_range_px_per_s == (0.0, 0.0)
     assert all(math.copysign(1.0, v) == 1.0 for v in hold.invariant_velocity_range_px_per_s), "no negative zero"
+
+
+def test_design_summary_and_path_psf_plot_through_plots(tmp_path):
+    from lensmotion import designers, psf
+
+    program = designers.parabolic(0.3, 250, 8)
+    summary = invariance.summarize_program(program)
+    figure = summary.plot(tmp_path / "design.png")
+    assert (tmp_path / "design.png").stat().st_size > 0 and len(figure.axes) >= 3
+    assert "program" not in summary.to_dict()
+    kernel = psf.program_psf(program)
+    figure = kernel.plot(tmp_path / "psf.svg", label="static")
+    assert (tmp_path / "psf.svg").read_text().startswith("<?xml")
+    assert figure.axes[0].get_legend().get_texts()[0].get_text() == "static"

@@ -12,7 +12,7 @@ comes to rest at some time in the exposure (the parabola's vertex exists, theory
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -168,6 +168,8 @@ class DesignSummary:
         Image axis of the analysis.
     optics : dict
         The optics used.
+    program : MotionProgram or None
+        The program summarised (for :meth:`plot`; not part of :meth:`to_dict`).
     """
 
     designer: str
@@ -181,13 +183,36 @@ class DesignSummary:
     invariant_velocity_range_m_per_s: tuple
     axis: str
     optics: dict
+    program: object = field(default=None, compare=False, repr=False)
 
     def to_dict(self):
-        """JSON-ready dict."""
-        data = asdict(self)
+        """JSON-ready dict (the figures; the program is left out)."""
+        data = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "program"}
         for key in ("invariant_velocity_range_px_per_s", "invariant_velocity_range_m_per_s"):
             data[key] = None if data[key] is None else list(data[key])
+        data["optics"] = dict(data["optics"])
         return data
+
+    def plot(self, path=None):
+        """The program's path, PSFs and MTFs (:func:`lensmotion.plots.design_figure`), saved to ``path`` if given.
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            PNG, SVG or PDF file.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from lensmotion import plots
+
+        if self.program is None:
+            raise ValueError("this summary holds no program to plot (build it with summarize_program)")
+        figure = plots.design_figure(self.program, optics=units.Optics(**self.optics))
+        if path is not None:
+            plots.save_figure(figure, path)
+        return figure
 
 
 def summarize_program(program, *, optics=None, axis=None):
@@ -240,4 +265,5 @@ def summarize_program(program, *, optics=None, axis=None):
         invariant_velocity_range_m_per_s=range_m_per_s,
         axis=axis,
         optics=optics.to_dict(),
+        program=program,
     )

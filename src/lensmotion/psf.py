@@ -90,6 +90,28 @@ class PathPSF:
         centred = np.pad(kernel, pads)
         return centred / centred.sum()
 
+    def plot(self, path=None, *, label="PSF", axis="x"):
+        """The kernel's profile along ``axis`` (:func:`lensmotion.plots.psf_figure`), saved to ``path`` if given.
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            PNG, SVG or PDF file.
+        label : str, optional
+            Legend text.
+        axis : {'x', 'y'}, optional
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from lensmotion import plots
+
+        figure = plots.psf_figure({label: self}, axis=axis)
+        if path is not None:
+            plots.save_figure(figure, path)
+        return figure
+
     def profile(self, axis="x"):
         """The kernel projected onto one image axis, shape (cols,) for 'x' or (rows,) for 'y'."""
         if axis not in ("x", "y"):
