@@ -9,6 +9,7 @@ import numpy as np
 
 from lensmotion import designers, units
 from lensmotion.cli import argtypes
+from lensmotion.cli.table import format_rows
 from lensmotion.invariance import summarize_program
 from lensmotion.paths import input_file
 
@@ -257,7 +258,7 @@ def format_summary(summary, program):
     optics = summary.optics
     rows = [
         ("designer", summary.designer),
-        ("exposure T", f"{summary.exposure_s * 1e3:.0f} ms (starts {program.exposure_start_s * 1e3:.0f} ms after the trigger)"),
+        ("exposure T", f"{summary.exposure_s * 1e3:.0f} ms (starts {program.exposure_start_s * 1e3:.0f} ms after the first command, when the controller triggers the camera)"),
         ("segments", f"{len(program.segments)} (incl. pre-roll hold)"),
         ("v_max (lens)", f"{summary.v_max_positions_per_s:.1f} positions/s = "
                          f"{units.positions_to_microns(summary.v_max_positions_per_s) / 1e3:.2f} mm/s"),
@@ -277,8 +278,7 @@ def format_summary(summary, program):
         low_m, high_m = summary.invariant_velocity_range_m_per_s
         rows.append(("invariance range",
                      f"[{low:.1f}, {high:.1f}] px/s along {summary.axis} = [{low_m:.3f}, {high_m:.3f}] m/s"))
-    width = max(len(name) for name, _ in rows)
-    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+    return format_rows(rows)
 
 
 def run(args):

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from lensmotion.cli import CliError
+from lensmotion.cli.table import format_rows
 from lensmotion.link import DEFAULT_BAUDRATE
 
 __all__ = ["register", "run_program", "show_status", "status_rows", "dump_program"]
@@ -120,8 +121,7 @@ def run_program(args):
             rows.append(("link error", result.extra["link_error"]))
         if trace is not None:
             rows.append(("trace", str(trace)))
-        width = max(len(name) for name, _ in rows)
-        print("\n".join(f"{name:<{width}}  {value}" for name, value in rows))
+        print(format_rows(rows))
     return 0 if result.ok else 1
 
 
@@ -170,8 +170,7 @@ def show_status(args):
     rows = [(key, value) for key, value in identity.to_dict().items()]
     rows[1] = ("protocol_hash", f"{identity.protocol_hash:#010x}")
     rows += status_rows(status)
-    width = max(len(name) for name, _ in rows)
-    print("\n".join(f"{name:<{width}}  {value}" for name, value in rows))
+    print(format_rows(rows))
     return 0
 
 

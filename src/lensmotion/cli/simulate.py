@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from lensmotion.cli import CliError, argtypes
+from lensmotion.cli.table import format_rows
 
 __all__ = ["register", "run", "MAX_IDLE_S"]
 
@@ -56,8 +57,7 @@ def _format_table(summary):
     for key in ("trace", "plot"):
         if key in summary:
             rows.append((key, summary[key]))
-    width = max(len(name) for name, _ in rows)
-    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+    return format_rows(rows)
 
 
 def run(args):

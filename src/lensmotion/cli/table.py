@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numbers
 
-__all__ = ["format_table", "format_value"]
+__all__ = ["format_table", "format_value", "format_rows"]
 
 
 def format_value(value):
@@ -50,3 +50,20 @@ def format_table(columns, rows):
                          for text, width, right in zip(texts, widths, numeric)).rstrip()
 
     return "\n".join([line(columns), line(["-" * width for width in widths])] + [line(texts) for texts in cells])
+
+
+def format_rows(rows):
+    """Lines of a two-column table: names left-aligned to the longest, then their values.
+
+    Parameters
+    ----------
+    rows : sequence of (str, object)
+        Name and value of each line (values through :func:`format_value`).
+
+    Returns
+    -------
+    str
+    """
+    rows = list(rows)
+    width = max((len(name) for name, _ in rows), default=0)
+    return "\n".join(f"{name:<{width}}  {format_value(value)}".rstrip() for name, value in rows)
