@@ -1,19 +1,18 @@
 #!/usr/bin/env bash
-# Firmware checks: generated header current, host build + C unit tests (ctest), Cortex-M4 and AVR cross builds
-# with size reports, no software division or floating point in the Cortex-M image, and the C unit tests run on a
-# simulated 16-bit-int AVR (simavr).
+# Firmware checks: generated files current, then one CMake build per target (firmware/CMakeLists.txt with the
+# toolchain files of firmware/cmake/): the host library and C unit tests (ctest), the Cortex-M4 image with its size
+# and no software division or floating point, and the core and the C unit tests on a simulated 16-bit-int AVR
+# (ctest under simavr).
 # Set LENSMOTION_SKIP_CROSS=1 to skip the cross builds and the simulation when a tool is not installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
 PY=${PYTHON:-$ROOT/.venv/bin/python}
 [ -x "$PY" ] || PY=python3
-CORE_SOURCES=(firmware/src/pid.c firmware/src/frame.c firmware/src/sequencer.c firmware/src/lensfw.c)
-WARN=(-std=c99 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Werror)
 
-echo "== protocol header"
+echo "== generated protocol files"
 "$PY" scripts/gen_protocol.py --check
-echo "protocol_gen.h is current"
+echo "protocol_gen.h, dispatch_gen.h and docs/protocol.md's tables are current"
 
 echo "== host build and C unit tests (build/firmware-host)"
 cmake -S . -B build/firmware-host -DCMAKE_BUILD_TYPE=Release >/dev/null
@@ -33,12 +32,11 @@ need() {
 }
 
 if need arm-none-eabi-gcc; then
-    echo "== Cortex-M4 image (build/firmware-arm/lensfw_cortex_m4.elf)"
-    mkdir -p build/firmware-arm
+    echo "== Cortex-M4 image (build/firmware-arm/lensfw_cortex_m4.elf; toolchain firmware/cmake/cortex-m4.cmake)"
+    cmake -S firmware -B build/firmware-arm -DCMAKE_TOOLCHAIN_FILE="$ROOT/firmware/cmake/cortex-m4.cmake" \
+        -DCMAKE_BUILD_TYPE=MinSizeRel >/dev/null
+    cmake --build build/firmware-arm -j2 >/dev/null
     ELF=build/firmware-arm/lensfw_cortex_m4.elf
-    arm-none-eabi-gcc "${WARN[@]}" -Os -mcpu=cortex-m4 -mthumb -mfloat-abi=soft -ffunction-sections \
-        -fdata-sections -Ifirmware/include "${CORE_SOURCES[@]}" firmware/port/cortex-m/*.c -nostartfiles \
-        --specs=nosys.specs -Wl,--gc-sections -T firmware/port/cortex-m/stm32f401.ld -o "$ELF"
     arm-none-eabi-size "$ELF"
     # Software division (__aeabi_*div*, __*divsi3, __*divdi3) or soft float (__aeabi_f*/d*, __*sf*/__*df*) must
     # not appear anywhere in the image: the tick path uses additions, shifts and hardware multiplies only.
@@ -50,24 +48,21 @@ if need arm-none-eabi-gcc; then
         exit 1
     fi
     echo "no software division or floating-point helpers in the image"
+    echo "== tick budget under QEMU (build/firmware-arm/lensfw_tick_bench.elf)"
+    if command -v qemu-system-arm >/dev/null 2>&1; then
+        bash scripts/tick-budget.sh build/firmware-arm/lensfw_tick_bench.elf
+    elif [ "${LENSMOTION_SKIP_CROSS:-0}" = 1 ]; then
+        echo "SKIPPED: qemu-system-arm not installed (LENSMOTION_SKIP_CROSS=1)"
+    else
+        echo "error: qemu-system-arm not found (apt-get install qemu-system-arm, or set LENSMOTION_SKIP_CROSS=1)" >&2
+        exit 1
+    fi
 fi
 
 if need avr-gcc; then
-    echo "== AVR compile of the core (atmega2560, 16-bit int; build/firmware-avr)"
-    mkdir -p build/firmware-avr
-    OBJS=()
-    for src in "${CORE_SOURCES[@]}"; do
-        obj=build/firmware-avr/$(basename "$src" .c).o
-        avr-gcc "${WARN[@]}" -Os -mmcu=atmega2560 -Ifirmware/include -c "$src" -o "$obj"
-        OBJS+=("$obj")
-    done
-    avr-size -t "${OBJS[@]}"
-
-    # The same C unit tests executed on a simulated atmega2560 (16-bit int, 8 KiB SRAM): each test image prints
-    # on simavr's console (GPIOR0) and ends with a PASS or FAIL line; simavr stops when the CPU sleeps with
-    # interrupts disabled. The .mmcu section (simavr's MCU tags) is linked outside the flash so that simavr 1.6
-    # loads .data from the right address.
-    echo "== AVR unit tests under simavr (atmega2560 at 16 MHz; build/firmware-avr)"
+    # The core and the same C unit tests for an atmega2560 (16-bit int, 8 KiB SRAM), executed by ctest under simavr
+    # (the toolchain file's emulator): each test image prints on simavr's console and ends with PASS or FAIL.
+    echo "== AVR core and unit tests under simavr (atmega2560 at 16 MHz; toolchain firmware/cmake/avr.cmake)"
     if ! command -v simavr >/dev/null 2>&1 || [ ! -f /usr/include/simavr/avr/avr_mcu_section.h ]; then
         if [ "${LENSMOTION_SKIP_CROSS:-0}" = 1 ]; then
             echo "SKIPPED: simavr (simavr, libsimavr-dev) not installed (LENSMOTION_SKIP_CROSS=1)"
@@ -77,39 +72,22 @@ if need avr-gcc; then
             exit 1
         fi
     else
+        cmake -S firmware -B build/firmware-avr -DCMAKE_TOOLCHAIN_FILE="$ROOT/firmware/cmake/avr.cmake" \
+            -DCMAKE_BUILD_TYPE=MinSizeRel >/dev/null
+        cmake --build build/firmware-avr -j2 >/dev/null
+        avr-size -t build/firmware-avr/liblensfw_core.a
         SRAM_BYTES=8192
         MIN_STACK_BYTES=1024
-        AVR_FAILED=()
         for name in test_frame test_pid test_sequencer test_core; do
-            elf=build/firmware-avr/$name.elf
-            avr-gcc "${WARN[@]}" -Os -mmcu=atmega2560 -DF_CPU=16000000UL -Ifirmware/include -Ifirmware/tests \
-                -isystem /usr/include/simavr "firmware/tests/$name.c" firmware/tests/test_hal.c \
-                firmware/tests/test_report.c "${OBJS[@]}" -Wl,--undefined=_mmcu,--section-start=.mmcu=0x910000 \
-                -o "$elf"
-            read -r text data bss _ < <(avr-size "$elf" | tail -n 1)
+            read -r text data bss _ < <(avr-size "build/firmware-avr/tests/$name" | tail -n 1)
             if [ $((SRAM_BYTES - data - bss)) -lt "$MIN_STACK_BYTES" ]; then
                 echo "error: $name uses $((data + bss)) bytes of static SRAM, leaving under $MIN_STACK_BYTES of" \
                      "$SRAM_BYTES for the stack" >&2
                 exit 1
             fi
-            start=$(date +%s.%N)
-            rc=0
-            out=$(timeout 300 simavr "$elf" 2>&1) || rc=$?
-            seconds=$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN {printf "%.1f", b - a}')
-            console=$(printf '%s\n' "$out" | sed -n 's/^O://p')
-            result=$(printf '%s\n' "$console" | tail -n 1)
-            if [ "$rc" -eq 0 ] && [ "$result" = PASS ]; then
-                echo "$name: PASS on AVR (${seconds} s in simavr, flash $text B, static SRAM $((data + bss)) B)"
-            else
-                echo "$name: FAIL on AVR (simavr exit status $rc, 124 = timed out; ${seconds} s):"
-                printf '%s\n' "$out" | sed 's/^/    /'
-                AVR_FAILED+=("$name")
-            fi
+            echo "$name: flash $text B, static SRAM $((data + bss)) B"
         done
-        if [ "${#AVR_FAILED[@]}" -gt 0 ]; then
-            echo "error: C unit tests failed on the AVR: ${AVR_FAILED[*]}" >&2
-            exit 1
-        fi
+        ctest --test-dir build/firmware-avr --output-on-failure
     fi
 fi
 echo "firmware checks passed"

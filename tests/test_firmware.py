@@ -58,7 +58,7 @@ def test_identify_reports_protocol_hash_and_defaults(fw):
     assert identity.name == "identify_response"
     assert identity["protocol_hash"] == protocol.PROTOCOL_HASH
     assert identity["abi_version"] == firmware.ABI_VERSION
-    assert identity["queue_capacity"] == protocol.SPEC.constants["QUEUE_CAPACITY"]
+    assert identity["queue_capacity"] == fw.limits().queue_capacity == 64
     status = fw.status()
     assert (status.state, status.fault) == ("idle", "none")
     assert status.reference_positions_q8 == (units.CENTRE_POSITION * 256,) * 2
@@ -117,7 +117,7 @@ def test_duplicate_frame_is_acked_but_not_executed_twice(fw):
 
 def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
     encoder = protocol.Encoder()
-    capacity = protocol.SPEC.constants["QUEUE_CAPACITY"]
+    capacity = fw.limits().queue_capacity
     for _ in range(capacity):
         _send(fw, encoder, "move_linear", x_positions_q8=1000 * 256, y_positions_q8=2048 * 256, duration_ticks=10)
     replies = _send(fw, encoder, "move_linear", x_positions_q8=1000 * 256, y_positions_q8=2048 * 256, duration_ticks=10)

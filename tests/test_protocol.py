@@ -173,8 +173,9 @@ def test_messages_are_checked_against_the_definition_and_framed_by_one_encoder()
     with pytest.raises(TypeError, match="expected a protocol.Message"):
         encoder.encode(b"raw bytes")
     with pytest.raises(protocol.ProtocolError, match="queue holds 64"):
-        protocol.check_program([moves[0]] * 65)
-    protocol.check_program([moves[0]] * 64 + [start])
+        protocol.check_program([moves[0]] * 65, capacity=64)
+    protocol.check_program([moves[0]] * 64 + [start], capacity=64)
+    protocol.check_program([moves[0]] * 500)  # without a capacity only the durations are checked
 
 
 def test_move_linear_durations_outside_the_firmware_range_are_refused_before_encoding():
@@ -207,3 +208,28 @@ def test_every_message_is_documented_in_the_definition_and_the_docs_are_generate
     text = (ROOT / "protocol" / "messages.txt").read_text()
     assert protocol.load_spec(text=text.replace("#: reply `status`", "#: changed")).hash == protocol.PROTOCOL_HASH, \
         "documentation is not part of the protocol hash"
+
+
+def test_a_host_message_without_a_firmware_handler_does_not_build(tmp_path):
+    """gen_protocol.py generates the dispatch from messages.txt: a new h2f message needs a handler to link."""
+    import importlib.util
+    import shutil
+
+    if shutil.which("cmake") is None or shutil.which("cc") is None:
+        pytest.skip("needs cmake and a C compiler (the project's build tools)")
+    spec_module = importlib.util.spec_from_file_location("gen_protocol", ROOT / "scripts" / "gen_protocol.py")
+    gen = importlib.util.module_from_spec(spec_module)
+    spec_module.loader.exec_module(gen)
+    text = (ROOT / "protocol" / "messages.txt").read_text() + "#: a message nobody handles\nmsg 40 h2f ping\n"
+    spec = protocol.load_spec(text=text)
+    firmware = tmp_path / "firmware"
+    shutil.copytree(ROOT / "firmware", firmware, ignore=shutil.ignore_patterns("build*"))
+    (firmware / "include" / "lensfw" / "protocol_gen.h").write_text(gen.generate(spec))
+    (firmware / "include" / "lensfw" / "dispatch_gen.h").write_text(gen.generate_dispatch(spec))
+    configure = subprocess.run(["cmake", "-S", str(firmware), "-B", str(tmp_path / "build"),
+                                "-DLENSFW_BUILD_TESTS=OFF"], capture_output=True, text=True)
+    assert configure.returncode == 0, configure.stderr
+    build = subprocess.run(["cmake", "--build", str(tmp_path / "build"), "--target", "lensfw_host"],
+                           capture_output=True, text=True)
+    assert build.returncode != 0
+    assert "lensfw_on_ping" in build.stdout + build.stderr

@@ -17,8 +17,8 @@ static void setup(void)
     test_hal_init(&hal);
     lensfw_init(&fw, &hal);
     /* The test ADC does not follow the reference: tracking faults are enabled only where tested. */
-    fw.axis_cfg[0].max_error_positions = 0;
-    fw.axis_cfg[1].max_error_positions = 0;
+    fw.config.axis[0].max_error_positions = 0;
+    fw.config.axis[1].max_error_positions = 0;
     next_seq = 0;
 }
 
@@ -169,25 +169,25 @@ static void test_program_timing_and_trigger(void)
     CHECK_EQ(start(0, 0), LENSFW_RESULT_BAD_STATE);
     /* Program tick 0 (the first tick after start): move_now, trigger asserted. */
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
-    CHECK_EQ(fw.ref_q8[0], Q8(1000));
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1000));
     CHECK_EQ(hal.trigger, 1);
     for (t = 1; t <= 100; ++t) {
         test_ticks(&fw, 1);
         CHECK_EQ(hal.trigger, 1);
         if (t <= 50u) {
-            CHECK_EQ(fw.ref_q8[0], Q8(1000) + (int32_t)t * 512);
+            CHECK_EQ(fw.control.ref_q8[0], Q8(1000) + (int32_t)t * 512);
         } else {
-            CHECK_EQ(fw.ref_q8[1], Q8(2048) + (int32_t)(t - 50u) * 512);
+            CHECK_EQ(fw.control.ref_q8[1], Q8(2048) + (int32_t)(t - 50u) * 512);
         }
     }
-    CHECK_EQ(fw.ref_q8[0], Q8(1100));
-    CHECK_EQ(fw.ref_q8[1], Q8(2148));
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1100));
+    CHECK_EQ(fw.control.ref_q8[1], Q8(2148));
     /* Program tick 101: the queue is dry, the program is done, the trigger drops. */
     take();
     test_ticks(&fw, 1);
     CHECK_EQ(hal.trigger, 0);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
     n = take();
     CHECK_EQ(n, 1);
     CHECK_EQ(frames[0].id, LENSFW_MSG_PROGRAM_DONE);
@@ -201,9 +201,9 @@ static void test_program_timing_and_trigger(void)
         test_ticks(&fw, 1);
         CHECK_EQ(hal.trigger, (t >= 10u && t < 30u) ? 1 : 0);
     }
-    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING); /* the end is noticed on the next tick */
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING); /* the end is noticed on the next tick */
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
     take();
     /* Stop mid-program: queue cleared, reference held, done(stopped). */
     CHECK_EQ(move_linear(Q8(1300), Q8(2148), 100), LENSFW_RESULT_OK);
@@ -211,8 +211,8 @@ static void test_program_timing_and_trigger(void)
     test_ticks(&fw, 10);
     CHECK_EQ(command(LENSFW_MSG_STOP, NULL, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
-    CHECK_EQ(fw.ref_q8[0], Q8(1210));
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1210));
     CHECK_EQ(hal.trigger, 0);
     n = take();
     CHECK_EQ(frames[n - 1u].id, LENSFW_MSG_PROGRAM_DONE);
@@ -243,7 +243,7 @@ static void run_ramp(int32_t kv_q16, int32_t drive[61])
     uint32_t t;
     setup();
     CHECK_EQ(configure_x(kv_q16), LENSFW_RESULT_OK);
-    CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, kv_q16);
+    CHECK_EQ(fw.config.axis[0].pid.kv_q16, kv_q16);
     hal.adc[0] = 1000;
     CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_OK);
     CHECK_EQ(move_linear(Q8(1100), Q8(2048), 50), LENSFW_RESULT_OK);
@@ -252,8 +252,8 @@ static void run_ramp(int32_t kv_q16, int32_t drive[61])
     for (t = 0; t <= 60u; ++t) {
         hal.adc[0] = (uint16_t)(t <= 50u ? 1000u + 2u * t : 1100u);
         test_ticks(&fw, 1);
-        CHECK_EQ(fw.ref_q8[0], (int32_t)hal.adc[0] * 256);
-        CHECK_EQ(fw.ref_slope_q8[0], (t >= 1u && t <= 50u) ? 512 : 0);
+        CHECK_EQ(fw.control.ref_q8[0], (int32_t)hal.adc[0] * 256);
+        CHECK_EQ(fw.control.ref_slope_q8[0], (t >= 1u && t <= 50u) ? 512 : 0);
         drive[t] = hal.drive[0];
     }
 }
@@ -264,8 +264,8 @@ static void test_velocity_feedforward(void)
     int32_t with[61];
     uint32_t t;
     setup();
-    CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
-    CHECK_EQ(fw.axis_cfg[1].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
+    CHECK_EQ(fw.config.axis[0].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
+    CHECK_EQ(fw.config.axis[1].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
     run_ramp(0, without);
     run_ramp(LENSFW_DEFAULT_KV_Q16, with);
     /* The jump (move_now, slope 0 checked in run_ramp) feeds nothing forward. */
@@ -288,8 +288,8 @@ static void test_velocity_feedforward(void)
     /* A negative K_v is refused like the other gains. */
     CHECK_EQ(configure_x(-1), LENSFW_RESULT_BAD_ARGUMENT);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
-    CHECK_EQ(fw.axis_cfg[0].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_BAD_COMMAND);
+    CHECK_EQ(fw.config.axis[0].pid.kv_q16, LENSFW_DEFAULT_KV_Q16);
 }
 
 static void test_refusals_and_faults(void)
@@ -302,7 +302,7 @@ static void test_refusals_and_faults(void)
     CHECK_EQ(move_linear(Q8(2048), Q8(3595) + 1, 10), LENSFW_RESULT_OUT_OF_WINDOW);
     CHECK_EQ(move_linear(Q8(500), Q8(3595), 10), LENSFW_RESULT_OK);
     CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
     /* Queue overflow latches a fault; the element goes to the centre, everything is refused until cleared. */
     for (i = 1; i < LENSFW_QUEUE_CAPACITY; ++i) {
         CHECK_EQ(move_linear(Q8(2048), Q8(2048), 10), LENSFW_RESULT_OK);
@@ -310,10 +310,10 @@ static void test_refusals_and_faults(void)
     CHECK_EQ(move_linear(Q8(2048), Q8(2048), 10), LENSFW_RESULT_QUEUE_FULL);
     CHECK_EQ(move_now(Q8(2048), Q8(2048)), LENSFW_RESULT_FAULTED);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
-    CHECK_EQ(fw.fault, LENSFW_FAULT_QUEUE_OVERFLOW);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_QUEUE_OVERFLOW);
     CHECK_EQ(lensfw_seq_depth(&fw.seq), 0);
-    CHECK_EQ(fw.ref_q8[0], Q8(2048));
+    CHECK_EQ(fw.control.ref_q8[0], Q8(2048));
     n = take();
     CHECK_EQ(frames[0].id, LENSFW_MSG_FAULT_REPORT);
     CHECK_EQ(frames[0].payload[0], LENSFW_FAULT_QUEUE_OVERFLOW);
@@ -321,12 +321,12 @@ static void test_refusals_and_faults(void)
     CHECK_EQ(start(0, 0), LENSFW_RESULT_FAULTED);
     CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
-    CHECK_EQ(fw.fault, LENSFW_FAULT_NONE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_NONE);
     /* A bad argument (zero duration) is refused and latches bad_command. */
     CHECK_EQ(move_linear(Q8(1000), Q8(2048), 0), LENSFW_RESULT_BAD_ARGUMENT);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_BAD_COMMAND);
     CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 1);
     (void)n;
@@ -342,7 +342,7 @@ static void test_watchdog_and_tracking(void)
     CHECK_EQ(command(LENSFW_MSG_CONFIGURE_SYSTEM, p, lensfw_pack_configure_system(p, &sys)), LENSFW_RESULT_OK);
     /* Idle with an empty queue: no watchdog. */
     test_ticks(&fw, 500);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
     /* Running: heartbeats every 40 ticks keep it alive... */
     CHECK_EQ(move_linear(Q8(2048), Q8(2048), 1000), LENSFW_RESULT_OK);
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
@@ -350,17 +350,17 @@ static void test_watchdog_and_tracking(void)
         test_ticks(&fw, 40);
         CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
     }
-    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
     /* ...silence for 50 ticks latches link_lost, ends the program, holds the centre. */
     test_ticks(&fw, 49);
-    CHECK_EQ(fw.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
-    CHECK_EQ(fw.fault, LENSFW_FAULT_LINK_LOST);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_LINK_LOST);
     CHECK_EQ(hal.trigger, 0);
     CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
 
     /* Tracking: the element stuck 300 positions away from the reference for more than 100 ticks. */
     {
@@ -381,18 +381,18 @@ static void test_watchdog_and_tracking(void)
         CHECK_EQ(command(LENSFW_MSG_CONFIGURE_AXIS, q, lensfw_pack_configure_axis(q, &a)),
                  LENSFW_RESULT_BAD_ARGUMENT);
         test_ticks(&fw, 1);
-        CHECK_EQ(fw.fault, LENSFW_FAULT_BAD_COMMAND);
-        CHECK_EQ(fw.axis_cfg[0].pid.duty_limit, LENSFW_DEFAULT_DUTY_LIMIT);
+        CHECK_EQ(fw.control.fault, LENSFW_FAULT_BAD_COMMAND);
+        CHECK_EQ(fw.config.axis[0].pid.duty_limit, LENSFW_DEFAULT_DUTY_LIMIT);
         CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
         test_ticks(&fw, 1);
     }
     hal.adc[0] = 2048 + 300;
     test_ticks(&fw, LENSFW_DEFAULT_MAX_ERROR_TICKS);
-    CHECK_EQ(fw.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
     test_ticks(&fw, 1);
-    CHECK_EQ(fw.state, LENSFW_STATE_FAULT);
-    CHECK_EQ(fw.fault, LENSFW_FAULT_TRACKING);
-    CHECK_EQ(fw.fault_axis, 0);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_TRACKING);
+    CHECK_EQ(fw.notice.fault_axis, 0);
     /* Held at the centre: the drive pushes X back (negative duty). */
     CHECK(hal.drive[0] < 0);
 }
@@ -419,7 +419,7 @@ static void test_telemetry(void)
     /* No room to send: the ring fills and further samples are counted as dropped. */
     hal.tx_space_limit = 1;
     test_ticks(&fw, 2u * LENSFW_TELEMETRY_CAPACITY + 20u);
-    CHECK_EQ(fw.telemetry_dropped, 10);
+    CHECK_EQ(fw.telemetry.dropped, 10);
 }
 
 int main(void)

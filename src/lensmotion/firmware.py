@@ -42,6 +42,7 @@ __all__ = [
     "TickOutput",
     "FirmwareStatus",
     "AxisConfig",
+    "FirmwareLimits",
     "Firmware",
     "library_path",
     "load_library",
@@ -49,7 +50,7 @@ __all__ = [
 ]
 
 #: Version of the C ABI this module speaks (``LENSFW_ABI_VERSION`` in firmware/include/lensfw/config.h).
-ABI_VERSION = 2
+ABI_VERSION = 3
 _STATUS_WORDS = 16
 _AXIS_CONFIG_WORDS = 9
 _PID_CONFIG_WORDS = 7
@@ -117,6 +118,24 @@ class FirmwareStatus(NamedTuple):
     tx_dropped: int
     program_tick: int
     tx_pending_bytes: int
+
+
+class FirmwareLimits(NamedTuple):
+    """The firmware's compiled-in sizes (``firmware/include/lensfw/config.h``), which are not part of the protocol.
+
+    Attributes
+    ----------
+    queue_capacity : int
+        Moves the queue holds ahead of the sequencer (reported in ``identify_response`` too).
+    telemetry_capacity : int
+        Telemetry samples buffered between the tick and the main loop.
+    rx_timeout_ticks : int
+        Quiet ticks after which a partial frame is dropped (``nak truncated``).
+    """
+
+    queue_capacity: int
+    telemetry_capacity: int
+    rx_timeout_ticks: int
 
 
 class AxisConfig(NamedTuple):
@@ -199,6 +218,7 @@ def load_library():
         "lensfw_host_tick": (i32, [p, pi32, pi32]),
         "lensfw_host_status": (None, [p, pi32]),
         "lensfw_host_axis_config": (i32, [p, i32, pi32]),
+        "lensfw_host_limits": (None, [pi32]),
         "lensfw_pid_step_for_test": (i32, [pi32, pi32, i32, i32, i32]),
     }
     try:
@@ -337,6 +357,12 @@ class Firmware:
             program_tick=s[14] & 0xFFFFFFFF,
             tx_pending_bytes=s[15],
         )
+
+    def limits(self):
+        """The :class:`FirmwareLimits` this host library was built with."""
+        out = (ctypes.c_int32 * 3)()
+        self._lib.lensfw_host_limits(out)
+        return FirmwareLimits(*out)
 
     def axis_config(self, axis):
         """The :class:`AxisConfig` of axis 0 (X) or 1 (Y) currently in effect."""

@@ -624,7 +624,7 @@ def simulate_program(
         if result != "ok":
             raise HilError(f"the firmware refused {name} (sequence {seq}): {result}")
     messages = program.to_messages()
-    protocol.check_program(messages)
+    protocol.check_program(messages, session.firmware.limits().queue_capacity)
     sent = [(message.name, session.send(message)) for message in messages]
     trigger_delay_ticks = messages[-1]["trigger_delay_ticks"]
     load_tick = session.tick

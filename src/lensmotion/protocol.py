@@ -702,9 +702,9 @@ def check_program(messages, capacity=None):
     messages : iterable of Message
         The program's messages (moves, and the ``start``).
     capacity : int, optional
-        The queue's size (default the protocol's ``QUEUE_CAPACITY``; a controller reports its own).
+        The controller's queue size (it reports it in ``identify_response``; the host library's
+        ``Firmware.limits()``); default None: not checked.
     """
-    capacity = _C["QUEUE_CAPACITY"] if capacity is None else int(capacity)
     moves = 0
     for index, message in enumerate(messages):
         if message.name == "move_linear":
@@ -713,5 +713,5 @@ def check_program(messages, capacity=None):
                 raise ProtocolError(f"message {index}: move_linear duration_ticks {ticks} outside 1..2^31-1 "
                                     f"({MOVE_LINEAR_MAX_TICKS}); the firmware refuses it")
         moves += message.name in ("move_now", "move_linear")
-    if moves > capacity:
+    if capacity is not None and moves > capacity:
         raise ProtocolError(f"program has {moves} commands; the firmware queue holds {capacity}")

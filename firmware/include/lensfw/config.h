@@ -17,7 +17,18 @@
 /* Tracking fault: |reference - measurement| above this many positions for more than this many ticks. */
 #define LENSFW_DEFAULT_MAX_ERROR_POSITIONS 256u
 #define LENSFW_DEFAULT_MAX_ERROR_TICKS 100u
+/* Firmware sizes (not part of the protocol: the host learns the queue capacity from identify_response). A build
+ * may override them with -D; the checks in lensfw.h and sequencer.c keep them valid. */
+#ifndef LENSFW_QUEUE_CAPACITY
+#define LENSFW_QUEUE_CAPACITY 64 /* moves queued ahead of the sequencer; a power of two <= 128 */
+#endif
+#ifndef LENSFW_TELEMETRY_CAPACITY
+#define LENSFW_TELEMETRY_CAPACITY 128 /* telemetry samples buffered between tick and main loop; a power of two <= 128 */
+#endif
+#ifndef LENSFW_RX_TIMEOUT_TICKS
+#define LENSFW_RX_TIMEOUT_TICKS 5 /* a partial frame is dropped (nak truncated) after this many quiet ticks */
+#endif
 /* Version of the host library's C ABI (lensfw_host.h); bump on any change of an exported signature. */
-#define LENSFW_ABI_VERSION 2u
+#define LENSFW_ABI_VERSION 3u
 
 #endif /* LENSFW_CONFIG_H */

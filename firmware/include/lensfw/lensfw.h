@@ -1,4 +1,4 @@
-/* The portable lens-controller core: state machine, 1 kHz tick, command dispatch, telemetry, safety. */
+/* The portable lens-controller core: its state, the 1 kHz tick (tick.c) and the main loop's protocol (commands.c). */
 #ifndef LENSFW_LENSFW_H
 #define LENSFW_LENSFW_H
 
@@ -17,10 +17,58 @@
 
 #define LENSFW_AXES 2u
 
+struct lensfw;
+
 struct lensfw_axis_config {
     struct lensfw_pid_config pid;
     uint16_t max_error_positions; /* 0 disables the tracking fault */
     uint16_t max_error_ticks;
+};
+
+/* Settings; written by the main loop inside hal_critical_enter/exit, read by the tick. */
+struct lensfw_config {
+    struct lensfw_axis_config axis[LENSFW_AXES];
+    uint16_t watchdog_ticks; /* ticks without a valid frame before link_lost while a program is loaded; 0 off */
+};
+
+/* The control loop's state; written by the tick only (the main loop reads the volatile fields). */
+struct lensfw_control {
+    struct lensfw_pid_state pid[LENSFW_AXES];
+    int32_t ref_q8[LENSFW_AXES];
+    int32_t ref_slope_q8[LENSFW_AXES]; /* slope of the move that produced ref_q8, positions/tick Q.8; 0 when none */
+    uint16_t measured_positions[LENSFW_AXES];
+    int16_t drive_duty[LENSFW_AXES];
+    uint16_t error_ticks[LENSFW_AXES];
+    uint32_t tick;
+    volatile uint8_t tick_lo; /* low byte of tick, readable atomically by the main loop */
+    volatile uint8_t state;   /* LENSFW_STATE_* */
+    volatile uint8_t fault;   /* LENSFW_FAULT_* latched */
+    uint8_t trigger;
+    uint32_t program_tick;    /* ticks since the program's first command started */
+    volatile uint32_t trigger_delay_ticks;
+    volatile uint32_t trigger_ticks;
+    uint16_t watchdog_count;
+};
+
+/* Requests from the main loop to the tick (the tick clears them). */
+struct lensfw_requests {
+    volatile uint8_t start;
+    volatile uint8_t stop;
+    volatile uint8_t clear;
+    volatile uint8_t fault;      /* LENSFW_FAULT_* to latch, 0 = none */
+    volatile uint8_t frame_seen; /* a valid frame arrived: feed the link watchdog */
+};
+
+/* Notifications from the tick to the main loop (the main loop sends and clears them). */
+struct lensfw_notices {
+    volatile uint8_t done_pending;
+    uint8_t done_reason;
+    uint8_t done_fault;
+    uint32_t done_tick;
+    uint16_t done_commands;
+    volatile uint8_t fault_pending;
+    uint8_t fault_axis;
+    uint32_t fault_tick;
 };
 
 struct lensfw_telemetry_sample {
@@ -31,70 +79,56 @@ struct lensfw_telemetry_sample {
     uint8_t flags;
 };
 
-/* Every variable of one controller. Ownership: "tick" fields are written only by lensfw_tick() (the timer
- * ISR), "main" fields only by lensfw_poll() (the main loop); volatile flags carry requests between them. */
-struct lensfw {
-    struct lensfw_hal *hal;
-    /* configuration (main; updated inside hal_critical_enter/exit) */
-    struct lensfw_axis_config axis_cfg[2];
-    uint16_t watchdog_ticks;
-    /* control state (tick) */
-    struct lensfw_pid_state pid[2];
-    int32_t ref_q8[2];
-    int32_t ref_slope_q8[2];        /* slope of the move that produced ref_q8, positions/tick Q.8; 0 when none */
-    uint16_t measured_positions[2];
-    int16_t drive_duty[2];
-    uint16_t error_ticks[2];
-    uint32_t tick;
-    volatile uint8_t tick_lo;       /* low byte of tick, readable atomically by the main loop */
-    volatile uint8_t state;         /* LENSFW_STATE_* */
-    volatile uint8_t fault;         /* LENSFW_FAULT_* latched */
-    uint8_t trigger;
-    uint32_t program_tick;          /* ticks since the program's first command started */
-    volatile uint32_t trigger_delay_ticks;
-    volatile uint32_t trigger_ticks;
-    uint16_t watchdog_count;
-    struct lensfw_sequencer seq;
-    /* requests (main -> tick) */
-    volatile uint8_t start_request;
-    volatile uint8_t stop_request;
-    volatile uint8_t clear_request;
-    volatile uint8_t fault_request;  /* LENSFW_FAULT_* to latch, 0 = none */
-    volatile uint8_t frame_seen;     /* a valid frame arrived: feed the link watchdog */
-    /* notifications (tick -> main) */
-    volatile uint8_t done_pending;
-    uint8_t done_reason;
-    uint8_t done_fault;
-    uint32_t done_tick;
-    uint16_t done_commands;
-    volatile uint8_t fault_pending;
-    uint8_t fault_axis;
-    uint32_t fault_tick;
-    /* telemetry ring (tick produces, main consumes) */
-    struct lensfw_telemetry_sample telemetry[LENSFW_TELEMETRY_CAPACITY];
-    volatile uint8_t telemetry_head;
-    volatile uint8_t telemetry_tail;
-    volatile uint8_t telemetry_enabled;
-    volatile uint16_t telemetry_decimation;
-    uint16_t telemetry_countdown;
-    uint16_t telemetry_dropped;
-    /* link (main) */
+/* Telemetry ring: the tick produces, the main loop consumes. */
+struct lensfw_telemetry {
+    struct lensfw_telemetry_sample samples[LENSFW_TELEMETRY_CAPACITY];
+    volatile uint8_t head;
+    volatile uint8_t tail;
+    volatile uint8_t enabled;
+    volatile uint16_t decimation;
+    uint16_t countdown;
+    uint16_t dropped;
+};
+
+/* The serial link and the move bookkeeping of the main loop. */
+struct lensfw_link {
     struct lensfw_rx rx;
     uint8_t rx_last_tick_lo;
     uint8_t have_seq;
     uint8_t last_seq;
     uint8_t last_result;
     uint8_t tx_seq;
-    int32_t tail_ref_q8[2];          /* target of the last queued move */
+    void (*reply)(struct lensfw *fw); /* a reply a handler asked to send after its ack (identify, status) */
+    int32_t tail_ref_q8[LENSFW_AXES]; /* target of the last queued move */
     uint16_t rx_errors;
     uint16_t tx_dropped;
 };
 
+/* Every variable of one controller, grouped by who writes it. */
+struct lensfw {
+    struct lensfw_hal *hal;
+    struct lensfw_config config;
+    struct lensfw_control control;
+    struct lensfw_sequencer seq;
+    struct lensfw_requests request;
+    struct lensfw_notices notice;
+    struct lensfw_telemetry telemetry;
+    struct lensfw_link link;
+};
+
 /* Reset everything to the compiled-in defaults; the element is held at the centre. */
 void lensfw_init(struct lensfw *fw, struct lensfw_hal *hal);
+
 /* The 1 kHz control step (timer ISR): sample the ADCs, advance the sequencer, run the PIDs, drive the coils,
- * set the trigger, check safety, record telemetry. Integer arithmetic only, no division, bounded time. */
+ * set the trigger, check safety, record telemetry. Integer arithmetic only, no division, bounded time.
+ * Budget, measured on the Cortex-M4 build (-Os, arm-none-eabi-gcc 12) under QEMU mps2-an386 with -icount
+ * (scripts/tick-budget.sh, 2026-12-18): 484 instructions a tick holding still, 533 running a move with 1 kHz
+ * telemetry. At 1 to 1.5 cycles an instruction that is at most about 800 of the 16 000 cycles a 1 ms tick has at
+ * the 16 MHz reset clock (5%); on the STM32 the two ADC conversions add about 2 x 1 us of waiting. The check
+ * fails when a scenario exceeds LENSFW_TICK_BUDGET_INSTRUCTIONS. */
+#define LENSFW_TICK_BUDGET_INSTRUCTIONS 800
 void lensfw_tick(struct lensfw *fw);
+
 /* Main-loop work: parse received bytes, execute commands, send replies, notifications and telemetry. */
 void lensfw_poll(struct lensfw *fw);
 

@@ -4,6 +4,7 @@
 
 #include <stdint.h>
 
+#include "lensfw/config.h"
 #include "lensfw/protocol_gen.h"
 
 /* One queued move: the reference goes from the previous target r0 to `target` over `duration_ticks`,

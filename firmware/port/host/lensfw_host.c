@@ -154,21 +154,22 @@ int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *sensor, int32_
 void lensfw_host_status(const struct lensfw_host *host, int32_t *out)
 {
     const struct lensfw *fw = &host->fw;
-    out[0] = fw->state;
-    out[1] = fw->fault;
+    const struct lensfw_control *control = &fw->control;
+    out[0] = control->state;
+    out[1] = control->fault;
     out[2] = lensfw_seq_depth(&fw->seq);
-    out[3] = (int32_t)fw->tick;
-    out[4] = fw->ref_q8[0];
-    out[5] = fw->ref_q8[1];
-    out[6] = fw->measured_positions[0];
-    out[7] = fw->measured_positions[1];
-    out[8] = fw->drive_duty[0];
-    out[9] = fw->drive_duty[1];
-    out[10] = fw->trigger;
-    out[11] = fw->telemetry_dropped;
-    out[12] = fw->rx_errors;
-    out[13] = fw->tx_dropped;
-    out[14] = (int32_t)fw->program_tick;
+    out[3] = (int32_t)control->tick;
+    out[4] = control->ref_q8[0];
+    out[5] = control->ref_q8[1];
+    out[6] = control->measured_positions[0];
+    out[7] = control->measured_positions[1];
+    out[8] = control->drive_duty[0];
+    out[9] = control->drive_duty[1];
+    out[10] = control->trigger;
+    out[11] = fw->telemetry.dropped;
+    out[12] = fw->link.rx_errors;
+    out[13] = fw->link.tx_dropped;
+    out[14] = (int32_t)control->program_tick;
     out[15] = (int32_t)host->hal.tx_count;
 }
 
@@ -178,7 +179,7 @@ int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, in
     if (axis < 0 || axis >= (int32_t)LENSFW_AXES) {
         return -1;
     }
-    cfg = &host->fw.axis_cfg[axis];
+    cfg = &host->fw.config.axis[axis];
     out[0] = cfg->pid.kp_q16;
     out[1] = cfg->pid.ki_q16;
     out[2] = cfg->pid.kd_q16;
@@ -189,6 +190,13 @@ int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, in
     out[7] = cfg->max_error_positions;
     out[8] = cfg->max_error_ticks;
     return 0;
+}
+
+void lensfw_host_limits(int32_t *out)
+{
+    out[0] = LENSFW_QUEUE_CAPACITY;
+    out[1] = LENSFW_TELEMETRY_CAPACITY;
+    out[2] = LENSFW_RX_TIMEOUT_TICKS;
 }
 
 int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t ref_slope_q8,

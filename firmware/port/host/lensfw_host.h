@@ -31,7 +31,7 @@ LENSFW_EXPORT int32_t lensfw_host_tx(struct lensfw_host *host, uint8_t *out, int
 /* One 1 kHz step: sensor[2] are this tick's position readings (clipped to 0..4095); writes drive[2] (signed duty)
  * and returns the trigger output (0/1). Runs the main loop once, then the tick, then the main loop again. */
 LENSFW_EXPORT int32_t lensfw_host_tick(struct lensfw_host *host, const int32_t *sensor, int32_t *drive);
-/* Snapshot: state, fault, queue_depth, tick, ref_x_q8, ref_y_q8, pos_x, pos_y, drive_x, drive_y, trigger,
+/* Snapshot: state, fault, queue_depth, tick, ref_x_q8, ref_y_q8, measured_x, measured_y, drive_x, drive_y, trigger,
  * telemetry_dropped, rx_errors, tx_dropped, program_tick, tx_pending_bytes. */
 LENSFW_EXPORT void lensfw_host_status(const struct lensfw_host *host, int32_t *out);
 /* Number of int32 values lensfw_host_axis_config() writes. */
@@ -40,6 +40,10 @@ LENSFW_EXPORT void lensfw_host_status(const struct lensfw_host *host, int32_t *o
 /* Axis configuration: kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15, feedforward_duty, duty_limit,
  * max_error_positions, max_error_ticks (the configure_axis fields). Returns 0, or -1 for a bad axis. */
 LENSFW_EXPORT int32_t lensfw_host_axis_config(const struct lensfw_host *host, int32_t axis, int32_t *out);
+/* Number of int32 values lensfw_host_limits() writes. */
+#define LENSFW_HOST_LIMITS_WORDS 3
+/* The firmware's compiled-in sizes (config.h): queue capacity, telemetry capacity, receive timeout ticks. */
+LENSFW_EXPORT void lensfw_host_limits(int32_t *out);
 /* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15,
  * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_measured_positions, primed, saturated
  * (updated in place); ref_slope_q8 the reference slope (positions/tick, Q.8). Returns the drive. */

@@ -1,0 +1,203 @@
+/* The 1 kHz tick (timer ISR): requests from the main loop, the sequencer, the PIDs, the trigger, safety, telemetry. */
+#include "lensfw/lensfw.h"
+
+#include "lensfw/fixed.h"
+
+#define CENTRE_Q8 ((int32_t)LENSFW_CENTRE_POSITION * 256)
+#define TELEMETRY_MASK (LENSFW_TELEMETRY_CAPACITY - 1u)
+#define TELEMETRY_WRAP (2u * LENSFW_TELEMETRY_CAPACITY - 1u)
+
+static void end_program(struct lensfw *fw, uint8_t reason)
+{
+    struct lensfw_notices *notice = &fw->notice;
+    notice->done_reason = reason;
+    notice->done_fault = fw->control.fault;
+    notice->done_tick = fw->control.tick;
+    notice->done_commands = fw->seq.executed;
+    notice->done_pending = 1;
+    fw->control.trigger = 0;
+}
+
+static void latch_fault(struct lensfw *fw, uint8_t code, uint8_t axis)
+{
+    struct lensfw_control *control = &fw->control;
+    uint8_t was_running = (uint8_t)(control->state == LENSFW_STATE_RUNNING);
+    lensfw_seq_clear(&fw->seq);
+    control->fault = code;
+    control->state = LENSFW_STATE_FAULT;
+    control->ref_q8[0] = CENTRE_Q8;
+    control->ref_q8[1] = CENTRE_Q8;
+    control->error_ticks[0] = 0;
+    control->error_ticks[1] = 0;
+    fw->request.start = 0;
+    fw->notice.fault_axis = axis;
+    fw->notice.fault_tick = control->tick;
+    fw->notice.fault_pending = 1;
+    if (was_running) {
+        end_program(fw, LENSFW_DONE_REASON_FAULT);
+    }
+    control->trigger = 0;
+}
+
+static void handle_requests(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    struct lensfw_requests *request = &fw->request;
+    uint8_t fault = request->fault;
+    if (fault != LENSFW_FAULT_NONE) {
+        request->fault = LENSFW_FAULT_NONE;
+        if (control->state != LENSFW_STATE_FAULT) {
+            latch_fault(fw, fault, 0xffu);
+        }
+    }
+    if (request->clear) {
+        request->clear = 0;
+        if (control->state == LENSFW_STATE_FAULT) {
+            control->state = LENSFW_STATE_IDLE;
+            control->fault = LENSFW_FAULT_NONE;
+            control->watchdog_count = 0;
+        }
+    }
+    if (request->stop) {
+        request->stop = 0;
+        request->start = 0;
+        if (control->state != LENSFW_STATE_FAULT) {
+            uint8_t was_running = (uint8_t)(control->state == LENSFW_STATE_RUNNING);
+            lensfw_seq_clear(&fw->seq);
+            control->state = LENSFW_STATE_IDLE;
+            if (was_running) {
+                end_program(fw, LENSFW_DONE_REASON_STOPPED);
+            }
+        }
+    }
+    if (request->start) {
+        request->start = 0;
+        if (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u) {
+            control->state = LENSFW_STATE_RUNNING;
+            control->program_tick = 0;
+            fw->seq.executed = 0;
+            control->trigger = 0;
+        }
+    }
+}
+
+static void run_program(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    control->ref_slope_q8[0] = 0;
+    control->ref_slope_q8[1] = 0;
+    if (control->state != LENSFW_STATE_RUNNING) {
+        return;
+    }
+    if (!lensfw_seq_step(&fw->seq, control->ref_q8, control->ref_slope_q8)) {
+        control->state = LENSFW_STATE_IDLE;
+        end_program(fw, LENSFW_DONE_REASON_COMPLETED);
+        return;
+    }
+    /* Trigger asserted on program ticks [delay, delay + trigger_ticks), or from delay to the end if 0. */
+    if (control->program_tick == control->trigger_delay_ticks) {
+        control->trigger = 1;
+    }
+    if (control->trigger_ticks != 0u && control->program_tick >= control->trigger_delay_ticks &&
+        control->program_tick - control->trigger_delay_ticks >= control->trigger_ticks) {
+        control->trigger = 0;
+    }
+    control->program_tick++;
+}
+
+static void check_watchdog(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    uint8_t armed = (uint8_t)(control->state == LENSFW_STATE_RUNNING ||
+                              (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u));
+    if (!armed) {
+        fw->request.frame_seen = 0;
+        control->watchdog_count = 0;
+        return;
+    }
+    if (fw->request.frame_seen) {
+        fw->request.frame_seen = 0;
+        control->watchdog_count = 0;
+    }
+    /* watchdog_count = ticks since the last valid frame, this one included. */
+    if (control->watchdog_count < 0xffffu) {
+        control->watchdog_count++;
+    }
+    if (fw->config.watchdog_ticks != 0u && control->watchdog_count >= fw->config.watchdog_ticks) {
+        latch_fault(fw, LENSFW_FAULT_LINK_LOST, 0xffu);
+    }
+}
+
+static void record_telemetry(struct lensfw *fw, uint8_t saturated)
+{
+    struct lensfw_telemetry *telemetry = &fw->telemetry;
+    const struct lensfw_control *control = &fw->control;
+    struct lensfw_telemetry_sample *sample;
+    uint8_t head;
+    if (!telemetry->enabled) {
+        return;
+    }
+    if (telemetry->countdown > 1u) {
+        telemetry->countdown--;
+        return;
+    }
+    telemetry->countdown = telemetry->decimation;
+    head = telemetry->head;
+    if ((uint8_t)((uint8_t)(head - telemetry->tail) & TELEMETRY_WRAP) >= LENSFW_TELEMETRY_CAPACITY) {
+        if (telemetry->dropped < 0xffffu) {
+            telemetry->dropped++;
+        }
+        return;
+    }
+    sample = &telemetry->samples[head & TELEMETRY_MASK];
+    sample->tick = control->tick;
+    sample->ref_q8[0] = control->ref_q8[0];
+    sample->ref_q8[1] = control->ref_q8[1];
+    sample->measured_positions[0] = control->measured_positions[0];
+    sample->measured_positions[1] = control->measured_positions[1];
+    sample->drive_duty[0] = control->drive_duty[0];
+    sample->drive_duty[1] = control->drive_duty[1];
+    sample->flags = (uint8_t)((control->trigger ? LENSFW_TELEMETRY_FLAG_TRIGGER : 0u) |
+                              (control->state == LENSFW_STATE_RUNNING ? LENSFW_TELEMETRY_FLAG_RUNNING : 0u) |
+                              (control->state == LENSFW_STATE_FAULT ? LENSFW_TELEMETRY_FLAG_FAULT : 0u) |
+                              (saturated ? LENSFW_TELEMETRY_FLAG_SATURATED : 0u));
+    LENSFW_BARRIER();
+    telemetry->head = (uint8_t)((head + 1u) & TELEMETRY_WRAP);
+}
+
+void lensfw_tick(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    uint8_t axis;
+    uint8_t saturated = 0;
+    control->tick++;
+    control->tick_lo = (uint8_t)(control->tick & 0xffu);
+    for (axis = 0; axis < LENSFW_AXES; ++axis) {
+        control->measured_positions[axis] = hal_adc_read(fw->hal, axis);
+    }
+    handle_requests(fw);
+    run_program(fw);
+    check_watchdog(fw);
+    for (axis = 0; axis < LENSFW_AXES; ++axis) {
+        const struct lensfw_axis_config *cfg = &fw->config.axis[axis];
+        int32_t error_q8 = control->ref_q8[axis] - (int32_t)control->measured_positions[axis] * 256;
+        int16_t drive = lensfw_pid_step(&cfg->pid, &control->pid[axis], control->ref_q8[axis],
+                                        control->ref_slope_q8[axis], control->measured_positions[axis]);
+        control->drive_duty[axis] = drive;
+        saturated = (uint8_t)(saturated | control->pid[axis].saturated);
+        hal_pwm_write(fw->hal, axis, (uint16_t)(drive < 0 ? -drive : drive), (uint8_t)(drive < 0));
+        if (control->state != LENSFW_STATE_FAULT && cfg->max_error_positions != 0u &&
+            lensfw_abs32(error_q8) > (int32_t)cfg->max_error_positions * 256) {
+            if (control->error_ticks[axis] < 0xffffu) {
+                control->error_ticks[axis]++;
+            }
+            if (control->error_ticks[axis] > cfg->max_error_ticks) {
+                latch_fault(fw, LENSFW_FAULT_TRACKING, axis);
+            }
+        } else {
+            control->error_ticks[axis] = 0;
+        }
+    }
+    hal_trigger_write(fw->hal, control->trigger);
+    record_telemetry(fw, saturated);
+}
