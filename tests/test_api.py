@@ -107,6 +107,7 @@ def _refusal_calls():
         "lensmotion.protocol.Message.__init__": lambda: protocol.Message("heartbeat", bogus_option=1),
         "lensmotion.protocol.encode_frame": lambda: protocol.encode_frame("heartbeat", 0, bogus_option=1),
         "lensmotion.link.Link.request": lambda: Link(object()).request("heartbeat", bogus_option=1),
+        "lensmotion.link.Link.submit": lambda: Link(object()).submit("heartbeat", bogus_option=1),
     }
     try:
         from lensmotion import firmware, hil
@@ -131,7 +132,8 @@ def _refusal_calls():
 def test_every_public_function_refuses_unknown_keywords():
     calls = _refusal_calls()
     unaudited = sorted(_keyword_functions() - set(calls) - set(KEYWORDS_ARE_DATA))
-    native = {"lensmotion.hil.HilSession.send",  # checked where the firmware library loads "lensmotion.hil.repeatability", "lensmotion.ports.InlinePort.__init__",
+    # These are checked where the firmware library loads.
+    native = {"lensmotion.hil.HilSession.send", "lensmotion.hil.repeatability", "lensmotion.ports.InlinePort.__init__",
               "lensmotion.device.Device.command", "lensmotion.device.Device.configure_axis",
               "lensmotion.device.Device.run_program"}
     assert [name for name in unaudited if name not in native] == [], \

@@ -77,7 +77,7 @@ def test_polyline_from_csv_and_json(tmp_path, capsys):
     (["design", "parabolic", "--displacement", "4000"], "does not fit the safe window"),
     (["design", "parabolic", "--exposure-s", "0.3005"], "whole number"),
     (["design", "parabolic", "--segments", "1"], "--segments"),
-    (["design", "cross", "--exposure-s", "0.3", "--arm-length", "300"], "actuator limit"),
+    (["design", "cross", "--exposure-s", "0.01", "--fraction", "0.5", "--arm-length", "100"], "actuator limits"),
     (["design", "kernel", "--shape", "disk", "--size-px", "1"], "--size-px"),
     (["design", "linear", "--start", "1800", "--end", "2300,2048"], "X,Y"),
 ])
@@ -106,10 +106,11 @@ class _no_exit:
 
 def test_actuator_limits_are_options(tmp_path, capsys):
     argv = ["design", "cross", "--exposure-s", "0.3", "--arm-length", "300", "--json"]
-    status, _, err = run(capsys, *argv)
-    assert status == 2 and "actuator limit" in err
-    status, out, _ = run(capsys, *argv, "--max-acceleration-positions-per-s2", "1e9")
-    assert status == 0 and json.loads(out)["designer"] == "cross"
+    status, out, err = run(capsys, *argv)
+    assert status == 0 and json.loads(out)["scaled_to_limits"]["fraction_used"] > 0.1 and "note:" in err
+    status, out, err = run(capsys, *argv, "--max-acceleration-positions-per-s2", "1e9")
+    assert status == 0 and json.loads(out)["designer"] == "cross" and json.loads(out)["scaled_to_limits"] is None
+    assert "note:" not in err
     status, _, err = run(capsys, "design", "parabolic", "--max-speed-positions-per-s", "1000")
     assert status == 2 and "beyond the actuator limit of 1000" in err
     status, _, err = run(capsys, "design", "parabolic", "--max-speed-positions-per-s", "-5")

@@ -280,11 +280,10 @@ def test_from_kernel_is_reproducible_and_uses_the_optics():
          "beyond the actuator limit"),
         (lambda: designers.linear(0.3, (400.0, 2048.0), (2048.0, 2048.0)), "start position x=400 lies outside"),
         (lambda: designers.hold(0.3, (2048.0, 3700.0)), "y=3700 lies outside the safe window"),
-        (lambda: designers.cross(0.3, 300), "segment join needs"),
+        (lambda: designers.cross(0.01, 100, fraction=0.5), "need 32 ms within the actuator limits"),
         (lambda: designers.cross(1.0, 1600), "outside the safe window"),
         (lambda: designers.cross(1.0, 100, fraction=0.0), "fraction must be in"),
         (lambda: designers.cross(1.0, 100, fraction=0.2, motion_start_fraction=0.9), "motion_start_fraction"),
-        (lambda: designers.cross(0.01, 100, fraction=0.5), "8 segments do not fit in 5 ms"),
         (lambda: designers.cross(1.0, 0.0), "arm_length_positions must be a positive"),
         (lambda: designers.star(1.0, 100, 0), "n_arms must be a positive integer"),
         (lambda: designers.circle(0.3, 0.0), "radius_positions must be a positive"),
@@ -308,3 +307,25 @@ def test_from_kernel_is_reproducible_and_uses_the_optics():
 def test_designer_errors(call, message):
     with pytest.raises(ProgramError, match=message):
         call()
+
+
+def test_a_burst_too_fast_for_the_actuator_is_lengthened_into_its_limits_and_says_so():
+    program = designers.cross(0.3, 300)  # 10% of 0.3 s is too short for 8 legs of 300 positions
+    scaled = program.design["scaled_to_limits"]
+    assert scaled["fraction_requested"] == 0.1 and scaled["fraction_used"] > 0.1 and "actuator limits" in scaled["note"]
+    limits = ActuatorLimits()
+    assert program.max_join_acceleration_positions_per_s2() <= limits.max_acceleration_positions_per_s2
+    moving = np.linalg.norm(program.segment_velocities_positions_per_s(), axis=1) > 0
+    moving_s = sum(segment.duration_s for segment, move in zip(program.segments, moving) if move)
+    assert moving_s == pytest.approx(scaled["fraction_used"] * 0.3, abs=1e-9)
+    assert "scaled_to_limits" not in designers.cross(1.0, 100).design, "a burst within the limits is unchanged"
+
+
+def test_a_kernel_with_jumps_too_fast_gets_fewer_waypoints_by_default_but_not_when_asked():
+    kernel = designers.shape_kernel("ring", 15.0)
+    program = designers.from_kernel(kernel, 0.3, rng=0)
+    scaled = program.design["scaled_to_limits"]
+    assert scaled["n_points_used"] < scaled["n_points_requested"] == 100
+    assert program.design["n_points"] == scaled["n_points_used"]
+    with pytest.raises(ProgramError, match="actuator limit"):
+        designers.from_kernel(kernel, 0.3, n_points=100, rng=0)

@@ -70,7 +70,7 @@ class ScriptedPort:
 def test_protocol_mismatch_is_reported_with_both_hashes():
     def reply(data):
         seq = protocol.decode_frame(data).seq
-        return protocol.encode_frame("ack", 0, seq=seq, result=0) + protocol.encode_frame(
+        return protocol.encode_frame("ack", 0, seq=seq, result=0, queue_free=64) + protocol.encode_frame(
             "identify_response", 1, protocol_version=1, protocol_hash=protocol.PROTOCOL_HASH ^ 1, abi_version=1,
             tick_hz=1000, queue_capacity=64)
 
@@ -92,7 +92,7 @@ def move_linear(x_q8, y_q8, ticks):
 
 
 def start(delay_ticks=0, ticks=0):
-    return protocol.Message("start", trigger_delay_ticks=delay_ticks, trigger_ticks=ticks)
+    return protocol.Message("start", trigger_delay_ticks=delay_ticks, trigger_ticks=ticks, total_moves=0)
 
 
 @pytest.fixture
@@ -174,9 +174,12 @@ def test_device_status_table_speaks_positions_not_firmware_fixed_point():
 
     status = {"state": "idle", "fault": "none", "queue_depth": 0, "tick": 1500, "ref_x_positions_q8": 2048 * 256 + 128,
               "ref_y_positions_q8": 1000 * 256, "measured_x_positions": 2049, "measured_y_positions": 999, "drive_x_duty": -12,
-              "drive_y_duty": 140, "trigger": 0, "telemetry_dropped": 0}
+              "drive_y_duty": 140, "trigger": 0, "telemetry_dropped": 0, "program_start_tick": 0, "program_moves": 0}
     rows = dict(status_rows(status))
     assert rows["reference position"] == "X 2048.50  Y 1000.00 positions"
+    assert rows["last program"] == "none since reset"
+    rows = dict(status_rows({**status, "program_start_tick": 700, "program_moves": 12}))
+    assert rows["last program"] == "started on tick 700, 12 moves run"
     assert rows["controller tick"].startswith("1500 (1.500 s")
     assert not any("q8" in name for name in rows)
 

@@ -241,7 +241,7 @@ device.connect()
 q8 = units.positions_to_fixed
 device.command("move_now", x_positions_q8=q8(1400), y_positions_q8=q8(2048))
 device.command("move_linear", x_positions_q8=q8(2700), y_positions_q8=q8(2048), duration_ticks=5000)
-device.command("start", trigger_delay_ticks=0, trigger_ticks=0)
+device.command("start", trigger_delay_ticks=0, trigger_ticks=0, total_moves=0)
 print("started", flush=True)
 while True:
     device.command("heartbeat")

@@ -35,7 +35,7 @@ def move_linear(x_q8, y_q8, ticks):
 
 
 def start(delay_ticks=0, ticks=0):
-    return protocol.Message("start", trigger_delay_ticks=delay_ticks, trigger_ticks=ticks)
+    return protocol.Message("start", trigger_delay_ticks=delay_ticks, trigger_ticks=ticks, total_moves=0)
 
 
 def _load(fw, encoder, messages):
@@ -126,7 +126,7 @@ def test_queue_overflow_latches_fault_and_holds_centre_until_cleared(fw):
     status = fw.status()
     assert (status.state, status.fault, status.queue_depth) == ("fault", "queue_overflow", 0)
     assert [r.name for r in _replies(fw)] == ["fault_report"]
-    replies = _send(fw, encoder, "start", trigger_delay_ticks=0, trigger_ticks=0)
+    replies = _send(fw, encoder, "start", trigger_delay_ticks=0, trigger_ticks=0, total_moves=0)
     assert replies[0]["result"] == protocol.SPEC.enums["result"]["faulted"]
     # Held at the centre: an element displaced in +x is pushed back.
     out = fw.tick((2300, 2048))

@@ -112,7 +112,7 @@ def test_blocked_element_latches_tracking_fault():
         session.send(message)
     session.run_ticks(400, until=lambda s: bool(s.faults()))
     assert session.faults() == ["tracking"]
-    start = session.send("start", trigger_delay_ticks=0, trigger_ticks=0)
+    start = session.send("start", trigger_delay_ticks=0, trigger_ticks=0, total_moves=0)
     session.run_ticks(2)
     assert session.result_for(start) == "faulted"
     cleared = session.send("clear_fault")

@@ -168,7 +168,7 @@ def _run_batches(path, commands, batch, ack_timeout_s):
     with Device(path, ack_timeout_s=ack_timeout_s) as device:
         device.connect()
         for first in range(0, len(commands), batch):
-            start = protocol.Message("start", trigger_delay_ticks=0, trigger_ticks=0)
+            start = protocol.Message("start", trigger_delay_ticks=0, trigger_ticks=0, total_moves=0)
             results.append(device.run_messages([*commands[first : first + batch], start], telemetry=False))
         link = device.link.stats
     return results, link

@@ -107,7 +107,7 @@ def test_message_list_format(rng):
     assert lines[1] == (f"move_linear x_positions_q8={moves[1]['x_positions_q8']} "
                         f"y_positions_q8={moves[1]['y_positions_q8']} duration_ticks={moves[1]['duration_ticks']}")
     assert lines[-1] == (f"start trigger_delay_ticks={start['trigger_delay_ticks']} "
-                         f"trigger_ticks={start['trigger_ticks']}")
+                         f"trigger_ticks={start['trigger_ticks']} total_moves={len(moves)}")
 
 
 def test_paper_parabola_messages():

@@ -95,10 +95,10 @@ def test_golden_frame_built_by_hand():
 
 def test_golden_dump():
     data = protocol.encode_frame("move_now", 0, x_positions_q8=524288, y_positions_q8=524288)
-    data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window")
+    data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window", queue_free=5)
     assert protocol.dump(b"\x00" + data) == (
         "7e 0e 00 08 00 00 08 00 00 00 08 00 61 2a  seq=0 move_now x_positions_q8=524288 y_positions_q8=524288\n"
-        "7e 08 03 03 00 08 a5 50  seq=3 ack seq=0 result=out_of_window(8)\n"
+        "7e 09 03 03 00 08 05 f0 ea  seq=3 ack seq=0 result=out_of_window(8) queue_free=5\n"
         "(1 bytes outside frames skipped)"
     )
 
@@ -158,10 +158,10 @@ def test_messages_are_checked_against_the_definition_and_framed_by_one_encoder()
     assert [d.message for d in decoded] == moves
     assert decoded[2]["duration_ticks"] == 12 and decoded[2]["y_positions_q8"] == 2000 * 256
     assert protocol.moves_duration_ticks(moves) == 1 + 30 + 12
-    start = protocol.Message("start", trigger_delay_ticks=3, trigger_ticks=7)
+    start = protocol.Message("start", trigger_delay_ticks=3, trigger_ticks=7, total_moves=3)
     assert protocol.moves_duration_ticks([*moves, start]) == 43, "start takes no program time"
-    assert str(start) == "start trigger_delay_ticks=3 trigger_ticks=7"
-    assert protocol.Message("ack", seq=1, result="queue_full")["result"] == protocol.SPEC.enums["result"]["queue_full"]
+    assert str(start) == "start trigger_delay_ticks=3 trigger_ticks=7 total_moves=3"
+    assert protocol.Message("ack", seq=1, result="queue_full", queue_free=0)["result"] == protocol.SPEC.enums["result"]["queue_full"]
     with pytest.raises(protocol.ProtocolError, match="missing fields \\['y_positions_q8'\\]"):
         protocol.Message("move_now", x_positions_q8=0)
     with pytest.raises(protocol.ProtocolError, match="unknown fields \\['z'\\]"):

@@ -36,6 +36,7 @@ static void send_ack(struct lensfw *fw, uint8_t seq, uint8_t result)
     struct lensfw_msg_ack msg;
     msg.seq = seq;
     msg.result = result;
+    msg.queue_free = (uint8_t)(LENSFW_QUEUE_CAPACITY - lensfw_seq_depth(&fw->seq));
     send(fw, LENSFW_MSG_ACK, payload, lensfw_pack_ack(payload, &msg));
 }
 
@@ -82,6 +83,8 @@ static void send_status(struct lensfw *fw)
     msg.drive_y_duty = control->drive_duty[1];
     msg.trigger = control->trigger;
     msg.telemetry_dropped = fw->telemetry.dropped;
+    msg.program_start_tick = control->program_start_tick;
+    msg.program_moves = fw->seq.executed;
     hal_critical_exit(fw->hal);
     send(fw, LENSFW_MSG_STATUS, payload, lensfw_pack_status(payload, &msg));
 }
@@ -207,8 +210,12 @@ uint8_t lensfw_on_start(struct lensfw *fw, const struct lensfw_msg_start *m)
     if (fw->control.state != LENSFW_STATE_IDLE || fw->request.start || lensfw_seq_depth(&fw->seq) == 0u) {
         return LENSFW_RESULT_BAD_STATE;
     }
+    if (m->total_moves != 0u && m->total_moves < lensfw_seq_depth(&fw->seq)) {
+        return refuse_bad_command(fw);
+    }
     fw->control.trigger_delay_ticks = m->trigger_delay_ticks;
     fw->control.trigger_ticks = m->trigger_ticks;
+    fw->control.total_moves = m->total_moves;
     fw->request.start = 1;
     return LENSFW_RESULT_OK;
 }
@@ -253,10 +260,13 @@ static void handle_frame(struct lensfw *fw, const uint8_t *frame, uint8_t len)
         return;
     }
     fw->request.frame_seen = 1;
-    /* identify is always executed and restarts the numbering; any other frame must be the next one. */
+    /* identify is always executed and restarts the numbering; any other frame must be the next one. A repeat of
+     * one of the last LENSFW_LINK_WINDOW frames (the host resends what it has in flight after a loss) is
+     * acknowledged again with its result and not executed again. */
     if (msg_id != LENSFW_MSG_IDENTIFY && link->have_seq) {
-        if (seq == link->last_seq) {
-            send_ack(fw, seq, link->last_result); /* duplicate: acknowledged again, not executed again */
+        uint8_t behind = (uint8_t)(link->last_seq - seq);
+        if (behind < link->window_count) {
+            send_ack(fw, seq, link->results[seq % LENSFW_LINK_WINDOW]);
             return;
         }
         if (seq != (uint8_t)(link->last_seq + 1u)) {
@@ -264,11 +274,17 @@ static void handle_frame(struct lensfw *fw, const uint8_t *frame, uint8_t len)
             return;
         }
     }
+    if (msg_id == LENSFW_MSG_IDENTIFY) {
+        link->window_count = 0;
+    }
     link->reply = 0;
     result = lensfw_h2f_dispatch(fw, msg_id, frame + LENSFW_FRAME_HEADER_BYTES);
     link->have_seq = 1;
     link->last_seq = seq;
-    link->last_result = result;
+    link->results[seq % LENSFW_LINK_WINDOW] = result;
+    if (link->window_count < LENSFW_LINK_WINDOW) {
+        link->window_count++;
+    }
     send_ack(fw, seq, result);
     if (link->reply != 0) { /* a reply the handler asked for follows its ack */
         void (*reply)(struct lensfw *) = link->reply;

@@ -89,7 +89,7 @@ uint8_t lensfw_seq_step(struct lensfw_sequencer *seq, int32_t ref_q8[2], int32_t
             seq->slope_q8[axis] = slope;
         }
         seq->active = 1;
-        if (seq->executed < 0xffffu) {
+        if (seq->executed < 0xffffffffu) {
             seq->executed++;
         }
     }

@@ -18,15 +18,19 @@ static void end_program(struct lensfw *fw, uint8_t reason)
     fw->control.trigger = 0;
 }
 
-static void latch_fault(struct lensfw *fw, uint8_t code, uint8_t axis)
+/* Latch a fault: the queue is dropped, the program ends, the trigger drops, and the reference goes to the centre,
+ * or stays where it is (hold_reference: an underrun, where a jump to the centre would be a second fault). */
+static void latch_fault_at(struct lensfw *fw, uint8_t code, uint8_t axis, uint8_t hold_reference)
 {
     struct lensfw_control *control = &fw->control;
     uint8_t was_running = (uint8_t)(control->state == LENSFW_STATE_RUNNING);
     lensfw_seq_clear(&fw->seq);
     control->fault = code;
     control->state = LENSFW_STATE_FAULT;
-    control->ref_q8[0] = CENTRE_Q8;
-    control->ref_q8[1] = CENTRE_Q8;
+    if (!hold_reference) {
+        control->ref_q8[0] = CENTRE_Q8;
+        control->ref_q8[1] = CENTRE_Q8;
+    }
     control->error_ticks[0] = 0;
     control->error_ticks[1] = 0;
     fw->request.start = 0;
@@ -37,6 +41,11 @@ static void latch_fault(struct lensfw *fw, uint8_t code, uint8_t axis)
         end_program(fw, LENSFW_DONE_REASON_FAULT);
     }
     control->trigger = 0;
+}
+
+static void latch_fault(struct lensfw *fw, uint8_t code, uint8_t axis)
+{
+    latch_fault_at(fw, code, axis, 0u);
 }
 
 static void handle_requests(struct lensfw *fw)
@@ -75,6 +84,7 @@ static void handle_requests(struct lensfw *fw)
         if (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u) {
             control->state = LENSFW_STATE_RUNNING;
             control->program_tick = 0;
+            control->program_start_tick = control->tick;
             fw->seq.executed = 0;
             control->trigger = 0;
         }
@@ -90,6 +100,10 @@ static void run_program(struct lensfw *fw)
         return;
     }
     if (!lensfw_seq_step(&fw->seq, control->ref_q8, control->ref_slope_q8)) {
+        if (control->total_moves != 0u && fw->seq.executed < control->total_moves) {
+            latch_fault_at(fw, LENSFW_FAULT_UNDERRUN, 0xffu, 1u); /* the host fell behind: hold, report */
+            return;
+        }
         control->state = LENSFW_STATE_IDLE;
         end_program(fw, LENSFW_DONE_REASON_COMPLETED);
         return;

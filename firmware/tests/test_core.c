@@ -68,13 +68,19 @@ static uint8_t move_now(int32_t x_q8, int32_t y_q8)
     return command(LENSFW_MSG_MOVE_NOW, p, lensfw_pack_move_now(p, &m));
 }
 
-static uint8_t start(uint32_t delay, uint32_t ticks)
+static uint8_t start_streamed(uint32_t delay, uint32_t ticks, uint32_t total_moves)
 {
     uint8_t p[LENSFW_MSG_START_SIZE];
     struct lensfw_msg_start m;
     m.trigger_delay_ticks = delay;
     m.trigger_ticks = ticks;
+    m.total_moves = total_moves;
     return command(LENSFW_MSG_START, p, lensfw_pack_start(p, &m));
+}
+
+static uint8_t start(uint32_t delay, uint32_t ticks)
+{
+    return start_streamed(delay, ticks, 0u);
 }
 
 static void test_sequence_numbers(void)
@@ -154,6 +160,46 @@ static void test_sequence_numbers(void)
     /* Sequence numbers wrap modulo 256. */
     for (n = 0; n < 300u; ++n) {
         CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
+    }
+}
+
+/* A window of frames in flight: a host that resends everything unacknowledged after a loss gets each of the last
+ * LENSFW_LINK_WINDOW frames acknowledged again with its own result, and none executed twice. */
+static void test_resent_window(void)
+{
+    uint8_t first;
+    uint8_t i;
+    uint16_t n;
+    setup();
+    first = next_seq;
+    CHECK_EQ(move_now(Q8(1000), Q8(2000)), LENSFW_RESULT_OK);
+    CHECK_EQ(move_now(Q8(400), Q8(2000)), LENSFW_RESULT_OUT_OF_WINDOW);
+    for (i = 0; i < LENSFW_LINK_WINDOW - 2u; ++i) {
+        CHECK_EQ(move_now(Q8(1001) + i, Q8(2000)), LENSFW_RESULT_OK);
+    }
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), LENSFW_LINK_WINDOW - 1);
+    {
+        uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
+        struct lensfw_msg_move_now m;
+        m.x_positions_q8 = Q8(400);
+        m.y_positions_q8 = Q8(2000);
+        lensfw_pack_move_now(p, &m);
+        test_send_frame(&fw, (uint8_t)(first + 1u), LENSFW_MSG_MOVE_NOW, p, sizeof(p)); /* a repeat in the window */
+        n = take();
+        CHECK_EQ(n, 1);
+        CHECK_EQ(frames[0].id, LENSFW_MSG_ACK);
+        CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_OUT_OF_WINDOW); /* its own result, not the last one's */
+        test_send_frame(&fw, first, LENSFW_MSG_MOVE_NOW, p, sizeof(p)); /* the oldest of the window */
+        n = take();
+        CHECK_EQ(frames[0].id, LENSFW_MSG_ACK);
+        CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_OK);
+        CHECK_EQ(lensfw_seq_depth(&fw.seq), LENSFW_LINK_WINDOW - 1); /* nothing ran twice */
+        CHECK_EQ(move_now(Q8(1100), Q8(2000)), LENSFW_RESULT_OK); /* the next one pushes `first` out of the window */
+        test_send_frame(&fw, first, LENSFW_MSG_MOVE_NOW, p, sizeof(p));
+        n = take();
+        CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+        CHECK_EQ(frames[0].payload[1], LENSFW_RESULT_OUT_OF_ORDER);
+        CHECK_EQ(frames[0].payload[2], next_seq);
     }
 }
 
@@ -422,6 +468,46 @@ static void test_telemetry(void)
     CHECK_EQ(fw.telemetry.dropped, 10);
 }
 
+/* Streaming: acks carry the free queue slots; moves sent while running extend the program; a queue that runs
+ * dry before total_moves latches underrun and holds the last reference (no jump to the centre). */
+static void test_streaming_and_underrun(void)
+{
+    uint16_t n;
+    uint16_t i;
+    setup();
+    CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_OK);
+    CHECK_EQ(frames[0].payload[2], LENSFW_QUEUE_CAPACITY - 1); /* queue_free after the move */
+    CHECK_EQ(move_linear(Q8(1010), Q8(2048), 10), LENSFW_RESULT_OK);
+    CHECK_EQ(frames[0].payload[2], LENSFW_QUEUE_CAPACITY - 2);
+    CHECK_EQ(start_streamed(0, 0, 1), LENSFW_RESULT_BAD_ARGUMENT); /* fewer moves than queued */
+    CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    setup();
+    CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(1010), Q8(2048), 10), LENSFW_RESULT_OK);
+    CHECK_EQ(start_streamed(0, 0, 4), LENSFW_RESULT_OK);
+    test_ticks(&fw, 5);
+    CHECK_EQ(move_linear(Q8(1020), Q8(2048), 10), LENSFW_RESULT_OK); /* streamed while running */
+    test_ticks(&fw, 16);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1020));
+    test_ticks(&fw, 1); /* the queue runs dry after 3 of 4 moves */
+    CHECK_EQ(fw.control.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_UNDERRUN);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1020)); /* held where it was */
+    CHECK_EQ(fw.control.trigger, 0);
+    n = take();
+    for (i = 0; i < n && frames[i].id != LENSFW_MSG_PROGRAM_DONE; ++i) {
+    }
+    CHECK(i < n);
+    CHECK_EQ(frames[i].payload[4], LENSFW_DONE_REASON_FAULT);
+    CHECK_EQ(frames[i].payload[5], LENSFW_FAULT_UNDERRUN);
+    CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1020)); /* still no jump after the fault is cleared */
+}
+
 int main(void)
 {
     test_sequence_numbers();
@@ -430,5 +516,7 @@ int main(void)
     test_refusals_and_faults();
     test_watchdog_and_tracking();
     test_telemetry();
+    test_streaming_and_underrun();
+    test_resent_window();
     return test_pass("test_core");
 }

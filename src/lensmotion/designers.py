@@ -248,18 +248,38 @@ def _radial_burst(name, directions, exposure_s, arm_length_positions, fraction, 
     if not 0 <= motion_start_fraction <= 1 - fraction:
         raise ProgramError(f"motion_start_fraction must be in [0, 1 - fraction], got {motion_start_fraction!r}")
     centre = np.asarray(centre_positions, dtype=float)
-    motion_s = units.ticks_to_seconds(units.seconds_to_ticks(fraction * exposure_s, strict=False))
-    offset_s = units.ticks_to_seconds(units.seconds_to_ticks(motion_start_fraction * exposure_s, strict=False))
     legs = []
     for direction in directions:
         tip = centre + arm_length_positions * np.asarray(direction, dtype=float)
         legs += [tip, centre]
-    boundaries_s = _snapped_boundaries_s(settle_s + offset_s, motion_s, len(legs))
-    times_s = np.concatenate([[0.0], boundaries_s, [settle_s + exposure_s]])
-    points = [centre, centre] + legs + [centre]
+    motion_ticks = units.seconds_to_ticks(fraction * exposure_s, strict=False)
     design = {"designer": name, "exposure_s": exposure_s, "arm_length_positions": float(arm_length_positions),
               "fraction": fraction, "centre_positions": list(map(float, centre)),
               "motion_start_fraction": motion_start_fraction, "settle_s": settle_s, **design_extra}
+    # Each leg goes out (or back) at constant speed and reverses at its end: it needs the time to stay within the
+    # speed limit (L / v_max) and to reverse within the acceleration limit (2 v over the leg: sqrt(2 L / a_max)).
+    actuator = limits or ActuatorLimits()
+    leg_s = max(arm_length_positions / actuator.max_speed_positions_per_s,
+                math.sqrt(2.0 * arm_length_positions / actuator.max_acceleration_positions_per_s2))
+    needed_ticks = len(legs) * math.ceil(leg_s / units.TICK_S - 1e-9)
+    if needed_ticks > motion_ticks:
+        total_ticks = units.seconds_to_ticks(exposure_s)
+        if needed_ticks > total_ticks:
+            raise ProgramError(f"{len(legs) // 2} arms of {arm_length_positions:g} positions need "
+                               f"{needed_ticks} ms within the actuator limits, more than the {total_ticks} ms "
+                               "exposure: use shorter arms, fewer arms or a longer exposure")
+        used = needed_ticks / total_ticks
+        design["scaled_to_limits"] = {
+            "fraction_requested": fraction, "fraction_used": used,
+            "note": f"the burst takes {needed_ticks} ms instead of {motion_ticks} ms (fraction {used:.3g} instead of "
+                    f"{fraction:g}) so that its speed and reversals stay within the actuator limits"}
+        motion_ticks = needed_ticks
+        motion_start_fraction = min(motion_start_fraction, 1.0 - used)
+    motion_s = units.ticks_to_seconds(motion_ticks)
+    offset_s = units.ticks_to_seconds(units.seconds_to_ticks(motion_start_fraction * exposure_s, strict=False))
+    boundaries_s = _snapped_boundaries_s(settle_s + offset_s, motion_s, len(legs))
+    times_s = np.concatenate([[0.0], boundaries_s, [settle_s + exposure_s]])
+    points = [centre, centre] + legs + [centre]
     return _build(name, design, times_s, points, settle_s, exposure_s, limits)
 
 
@@ -268,7 +288,9 @@ def cross(exposure_s, arm_length_positions, *, fraction=0.1, centre_positions=_C
     """The cross-screen emulation: '+' arms traced out and back during ``fraction`` of the exposure.
 
     The lens rests at the centre for the other ``1 - fraction`` of the exposure (paper, section 6: 10%). The
-    legs run +x, -x, +y, -y, each out and back at constant speed.
+    legs run +x, -x, +y, -y, each out and back at constant speed. When that share of the exposure is too short for
+    the arms within the actuator limits, the burst is lengthened to the shortest that fits, and
+    ``program.design["scaled_to_limits"]`` says so (the arms keep their length: they set the streaks' length).
 
     Parameters
     ----------
@@ -500,10 +522,33 @@ def from_kernel(kernel, exposure_s, *, optics=None, n_points=None, centre_positi
         raise ProgramError("kernel is all zero")
     _check_timing(exposure_s, settle_s)
     exposure_ticks = units.seconds_to_ticks(exposure_s)
-    if n_points is None:
-        n_points = max(2, min(exposure_ticks // 3, 1000))
-    if not 2 <= n_points <= exposure_ticks:
-        raise ProgramError(f"n_points must be between 2 and the {exposure_ticks} ticks of the exposure, got {n_points}")
+    if n_points is not None:
+        if not 2 <= n_points <= exposure_ticks:
+            raise ProgramError(
+                f"n_points must be between 2 and the {exposure_ticks} ticks of the exposure, got {n_points}")
+        return _kernel_tour(kernel, exposure_s, optics, n_points, centre_positions, settle_s, limits, rng)
+    # By default one waypoint per 3 ticks; where the tour's jumps between islands of the kernel are then too
+    # fast for the actuator, fewer (so longer) segments, and the design says so.
+    requested = n_points = max(2, min(exposure_ticks // 3, 1000))
+    while True:
+        try:
+            program = _kernel_tour(kernel, exposure_s, optics, n_points, centre_positions, settle_s, limits, rng)
+        except ProgramError as error:
+            if "actuator limit" not in str(error) or n_points == 2:
+                raise
+            n_points = max(2, n_points - max(1, n_points // 20))
+            continue
+        if n_points != requested:
+            program.design["scaled_to_limits"] = {
+                "n_points_requested": requested, "n_points_used": n_points,
+                "note": f"{n_points} waypoints instead of {requested} so that the jumps between the kernel's "
+                        "parts stay within the actuator limits"}
+        return program
+
+
+def _kernel_tour(kernel, exposure_s, optics, n_points, centre_positions, settle_s, limits, rng):
+    """The :func:`from_kernel` program with ``n_points`` waypoints (a seed gives the same draw on every try)."""
+    total = kernel.sum()
     rng = np.random.default_rng(rng)
     cumulative = np.cumsum(kernel.ravel() / total)
     quantiles = (np.arange(n_points) + rng.uniform(0, 1)) / n_points

@@ -15,13 +15,14 @@ Typical use::
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from lensmotion import protocol, units
-from lensmotion.link import DEFAULT_BAUDRATE, Link, LinkError
+from lensmotion.link import DEFAULT_BAUDRATE, DEFAULT_WINDOW, Link, LinkError
 from lensmotion.telemetry import Telemetry
 
 __all__ = [
@@ -219,15 +220,18 @@ class Device:
     heartbeat_s : float, optional
         Heartbeat period while a program runs, well inside the firmware's link watchdog (default 0.1 s; the
         watchdog's default is 0.5 s).
+    window : int, optional
+        Frames the link keeps in flight (default :data:`lensmotion.link.DEFAULT_WINDOW`; 1 is stop-and-wait).
     """
 
     def __init__(self, port, *, baudrate=DEFAULT_BAUDRATE, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0,
-                 heartbeat_s=0.1):
+                 heartbeat_s=0.1, window=DEFAULT_WINDOW):
         if not heartbeat_s > 0:
             raise ValueError(f"heartbeat_s must be positive, got {heartbeat_s!r}")
         self._owns_port = isinstance(port, str)
         self.port = open_port(port, baudrate) if self._owns_port else port
-        self.link = Link(self.port, ack_timeout_s=ack_timeout_s, max_attempts=max_attempts, give_up_s=give_up_s)
+        self.link = Link(self.port, ack_timeout_s=ack_timeout_s, max_attempts=max_attempts, give_up_s=give_up_s,
+                         window=window)
         self.heartbeat_s = float(heartbeat_s)
         self.identity = None
         self._telemetry = []
@@ -384,8 +388,10 @@ class Device:
         Parameters
         ----------
         messages : sequence of lensmotion.protocol.Message
-            The moves (``move_now`` / ``move_linear``), at most the controller's queue capacity, then one
-            ``start`` with the exposure trigger window (``MotionProgram.to_messages()`` gives them).
+            The moves (``move_now`` / ``move_linear``), then one ``start`` with the exposure trigger window and
+            ``total_moves`` (``MotionProgram.to_messages()`` gives them). Any number of moves: those that fit
+            the controller's queue are sent before the ``start``, the rest are streamed while the lens moves, as
+            the acks' ``queue_free`` allows.
         telemetry : bool, optional
             Stream the controller's telemetry during the run (default True).
         decimation_ticks : int, optional
@@ -415,9 +421,14 @@ class Device:
         if self.identity is None:
             self.connect()
         try:
-            protocol.check_program(messages, self.identity.queue_capacity)
+            protocol.check_program(messages)
         except protocol.ProtocolError as error:
             raise DeviceError(f"the controller would refuse this program: {error}") from None
+        prefill = moves[:self.identity.queue_capacity]
+        self._stream = collections.deque(moves[len(prefill):])
+        self._stream_tickets = collections.deque()
+        self._stream_refusal = None
+        self._streamed = 0
         retransmissions_before = self.link.stats.retransmissions
         self._telemetry, self._faults, self._done = [], [], []
         self._prepare(clear_fault)
@@ -425,10 +436,16 @@ class Device:
             self.command("telemetry_enable", enable=1, decimation_ticks=int(decimation_ticks))
         refusals = []
         sent = 0
-        for message in moves:
-            result = self._request(message)
-            if result != "ok":
-                refusals.append((message.name, result))
+        try:
+            tickets = [self.link.submit(message) for message in prefill]
+            for ticket in tickets:
+                self.link.wait(ticket)
+        except LinkError as error:
+            raise DeviceError(str(error)) from error
+        self._drain()
+        for ticket in tickets:
+            if ticket.result != "ok":
+                refusals.append((ticket.message.name, ticket.result))
                 break
             sent += 1
         if not refusals:
@@ -446,6 +463,9 @@ class Device:
                 # The controller stopped acknowledging mid-run (a cut line): report what it sent until then.
                 link_error = str(error)
                 self._drain()
+            sent += self._streamed
+            if self._stream_refusal is not None:
+                refusals.append(self._stream_refusal)
         status = None
         if link_error is None:
             if telemetry:
@@ -457,6 +477,32 @@ class Device:
             result = replace(result, ok=False, extra={**result.extra, "link_error": link_error})
         return result
 
+    def _feed_stream(self):
+        """Keep the program's remaining moves flowing: write them while the window has room and the controller's
+        queue has credit (``Link.move_credit``), collect their acks, and probe the queue with a heartbeat when it
+        reports no room. Returns True while moves are being streamed."""
+        link = self.link
+        try:
+            while self._stream and link.in_flight < link.window and (link.move_credit() or 0) > 0:
+                self._stream_tickets.append(link.submit(self._stream.popleft()))
+            if self._stream and link.in_flight == 0 and not link.move_credit():
+                self._stream_tickets.append(link.submit("heartbeat"))
+            link.service(0.0005)
+        except LinkError as error:
+            raise DeviceError(str(error)) from error
+        while self._stream_tickets and self._stream_tickets[0].done:
+            ticket = self._stream_tickets.popleft()
+            if ticket.message.name == "heartbeat":
+                continue
+            if ticket.result != "ok":
+                if self._stream_refusal is None:
+                    self._stream_refusal = (ticket.message.name, ticket.result)
+                self._stream.clear()
+                continue
+            self._streamed += 1
+        self._drain()
+        return bool(self._stream or self._stream_tickets)
+
     def _wait_for_end(self, program_ticks, timeout_s, tail_ticks):
         link = self.link
         now = time.monotonic()
@@ -464,7 +510,10 @@ class Device:
         give_up = expected_end + timeout_s
         next_beat = now + self.heartbeat_s
         while not self._done and time.monotonic() < give_up:
-            link.pump(0.002)
+            if self._feed_stream():
+                next_beat = time.monotonic() + self.heartbeat_s
+            else:
+                link.pump(0.002)
             self._drain()
             now = time.monotonic()
             if self._faults and now > expected_end:
@@ -505,10 +554,13 @@ class Device:
             completed = done["reason"] == "completed"
         else:
             completed = (status is not None and not refusals and status["state"] == "idle"
-                         and status["queue_depth"] == 0 and status["fault"] == "none")
+                         and status["queue_depth"] == 0 and status["fault"] == "none"
+                         and status["program_moves"] == sent)
         start_tick = None
         if done is not None and completed:
             start_tick = done["tick"] - program_ticks
+        elif status is not None and status["program_start_tick"]:
+            start_tick = status["program_start_tick"]  # program_done lost on the line: the status says it too
         telemetry = Telemetry.from_samples(self._telemetry, start_tick)
         if start_tick is None and telemetry.running.any():
             start_tick = int(telemetry.firmware_tick[np.flatnonzero(telemetry.running)[0]])

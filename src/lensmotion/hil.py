@@ -19,6 +19,7 @@ onwards), which the program's ``exposure_start_s`` places after its pre-roll hol
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import json
@@ -67,8 +68,9 @@ class HilSession:
     Notes
     -----
     Frames the host sends are delivered to the firmware before the next tick. Everything the firmware
-    transmits is decoded after every tick and kept in :attr:`replies` (acks, naks, status, program_done,
-    fault_report, identify_response) and :attr:`telemetry_samples`.
+    transmits is decoded after every tick: acks and naks answer :attr:`sent` (:attr:`results`), telemetry goes to
+    :attr:`telemetry_samples`, the rest (status, program_done, fault_report, identify_response) to
+    :attr:`replies`.
     """
 
     def __init__(self, lens=None, rng=None, firmware=None, start_positions=None):
@@ -76,6 +78,14 @@ class HilSession:
         self._encoder = protocol.Encoder()
         self._decoder = protocol.FrameDecoder()
         self._pending = bytearray()
+        self._stream = collections.deque()
+        #: Free move-queue slots the firmware reported in its latest ack (its capacity before any).
+        self.queue_free = self.rig.firmware.limits().queue_capacity
+        #: Every message sent as (name, sequence number), in order.
+        self.sent = []
+        #: The firmware's answer to each of :attr:`sent` (``"ok"``, an error name, or None while none came).
+        self.results = []
+        self._unanswered = collections.deque()
         #: Decoded non-telemetry frames from the firmware as (simulation tick, Frame).
         self.replies = []
         #: Malformed frames from the firmware as (simulation tick, FrameError).
@@ -127,7 +137,53 @@ class HilSession:
             raise TypeError("give fields only with a message name")
         seq = self._encoder.next_seq
         self._pending += self._encoder.encode(message)
+        self._unanswered.append(len(self.sent))
+        self.sent.append((message.name, seq))
+        self.results.append(None)
         return seq
+
+    def stream(self, messages):
+        """Load a program as a host streams it: the moves that fit the queue and the ``start`` now, the rest
+        before later ticks as the acks' ``queue_free`` allows (Klipper-style credit, no queue overflow).
+
+        Parameters
+        ----------
+        messages : sequence of lensmotion.protocol.Message
+            Moves followed by one ``start`` (``MotionProgram.to_messages()``).
+        """
+        messages = list(messages)
+        if not messages or messages[-1].name != "start":
+            raise ValueError("a streamed program is moves followed by one start")
+        moves, start = messages[:-1], messages[-1]
+        first = moves[:self.queue_free]
+        for message in first:
+            self.send(message)
+        self.queue_free -= len(first)
+        self.send(start)
+        self._stream.extend(moves[len(first):])
+
+    @property
+    def streaming(self):
+        """Moves of a streamed program not sent yet."""
+        return len(self._stream)
+
+    def _answer(self, frame):
+        """Pair an ack or nak with the oldest unanswered message of its sequence number (numbers wrap at 256)."""
+        value = frame["result"] if frame.name == "ack" else frame["error"]
+        if frame.name == "ack":
+            self.queue_free = frame["queue_free"]
+        while self._unanswered:
+            index = self._unanswered.popleft()
+            if self.sent[index][1] == frame["seq"]:
+                self.results[index] = protocol.SPEC.enum_label("result", value)
+                return
+            self.results[index] = "no_reply"
+
+    def _feed(self):
+        """Send as many streamed moves as the last reported queue space takes."""
+        while self._stream and self.queue_free > 0:
+            self.send(self._stream.popleft())
+            self.queue_free -= 1
 
     def deliver(self, data):
         """Queue raw line bytes for the firmware as they are (a recording's bytes, garbage, broken frames).
@@ -163,6 +219,7 @@ class HilSession:
         for done in range(int(n_ticks)):
             if heartbeat_ticks and rig.tick % heartbeat_ticks == 0 and rig.tick > 0:
                 self.send("heartbeat")
+            self._feed()
             tick = rig.tick
             sent = rig.step(bytes(self._pending))
             self._pending.clear()
@@ -182,6 +239,9 @@ class HilSession:
         for event in self._decoder.feed(data):
             if isinstance(event, protocol.FrameError):
                 self.frame_errors.append((tick, event))
+                continue
+            if event.name in ("ack", "nak"):
+                self._answer(event)
             elif event.name == "telemetry":
                 self.telemetry_samples.append((tick, event.fields))
             else:
@@ -193,11 +253,21 @@ class HilSession:
         return [(tick, frame) for tick, frame in self.replies if frame.name == name]
 
     def result_for(self, seq):
-        """The firmware's answer to host frame ``seq``: ``"ok"``, an error enum name, or None if none yet."""
-        for _, frame in self.replies:
-            if frame.name in ("ack", "nak") and frame["seq"] == seq:
-                value = frame["result"] if frame.name == "ack" else frame["error"]
-                return protocol.SPEC.enum_name("result", value)
+        """The firmware's answer to the latest host frame numbered ``seq``.
+
+        Parameters
+        ----------
+        seq : int
+            Sequence number of the frame (0..255).
+
+        Returns
+        -------
+        str or None
+            ``"ok"``, an error enum name, ``"no_reply"``, or None if no answer yet.
+        """
+        for index in range(len(self.sent) - 1, -1, -1):
+            if self.sent[index][1] == seq:
+                return self.results[index]
         return None
 
     def telemetry(self, program_start_tick=None):
@@ -624,8 +694,9 @@ def simulate_program(
         if result != "ok":
             raise HilError(f"the firmware refused {name} (sequence {seq}): {result}")
     messages = program.to_messages()
-    protocol.check_program(messages, session.firmware.limits().queue_capacity)
-    sent = [(message.name, session.send(message)) for message in messages]
+    protocol.check_program(messages)
+    first_sent = len(session.sent)
+    session.stream(messages)
     trigger_delay_ticks = messages[-1]["trigger_delay_ticks"]
     load_tick = session.tick
     program_ticks = protocol.moves_duration_ticks(messages)
@@ -636,8 +707,9 @@ def simulate_program(
     session.run_ticks(program_ticks + 50, until=finished, heartbeat_ticks=heartbeat_ticks)
     session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=heartbeat_ticks)
     refusals = []
-    for name, seq in sent:
-        result = session.result_for(seq)
+    for (name, _), result in zip(session.sent[first_sent:], session.results[first_sent:]):
+        if name == "heartbeat":
+            continue
         if result != "ok":
             refusals.append((name, result if result is not None else "no_reply"))
     done = session.replies_named("program_done")

@@ -1,28 +1,33 @@
-"""Reliable acknowledged transport to the lens controller: sequence numbers, ack timeouts, retransmission.
+"""Reliable acknowledged transport to the lens controller: a window of frames in flight, go-back retransmission.
 
 The firmware acknowledges every host-to-firmware frame by its sequence number (``ack``: executed, with the
-command's result) or refuses it (``nak``: not executed). It executes a frame only if its sequence number is
-one more than the last one it acknowledged, and answers a repeat of the last acknowledged number with the same
-``ack`` again without executing it again (``firmware/src/lensfw.c``, ``handle_frame``). ``identify`` is the
-exception: always executed, it (re)starts the numbering at its own sequence number.
+command's result and the free move-queue slots) or refuses it (``nak``: not executed). It executes a frame only
+if its sequence number is one more than the last one it executed, answers a repeat of any of its last
+``LENSFW_LINK_WINDOW`` (16) frames with that frame's own ``ack`` again without executing it again, and naks any
+other number ``out_of_order`` with the number it expects (``firmware/src/commands.c``, ``handle_frame``).
+``identify`` is the exception: always executed, it (re)starts the numbering at its own sequence number.
 
-:class:`Link` builds stop-and-wait reliability on that: one frame outstanding at a time; the frame is written
-again, unchanged, when its ``ack`` does not arrive within ``ack_timeout_s`` or a framing ``nak`` (bad CRC,
-truncated, bad length) names its sequence number. Because the serial line keeps byte order, a stale copy
-always reaches the firmware before the next frame, so with the firmware's duplicate rule a command is executed
-exactly once however many copies are sent, lost or corrupted. Firmware-to-host frames other than acks and
-naks are queued in :attr:`Link.inbox` for the caller.
+:class:`Link` keeps up to ``window`` frames in flight (Klipper's scheme, after TCP): it does not wait for each ack
+before writing the next frame. When the oldest unacknowledged frame's ack does not come within ``ack_timeout_s``,
+or a ``nak`` says a frame was damaged or arrived out of order, every unacknowledged frame is written again, in
+order ("go back"). Because the serial line keeps byte order and the window is within the firmware's memory of
+repeats, each command is executed exactly once and its own result comes back, however many copies are sent,
+lost or corrupted. :meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and
+:meth:`Link.service` let a caller keep several in flight (a streamed program). Firmware-to-host frames other than
+acks and naks are queued in :attr:`Link.inbox` for the caller.
 """
 
 from __future__ import annotations
 
 import collections
+import itertools
 import time
 from dataclasses import asdict, dataclass
 
 from lensmotion import protocol
 
 __all__ = [
+    "Ticket",
     "LinkError",
     "LinkTimeoutError",
     "LinkRefusedError",
@@ -36,8 +41,11 @@ __all__ = [
 #: every command and class that opens a serial port. A pseudo-terminal ignores it.
 DEFAULT_BAUDRATE = 500_000
 
-#: ``nak`` errors that mean "the frame arrived damaged": the host sends it again.
-RETRANSMIT_ERRORS = frozenset({"bad_crc", "truncated", "bad_length", "oversized"})
+#: ``nak`` errors that mean "a frame arrived damaged or out of order": the host writes its window again.
+RETRANSMIT_ERRORS = frozenset({"bad_crc", "truncated", "bad_length", "oversized", "out_of_order"})
+#: Frames in flight by default; at most the firmware's ``LENSFW_LINK_WINDOW`` (16).
+DEFAULT_WINDOW = 8
+_FIRMWARE_WINDOW = 16
 
 
 class LinkError(RuntimeError):
@@ -106,8 +114,40 @@ def _result_name(value):
     return protocol.SPEC.enum_label("result", value)
 
 
+@dataclass(eq=False)
+class Ticket:
+    """One message in flight on a :class:`Link`: what was sent, and the firmware's answer once it came.
+
+    Attributes
+    ----------
+    message : lensmotion.protocol.Message
+    seq : int
+        Its sequence number.
+    ack : lensmotion.protocol.Frame or None
+        The ``ack`` (None until it arrives).
+    """
+
+    message: object
+    seq: int
+    frame: bytes
+    first_sent: float
+    last_sent: float
+    copies: int = 1
+    ack: object = None
+
+    @property
+    def done(self):
+        """Whether the ack arrived."""
+        return self.ack is not None
+
+    @property
+    def result(self):
+        """The ``result`` enum name of the ack (``"ok"`` or why the command was refused), None before it."""
+        return None if self.ack is None else _result_name(self.ack["result"])
+
+
 class Link:
-    """Stop-and-wait reliable transport over a serial port.
+    """Reliable transport over a serial port, with a window of frames in flight.
 
     Parameters
     ----------
@@ -122,6 +162,8 @@ class Link:
     give_up_s : float, optional
         ... and at least this long since the first copy (default 1 s), so that a short ack timeout does not
         make the link give up during a brief stall of the other side.
+    window : int, optional
+        Frames in flight at most (default :data:`DEFAULT_WINDOW`; 1 is stop-and-wait; at most 16).
     first_seq : int, optional
         Sequence number of the first frame (0..255); :meth:`identify` restarts the numbering anyway.
     clock : callable, optional
@@ -135,14 +177,17 @@ class Link:
     stats : LinkStats
     """
 
-    def __init__(self, port, *, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0, first_seq=0,
-                 clock=time.monotonic):
+    def __init__(self, port, *, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0, window=DEFAULT_WINDOW,
+                 first_seq=0, clock=time.monotonic):
         if not ack_timeout_s > 0:
             raise ValueError(f"ack_timeout_s must be positive, got {ack_timeout_s!r}")
         if int(max_attempts) < 1:
             raise ValueError(f"max_attempts must be at least 1, got {max_attempts!r}")
         if not 0 <= int(first_seq) <= 255:
             raise ValueError(f"first_seq must be 0..255, got {first_seq!r}")
+        if not (isinstance(window, int) and 1 <= window <= _FIRMWARE_WINDOW):
+            raise ValueError(f"window must be a whole number in 1..{_FIRMWARE_WINDOW}, got {window!r}")
+        self.window = window
         self.port = port
         self.ack_timeout_s = float(ack_timeout_s)
         self.max_attempts = int(max_attempts)
@@ -152,8 +197,12 @@ class Link:
         self.stats = LinkStats()
         self._encoder = protocol.Encoder(first_seq)
         self._decoder = protocol.FrameDecoder()
-        self._replies = {}
+        self._replies = collections.deque()
+        self._in_flight = collections.deque()
         self._last_rx_seq = None
+        self._credit_ticket = None
+        #: Free move-queue slots the firmware reported in its latest ack (None before any).
+        self.queue_free = None
 
     @property
     def next_seq(self):
@@ -188,7 +237,7 @@ class Link:
                 self.stats.frames_lost += (event.seq - self._last_rx_seq - 1) & 0xFF
             self._last_rx_seq = event.seq
             if event.name in ("ack", "nak"):
-                self._replies.setdefault(event["seq"], []).append(event)
+                self._replies.append(event)
                 if event.name == "nak":
                     self.stats.naks += 1
             else:
@@ -236,65 +285,151 @@ class Link:
         self._last_rx_seq = None
 
     # ------------------------------------------------------------------ sending
-    def _take_reply(self, seq):
-        """The first ack/nak for ``seq`` received so far (others for other numbers are counted stale)."""
-        for other in [s for s in self._replies if s != seq]:
-            self.stats.stale_replies += len(self._replies.pop(other))
-        replies = self._replies.get(seq)
-        if not replies:
-            return None
-        reply = replies.pop(0)
-        if not replies:
-            del self._replies[seq]
-        return reply
+    @property
+    def in_flight(self):
+        """Messages written and not yet acknowledged (oldest first)."""
+        return len(self._in_flight)
 
-    def _exchange(self, frame, seq, name, done=None):
-        """Send ``frame`` until an ack for ``seq`` arrives (and ``done()`` holds); return the ack."""
+    def submit(self, message, /, **fields):
+        """Write one message now, without waiting for its ack; :meth:`service` collects the answer.
+
+        When the window is full, the link is serviced until there is room.
+
+        Parameters
+        ----------
+        message : lensmotion.protocol.Message or str
+            A host-to-firmware message (not ``identify``), or its name with ``fields``.
+        **fields : int
+            Its fields, when ``message`` is a name.
+
+        Returns
+        -------
+        Ticket
+        """
+        if not isinstance(message, protocol.Message):
+            message = protocol.Message(message, **fields)
+        elif fields:
+            raise TypeError("give fields only with a message name")
+        if message.name == "identify":
+            raise ValueError("use Link.identify() for the identify handshake")
+        while len(self._in_flight) >= self.window:
+            self.service(0.002)
+        return self._write_new(message)
+
+    def _write_new(self, message):
+        seq = self._encoder.next_seq
+        frame = self._encoder.encode(message)
+        now = self.clock()
+        ticket = Ticket(message, seq, frame, now, now)
+        self._in_flight.append(ticket)
         self.stats.frames_sent += 1
-        ack = None
-        first_copy = self.clock()
-        attempt = 0
-        while attempt < self.max_attempts or self.clock() - first_copy < self.give_up_s:
-            if attempt:
+        self._write(frame)
+        return ticket
+
+    def _go_back(self, reason):
+        """Write every unacknowledged frame again, in order (the firmware re-acks those it already ran)."""
+        now = self.clock()
+        oldest = self._in_flight[0]
+        if oldest.copies >= self.max_attempts and now - oldest.first_sent >= self.give_up_s:
+            raise LinkTimeoutError(
+                f"no acknowledgement for {oldest.message.name} (sequence {oldest.seq}) after {oldest.copies} "
+                f"attempts {self.ack_timeout_s * 1e3:g} ms apart: is the controller connected and powered?")
+        if reason == "timeout":
+            self.stats.ack_timeouts += 1
+            self.flush_partial()
+        for ticket in self._in_flight:
+            if ticket.ack is None:
+                ticket.copies += 1
+                ticket.last_sent = now
                 self.stats.retransmissions += 1
-            self._write(frame)
-            deadline = self.clock() + self.ack_timeout_s
-            resend = False
-            while not resend:
-                remaining = deadline - self.clock()
-                if remaining <= 0:
-                    break
-                self.pump(min(remaining, 0.002))
-                while ack is None:
-                    reply = self._take_reply(seq)
-                    if reply is None:
-                        break
-                    if reply.name == "ack":
-                        ack = reply
-                        break
-                    error = _result_name(reply["error"])
-                    if error in RETRANSMIT_ERRORS:
-                        resend = True
-                        break
-                    if error == "out_of_order":
-                        raise LinkRefusedError(
-                            f"{name} (sequence {seq}) refused as out of order: the firmware expects sequence "
-                            f"{reply['expected_seq']} (another host talked to it; reconnect to resynchronise)",
-                            error,
-                        )
-                    raise LinkRefusedError(f"the firmware refused {name} (sequence {seq}): {error}", error)
-                if ack is not None and (done is None or done()):
-                    return ack
-            if not resend:
-                self.stats.ack_timeouts += 1
-                self.flush_partial()
-            if ack is not None:
-                ack = None
-            attempt += 1
-        raise LinkTimeoutError(
-            f"no acknowledgement for {name} (sequence {seq}) after {attempt} attempts "
-            f"{self.ack_timeout_s * 1e3:g} ms apart: is the controller connected and powered?"
-        )
+                self._write(ticket.frame)
+
+    def _answer(self, reply):
+        """Apply one ack or nak to the frames in flight; return True when the window must be written again."""
+        by_seq = [ticket for ticket in self._in_flight if ticket.seq == reply["seq"] and ticket.ack is None]
+        if reply.name == "ack":
+            if not by_seq:
+                self.stats.stale_replies += 1
+                return False
+            ticket = by_seq[0]
+            ticket.ack = reply
+            self.queue_free = reply["queue_free"]
+            self._credit_ticket = ticket
+            # The firmware runs frames in order: an ack for this copy means every earlier frame written before
+            # it was run too, and an earlier one still unacknowledged lost its ack. Write it again now (the
+            # firmware re-acks it from its window) instead of waiting out the ack timeout.
+            earlier = itertools.takewhile(lambda other: other is not ticket, self._in_flight)
+            return any(other.ack is None and other.last_sent <= ticket.last_sent for other in earlier)
+        error = _result_name(reply["error"])
+        ticket = by_seq[0] if by_seq else None
+        if error not in RETRANSMIT_ERRORS:
+            if ticket is None:
+                self.stats.stale_replies += 1
+                return False
+            raise LinkRefusedError(f"the firmware refused {ticket.message.name} (sequence {ticket.seq}): {error}",
+                                   error)
+        if error == "out_of_order" and ticket is not None and self._in_flight[0] is ticket:
+            raise LinkRefusedError(
+                f"{ticket.message.name} (sequence {ticket.seq}) refused as out of order: the firmware expects "
+                f"sequence {reply['expected_seq']} (another host talked to it; reconnect to resynchronise)", error)
+        oldest = next((t for t in self._in_flight if t.ack is None), None)
+        if oldest is None:
+            return False
+        # A nak for a frame written before the oldest unacknowledged one was last written is already answered by
+        # that copy: go back only once per loss. A framing nak names no frame; within a quarter of the ack
+        # timeout of the last go-back it most likely answers a copy written before it (a later loss still shows
+        # as an out_of_order nak or a timeout).
+        if ticket is None:
+            return self.clock() - oldest.last_sent >= self.ack_timeout_s / 4
+        return oldest.last_sent <= ticket.last_sent
+
+    def service(self, timeout_s=0.0):
+        """Read and apply the firmware's answers; write the window again after a loss or a timeout.
+
+        Parameters
+        ----------
+        timeout_s : float, optional
+            Longest wait for the first byte (s).
+
+        Raises
+        ------
+        LinkTimeoutError
+            The oldest frame went unacknowledged for ``max_attempts`` copies and ``give_up_s``.
+        LinkRefusedError
+            A ``nak`` retransmission cannot fix (unknown message, bad payload, another host's numbering).
+        """
+        self.pump(timeout_s)
+        resend = False
+        while self._replies:
+            resend = self._answer(self._replies.popleft()) or resend
+        while self._in_flight and self._in_flight[0].ack is not None:
+            self._in_flight.popleft()
+        if not self._in_flight:
+            return
+        if resend:
+            self._go_back("nak")
+        elif self.clock() - self._in_flight[0].last_sent >= self.ack_timeout_s:
+            self._go_back("timeout")
+
+    def move_credit(self):
+        """Moves the firmware's queue can take now: the latest ack's ``queue_free`` less the moves written after
+        the frame it answered (None before any ack)."""
+        if self.queue_free is None:
+            return None
+        later = 0
+        counting = self._credit_ticket not in self._in_flight
+        for ticket in self._in_flight:
+            if counting and ticket.message.name in ("move_now", "move_linear"):
+                later += 1
+            if ticket is self._credit_ticket:
+                counting = True
+        return self.queue_free - later
+
+    def wait(self, ticket, done=None):
+        """Service the link until ``ticket`` is acknowledged (and ``done()`` holds); return its ack."""
+        while ticket.ack is None or (done is not None and not done()):
+            self.service(0.002)
+        return ticket.ack
 
     def request(self, message, /, **fields):
         """Send one host message reliably and return the firmware's result for it.
@@ -319,39 +454,21 @@ class Link:
         LinkRefusedError
             A ``nak`` retransmission cannot fix (unknown message, out of order).
         """
-        if not isinstance(message, protocol.Message):
-            message = protocol.Message(message, **fields)
-        elif fields:
-            raise TypeError("give fields only with a message name")
-        if message.name == "identify":
-            raise ValueError("use Link.identify() for the identify handshake")
-        return _result_name(self._send(message)["result"])
-
-    def _send(self, message, done=None):
-        """Frame ``message`` with the next sequence number and exchange it until acknowledged; return the ack.
-
-        The sequence number advances only once the firmware has acknowledged the frame, so a failed exchange
-        leaves the numbering where the firmware expects it.
-        """
-        seq = self._encoder.next_seq
-        frame = self._encoder.encode(message)
-        try:
-            return self._exchange(frame, seq, message.name, done)
-        except LinkError:
-            self._encoder.next_seq = seq
-            raise
+        return _result_name(self.wait(self.submit(message, **fields))["result"])
 
     def identify(self):
         """Handshake: send ``identify`` until both its ack and an ``identify_response`` arrive.
 
         The firmware always executes ``identify`` and restarts its sequence numbering there, so this also
-        resynchronises a controller left by another host. Input waiting from before is discarded first.
+        resynchronises a controller left by another host. Frames still in flight are abandoned and input waiting
+        from before is discarded first.
 
         Returns
         -------
         protocol.Frame
             The ``identify_response``.
         """
+        self._in_flight.clear()
         self.discard_input()
         found = []
 
@@ -362,6 +479,20 @@ class Link:
                     found.append(event)
             return bool(found)
 
-        self._send(protocol.Message("identify"), done=responded)
+        ticket = self._write_new(protocol.Message("identify"))
+        while not responded():
+            self.service(0.002)
+            if ticket.ack is not None and not responded() and self.clock() - ticket.last_sent >= self.ack_timeout_s:
+                # Acknowledged but its identify_response was lost: ask again (identify is always executed).
+                if ticket.copies >= self.max_attempts and self.clock() - ticket.first_sent >= self.give_up_s:
+                    raise LinkTimeoutError(f"no identify_response after {ticket.copies} identify frames: is the "
+                                           "controller connected and powered?")
+                ticket.ack = None
+                ticket.copies += 1
+                ticket.last_sent = self.clock()
+                self.stats.retransmissions += 1
+                self._in_flight.append(ticket)
+                self._write(ticket.frame)
+        self.wait(ticket)
         self.inbox.clear()
         return found[-1]

@@ -340,8 +340,10 @@ class MotionProgram:
         return times_s, self.position_at(self.exposure_start_s + times_s)
 
     def to_messages(self):
-        """The exact messages the firmware receives: ``move_now`` to the start, one ``move_linear`` a segment, then
-        ``start`` with the exposure trigger at ``exposure_start_s`` for ``exposure_s``.
+        """The exact messages the firmware receives: ``move_now`` to the start, one ``move_linear`` a segment, and
+        ``start`` with the exposure trigger at ``exposure_start_s`` for ``exposure_s`` and the program's length
+        (``total_moves``, so that a program longer than the firmware's queue is streamed and an underrun is
+        caught). The ``start`` is last in the list; a host sends it after the moves that fit the queue.
 
         Positions become Q.8 fixed-point positions and times whole ticks; the trigger window is computed here and
         nowhere else.
@@ -359,7 +361,7 @@ class MotionProgram:
             messages.append(Message("move_linear", x_positions_q8=x_q8, y_positions_q8=y_q8,
                                     duration_ticks=units.seconds_to_ticks(segment.duration_s)))
         messages.append(Message("start", trigger_delay_ticks=units.seconds_to_ticks(self.exposure_start_s),
-                                trigger_ticks=units.seconds_to_ticks(self.exposure_s)))
+                                trigger_ticks=units.seconds_to_ticks(self.exposure_s), total_moves=len(messages)))
         return messages
 
     @property

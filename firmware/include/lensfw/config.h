@@ -25,6 +25,9 @@
 #ifndef LENSFW_TELEMETRY_CAPACITY
 #define LENSFW_TELEMETRY_CAPACITY 128 /* telemetry samples buffered between tick and main loop; a power of two <= 128 */
 #endif
+#ifndef LENSFW_LINK_WINDOW
+#define LENSFW_LINK_WINDOW 16 /* frames the host may have in flight: a repeat of any of them is re-acked, not re-run */
+#endif
 #ifndef LENSFW_RX_TIMEOUT_TICKS
 #define LENSFW_RX_TIMEOUT_TICKS 5 /* a partial frame is dropped (nak truncated) after this many quiet ticks */
 #endif

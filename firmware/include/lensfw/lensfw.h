@@ -15,6 +15,10 @@
 #error "LENSFW_TELEMETRY_CAPACITY must be a power of two no larger than 128 (uint8_t ring indices)"
 #endif
 
+#if (LENSFW_LINK_WINDOW & (LENSFW_LINK_WINDOW - 1)) != 0 || LENSFW_LINK_WINDOW > 128
+#error "LENSFW_LINK_WINDOW must be a power of two no larger than 128 (uint8_t sequence numbers)"
+#endif
+
 #define LENSFW_AXES 2u
 
 struct lensfw;
@@ -45,8 +49,10 @@ struct lensfw_control {
     volatile uint8_t fault;   /* LENSFW_FAULT_* latched */
     uint8_t trigger;
     uint32_t program_tick;    /* ticks since the program's first command started */
+    uint32_t program_start_tick; /* tick of the last program's first command (0 before any) */
     volatile uint32_t trigger_delay_ticks;
     volatile uint32_t trigger_ticks;
+    volatile uint32_t total_moves; /* the running program's length (0: what is queued); fewer run = underrun */
     uint16_t watchdog_count;
 };
 
@@ -65,7 +71,7 @@ struct lensfw_notices {
     uint8_t done_reason;
     uint8_t done_fault;
     uint32_t done_tick;
-    uint16_t done_commands;
+    uint32_t done_commands;
     volatile uint8_t fault_pending;
     uint8_t fault_axis;
     uint32_t fault_tick;
@@ -96,7 +102,8 @@ struct lensfw_link {
     uint8_t rx_last_tick_lo;
     uint8_t have_seq;
     uint8_t last_seq;
-    uint8_t last_result;
+    uint8_t window_count;                    /* how many of the last window's results are known (<= WINDOW) */
+    uint8_t results[LENSFW_LINK_WINDOW];     /* result of each of the last frames, by seq % LENSFW_LINK_WINDOW */
     uint8_t tx_seq;
     void (*reply)(struct lensfw *fw); /* a reply a handler asked to send after its ack (identify, status) */
     int32_t tail_ref_q8[LENSFW_AXES]; /* target of the last queued move */

@@ -5,8 +5,8 @@
 
 #include <stdint.h>
 
-#define LENSFW_PROTOCOL_HASH 0x17d23bdbul
-#define LENSFW_PROTOCOL_VERSION 2
+#define LENSFW_PROTOCOL_HASH 0x3d984a01ul
+#define LENSFW_PROTOCOL_VERSION 3
 #define LENSFW_FRAME_SYNC 126
 #define LENSFW_FRAME_HEADER_BYTES 4
 #define LENSFW_FRAME_CRC_BYTES 2
@@ -35,7 +35,8 @@
 #define LENSFW_FAULT_QUEUE_OVERFLOW 2u
 #define LENSFW_FAULT_TRACKING 3u
 #define LENSFW_FAULT_LINK_LOST 4u
-#define LENSFW_FAULT_COUNT 5u
+#define LENSFW_FAULT_UNDERRUN 5u
+#define LENSFW_FAULT_COUNT 6u
 #define LENSFW_RESULT_OK 0u
 #define LENSFW_RESULT_BAD_CRC 1u
 #define LENSFW_RESULT_BAD_LENGTH 2u
@@ -61,9 +62,9 @@
 /* f2h 2: identify_response protocol_version=%hu protocol_hash=%u abi_version=%u tick_hz=%hu queue_capacity=%hu */
 #define LENSFW_MSG_IDENTIFY_RESPONSE 2u
 #define LENSFW_MSG_IDENTIFY_RESPONSE_SIZE 14u
-/* f2h 3: ack seq=%c result=%c */
+/* f2h 3: ack seq=%c result=%c queue_free=%c */
 #define LENSFW_MSG_ACK 3u
-#define LENSFW_MSG_ACK_SIZE 2u
+#define LENSFW_MSG_ACK_SIZE 3u
 /* f2h 4: nak seq=%c error=%c expected_seq=%c */
 #define LENSFW_MSG_NAK 4u
 #define LENSFW_MSG_NAK_SIZE 3u
@@ -82,9 +83,9 @@
 /* h2f 9: move_linear x_positions_q8=%i y_positions_q8=%i duration_ticks=%u */
 #define LENSFW_MSG_MOVE_LINEAR 9u
 #define LENSFW_MSG_MOVE_LINEAR_SIZE 12u
-/* h2f 10: start trigger_delay_ticks=%u trigger_ticks=%u */
+/* h2f 10: start trigger_delay_ticks=%u trigger_ticks=%u total_moves=%u */
 #define LENSFW_MSG_START 10u
-#define LENSFW_MSG_START_SIZE 8u
+#define LENSFW_MSG_START_SIZE 12u
 /* h2f 11: stop */
 #define LENSFW_MSG_STOP 11u
 #define LENSFW_MSG_STOP_SIZE 0u
@@ -94,18 +95,18 @@
 /* h2f 13: get_status */
 #define LENSFW_MSG_GET_STATUS 13u
 #define LENSFW_MSG_GET_STATUS_SIZE 0u
-/* f2h 14: status state=%c fault=%c queue_depth=%hu tick=%u ref_x_positions_q8=%i ref_y_positions_q8=%i measured_x_positions=%hu measured_y_positions=%hu drive_x_duty=%hi drive_y_duty=%hi trigger=%c telemetry_dropped=%hu */
+/* f2h 14: status state=%c fault=%c queue_depth=%hu tick=%u ref_x_positions_q8=%i ref_y_positions_q8=%i measured_x_positions=%hu measured_y_positions=%hu drive_x_duty=%hi drive_y_duty=%hi trigger=%c telemetry_dropped=%hu program_start_tick=%u program_moves=%u */
 #define LENSFW_MSG_STATUS 14u
-#define LENSFW_MSG_STATUS_SIZE 27u
+#define LENSFW_MSG_STATUS_SIZE 35u
 /* h2f 15: telemetry_enable enable=%c decimation_ticks=%hu */
 #define LENSFW_MSG_TELEMETRY_ENABLE 15u
 #define LENSFW_MSG_TELEMETRY_ENABLE_SIZE 3u
 /* f2h 16: telemetry tick=%u ref_x_positions_q8=%i ref_y_positions_q8=%i measured_x_positions=%hu measured_y_positions=%hu drive_x_duty=%hi drive_y_duty=%hi flags=%c */
 #define LENSFW_MSG_TELEMETRY 16u
 #define LENSFW_MSG_TELEMETRY_SIZE 21u
-/* f2h 17: program_done tick=%u reason=%c fault=%c commands=%hu */
+/* f2h 17: program_done tick=%u reason=%c fault=%c commands=%u */
 #define LENSFW_MSG_PROGRAM_DONE 17u
-#define LENSFW_MSG_PROGRAM_DONE_SIZE 8u
+#define LENSFW_MSG_PROGRAM_DONE_SIZE 10u
 /* f2h 18: fault_report fault=%c tick=%u axis=%c */
 #define LENSFW_MSG_FAULT_REPORT 18u
 #define LENSFW_MSG_FAULT_REPORT_SIZE 6u
@@ -161,17 +162,20 @@ static inline uint8_t lensfw_pack_identify_response(uint8_t *p, const struct len
 struct lensfw_msg_ack {
     uint8_t seq;
     uint8_t result;
+    uint8_t queue_free;
 };
 static inline void lensfw_unpack_ack(const uint8_t *p, struct lensfw_msg_ack *m)
 {
     m->seq = p[0];
     m->result = p[1];
+    m->queue_free = p[2];
 }
 static inline uint8_t lensfw_pack_ack(uint8_t *p, const struct lensfw_msg_ack *m)
 {
     p[0] = m->seq;
     p[1] = m->result;
-    return 2u;
+    p[2] = m->queue_free;
+    return 3u;
 }
 
 struct lensfw_msg_nak {
@@ -284,17 +288,20 @@ static inline uint8_t lensfw_pack_move_linear(uint8_t *p, const struct lensfw_ms
 struct lensfw_msg_start {
     uint32_t trigger_delay_ticks;
     uint32_t trigger_ticks;
+    uint32_t total_moves;
 };
 static inline void lensfw_unpack_start(const uint8_t *p, struct lensfw_msg_start *m)
 {
     m->trigger_delay_ticks = lensfw_get_u32(p + 0);
     m->trigger_ticks = lensfw_get_u32(p + 4);
+    m->total_moves = lensfw_get_u32(p + 8);
 }
 static inline uint8_t lensfw_pack_start(uint8_t *p, const struct lensfw_msg_start *m)
 {
     lensfw_put_u32(p + 0, m->trigger_delay_ticks);
     lensfw_put_u32(p + 4, m->trigger_ticks);
-    return 8u;
+    lensfw_put_u32(p + 8, m->total_moves);
+    return 12u;
 }
 
 struct lensfw_msg_status {
@@ -310,6 +317,8 @@ struct lensfw_msg_status {
     int16_t drive_y_duty;
     uint8_t trigger;
     uint16_t telemetry_dropped;
+    uint32_t program_start_tick;
+    uint32_t program_moves;
 };
 static inline void lensfw_unpack_status(const uint8_t *p, struct lensfw_msg_status *m)
 {
@@ -325,6 +334,8 @@ static inline void lensfw_unpack_status(const uint8_t *p, struct lensfw_msg_stat
     m->drive_y_duty = lensfw_get_i16(p + 22);
     m->trigger = p[24];
     m->telemetry_dropped = lensfw_get_u16(p + 25);
+    m->program_start_tick = lensfw_get_u32(p + 27);
+    m->program_moves = lensfw_get_u32(p + 31);
 }
 static inline uint8_t lensfw_pack_status(uint8_t *p, const struct lensfw_msg_status *m)
 {
@@ -340,7 +351,9 @@ static inline uint8_t lensfw_pack_status(uint8_t *p, const struct lensfw_msg_sta
     lensfw_put_u16(p + 22, (uint16_t)m->drive_y_duty);
     p[24] = m->trigger;
     lensfw_put_u16(p + 25, m->telemetry_dropped);
-    return 27u;
+    lensfw_put_u32(p + 27, m->program_start_tick);
+    lensfw_put_u32(p + 31, m->program_moves);
+    return 35u;
 }
 
 struct lensfw_msg_telemetry_enable {
@@ -397,22 +410,22 @@ struct lensfw_msg_program_done {
     uint32_t tick;
     uint8_t reason;
     uint8_t fault;
-    uint16_t commands;
+    uint32_t commands;
 };
 static inline void lensfw_unpack_program_done(const uint8_t *p, struct lensfw_msg_program_done *m)
 {
     m->tick = lensfw_get_u32(p + 0);
     m->reason = p[4];
     m->fault = p[5];
-    m->commands = lensfw_get_u16(p + 6);
+    m->commands = lensfw_get_u32(p + 6);
 }
 static inline uint8_t lensfw_pack_program_done(uint8_t *p, const struct lensfw_msg_program_done *m)
 {
     lensfw_put_u32(p + 0, m->tick);
     p[4] = m->reason;
     p[5] = m->fault;
-    lensfw_put_u16(p + 6, m->commands);
-    return 8u;
+    lensfw_put_u32(p + 6, m->commands);
+    return 10u;
 }
 
 struct lensfw_msg_fault_report {

@@ -28,7 +28,7 @@ struct lensfw_sequencer {
     uint32_t acc[2];        /* Bresenham remainder accumulators */
     int32_t slope_q8[2];    /* slope of `current`, positions/tick Q.8 (0 for a one-tick move) */
     uint8_t active;         /* 1 while `current` executes */
-    uint16_t executed;      /* moves started since the program began */
+    uint32_t executed;      /* moves started since the program began */
 };
 
 void lensfw_seq_init(struct lensfw_sequencer *seq);

@@ -154,7 +154,7 @@ int main(void)
 {
     struct lensfw_msg_move_now jump = {(int32_t)1000 * 256, (int32_t)2048 * 256};
     struct lensfw_msg_move_linear ramp = {(int32_t)3000 * 256, (int32_t)2500 * 256, 2u * TICKS_PER_SCENARIO};
-    struct lensfw_msg_start start = {0u, 0u};
+    struct lensfw_msg_start start = {0u, 0u, 0u};
     struct lensfw_msg_telemetry_enable telemetry = {1u, 1u};
     lensfw_init(&controller, &bench_hal);
     report("calibration-loop-of-4", instructions_per_calibration_iteration());

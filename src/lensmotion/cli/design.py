@@ -290,6 +290,11 @@ def run(args):
     optics = optics_from_args(args)
     program = build_program(args)
     summary = summarize_program(program, optics=optics)
+    scaled = program.design.get("scaled_to_limits")
+    if scaled:
+        import sys
+
+        print(f"lensmotion design: note: {scaled['note']}", file=sys.stderr)
     if args.save:
         program.save(args.save)
     if args.plot:
@@ -298,6 +303,7 @@ def run(args):
         save_figure(design_figure(program, optics=optics), args.plot)
     if args.json:
         data = summary.to_dict()
+        data["scaled_to_limits"] = scaled
         if args.commands:
             data["commands"] = [str(message) for message in program.to_messages()]
         print(json.dumps(data))

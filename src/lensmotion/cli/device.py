@@ -144,6 +144,8 @@ def status_rows(status):
         ("state", status["state"]),
         ("fault", status["fault"]),
         ("queued commands", str(status["queue_depth"])),
+        ("last program", "none since reset" if not status["program_start_tick"] else
+         f"started on tick {status['program_start_tick']}, {status['program_moves']} moves run"),
         ("controller tick", f"{status['tick']} ({status['tick'] * units.TICK_S:.3f} s since reset)"),
         ("reference position", f"X {reference[0]:.2f}  Y {reference[1]:.2f} positions"),
         ("measured position", f"X {status['measured_x_positions']}  Y {status['measured_y_positions']} positions"),
