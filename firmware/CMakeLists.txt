@@ -17,7 +17,8 @@ set(LENSFW_CORE_SOURCES
     ${CMAKE_CURRENT_SOURCE_DIR}/src/sequencer.c
     ${CMAKE_CURRENT_SOURCE_DIR}/src/lensfw.c
     ${CMAKE_CURRENT_SOURCE_DIR}/src/tick.c
-    ${CMAKE_CURRENT_SOURCE_DIR}/src/commands.c)
+    ${CMAKE_CURRENT_SOURCE_DIR}/src/commands.c
+    ${CMAKE_CURRENT_SOURCE_DIR}/src/store.c)
 
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   set(LENSFW_WARNINGS -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Werror)

@@ -13,7 +13,7 @@
 
 /* ---- sending -------------------------------------------------------------------------------------------- */
 
-static void send(struct lensfw *fw, uint8_t msg_id, const uint8_t *payload, uint8_t payload_len)
+void lensfw_send(struct lensfw *fw, uint8_t msg_id, const uint8_t *payload, uint8_t payload_len)
 {
     uint8_t frame[LENSFW_FRAME_MAX_BYTES];
     uint8_t len = lensfw_frame_build(frame, fw->link.tx_seq, msg_id, payload, payload_len);
@@ -37,7 +37,7 @@ static void send_ack(struct lensfw *fw, uint8_t seq, uint8_t result)
     msg.seq = seq;
     msg.result = result;
     msg.queue_free = (uint8_t)(LENSFW_QUEUE_CAPACITY - lensfw_seq_depth(&fw->seq));
-    send(fw, LENSFW_MSG_ACK, payload, lensfw_pack_ack(payload, &msg));
+    lensfw_send(fw, LENSFW_MSG_ACK, payload, lensfw_pack_ack(payload, &msg));
 }
 
 static void send_nak(struct lensfw *fw, uint8_t seq, uint8_t error)
@@ -47,7 +47,7 @@ static void send_nak(struct lensfw *fw, uint8_t seq, uint8_t error)
     msg.seq = seq;
     msg.error = error;
     msg.expected_seq = (uint8_t)(fw->link.last_seq + 1u);
-    send(fw, LENSFW_MSG_NAK, payload, lensfw_pack_nak(payload, &msg));
+    lensfw_send(fw, LENSFW_MSG_NAK, payload, lensfw_pack_nak(payload, &msg));
     if (fw->link.rx_errors < 0xffffu) {
         fw->link.rx_errors++;
     }
@@ -62,7 +62,7 @@ static void send_identify_response(struct lensfw *fw)
     msg.abi_version = LENSFW_ABI_VERSION;
     msg.tick_hz = LENSFW_TICK_HZ;
     msg.queue_capacity = LENSFW_QUEUE_CAPACITY;
-    send(fw, LENSFW_MSG_IDENTIFY_RESPONSE, payload, lensfw_pack_identify_response(payload, &msg));
+    lensfw_send(fw, LENSFW_MSG_IDENTIFY_RESPONSE, payload, lensfw_pack_identify_response(payload, &msg));
 }
 
 static void send_status(struct lensfw *fw)
@@ -86,7 +86,7 @@ static void send_status(struct lensfw *fw)
     msg.program_start_tick = control->program_start_tick;
     msg.program_moves = fw->seq.executed;
     hal_critical_exit(fw->hal);
-    send(fw, LENSFW_MSG_STATUS, payload, lensfw_pack_status(payload, &msg));
+    lensfw_send(fw, LENSFW_MSG_STATUS, payload, lensfw_pack_status(payload, &msg));
 }
 
 /* ---- handlers (one per host-to-firmware message of messages.txt; prototypes in dispatch_gen.h) ----------- */
@@ -107,11 +107,21 @@ static uint8_t faulted(const struct lensfw *fw)
     return (uint8_t)(fw->control.state == LENSFW_STATE_FAULT || fw->request.fault != LENSFW_FAULT_NONE);
 }
 
+/* The queue belongs to the stored program while it is armed or running. */
+static uint8_t stored_program_owns_queue(const struct lensfw *fw)
+{
+    return (uint8_t)(fw->store.armed_mode || fw->request.arm || fw->control.state == LENSFW_STATE_ARMED ||
+                     fw->control.input.stored_run);
+}
+
 static uint8_t enqueue_move(struct lensfw *fw, int32_t x_q8, int32_t y_q8, uint32_t duration_ticks)
 {
     int32_t target[2];
     if (faulted(fw)) {
         return LENSFW_RESULT_FAULTED;
+    }
+    if (stored_program_owns_queue(fw)) {
+        return LENSFW_RESULT_BAD_STATE;
     }
     if (!in_window(x_q8) || !in_window(y_q8)) {
         return LENSFW_RESULT_OUT_OF_WINDOW;
@@ -207,7 +217,8 @@ uint8_t lensfw_on_start(struct lensfw *fw, const struct lensfw_msg_start *m)
     if (faulted(fw)) {
         return LENSFW_RESULT_FAULTED;
     }
-    if (fw->control.state != LENSFW_STATE_IDLE || fw->request.start || lensfw_seq_depth(&fw->seq) == 0u) {
+    if (fw->control.state != LENSFW_STATE_IDLE || fw->request.start || lensfw_seq_depth(&fw->seq) == 0u ||
+        stored_program_owns_queue(fw)) {
         return LENSFW_RESULT_BAD_STATE;
     }
     if (m->total_moves != 0u && m->total_moves < lensfw_seq_depth(&fw->seq)) {
@@ -222,6 +233,7 @@ uint8_t lensfw_on_start(struct lensfw *fw, const struct lensfw_msg_start *m)
 
 uint8_t lensfw_on_stop(struct lensfw *fw)
 {
+    fw->store.armed_mode = 0; /* a stop also disarms the stored program */
     fw->request.stop = 1;
     return LENSFW_RESULT_OK;
 }
@@ -321,7 +333,7 @@ static void send_notifications(struct lensfw *fw)
         msg.axis = notice->fault_axis;
         notice->fault_pending = 0;
         hal_critical_exit(fw->hal);
-        send(fw, LENSFW_MSG_FAULT_REPORT, payload, lensfw_pack_fault_report(payload, &msg));
+        lensfw_send(fw, LENSFW_MSG_FAULT_REPORT, payload, lensfw_pack_fault_report(payload, &msg));
     }
     if (notice->done_pending) {
         uint8_t payload[LENSFW_MSG_PROGRAM_DONE_SIZE];
@@ -333,7 +345,7 @@ static void send_notifications(struct lensfw *fw)
         msg.commands = notice->done_commands;
         notice->done_pending = 0;
         hal_critical_exit(fw->hal);
-        send(fw, LENSFW_MSG_PROGRAM_DONE, payload, lensfw_pack_program_done(payload, &msg));
+        lensfw_send(fw, LENSFW_MSG_PROGRAM_DONE, payload, lensfw_pack_program_done(payload, &msg));
     }
 }
 
@@ -360,7 +372,7 @@ static void drain_telemetry(struct lensfw *fw)
         LENSFW_BARRIER();
         tail = (uint8_t)((tail + 1u) & TELEMETRY_WRAP);
         telemetry->tail = tail;
-        send(fw, LENSFW_MSG_TELEMETRY, payload, lensfw_pack_telemetry(payload, &msg));
+        lensfw_send(fw, LENSFW_MSG_TELEMETRY, payload, lensfw_pack_telemetry(payload, &msg));
     }
 }
 
@@ -383,6 +395,7 @@ void lensfw_poll(struct lensfw *fw)
             drain_rx(fw);
         }
     }
+    lensfw_store_poll(fw);
     send_notifications(fw);
     drain_telemetry(fw);
 }

@@ -36,4 +36,5 @@ void lensfw_init(struct lensfw *fw, struct lensfw_hal *hal)
     fw->telemetry.decimation = 1;
     lensfw_seq_init(&fw->seq);
     lensfw_rx_init(&fw->link.rx);
+    lensfw_store_boot(fw);
 }

@@ -16,6 +16,7 @@ static void end_program(struct lensfw *fw, uint8_t reason)
     notice->done_commands = fw->seq.executed;
     notice->done_pending = 1;
     fw->control.trigger = 0;
+    fw->control.input.stored_run = 0;
 }
 
 /* Latch a fault: the queue is dropped, the program ends, the trigger drops, and the reference goes to the centre,
@@ -34,6 +35,9 @@ static void latch_fault_at(struct lensfw *fw, uint8_t code, uint8_t axis, uint8_
     control->error_ticks[0] = 0;
     control->error_ticks[1] = 0;
     fw->request.start = 0;
+    fw->request.arm = 0;
+    control->input.stored_run = 0;
+    control->input.countdown = 0;
     fw->notice.fault_axis = axis;
     fw->notice.fault_tick = control->tick;
     fw->notice.fault_pending = 1;
@@ -70,10 +74,13 @@ static void handle_requests(struct lensfw *fw)
     if (request->stop) {
         request->stop = 0;
         request->start = 0;
+        request->arm = 0;
         if (control->state != LENSFW_STATE_FAULT) {
             uint8_t was_running = (uint8_t)(control->state == LENSFW_STATE_RUNNING);
             lensfw_seq_clear(&fw->seq);
             control->state = LENSFW_STATE_IDLE;
+            control->input.stored_run = 0;
+            control->input.countdown = 0;
             if (was_running) {
                 end_program(fw, LENSFW_DONE_REASON_STOPPED);
             }
@@ -85,9 +92,91 @@ static void handle_requests(struct lensfw *fw)
             control->state = LENSFW_STATE_RUNNING;
             control->program_tick = 0;
             control->program_start_tick = control->tick;
+            control->input.stored_run = 0;
             fw->seq.executed = 0;
             control->trigger = 0;
         }
+    }
+    if (request->arm) {
+        /* The main loop queued the stored program's first moves: run its preamble, then wait for the edge. */
+        const struct lensfw_store_header *header = &fw->store.header;
+        request->arm = 0;
+        if (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u) {
+            control->state = LENSFW_STATE_ARMED;
+            control->input.stored_run = 1;
+            control->input.edge = header->input_edge;
+            control->input.preamble_moves = header->preamble_moves;
+            control->input.delay_ticks = header->input_delay_ticks;
+            control->input.countdown = 0;
+            control->trigger_delay_ticks = header->trigger_delay_ticks;
+            control->trigger_ticks = header->trigger_ticks;
+            control->total_moves = header->moves;
+            fw->seq.executed = 0;
+            control->trigger = 0;
+        }
+    }
+    if (request->disarm) {
+        request->disarm = 0;
+        if (control->state == LENSFW_STATE_ARMED) {
+            lensfw_seq_clear(&fw->seq);
+            control->state = LENSFW_STATE_IDLE;
+            control->input.stored_run = 0;
+            control->input.countdown = 0;
+        }
+    }
+}
+
+static void begin_stored_run(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    control->state = LENSFW_STATE_RUNNING;
+    control->program_tick = 0;
+    control->program_start_tick = control->tick;
+    control->trigger = 0;
+    control->input.countdown = 0;
+    if (control->input.runs < 0xffffffffu) {
+        control->input.runs++;
+    }
+}
+
+/* Whether the armed program's preamble (the move to the start and the settling) has run. */
+static uint8_t preamble_done(const struct lensfw *fw)
+{
+    return (uint8_t)(fw->seq.executed >= fw->control.input.preamble_moves && !fw->seq.active);
+}
+
+/* Sample the trigger input; the armed program starts on the tick that sees its edge (after the delay, if any), so
+ * the first move's reference is out within one tick of the edge. */
+static void watch_trigger_input(struct lensfw *fw)
+{
+    struct lensfw_trigger_input *input = &fw->control.input;
+    uint8_t level = (uint8_t)(hal_trigger_input_read(fw->hal) != 0u);
+    uint8_t edge = 0;
+    if (input->primed) {
+        edge = (uint8_t)(input->edge == LENSFW_EDGE_RISING ? (level && !input->level) : (!level && input->level));
+    }
+    input->level = level;
+    input->primed = 1;
+    if (input->countdown != 0u) {
+        if (edge && input->edges_ignored < 0xffffffffu) {
+            input->edges_ignored++;
+        }
+        if (--input->countdown == 0u) {
+            begin_stored_run(fw);
+        }
+        return;
+    }
+    if (!edge) {
+        return;
+    }
+    if (fw->control.state == LENSFW_STATE_ARMED && preamble_done(fw)) {
+        if (input->delay_ticks == 0u) {
+            begin_stored_run(fw);
+        } else {
+            input->countdown = input->delay_ticks;
+        }
+    } else if (input->edges_ignored < 0xffffffffu) {
+        input->edges_ignored++;
     }
 }
 
@@ -96,6 +185,12 @@ static void run_program(struct lensfw *fw)
     struct lensfw_control *control = &fw->control;
     control->ref_slope_q8[0] = 0;
     control->ref_slope_q8[1] = 0;
+    if (control->state == LENSFW_STATE_ARMED) {
+        if (!preamble_done(fw) && !lensfw_seq_step(&fw->seq, control->ref_q8, control->ref_slope_q8)) {
+            latch_fault_at(fw, LENSFW_FAULT_UNDERRUN, 0xffu, 1u);
+        }
+        return;
+    }
     if (control->state != LENSFW_STATE_RUNNING) {
         return;
     }
@@ -122,8 +217,10 @@ static void run_program(struct lensfw *fw)
 static void check_watchdog(struct lensfw *fw)
 {
     struct lensfw_control *control = &fw->control;
-    uint8_t armed = (uint8_t)(control->state == LENSFW_STATE_RUNNING ||
-                              (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u));
+    /* Armed while a host program is loaded or running; a stored program needs no host. */
+    uint8_t armed = (uint8_t)((control->state == LENSFW_STATE_RUNNING ||
+                               (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u)) &&
+                              !control->input.stored_run && !fw->request.arm);
     if (!armed) {
         fw->request.frame_seen = 0;
         control->watchdog_count = 0;
@@ -174,6 +271,7 @@ static void record_telemetry(struct lensfw *fw, uint8_t saturated)
     sample->flags = (uint8_t)((control->trigger ? LENSFW_TELEMETRY_FLAG_TRIGGER : 0u) |
                               (control->state == LENSFW_STATE_RUNNING ? LENSFW_TELEMETRY_FLAG_RUNNING : 0u) |
                               (control->state == LENSFW_STATE_FAULT ? LENSFW_TELEMETRY_FLAG_FAULT : 0u) |
+                              (control->state == LENSFW_STATE_ARMED ? LENSFW_TELEMETRY_FLAG_ARMED : 0u) |
                               (saturated ? LENSFW_TELEMETRY_FLAG_SATURATED : 0u));
     LENSFW_BARRIER();
     telemetry->head = (uint8_t)((head + 1u) & TELEMETRY_WRAP);
@@ -190,6 +288,7 @@ void lensfw_tick(struct lensfw *fw)
         control->measured_positions[axis] = hal_adc_read(fw->hal, axis);
     }
     handle_requests(fw);
+    watch_trigger_input(fw);
     run_program(fw);
     check_watchdog(fw);
     for (axis = 0; axis < LENSFW_AXES; ++axis) {

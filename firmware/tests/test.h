@@ -50,6 +50,15 @@ TEST_NORETURN int test_pass(const char *name);
  * a check). Small enough for the AVR run. */
 #define TEST_TX_BYTES 512u
 
+/* The test HAL's program store, in moves: more than the move queue holds on the host, a little on the AVR's 8 KiB
+ * of RAM. */
+#if defined(__AVR__)
+#define TEST_STORE_MOVES 24u
+#else
+#define TEST_STORE_MOVES 200u
+#endif
+#define TEST_STORE_BYTES (64u + 12u * TEST_STORE_MOVES)
+
 /* The test HAL: ADC values set by the test, outputs and transmitted bytes recorded. */
 struct lensfw_hal {
     uint16_t adc[2];
@@ -61,6 +70,9 @@ struct lensfw_hal {
     uint8_t tx[TEST_TX_BYTES];
     uint16_t tx_len;
     uint16_t tx_space_limit; /* 0 = the whole buffer */
+    uint8_t trigger_input;   /* level of the trigger input */
+    uint8_t store[TEST_STORE_BYTES];
+    uint8_t store_fail;      /* 1: erase and program report failure */
 };
 
 /* A frame the firmware sent, decoded from hal->tx. */

@@ -508,6 +508,245 @@ static void test_streaming_and_underrun(void)
     CHECK_EQ(fw.control.ref_q8[0], Q8(1020)); /* still no jump after the fault is cleared */
 }
 
+/* ---- stored programs ---- */
+
+static uint8_t store_begin(uint32_t moves, uint32_t preamble, uint32_t trigger_ticks, uint8_t edge,
+                           uint32_t input_delay, uint8_t arm_at_boot)
+{
+    uint8_t p[LENSFW_MSG_STORE_BEGIN_SIZE];
+    struct lensfw_msg_store_begin m;
+    m.moves = moves;
+    m.preamble_moves = preamble;
+    m.trigger_delay_ticks = 0;
+    m.trigger_ticks = trigger_ticks;
+    m.input_edge = edge;
+    m.input_delay_ticks = input_delay;
+    m.arm_at_boot = arm_at_boot;
+    return command(LENSFW_MSG_STORE_BEGIN, p, lensfw_pack_store_begin(p, &m));
+}
+
+/* Store one move and fold its 12-byte little-endian record into *crc, as the host computes it. */
+static uint8_t store_move(int32_t x_q8, int32_t y_q8, uint32_t ticks, uint32_t *crc)
+{
+    uint8_t p[LENSFW_MSG_STORE_MOVE_SIZE];
+    struct lensfw_msg_store_move m;
+    m.x_positions_q8 = x_q8;
+    m.y_positions_q8 = y_q8;
+    m.duration_ticks = ticks;
+    lensfw_pack_store_move(p, &m); /* the payload is the record's byte layout */
+    *crc = lensfw_crc32_update(*crc, p, LENSFW_STORE_RECORD_BYTES);
+    return command(LENSFW_MSG_STORE_MOVE, p, LENSFW_MSG_STORE_MOVE_SIZE);
+}
+
+static uint8_t store_commit(uint32_t crc)
+{
+    uint8_t p[LENSFW_MSG_STORE_COMMIT_SIZE];
+    struct lensfw_msg_store_commit m;
+    m.crc32 = crc;
+    return command(LENSFW_MSG_STORE_COMMIT, p, lensfw_pack_store_commit(p, &m));
+}
+
+static uint8_t arm_stored(uint8_t enable)
+{
+    uint8_t p[LENSFW_MSG_ARM_STORED_SIZE];
+    struct lensfw_msg_arm_stored m;
+    m.enable = enable;
+    return command(LENSFW_MSG_ARM_STORED, p, lensfw_pack_arm_stored(p, &m));
+}
+
+static struct lensfw_msg_stored_program get_stored(void)
+{
+    struct lensfw_msg_stored_program m;
+    CHECK_EQ(command(LENSFW_MSG_GET_STORED, NULL, 0), LENSFW_RESULT_OK);
+    CHECK_EQ(frames[1].id, LENSFW_MSG_STORED_PROGRAM);
+    lensfw_unpack_stored_program(frames[1].payload, &m);
+    return m;
+}
+
+/* A 3-move program: a jump to X 1000 (the preamble), then 10 ticks to 1010 and 10 back. Returns its CRC. */
+static uint32_t store_three_moves(uint8_t edge, uint32_t input_delay, uint8_t arm_at_boot)
+{
+    uint32_t crc = 0;
+    CHECK_EQ(store_begin(3, 1, 5, edge, input_delay, arm_at_boot), LENSFW_RESULT_OK);
+    CHECK_EQ(store_move(Q8(1000), Q8(2048), 1, &crc), LENSFW_RESULT_OK);
+    CHECK_EQ(store_move(Q8(1010), Q8(2048), 10, &crc), LENSFW_RESULT_OK);
+    CHECK_EQ(store_move(Q8(1000), Q8(2048), 10, &crc), LENSFW_RESULT_OK);
+    return crc;
+}
+
+static void test_crc32(void)
+{
+    static const uint8_t check[9] = {'1', '2', '3', '4', '5', '6', '7', '8', '9'};
+    CHECK_EQ(lensfw_crc32_update(0u, check, 9u), 0xcbf43926u); /* the CRC-32 check value */
+    CHECK_EQ(lensfw_crc32_update(lensfw_crc32_update(0u, check, 4u), check + 4, 5u), 0xcbf43926u);
+}
+
+static void test_stored_program_runs_on_the_trigger_input(void)
+{
+    struct lensfw_msg_stored_program info;
+    uint32_t crc;
+    uint32_t edge_tick;
+    setup();
+    info = get_stored();
+    CHECK_EQ(info.valid, 0);
+    CHECK_EQ(info.capacity_moves, TEST_STORE_MOVES);
+    crc = store_three_moves(LENSFW_EDGE_FALLING, 0, 1);
+    CHECK_EQ(store_commit(crc ^ 1u), LENSFW_RESULT_CRC_MISMATCH);
+    CHECK_EQ(get_stored().valid, 0);
+    crc = store_three_moves(LENSFW_EDGE_FALLING, 0, 1);
+    CHECK_EQ(store_commit(crc), LENSFW_RESULT_OK);
+    info = get_stored();
+    CHECK_EQ(info.valid, 1);
+    CHECK_EQ(info.moves, 3);
+    CHECK_EQ(info.preamble_moves, 1);
+    CHECK_EQ(info.crc32, crc);
+    CHECK_EQ(info.trigger_ticks, 5);
+    CHECK_EQ(info.input_edge, LENSFW_EDGE_FALLING);
+    CHECK_EQ(info.arm_at_boot, 1);
+    CHECK_EQ(info.armed, 0);
+    /* Power cycle with the store kept: armed at boot, the preamble runs, the lens waits at the start. */
+    lensfw_init(&fw, &hal);
+    fw.config.axis[0].max_error_positions = 0;
+    fw.config.axis[1].max_error_positions = 0;
+    next_seq = 0;
+    test_ticks(&fw, 3);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_ARMED);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1000));
+    CHECK_EQ(hal.trigger, 0);
+    /* No host: no watchdog while armed. */
+    test_ticks(&fw, 2u * LENSFW_DEFAULT_WATCHDOG_TICKS);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_ARMED);
+    /* A host program is refused: the queue is the stored program's. */
+    CHECK_EQ(move_linear(Q8(1100), Q8(2048), 5), LENSFW_RESULT_BAD_STATE);
+    CHECK_EQ(start_streamed(0, 0, 0), LENSFW_RESULT_BAD_STATE);
+    CHECK_EQ(store_begin(3, 1, 5, LENSFW_EDGE_FALLING, 0, 0), LENSFW_RESULT_BAD_STATE);
+    /* A rising edge does nothing; the falling edge starts the program on the tick that sees it. */
+    hal.trigger_input = 0;
+    test_ticks(&fw, 1);
+    edge_tick = fw.control.tick;
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.program_start_tick, edge_tick);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1001)); /* the first exposure move's first tick: latency under one tick */
+    CHECK_EQ(hal.trigger, 1);
+    hal.trigger_input = 1;
+    test_ticks(&fw, 2);
+    hal.trigger_input = 0; /* an edge while running is counted, not run */
+    test_ticks(&fw, 2);
+    hal.trigger_input = 1;
+    test_ticks(&fw, 1);
+    CHECK_EQ(hal.trigger, 0); /* trigger_ticks 5 */
+    test_ticks(&fw, 14);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1000));
+    test_ticks(&fw, 3);
+    /* Completed, then armed again at once: the lens waits at the start for the next edge. */
+    CHECK_EQ(fw.control.state, LENSFW_STATE_ARMED);
+    info = get_stored();
+    CHECK_EQ(info.armed, 1);
+    CHECK_EQ(info.runs, 1);
+    CHECK_EQ(info.edges_ignored, 1);
+    hal.trigger_input = 0;
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(get_stored().runs, 2);
+    /* stop ends the run and disarms. */
+    CHECK_EQ(command(LENSFW_MSG_STOP, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 3);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(get_stored().armed, 0);
+    CHECK_EQ(move_linear(Q8(1100), Q8(2048), 5), LENSFW_RESULT_OK); /* the host has the queue again */
+}
+
+static void test_stored_program_delay_disarm_and_refusals(void)
+{
+    uint32_t crc = 0;
+    uint32_t refused_crc;
+    uint32_t edge_tick;
+    setup();
+    CHECK_EQ(arm_stored(1), LENSFW_RESULT_BAD_STATE); /* nothing stored */
+    CHECK_EQ(store_move(Q8(1000), Q8(2048), 1, &crc), LENSFW_RESULT_BAD_STATE); /* no store_begin */
+    CHECK_EQ(store_begin(TEST_STORE_MOVES + 1u, 0, 0, LENSFW_EDGE_RISING, 0, 0), LENSFW_RESULT_BAD_ARGUMENT);
+    CHECK_EQ(store_begin(2, 3, 0, LENSFW_EDGE_RISING, 0, 0), LENSFW_RESULT_BAD_ARGUMENT); /* preamble > moves */
+    CHECK_EQ(store_begin(2, 0, 0, 2, 0, 0), LENSFW_RESULT_BAD_ARGUMENT);                   /* no such edge */
+    crc = 0;
+    CHECK_EQ(store_begin(2, 0, 0, LENSFW_EDGE_RISING, 3, 0), LENSFW_RESULT_OK);
+    CHECK_EQ(store_move(Q8(100), Q8(2048), 1, &crc), LENSFW_RESULT_OUT_OF_WINDOW);
+    CHECK_EQ(store_move(Q8(1000), Q8(2048), 0, &crc), LENSFW_RESULT_BAD_ARGUMENT);
+    crc = 0;
+    CHECK_EQ(store_move(Q8(1000), Q8(2048), 1, &crc), LENSFW_RESULT_OK);
+    CHECK_EQ(store_commit(crc), LENSFW_RESULT_BAD_STATE); /* one of two moves */
+    crc = 0;
+    CHECK_EQ(store_begin(2, 0, 0, LENSFW_EDGE_RISING, 3, 0), LENSFW_RESULT_OK);
+    CHECK_EQ(store_move(Q8(1000), Q8(2048), 1, &crc), LENSFW_RESULT_OK);
+    CHECK_EQ(store_move(Q8(1004), Q8(2048), 4, &crc), LENSFW_RESULT_OK);
+    refused_crc = crc;
+    CHECK_EQ(store_move(Q8(1004), Q8(2048), 4, &refused_crc), LENSFW_RESULT_BAD_STATE); /* a third */
+    CHECK_EQ(store_commit(crc), LENSFW_RESULT_OK);
+    /* Not armed at boot; armed by the host. No preamble: the lens waits where it is. */
+    hal.trigger_input = 0;
+    test_ticks(&fw, 2);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(arm_stored(1), LENSFW_RESULT_OK);
+    test_ticks(&fw, 2);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_ARMED);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(2048));
+    /* Rising edge, 3 ticks of delay: the jump to 1000 comes on the third tick after the edge's. */
+    hal.trigger_input = 1;
+    test_ticks(&fw, 1);
+    edge_tick = fw.control.tick;
+    CHECK_EQ(fw.control.state, LENSFW_STATE_ARMED);
+    test_ticks(&fw, 2);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(2048));
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.program_start_tick, edge_tick + 3u);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(1000));
+    test_ticks(&fw, 8);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_ARMED); /* again */
+    /* Disarm while waiting: the queued program is dropped and the host has the queue. */
+    CHECK_EQ(arm_stored(0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 0);
+    CHECK_EQ(move_linear(Q8(1100), Q8(2048), 5), LENSFW_RESULT_OK);
+    CHECK_EQ(arm_stored(1), LENSFW_RESULT_BAD_STATE); /* a host program is queued */
+    /* A flipped bit in the stored records: not valid after the next power-on. */
+    hal.store[LENSFW_STORE_RECORDS_OFFSET + 5u] ^= 0x01u;
+    lensfw_init(&fw, &hal);
+    next_seq = 0;
+    CHECK_EQ(get_stored().valid, 0);
+    /* A store that will not program. */
+    hal.store_fail = 1;
+    CHECK_EQ(store_begin(2, 0, 0, LENSFW_EDGE_RISING, 0, 0), LENSFW_RESULT_STORE_FAILED);
+    hal.store_fail = 0;
+}
+
+#if TEST_STORE_MOVES > LENSFW_QUEUE_CAPACITY
+/* A stored program longer than the move queue is fed from the store while it runs, with no underrun. */
+static void test_long_stored_program(void)
+{
+    uint32_t crc = 0;
+    uint32_t i;
+    uint32_t moves = TEST_STORE_MOVES;
+    setup();
+    CHECK_EQ(store_begin(moves, 0, 0, LENSFW_EDGE_FALLING, 0, 0), LENSFW_RESULT_OK);
+    for (i = 0; i < moves; ++i) {
+        CHECK_EQ(store_move(Q8(1000 + (int32_t)(i % 2u)), Q8(2048), 1, &crc), LENSFW_RESULT_OK);
+    }
+    CHECK_EQ(store_commit(crc), LENSFW_RESULT_OK);
+    CHECK_EQ(arm_stored(1), LENSFW_RESULT_OK);
+    test_ticks(&fw, 2);
+    hal.trigger_input = 0;
+    for (i = 0; i < moves; ++i) {
+        test_ticks(&fw, 1);
+        CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+        CHECK_EQ(fw.control.ref_q8[0], Q8(1000 + (int32_t)(i % 2u)));
+    }
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_NONE);
+    CHECK_EQ(fw.notice.done_commands, moves);
+}
+#endif
+
 int main(void)
 {
     test_sequence_numbers();
@@ -518,5 +757,11 @@ int main(void)
     test_telemetry();
     test_streaming_and_underrun();
     test_resent_window();
+    test_crc32();
+    test_stored_program_runs_on_the_trigger_input();
+    test_stored_program_delay_disarm_and_refusals();
+#if TEST_STORE_MOVES > LENSFW_QUEUE_CAPACITY
+    test_long_stored_program();
+#endif
     return test_pass("test_core");
 }

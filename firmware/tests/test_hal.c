@@ -6,6 +6,8 @@
 void test_hal_init(struct lensfw_hal *hal)
 {
     memset(hal, 0, sizeof(*hal));
+    memset(hal->store, 0xff, sizeof(hal->store));
+    hal->trigger_input = 1;
     hal->adc[0] = LENSFW_CENTRE_POSITION;
     hal->adc[1] = LENSFW_CENTRE_POSITION;
 }
@@ -54,6 +56,44 @@ void hal_critical_enter(struct lensfw_hal *hal)
 void hal_critical_exit(struct lensfw_hal *hal)
 {
     (void)hal;
+}
+
+uint8_t hal_trigger_input_read(struct lensfw_hal *hal)
+{
+    return hal->trigger_input;
+}
+
+uint32_t hal_store_size(struct lensfw_hal *hal)
+{
+    return (uint32_t)sizeof(hal->store);
+}
+
+uint8_t hal_store_erase(struct lensfw_hal *hal)
+{
+    if (hal->store_fail) {
+        return 0;
+    }
+    memset(hal->store, 0xff, sizeof(hal->store));
+    return 1;
+}
+
+uint8_t hal_store_program(struct lensfw_hal *hal, uint32_t offset, const uint8_t *data, uint16_t len)
+{
+    uint16_t i;
+    CHECK(offset + len <= sizeof(hal->store));
+    if (hal->store_fail) {
+        return 0;
+    }
+    for (i = 0; i < len; ++i) {
+        hal->store[offset + i] &= data[i]; /* NOR flash: programming only clears bits */
+    }
+    return 1;
+}
+
+void hal_store_read(struct lensfw_hal *hal, uint32_t offset, uint8_t *out, uint16_t len)
+{
+    CHECK(offset + len <= sizeof(hal->store));
+    memcpy(out, hal->store + offset, len);
 }
 
 void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)

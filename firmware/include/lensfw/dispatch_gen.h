@@ -22,6 +22,11 @@ uint8_t lensfw_on_stop(struct lensfw *fw);
 uint8_t lensfw_on_clear_fault(struct lensfw *fw);
 uint8_t lensfw_on_get_status(struct lensfw *fw);
 uint8_t lensfw_on_telemetry_enable(struct lensfw *fw, const struct lensfw_msg_telemetry_enable *m);
+uint8_t lensfw_on_store_begin(struct lensfw *fw, const struct lensfw_msg_store_begin *m);
+uint8_t lensfw_on_store_move(struct lensfw *fw, const struct lensfw_msg_store_move *m);
+uint8_t lensfw_on_store_commit(struct lensfw *fw, const struct lensfw_msg_store_commit *m);
+uint8_t lensfw_on_get_stored(struct lensfw *fw);
+uint8_t lensfw_on_arm_stored(struct lensfw *fw, const struct lensfw_msg_arm_stored *m);
 
 /* Payload size of a host-to-firmware message, or -1 for an id the firmware does not accept. */
 static inline int16_t lensfw_h2f_payload_size(uint8_t msg_id)
@@ -38,6 +43,11 @@ static inline int16_t lensfw_h2f_payload_size(uint8_t msg_id)
     case LENSFW_MSG_CLEAR_FAULT: return LENSFW_MSG_CLEAR_FAULT_SIZE;
     case LENSFW_MSG_GET_STATUS: return LENSFW_MSG_GET_STATUS_SIZE;
     case LENSFW_MSG_TELEMETRY_ENABLE: return LENSFW_MSG_TELEMETRY_ENABLE_SIZE;
+    case LENSFW_MSG_STORE_BEGIN: return LENSFW_MSG_STORE_BEGIN_SIZE;
+    case LENSFW_MSG_STORE_MOVE: return LENSFW_MSG_STORE_MOVE_SIZE;
+    case LENSFW_MSG_STORE_COMMIT: return LENSFW_MSG_STORE_COMMIT_SIZE;
+    case LENSFW_MSG_GET_STORED: return LENSFW_MSG_GET_STORED_SIZE;
+    case LENSFW_MSG_ARM_STORED: return LENSFW_MSG_ARM_STORED_SIZE;
     default: return -1;
     }
 }
@@ -80,6 +90,27 @@ static inline uint8_t lensfw_h2f_dispatch(struct lensfw *fw, uint8_t msg_id, con
         struct lensfw_msg_telemetry_enable m;
         lensfw_unpack_telemetry_enable(payload, &m);
         return lensfw_on_telemetry_enable(fw, &m);
+    }
+    case LENSFW_MSG_STORE_BEGIN: {
+        struct lensfw_msg_store_begin m;
+        lensfw_unpack_store_begin(payload, &m);
+        return lensfw_on_store_begin(fw, &m);
+    }
+    case LENSFW_MSG_STORE_MOVE: {
+        struct lensfw_msg_store_move m;
+        lensfw_unpack_store_move(payload, &m);
+        return lensfw_on_store_move(fw, &m);
+    }
+    case LENSFW_MSG_STORE_COMMIT: {
+        struct lensfw_msg_store_commit m;
+        lensfw_unpack_store_commit(payload, &m);
+        return lensfw_on_store_commit(fw, &m);
+    }
+    case LENSFW_MSG_GET_STORED: return lensfw_on_get_stored(fw);
+    case LENSFW_MSG_ARM_STORED: {
+        struct lensfw_msg_arm_stored m;
+        lensfw_unpack_arm_stored(payload, &m);
+        return lensfw_on_arm_stored(fw, &m);
     }
     default:
         (void)fw;

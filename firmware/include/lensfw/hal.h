@@ -23,6 +23,16 @@ void hal_uart_write(struct lensfw_hal *hal, uint8_t byte);
 /* Mask / unmask the tick interrupt around multi-byte updates shared with the tick (nesting not required). */
 void hal_critical_enter(struct lensfw_hal *hal);
 void hal_critical_exit(struct lensfw_hal *hal);
+/* Level of the trigger input (the camera's hot-shoe/flash sync or exposure-active output), 1 = high; read by the
+ * tick once per tick. */
+uint8_t hal_trigger_input_read(struct lensfw_hal *hal);
+/* Non-volatile program store (flash pages on an MCU, a file-backed image on the host), called by the main loop
+ * only. Size in bytes (0: no store); erase sets every byte to 0xff; program writes bytes into erased ones (NOR
+ * flash: bits only go from 1 to 0); read copies bytes out. Erase and program return 1 on success. */
+uint32_t hal_store_size(struct lensfw_hal *hal);
+uint8_t hal_store_erase(struct lensfw_hal *hal);
+uint8_t hal_store_program(struct lensfw_hal *hal, uint32_t offset, const uint8_t *data, uint16_t len);
+void hal_store_read(struct lensfw_hal *hal, uint32_t offset, uint8_t *out, uint16_t len);
 /* Start the periodic timer that calls lensfw_tick() at `hz` (a no-op on the host, where the simulation ticks). */
 void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz);
 

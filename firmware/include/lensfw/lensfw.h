@@ -10,6 +10,7 @@
 #include "lensfw/pid.h"
 #include "lensfw/protocol_gen.h"
 #include "lensfw/sequencer.h"
+#include "lensfw/store.h"
 
 #if (LENSFW_TELEMETRY_CAPACITY & (LENSFW_TELEMETRY_CAPACITY - 1)) != 0 || LENSFW_TELEMETRY_CAPACITY > 128
 #error "LENSFW_TELEMETRY_CAPACITY must be a power of two no larger than 128 (uint8_t ring indices)"
@@ -35,6 +36,19 @@ struct lensfw_config {
     uint16_t watchdog_ticks; /* ticks without a valid frame before link_lost while a program is loaded; 0 off */
 };
 
+/* The trigger input (hot shoe) as the tick sees it, and the stored program it starts; written by the tick. */
+struct lensfw_trigger_input {
+    uint8_t level;               /* last level read */
+    uint8_t primed;              /* `level` holds a reading */
+    volatile uint8_t stored_run; /* the armed or running program comes from the store (no host: watchdog off) */
+    uint8_t edge;                /* LENSFW_EDGE_* that starts it */
+    uint32_t preamble_moves;     /* moves run on arming, before the edge */
+    uint32_t delay_ticks;        /* ticks from the edge to the program's first exposure tick */
+    uint32_t countdown;          /* ticks left from an edge to the start (0: none pending) */
+    uint32_t runs;               /* runs started by an edge since power-on */
+    uint32_t edges_ignored;      /* edges while not armed, still settling, counting down or running */
+};
+
 /* The control loop's state; written by the tick only (the main loop reads the volatile fields). */
 struct lensfw_control {
     struct lensfw_pid_state pid[LENSFW_AXES];
@@ -53,6 +67,7 @@ struct lensfw_control {
     volatile uint32_t trigger_delay_ticks;
     volatile uint32_t trigger_ticks;
     volatile uint32_t total_moves; /* the running program's length (0: what is queued); fewer run = underrun */
+    struct lensfw_trigger_input input;
     uint16_t watchdog_count;
 };
 
@@ -63,6 +78,8 @@ struct lensfw_requests {
     volatile uint8_t clear;
     volatile uint8_t fault;      /* LENSFW_FAULT_* to latch, 0 = none */
     volatile uint8_t frame_seen; /* a valid frame arrived: feed the link watchdog */
+    volatile uint8_t arm;        /* the stored program's first moves are queued: wait for the trigger input */
+    volatile uint8_t disarm;     /* armed: drop the queued stored program */
 };
 
 /* Notifications from the tick to the main loop (the main loop sends and clears them). */
@@ -121,6 +138,7 @@ struct lensfw {
     struct lensfw_notices notice;
     struct lensfw_telemetry telemetry;
     struct lensfw_link link;
+    struct lensfw_store store;
 };
 
 /* Reset everything to the compiled-in defaults; the element is held at the centre. */
@@ -136,7 +154,16 @@ void lensfw_init(struct lensfw *fw, struct lensfw_hal *hal);
 #define LENSFW_TICK_BUDGET_INSTRUCTIONS 800
 void lensfw_tick(struct lensfw *fw);
 
-/* Main-loop work: parse received bytes, execute commands, send replies, notifications and telemetry. */
+/* Main-loop work: parse received bytes, execute commands, send replies, notifications and telemetry, and feed
+ * the move queue from the store during a stored run. */
 void lensfw_poll(struct lensfw *fw);
+
+/* Main loop (commands.c): frame and send one firmware-to-host message (dropped, and counted, if the UART's
+ * transmit buffer lacks room). */
+void lensfw_send(struct lensfw *fw, uint8_t msg_id, const uint8_t *payload, uint8_t payload_len);
+/* Power-on (store.c): validate the stored program (header and record CRCs) and arm it if it says so. */
+void lensfw_store_boot(struct lensfw *fw);
+/* Main loop (store.c): (re)arm the stored program and keep the move queue filled from the store. */
+void lensfw_store_poll(struct lensfw *fw);
 
 #endif /* LENSFW_LENSFW_H */

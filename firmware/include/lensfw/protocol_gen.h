@@ -5,7 +5,7 @@
 
 #include <stdint.h>
 
-#define LENSFW_PROTOCOL_HASH 0x3d984a01ul
+#define LENSFW_PROTOCOL_HASH 0x7e1c88c7ul
 #define LENSFW_PROTOCOL_VERSION 3
 #define LENSFW_FRAME_SYNC 126
 #define LENSFW_FRAME_HEADER_BYTES 4
@@ -25,11 +25,13 @@
 #define LENSFW_TELEMETRY_FLAG_RUNNING 2
 #define LENSFW_TELEMETRY_FLAG_FAULT 4
 #define LENSFW_TELEMETRY_FLAG_SATURATED 8
+#define LENSFW_TELEMETRY_FLAG_ARMED 16
 
 #define LENSFW_STATE_IDLE 0u
 #define LENSFW_STATE_RUNNING 1u
 #define LENSFW_STATE_FAULT 2u
-#define LENSFW_STATE_COUNT 3u
+#define LENSFW_STATE_ARMED 3u
+#define LENSFW_STATE_COUNT 4u
 #define LENSFW_FAULT_NONE 0u
 #define LENSFW_FAULT_BAD_COMMAND 1u
 #define LENSFW_FAULT_QUEUE_OVERFLOW 2u
@@ -50,11 +52,16 @@
 #define LENSFW_RESULT_QUEUE_FULL 10u
 #define LENSFW_RESULT_FAULTED 11u
 #define LENSFW_RESULT_BAD_STATE 12u
-#define LENSFW_RESULT_COUNT 13u
+#define LENSFW_RESULT_STORE_FAILED 13u
+#define LENSFW_RESULT_CRC_MISMATCH 14u
+#define LENSFW_RESULT_COUNT 15u
 #define LENSFW_DONE_REASON_COMPLETED 0u
 #define LENSFW_DONE_REASON_STOPPED 1u
 #define LENSFW_DONE_REASON_FAULT 2u
 #define LENSFW_DONE_REASON_COUNT 3u
+#define LENSFW_EDGE_RISING 0u
+#define LENSFW_EDGE_FALLING 1u
+#define LENSFW_EDGE_COUNT 2u
 
 /* h2f 1: identify */
 #define LENSFW_MSG_IDENTIFY 1u
@@ -110,6 +117,24 @@
 /* f2h 18: fault_report fault=%c tick=%u axis=%c */
 #define LENSFW_MSG_FAULT_REPORT 18u
 #define LENSFW_MSG_FAULT_REPORT_SIZE 6u
+/* h2f 19: store_begin moves=%u preamble_moves=%u trigger_delay_ticks=%u trigger_ticks=%u input_edge=%c input_delay_ticks=%u arm_at_boot=%c */
+#define LENSFW_MSG_STORE_BEGIN 19u
+#define LENSFW_MSG_STORE_BEGIN_SIZE 22u
+/* h2f 20: store_move x_positions_q8=%i y_positions_q8=%i duration_ticks=%u */
+#define LENSFW_MSG_STORE_MOVE 20u
+#define LENSFW_MSG_STORE_MOVE_SIZE 12u
+/* h2f 21: store_commit crc32=%u */
+#define LENSFW_MSG_STORE_COMMIT 21u
+#define LENSFW_MSG_STORE_COMMIT_SIZE 4u
+/* h2f 22: get_stored */
+#define LENSFW_MSG_GET_STORED 22u
+#define LENSFW_MSG_GET_STORED_SIZE 0u
+/* f2h 23: stored_program valid=%c moves=%u preamble_moves=%u crc32=%u trigger_delay_ticks=%u trigger_ticks=%u input_edge=%c input_delay_ticks=%u arm_at_boot=%c armed=%c runs=%u edges_ignored=%u capacity_moves=%u */
+#define LENSFW_MSG_STORED_PROGRAM 23u
+#define LENSFW_MSG_STORED_PROGRAM_SIZE 40u
+/* h2f 24: arm_stored enable=%c */
+#define LENSFW_MSG_ARM_STORED 24u
+#define LENSFW_MSG_ARM_STORED_SIZE 1u
 
 /* Little-endian field access; the signed conversions avoid implementation-defined casts. */
 static inline uint16_t lensfw_get_u16(const uint8_t *p) { return (uint16_t)(p[0] | ((uint16_t)p[1] << 8)); }
@@ -445,6 +470,131 @@ static inline uint8_t lensfw_pack_fault_report(uint8_t *p, const struct lensfw_m
     lensfw_put_u32(p + 1, m->tick);
     p[5] = m->axis;
     return 6u;
+}
+
+struct lensfw_msg_store_begin {
+    uint32_t moves;
+    uint32_t preamble_moves;
+    uint32_t trigger_delay_ticks;
+    uint32_t trigger_ticks;
+    uint8_t input_edge;
+    uint32_t input_delay_ticks;
+    uint8_t arm_at_boot;
+};
+static inline void lensfw_unpack_store_begin(const uint8_t *p, struct lensfw_msg_store_begin *m)
+{
+    m->moves = lensfw_get_u32(p + 0);
+    m->preamble_moves = lensfw_get_u32(p + 4);
+    m->trigger_delay_ticks = lensfw_get_u32(p + 8);
+    m->trigger_ticks = lensfw_get_u32(p + 12);
+    m->input_edge = p[16];
+    m->input_delay_ticks = lensfw_get_u32(p + 17);
+    m->arm_at_boot = p[21];
+}
+static inline uint8_t lensfw_pack_store_begin(uint8_t *p, const struct lensfw_msg_store_begin *m)
+{
+    lensfw_put_u32(p + 0, m->moves);
+    lensfw_put_u32(p + 4, m->preamble_moves);
+    lensfw_put_u32(p + 8, m->trigger_delay_ticks);
+    lensfw_put_u32(p + 12, m->trigger_ticks);
+    p[16] = m->input_edge;
+    lensfw_put_u32(p + 17, m->input_delay_ticks);
+    p[21] = m->arm_at_boot;
+    return 22u;
+}
+
+struct lensfw_msg_store_move {
+    int32_t x_positions_q8;
+    int32_t y_positions_q8;
+    uint32_t duration_ticks;
+};
+static inline void lensfw_unpack_store_move(const uint8_t *p, struct lensfw_msg_store_move *m)
+{
+    m->x_positions_q8 = lensfw_get_i32(p + 0);
+    m->y_positions_q8 = lensfw_get_i32(p + 4);
+    m->duration_ticks = lensfw_get_u32(p + 8);
+}
+static inline uint8_t lensfw_pack_store_move(uint8_t *p, const struct lensfw_msg_store_move *m)
+{
+    lensfw_put_u32(p + 0, (uint32_t)m->x_positions_q8);
+    lensfw_put_u32(p + 4, (uint32_t)m->y_positions_q8);
+    lensfw_put_u32(p + 8, m->duration_ticks);
+    return 12u;
+}
+
+struct lensfw_msg_store_commit {
+    uint32_t crc32;
+};
+static inline void lensfw_unpack_store_commit(const uint8_t *p, struct lensfw_msg_store_commit *m)
+{
+    m->crc32 = lensfw_get_u32(p + 0);
+}
+static inline uint8_t lensfw_pack_store_commit(uint8_t *p, const struct lensfw_msg_store_commit *m)
+{
+    lensfw_put_u32(p + 0, m->crc32);
+    return 4u;
+}
+
+struct lensfw_msg_stored_program {
+    uint8_t valid;
+    uint32_t moves;
+    uint32_t preamble_moves;
+    uint32_t crc32;
+    uint32_t trigger_delay_ticks;
+    uint32_t trigger_ticks;
+    uint8_t input_edge;
+    uint32_t input_delay_ticks;
+    uint8_t arm_at_boot;
+    uint8_t armed;
+    uint32_t runs;
+    uint32_t edges_ignored;
+    uint32_t capacity_moves;
+};
+static inline void lensfw_unpack_stored_program(const uint8_t *p, struct lensfw_msg_stored_program *m)
+{
+    m->valid = p[0];
+    m->moves = lensfw_get_u32(p + 1);
+    m->preamble_moves = lensfw_get_u32(p + 5);
+    m->crc32 = lensfw_get_u32(p + 9);
+    m->trigger_delay_ticks = lensfw_get_u32(p + 13);
+    m->trigger_ticks = lensfw_get_u32(p + 17);
+    m->input_edge = p[21];
+    m->input_delay_ticks = lensfw_get_u32(p + 22);
+    m->arm_at_boot = p[26];
+    m->armed = p[27];
+    m->runs = lensfw_get_u32(p + 28);
+    m->edges_ignored = lensfw_get_u32(p + 32);
+    m->capacity_moves = lensfw_get_u32(p + 36);
+}
+static inline uint8_t lensfw_pack_stored_program(uint8_t *p, const struct lensfw_msg_stored_program *m)
+{
+    p[0] = m->valid;
+    lensfw_put_u32(p + 1, m->moves);
+    lensfw_put_u32(p + 5, m->preamble_moves);
+    lensfw_put_u32(p + 9, m->crc32);
+    lensfw_put_u32(p + 13, m->trigger_delay_ticks);
+    lensfw_put_u32(p + 17, m->trigger_ticks);
+    p[21] = m->input_edge;
+    lensfw_put_u32(p + 22, m->input_delay_ticks);
+    p[26] = m->arm_at_boot;
+    p[27] = m->armed;
+    lensfw_put_u32(p + 28, m->runs);
+    lensfw_put_u32(p + 32, m->edges_ignored);
+    lensfw_put_u32(p + 36, m->capacity_moves);
+    return 40u;
+}
+
+struct lensfw_msg_arm_stored {
+    uint8_t enable;
+};
+static inline void lensfw_unpack_arm_stored(const uint8_t *p, struct lensfw_msg_arm_stored *m)
+{
+    m->enable = p[0];
+}
+static inline uint8_t lensfw_pack_arm_stored(uint8_t *p, const struct lensfw_msg_arm_stored *m)
+{
+    p[0] = m->enable;
+    return 1u;
 }
 
 #endif /* LENSFW_PROTOCOL_GEN_H */

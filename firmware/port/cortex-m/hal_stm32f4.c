@@ -1,4 +1,5 @@
-/* Cortex-M4 port (STM32F401-class registers): SysTick 1 kHz, ADC1 PSD channels, TIM3 PWM + polarity, USART2. */
+/* Cortex-M4 port (STM32F401-class registers): SysTick 1 kHz, ADC1 PSD channels, TIM3 PWM + polarity, USART2,
+ * the trigger input on PB5, and the program store in flash sector 5. */
 #include <stdint.h>
 
 #include "lensfw/hal.h"
@@ -13,7 +14,12 @@
 #define GPIOB_BASE 0x40020400u
 #define GPIO_MODER(base) REG32((base) + 0x00u)
 #define GPIO_AFRL(base) REG32((base) + 0x20u)
+#define GPIO_PUPDR(base) REG32((base) + 0x0cu)
+#define GPIO_IDR(base) REG32((base) + 0x10u)
 #define GPIO_BSRR(base) REG32((base) + 0x18u)
+#define FLASH_KEYR REG32(0x40023c04u)
+#define FLASH_SR REG32(0x40023c0cu)
+#define FLASH_CR REG32(0x40023c10u)
 #define ADC1_SR REG32(0x40012000u)
 #define ADC1_CR2 REG32(0x40012008u)
 #define ADC1_SQR3 REG32(0x40012034u)
@@ -39,9 +45,32 @@
 #define RX_RING_BYTES 128u
 
 /* Pins: PA0/PA1 ADC1 channels 0/1 (PSD X/Y), PA6/PA7 TIM3 CH1/CH2 (PWM X/Y), PB0/PB1 polarity X/Y,
- * PB2 camera trigger, PA2/PA3 USART2 TX/RX. */
+ * PB2 camera trigger output, PB5 trigger input (pull-up: a hot shoe's X-sync contact closes it to ground),
+ * PA2/PA3 USART2 TX/RX. */
 #define POLARITY_PIN(axis) (1u << (axis))
 #define TRIGGER_PIN (1u << 2)
+#define TRIGGER_INPUT_PIN (1u << 5)
+
+/* Program store: flash sector 5 (128 KiB at 0x08020000, outside the image: stm32f401.ld gives code the first
+ * 128 KiB). A sector erase takes about 1 s (RM0368: 1-2 s for 128 KiB at x32), during which the CPU, which runs
+ * from the same flash bank, stalls with the tick: the coils keep their last drive. The firmware erases only when
+ * idle (store_begin). */
+#define STORE_BASE 0x08020000u
+#define STORE_BYTES (128u * 1024u)
+#define STORE_SECTOR 5u
+#define FLASH_KEY1 0x45670123u
+#define FLASH_KEY2 0xcdef89abu
+#define FLASH_SR_BSY (1u << 16)
+#define FLASH_SR_ERRORS 0x1f2u /* OPERR, WRPERR, PGAERR, PGPERR, PGSERR, RDERR */
+#define FLASH_CR_PG (1u << 0)
+#define FLASH_CR_SER (1u << 1)
+#define FLASH_CR_SNB(sector) ((sector) << 3)
+#define FLASH_CR_PSIZE_X8 (0u << 8)
+#define FLASH_CR_PSIZE_X32 (2u << 8)
+#define FLASH_CR_STRT (1u << 16)
+#define FLASH_CR_LOCK (1u << 31)
+/* Bounded waits on the flash interface (at 16 MHz about 3 s, beyond the data sheet's worst sector erase). */
+#define FLASH_WAIT_LOOPS 8000000u
 
 struct lensfw_hal {
     volatile uint8_t tx[TX_RING_BYTES];
@@ -62,8 +91,9 @@ void lensfw_board_init(void)
     /* PA0, PA1 analog; PA2, PA3 AF7 (USART2); PA6, PA7 AF2 (TIM3). */
     GPIO_MODER(GPIOA_BASE) = (GPIO_MODER(GPIOA_BASE) & ~0x0000f0ffu) | 0x0000a0afu;
     GPIO_AFRL(GPIOA_BASE) = (GPIO_AFRL(GPIOA_BASE) & ~0xff00ff00u) | 0x22007700u;
-    /* PB0..PB2 outputs. */
-    GPIO_MODER(GPIOB_BASE) = (GPIO_MODER(GPIOB_BASE) & ~0x3fu) | 0x15u;
+    /* PB0..PB2 outputs; PB5 input with pull-up. */
+    GPIO_MODER(GPIOB_BASE) = (GPIO_MODER(GPIOB_BASE) & ~0x00000c3fu) | 0x15u;
+    GPIO_PUPDR(GPIOB_BASE) = (GPIO_PUPDR(GPIOB_BASE) & ~0x00000c00u) | 0x00000400u;
     ADC1_CR2 = 1u; /* ADON, single conversion, software start */
     TIM3_ARR = PWM_PERIOD_COUNTS;
     TIM3_CCMR1 = (6u << 4) | (1u << 3) | (6u << 12) | (1u << 11); /* PWM mode 1, preload, CH1 and CH2 */
@@ -158,4 +188,81 @@ void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
     SYST_RVR = CORE_CLOCK_HZ / hz - 1u;
     SYST_CVR = 0;
     SYST_CSR = 7u; /* processor clock, interrupt, enable */
+}
+
+uint8_t hal_trigger_input_read(struct lensfw_hal *hal)
+{
+    (void)hal;
+    return (uint8_t)((GPIO_IDR(GPIOB_BASE) & TRIGGER_INPUT_PIN) != 0u);
+}
+
+static uint8_t flash_wait(void)
+{
+    uint32_t loops = FLASH_WAIT_LOOPS;
+    while ((FLASH_SR & FLASH_SR_BSY) != 0u) {
+        if (--loops == 0u) {
+            return 0;
+        }
+    }
+    if ((FLASH_SR & FLASH_SR_ERRORS) != 0u) {
+        FLASH_SR = FLASH_SR_ERRORS; /* the error flags clear by writing 1 */
+        return 0;
+    }
+    return 1;
+}
+
+static void flash_unlock(void)
+{
+    if ((FLASH_CR & FLASH_CR_LOCK) != 0u) {
+        FLASH_KEYR = FLASH_KEY1;
+        FLASH_KEYR = FLASH_KEY2;
+    }
+}
+
+uint32_t hal_store_size(struct lensfw_hal *hal)
+{
+    (void)hal;
+    return STORE_BYTES;
+}
+
+uint8_t hal_store_erase(struct lensfw_hal *hal)
+{
+    uint8_t ok;
+    (void)hal;
+    if (!flash_wait()) {
+        return 0;
+    }
+    flash_unlock();
+    FLASH_CR = FLASH_CR_SER | FLASH_CR_SNB(STORE_SECTOR) | FLASH_CR_PSIZE_X32;
+    FLASH_CR |= FLASH_CR_STRT;
+    ok = flash_wait();
+    FLASH_CR = FLASH_CR_LOCK;
+    return ok;
+}
+
+uint8_t hal_store_program(struct lensfw_hal *hal, uint32_t offset, const uint8_t *data, uint16_t len)
+{
+    uint16_t i;
+    uint8_t ok = 1;
+    (void)hal;
+    if (offset > STORE_BYTES || len > STORE_BYTES - offset || !flash_wait()) {
+        return 0;
+    }
+    flash_unlock();
+    FLASH_CR = FLASH_CR_PG | FLASH_CR_PSIZE_X8;
+    for (i = 0; i < len && ok; ++i) {
+        *(volatile uint8_t *)(STORE_BASE + offset + i) = data[i];
+        ok = flash_wait();
+    }
+    FLASH_CR = FLASH_CR_LOCK;
+    return ok;
+}
+
+void hal_store_read(struct lensfw_hal *hal, uint32_t offset, uint8_t *out, uint16_t len)
+{
+    uint16_t i;
+    (void)hal;
+    for (i = 0; i < len; ++i) {
+        out[i] = (offset + i < STORE_BYTES) ? *(const volatile uint8_t *)(STORE_BASE + offset + i) : 0xffu;
+    }
 }

@@ -19,11 +19,15 @@ struct lensfw_hal {
     uint8_t tx[HOST_TX_BYTES];
     uint32_t tx_head;
     uint32_t tx_count;
+    uint8_t trigger_input;
+    uint8_t *store;            /* the host's LENSFW_HOST_STORE_BYTES, kept across resets (non-volatile) */
+    uint32_t store_generation; /* counts erases and writes */
 };
 
 struct lensfw_host {
     struct lensfw fw;
     struct lensfw_hal hal;
+    uint8_t store[LENSFW_HOST_STORE_BYTES];
 };
 
 uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis)
@@ -80,6 +84,45 @@ void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
     (void)hz;
 }
 
+uint8_t hal_trigger_input_read(struct lensfw_hal *hal)
+{
+    return hal->trigger_input;
+}
+
+uint32_t hal_store_size(struct lensfw_hal *hal)
+{
+    (void)hal;
+    return LENSFW_HOST_STORE_BYTES;
+}
+
+uint8_t hal_store_erase(struct lensfw_hal *hal)
+{
+    memset(hal->store, 0xff, LENSFW_HOST_STORE_BYTES);
+    hal->store_generation++;
+    return 1;
+}
+
+uint8_t hal_store_program(struct lensfw_hal *hal, uint32_t offset, const uint8_t *data, uint16_t len)
+{
+    uint16_t i;
+    if (offset > LENSFW_HOST_STORE_BYTES || len > LENSFW_HOST_STORE_BYTES - offset) {
+        return 0;
+    }
+    for (i = 0; i < len; ++i) {
+        hal->store[offset + i] &= data[i]; /* as NOR flash: programming only clears bits */
+    }
+    hal->store_generation++;
+    return 1;
+}
+
+void hal_store_read(struct lensfw_hal *hal, uint32_t offset, uint8_t *out, uint16_t len)
+{
+    uint16_t i;
+    for (i = 0; i < len; ++i) {
+        out[i] = offset + i < LENSFW_HOST_STORE_BYTES ? hal->store[offset + i] : 0xffu;
+    }
+}
+
 uint32_t lensfw_abi_version(void)
 {
     return LENSFW_ABI_VERSION;
@@ -94,6 +137,8 @@ struct lensfw_host *lensfw_host_new(void)
 {
     struct lensfw_host *host = (struct lensfw_host *)malloc(sizeof(struct lensfw_host));
     if (host != NULL) {
+        memset(host->store, 0xff, sizeof(host->store)); /* a new part's flash is erased */
+        memset(&host->hal, 0, sizeof(host->hal));
         lensfw_host_reset(host);
     }
     return host;
@@ -106,10 +151,49 @@ void lensfw_host_free(struct lensfw_host *host)
 
 void lensfw_host_reset(struct lensfw_host *host)
 {
+    uint32_t generation = host->hal.store_generation;
     memset(&host->hal, 0, sizeof(host->hal));
     host->hal.adc[0] = LENSFW_CENTRE_POSITION;
     host->hal.adc[1] = LENSFW_CENTRE_POSITION;
+    host->hal.trigger_input = 1; /* a pulled-up input, no camera attached */
+    host->hal.store = host->store;
+    host->hal.store_generation = generation;
     lensfw_init(&host->fw, &host->hal);
+}
+
+int32_t lensfw_host_store_size(void)
+{
+    return (int32_t)LENSFW_HOST_STORE_BYTES;
+}
+
+int32_t lensfw_host_store_read(const struct lensfw_host *host, uint8_t *out, int32_t maxlen)
+{
+    int32_t n = maxlen < (int32_t)LENSFW_HOST_STORE_BYTES ? maxlen : (int32_t)LENSFW_HOST_STORE_BYTES;
+    if (n <= 0) {
+        return 0;
+    }
+    memcpy(out, host->store, (size_t)n);
+    return n;
+}
+
+int32_t lensfw_host_store_load(struct lensfw_host *host, const uint8_t *data, int32_t len)
+{
+    if (len != (int32_t)LENSFW_HOST_STORE_BYTES) {
+        return -1;
+    }
+    memcpy(host->store, data, (size_t)len);
+    host->hal.store_generation++;
+    return 0;
+}
+
+uint32_t lensfw_host_store_generation(const struct lensfw_host *host)
+{
+    return host->hal.store_generation;
+}
+
+void lensfw_host_set_trigger_input(struct lensfw_host *host, int32_t level)
+{
+    host->hal.trigger_input = (uint8_t)(level != 0);
 }
 
 int32_t lensfw_host_rx(struct lensfw_host *host, const uint8_t *data, int32_t len)

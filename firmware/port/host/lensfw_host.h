@@ -44,6 +44,19 @@ LENSFW_EXPORT int32_t lensfw_host_axis_config(const struct lensfw_host *host, in
 #define LENSFW_HOST_LIMITS_WORDS 3
 /* The firmware's compiled-in sizes (config.h): queue capacity, telemetry capacity, receive timeout ticks. */
 LENSFW_EXPORT void lensfw_host_limits(int32_t *out);
+/* Bytes of the host build's program store (as the Cortex-M port's flash sector 5: 128 KiB). */
+#define LENSFW_HOST_STORE_BYTES (128u * 1024u)
+/* The store survives lensfw_host_reset() (a power cycle) and is erased (0xff) in a new host. */
+LENSFW_EXPORT int32_t lensfw_host_store_size(void);
+/* Copy the store image (up to maxlen bytes) into out; returns the number copied. */
+LENSFW_EXPORT int32_t lensfw_host_store_read(const struct lensfw_host *host, uint8_t *out, int32_t maxlen);
+/* Replace the store image (len must be the store size; returns 0, or -1 otherwise); the controller reads it at
+ * the next lensfw_host_reset(). */
+LENSFW_EXPORT int32_t lensfw_host_store_load(struct lensfw_host *host, const uint8_t *data, int32_t len);
+/* Counts the erases and writes of the store (a caller persisting it saves when this changes). */
+LENSFW_EXPORT uint32_t lensfw_host_store_generation(const struct lensfw_host *host);
+/* Level of the trigger input (hot shoe) from the next tick on: 0 low, otherwise high (the idle level). */
+LENSFW_EXPORT void lensfw_host_set_trigger_input(struct lensfw_host *host, int32_t level);
 /* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15,
  * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_measured_positions, primed, saturated
  * (updated in place); ref_slope_q8 the reference slope (positions/tick, Q.8). Returns the drive. */

@@ -74,6 +74,41 @@ void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
     (void)hz;
 }
 
+uint8_t hal_trigger_input_read(struct lensfw_hal *hal)
+{
+    (void)hal;
+    return 1u;
+}
+
+uint32_t hal_store_size(struct lensfw_hal *hal)
+{
+    (void)hal;
+    return 0u; /* no store: the bench times the tick of host-streamed programs */
+}
+
+uint8_t hal_store_erase(struct lensfw_hal *hal)
+{
+    (void)hal;
+    return 0u;
+}
+
+uint8_t hal_store_program(struct lensfw_hal *hal, uint32_t offset, const uint8_t *data, uint16_t len)
+{
+    (void)hal;
+    (void)offset;
+    (void)data;
+    (void)len;
+    return 0u;
+}
+
+void hal_store_read(struct lensfw_hal *hal, uint32_t offset, uint8_t *out, uint16_t len)
+{
+    (void)hal;
+    (void)offset;
+    (void)out;
+    (void)len;
+}
+
 void SysTick_Handler(void)
 {
 }
