@@ -22,10 +22,10 @@ HEADER = Path(__file__).resolve().parents[1] / "firmware" / "include" / "lensfw"
 @pytest.mark.skipif(not HEADER.is_file(), reason="needs the source checkout's firmware headers")
 def test_telemetry_flag_bits_are_one_definition_for_host_and_firmware():
     defined = dict(re.findall(r"#define LENSFW_TELEMETRY_FLAG_(\w+) (\d+)", HEADER.read_text()))
-    assert sorted(defined) == ["FAULT", "RUNNING", "SATURATED", "TRIGGER"]
+    assert sorted(defined) == ["ARMED", "FAULT", "RUNNING", "SATURATED", "TRIGGER"]
     values = [getattr(telemetry_module, f"FLAG_{name}") for name in defined]
     assert values == [int(value) for value in defined.values()]
-    assert sorted(values) == [1, 2, 4, 8], "distinct single bits"
+    assert sorted(values) == [1, 2, 4, 8, 16], "distinct single bits"
 
 
 def _sample(tick, flags=0, x_q8=CENTRE_Q8):

@@ -65,6 +65,15 @@ def _status_dict(frame):
     return fields
 
 
+def _stored_dict(frame):
+    fields = dict(frame.fields)
+    fields["valid"] = bool(fields["valid"])
+    fields["armed"] = bool(fields["armed"])
+    fields["arm_at_boot"] = bool(fields["arm_at_boot"])
+    fields["input_edge"] = protocol.SPEC.enum_label("edge", fields["input_edge"])
+    return fields
+
+
 def _done_dict(frame):
     return {
         "tick": int(frame["tick"]),
@@ -239,6 +248,8 @@ class Device:
         self._done = []
         self._status = None
         self._status_count = 0
+        self._stored = None
+        self._stored_count = 0
 
     # ------------------------------------------------------------------ lifetime
     def close(self):
@@ -263,6 +274,9 @@ class Device:
             elif frame.name == "status":
                 self._status = _status_dict(frame)
                 self._status_count += 1
+            elif frame.name == "stored_program":
+                self._stored = _stored_dict(frame)
+                self._stored_count += 1
             elif frame.name == "program_done":
                 self._done.append(_done_dict(frame))
             elif frame.name == "fault_report":
@@ -326,21 +340,216 @@ class Device:
         self._drain()
         return identity
 
+    def _ask(self, request, counter, reply):
+        """Send ``request`` until its reply (counted by attribute ``counter``, kept in ``reply``) arrives."""
+        for _ in range(self.link.max_attempts):
+            before = getattr(self, counter)
+            self._request(request)
+            deadline = time.monotonic() + self.link.ack_timeout_s
+            while getattr(self, counter) == before and time.monotonic() < deadline:
+                self.link.pump(0.002)
+                self._drain()
+            if getattr(self, counter) > before:
+                return dict(getattr(self, reply))
+        raise DeviceError(f"the controller acknowledges {request} but its replies do not arrive")
+
     def status(self):
         """Read the controller's status (``get_status``), as a dict with enum names decoded.
 
         A ``status`` reply lost on the line is asked for again with a new ``get_status``.
         """
-        for _ in range(self.link.max_attempts):
-            before = self._status_count
-            self._request("get_status")
-            deadline = time.monotonic() + self.link.ack_timeout_s
-            while self._status_count == before and time.monotonic() < deadline:
+        return self._ask("get_status", "_status_count", "_status")
+
+    def stored(self):
+        """What the controller's program store holds (``get_stored``), as a dict.
+
+        Returns
+        -------
+        dict
+            ``valid``, ``moves``, ``preamble_moves``, ``crc32``, ``trigger_delay_ticks``, ``trigger_ticks``,
+            ``input_edge`` (``"rising"``/``"falling"``), ``input_delay_ticks``, ``arm_at_boot``, ``armed``,
+            ``runs`` (started by the trigger input since power-on), ``edges_ignored``, ``capacity_moves``.
+        """
+        return self._ask("get_stored", "_stored_count", "_stored")
+
+    def store_program(self, program, *, input_edge="falling", input_delay_s=0.0, arm_at_boot=True, arm=True,
+                      progress=None):
+        """Write a program into the controller's non-volatile store, check it, and arm it for the trigger input.
+
+        Parameters
+        ----------
+        program : lensmotion.program.MotionProgram
+            A move must end on its exposure start: the controller runs the moves up to it when armed and waits
+            there for the edge.
+        input_edge : {'falling', 'rising'}, optional
+            The edge at the trigger input that starts it (default ``falling``: a hot shoe closing to ground).
+        input_delay_s : float, optional
+            Delay from the edge to the exposure's first move (s, whole ticks; default 0).
+        arm_at_boot : bool, optional
+            Arm the program at every power-on (default True: the rig then needs no host).
+        arm : bool, optional
+            Arm it now (default True).
+        progress : callable, optional
+            ``progress(moves_written)`` after each acknowledged move.
+
+        Returns
+        -------
+        dict
+            :meth:`stored` after the upload.
+
+        Raises
+        ------
+        DeviceError
+            The controller is busy or faulted, refused a move, or the CRC it computed over what it wrote
+            differs from the host's (``crc_mismatch``): the store then holds no valid program.
+        """
+        from lensmotion import store
+
+        try:
+            upload = store.store_messages(program.to_messages(), input_edge=input_edge,
+                                          input_delay_ticks=units.seconds_to_ticks(input_delay_s),
+                                          arm_at_boot=arm_at_boot)
+        except (store.StoreError, ValueError) as error:
+            raise DeviceError(f"cannot store this program: {error}") from None
+        if self.identity is None:
+            self.connect()
+        if self.stored()["armed"]:
+            self.command("arm_stored", enable=0)
+            self._wait_status(lambda status: status["state"] != "armed", 0.5)
+        self._prepare(clear_fault=False)
+        begin, moves, commit = upload[0], upload[1:-1], upload[-1]
+        if begin["moves"] > self.stored()["capacity_moves"]:
+            raise DeviceError(f"the program has {begin['moves']} moves; the controller's store holds "
+                              f"{self.stored()['capacity_moves']}")
+        self.command(begin)
+        written = 0
+        try:
+            pending = collections.deque()
+            for message in moves:
+                pending.append(self.link.submit(message))
+                while pending and pending[0].done:
+                    written = self._check_stored_move(pending.popleft(), written, progress)
+            while pending:
+                self.link.wait(pending[0])
+                written = self._check_stored_move(pending.popleft(), written, progress)
+        except LinkError as error:
+            raise DeviceError(str(error)) from error
+        self._drain()
+        result = self._request(commit)
+        if result != "ok":
+            raise DeviceError(f"the controller refused store_commit: {result} (the store holds no valid program)")
+        info = self.stored()
+        if not info["valid"] or info["crc32"] != commit["crc32"] or info["moves"] != begin["moves"]:
+            raise DeviceError(f"the controller's store does not hold what was written: {info}")
+        if arm:
+            self.command("arm_stored", enable=1)
+            info = self.stored()
+        return info
+
+    @staticmethod
+    def _check_stored_move(ticket, written, progress):
+        if ticket.result != "ok":
+            raise DeviceError(f"the controller refused stored move {written + 1}: {ticket.result} (the store holds "
+                              "no valid program)")
+        written += 1
+        if progress is not None:
+            progress(written)
+        return written
+
+    def arm_stored(self, enable=True):
+        """Arm or disarm the stored program.
+
+        Parameters
+        ----------
+        enable : bool, optional
+            True (default): run its preamble, then wait for the trigger input, and again after every run;
+            False: disarm (a run in progress finishes).
+
+        Returns
+        -------
+        dict
+            :meth:`stored` afterwards.
+        """
+        self.command("arm_stored", enable=int(bool(enable)))
+        return self.stored()
+
+    def watch_stored_run(self, program, *, timeout_s, telemetry=True, decimation_ticks=1, tail_ticks=20):
+        """Wait for the armed stored program to be started by its trigger input and to end; collect its telemetry.
+
+        The controller needs no host for this; watching it gives the telemetry path of the exposure. Program
+        ticks are counted as for a host-started run: the reference on ``program_tick`` n is the program's
+        position at ``t = n`` ticks (the stored run starts on the tick after the exposure start).
+
+        Parameters
+        ----------
+        program : lensmotion.program.MotionProgram
+            The stored program.
+        timeout_s : float
+            Longest wait for the edge and the run (s).
+        telemetry, decimation_ticks, tail_ticks
+            As for :meth:`run_messages`.
+
+        Returns
+        -------
+        RunResult
+            ``extra["start"]`` is ``"trigger_input"``; ``completed`` False (and ``ok`` False) if no run ended
+            within ``timeout_s``.
+        """
+        from lensmotion import store
+
+        began = time.monotonic()
+        messages = program.to_messages()
+        offset = store.stored_start_offset_ticks(messages)
+        run_ticks = protocol.moves_duration_ticks(messages) - offset
+        if self.identity is None:
+            self.connect()
+        retransmissions_before = self.link.stats.retransmissions
+        self._telemetry, self._faults, self._done = [], [], []
+        if telemetry:
+            self.command("telemetry_enable", enable=1, decimation_ticks=int(decimation_ticks))
+        deadline = began + float(timeout_s)
+        next_beat = began + self.heartbeat_s
+        while not self._done and not self._faults and time.monotonic() < deadline:
+            self.link.pump(0.002)
+            self._drain()
+            if time.monotonic() >= next_beat:
+                next_beat = time.monotonic() + self.heartbeat_s
+                self._request("heartbeat")
+        if self._done and telemetry:
+            end_tick = self._done[0]["tick"]
+            waited = time.monotonic()
+            while time.monotonic() - waited < 0.5 and not (self._telemetry and
+                                                            self._telemetry[-1]["tick"] >= end_tick + tail_ticks):
                 self.link.pump(0.002)
                 self._drain()
-            if self._status_count > before:
-                return dict(self._status)
-        raise DeviceError("the controller acknowledges get_status but its status replies do not arrive")
+        if telemetry:
+            self._request("telemetry_enable", enable=0, decimation_ticks=1)
+        status = self.status()
+        done = self._done[0] if self._done else None
+        completed = done is not None and done["reason"] == "completed"
+        start_tick = None
+        if completed:
+            start_tick = done["tick"] - run_ticks - offset  # program tick 0, before the preamble's end
+        elif status["program_start_tick"]:
+            start_tick = status["program_start_tick"] - offset
+        faults = list(dict.fromkeys(self._faults + ([done["fault"]] if done and done["fault"] != "none" else [])))
+        return RunResult(
+            ok=bool(completed and not faults),
+            completed=bool(completed),
+            telemetry=Telemetry.from_samples(self._telemetry, start_tick),
+            faults=faults,
+            refusals=[],
+            retransmissions=self.link.stats.retransmissions - retransmissions_before,
+            commands_sent=0,
+            program_ticks=int(run_ticks),
+            program_start_tick=start_tick,
+            program_done=done,
+            status=status,
+            link=self.link.stats.to_dict(),
+            program_name=program.name,
+            elapsed_s=time.monotonic() - began,
+            extra={"start": "trigger_input", "first_move_tick": None if start_tick is None else start_tick + offset},
+        )
 
     def configure_axis(self, axis, **fields):
         """Send ``configure_axis`` for axis 0 (X) or 1 (Y) with the message's fields (firmware units)."""
@@ -371,6 +580,9 @@ class Device:
                 raise DeviceError(f"the controller stays in fault {status['fault']!r} after clear_fault")
         if status["state"] == "running":
             raise DeviceError("the controller is running a program: stop it first (Device.stop())")
+        if status["state"] == "armed":
+            raise DeviceError("a stored program is armed, waiting for the trigger input: disarm it first "
+                              "(Device.arm_stored(False), `lensmotion device arm --off`)")
         if status["queue_depth"]:
             self.command("stop")
             status = self._wait_status(lambda s: s["queue_depth"] == 0, 0.5)

@@ -13,6 +13,11 @@ Time: tick ``n`` is due at ``start + n`` ms. When the process falls behind (sche
 ticks run back to back until it has caught up, so the simulated time stays locked to the wall clock; ticks
 run more than one period late are counted as overruns, with the largest lag.
 
+The controller's program store is kept in a file (``store_path``): read at start, written atomically a little
+after each change and at exit, so a stored program survives a restart as it survives a power cycle. The trigger
+input can be pulsed like a camera's hot shoe every ``hot_shoe_every_s``, or set by a client of the wire socket
+(:mod:`lensmotion.wires`), which also reports the trigger output's changes.
+
 Line faults (:mod:`lensmotion.line_faults`), seeded, independent per direction. A host that disappears (``cut_host_after_s``): from a given tick on, every byte from the host is
 dropped, counted from the tick the firmware starts running a program or from the emulator's start, so the
 firmware's link watchdog has to stop the motion and hold the centre.
@@ -25,11 +30,12 @@ import json
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from lensmotion import protocol, units
-from lensmotion.atomic import atomic_path
+from lensmotion.atomic import atomic_path, write_bytes_atomic
 from lensmotion.line_faults import ByteFaults, FaultConfig
 from lensmotion.rig import Rig
 from lensmotion.seeding import recordable_seed, resolve_seed
@@ -69,6 +75,10 @@ class EmulatorStats:
         Tick from which the host's bytes were dropped (``cut_host_after_s``; None: not cut).
     host_bytes_cut : int
         Bytes from the host dropped by the cut (not counted in ``rx_bytes``).
+    hot_shoe_pulses : int
+        Pulses of the trigger input from ``hot_shoe_every_s``.
+    store_saves : int
+        Times the program store was written to ``store_path``.
     seed : int or None
         Seed of the lens model and the fault draws (None when a Generator was given).
     """
@@ -85,6 +95,8 @@ class EmulatorStats:
     faults_f2h: dict = field(default_factory=dict)
     host_cut_tick: int = None
     host_bytes_cut: int = 0
+    hot_shoe_pulses: int = 0
+    store_saves: int = 0
     seed: int = None
 
     def to_dict(self):
@@ -120,12 +132,22 @@ class Emulator:
     cut_host_from : {'program', 'emulator'}, optional
         What ``cut_host_after_s`` counts from: the first tick the firmware runs a program (default), or the
         emulator's start.
+    store_path : str or os.PathLike, optional
+        File holding the controller's program store (its flash): loaded at start when it exists, saved
+        atomically 20 ticks after the last change and at the end of :meth:`run`.
+    hot_shoe_every_s : float, optional
+        Pulse the trigger input every this many seconds, the first one period after the start (default None:
+        never), for ``hot_shoe_pulse_s`` (default 0.01 s): low, as a hot shoe closing to ground, or high with
+        ``hot_shoe_active_high`` (a camera's push-pull exposure-active output; the input then idles low).
+    wire_socket : str or os.PathLike, optional
+        Offer the trigger input and output on this Unix datagram socket (:class:`lensmotion.wires.WireServer`).
     clock, sleep : callable, optional
         Monotonic clock and sleep function (defaults from :mod:`time`).
     """
 
     def __init__(self, port, *, rng=None, lens=None, h2f=None, f2h=None, record=False, cut_host_after_s=None,
-                 cut_host_from="program", clock=time.monotonic, sleep=time.sleep):
+                 cut_host_from="program", store_path=None, hot_shoe_every_s=None, hot_shoe_pulse_s=0.01,
+                 hot_shoe_active_high=False, wire_socket=None, clock=time.monotonic, sleep=time.sleep):
         self.port = port
         seed = resolve_seed(rng)
         self.seed = seed
@@ -149,6 +171,31 @@ class Emulator:
             self._cut_ticks = int(units.seconds_to_ticks(cut_host_after_s, strict=False))
             if cut_host_from == "emulator":
                 self._cut_tick = self._cut_ticks
+        self.store_path = None if store_path is None else Path(store_path)
+        if self.store_path is not None and self.store_path.exists():
+            image = self.store_path.read_bytes()
+            if len(image) != self.firmware.store_size:
+                raise ValueError(f"{self.store_path}: not a program store image (it has {len(image)} bytes, a store "
+                                 f"{self.firmware.store_size})")
+            self.firmware.load_store_image(image)
+            self.firmware.reset()  # power-on with this flash: a program stored with arm_at_boot is armed now
+        self._saved_generation = self.firmware.store_generation
+        self._store_changed_tick = None
+        self._hot_shoe = None
+        if hot_shoe_every_s is not None:
+            every = units.seconds_to_ticks(hot_shoe_every_s, strict=False)
+            width = units.seconds_to_ticks(hot_shoe_pulse_s, strict=False)
+            if not 1 <= width < every:
+                raise ValueError(f"the hot-shoe pulse ({hot_shoe_pulse_s:g} s) must be at least a tick and shorter "
+                                 f"than its period ({hot_shoe_every_s:g} s)")
+            self._hot_shoe = (every, width, bool(hot_shoe_active_high))
+            self.firmware.set_trigger_input(not hot_shoe_active_high)
+        self._wire = None
+        if wire_socket is not None:
+            from lensmotion.wires import WireServer
+
+            self._wire = WireServer(wire_socket)
+        self._trigger_output = False
         self.clock = clock
         self.sleep = sleep
         self.stats = EmulatorStats(seed=recordable_seed(seed))
@@ -163,7 +210,12 @@ class Emulator:
         data = self.h2f.pop(n)
         if data and self.record:
             self._rx_log.append((n, data))
+        self._drive_trigger_input(n)
         sent = self.rig.step(data)
+        if self._wire is not None and self.rig.output.trigger != self._trigger_output:
+            self._trigger_output = self.rig.output.trigger
+            self._wire.output_changed(self._trigger_output, firmware.status().tick)
+        self._persist_store(n)
         if self._cut_ticks is not None and self._cut_tick is None and firmware.status().state == "running":
             self._cut_tick = n + self._cut_ticks
         if sent:
@@ -185,6 +237,41 @@ class Emulator:
             rec["queue_depth"].append(status.queue_depth)
             rec["rx_errors"].append(status.rx_errors)
         self.stats.ticks = n + 1
+
+    def _drive_trigger_input(self, n):
+        """The hot-shoe pulses and the wire socket's requests, before tick ``n``."""
+        if self._hot_shoe is not None:
+            every, width, active_high = self._hot_shoe
+            phase = n % every
+            if n >= every and phase == 0:
+                self.firmware.set_trigger_input(active_high)
+                self.stats.hot_shoe_pulses += 1
+            elif n >= every and phase == width:
+                self.firmware.set_trigger_input(not active_high)
+        if self._wire is not None:
+            level = self._wire.poll()
+            if level is not None:
+                self.firmware.set_trigger_input(level)
+
+    def _persist_store(self, n, force=False):
+        """Save the store image when it changed, 20 ticks after its last change (or now, with ``force``)."""
+        if self.store_path is None:
+            return
+        generation = self.firmware.store_generation
+        if generation != self._saved_generation:
+            self._saved_generation = generation
+            self._store_changed_tick = n
+        if self._store_changed_tick is not None and (force or n - self._store_changed_tick >= 20):
+            write_bytes_atomic(self.store_path, self.firmware.store_image())
+            self._store_changed_tick = None
+            self.stats.store_saves += 1
+
+    def close(self):
+        """Save a changed store and close the wire socket."""
+        self._persist_store(self.stats.ticks, force=True)
+        if self._wire is not None:
+            self._wire.close()
+            self._wire = None
 
     def receive(self, data):
         """Bytes arrived from the host before the next tick (they pass the host-to-firmware fault injection)."""
@@ -244,6 +331,7 @@ class Emulator:
             stats.mean_tick_us = self._compute_s / stats.ticks * 1e6 if stats.ticks else 0.0
             stats.faults_h2f = self.h2f.counts()
             stats.faults_f2h = self.f2h.counts()
+            self._persist_store(stats.ticks, force=True)
             if self._cut_tick is not None and stats.ticks > self._cut_tick:
                 stats.host_cut_tick = int(self._cut_tick)
         return self.stats

@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: Version of the C ABI this module speaks (``LENSFW_ABI_VERSION`` in firmware/include/lensfw/config.h).
-ABI_VERSION = 3
+ABI_VERSION = 4
 _STATUS_WORDS = 16
 _AXIS_CONFIG_WORDS = 9
 _PID_CONFIG_WORDS = 7
@@ -220,6 +220,11 @@ def load_library():
         "lensfw_host_axis_config": (i32, [p, i32, pi32]),
         "lensfw_host_limits": (None, [pi32]),
         "lensfw_pid_step_for_test": (i32, [pi32, pi32, i32, i32, i32]),
+        "lensfw_host_store_size": (i32, []),
+        "lensfw_host_store_read": (i32, [p, pu8, i32]),
+        "lensfw_host_store_load": (i32, [p, ctypes.c_char_p, i32]),
+        "lensfw_host_store_generation": (u32, [p]),
+        "lensfw_host_set_trigger_input": (None, [p, i32]),
     }
     try:
         for name, (restype, argtypes) in signatures.items():
@@ -357,6 +362,44 @@ class Firmware:
             program_tick=s[14] & 0xFFFFFFFF,
             tx_pending_bytes=s[15],
         )
+
+    def set_trigger_input(self, level):
+        """Set the level of the controller's trigger input (the camera's hot shoe) from the next tick on.
+
+        Parameters
+        ----------
+        level : bool
+            True high (the pulled-up idle level after a reset), False low (a hot shoe's X-sync contact closed).
+        """
+        self._lib.lensfw_host_set_trigger_input(self._checked(), 1 if level else 0)
+
+    @property
+    def store_size(self):
+        """Bytes of the controller's non-volatile program store (the Cortex-M port's flash sector: 128 KiB)."""
+        return int(self._lib.lensfw_host_store_size())
+
+    def store_image(self):
+        """The non-volatile program store as bytes (``store_size`` of them; 0xff where erased)."""
+        out = (ctypes.c_uint8 * self.store_size)()
+        count = self._lib.lensfw_host_store_read(self._checked(), out, self.store_size)
+        return ctypes.string_at(out, count)
+
+    def load_store_image(self, image):
+        """Replace the program store with ``image`` (as flashed); the controller reads it at its next :meth:`reset`.
+
+        Parameters
+        ----------
+        image : bytes-like
+            Exactly ``store_size`` bytes, as :meth:`store_image` returns.
+        """
+        image = bytes(image)
+        if self._lib.lensfw_host_store_load(self._checked(), image, len(image)) != 0:
+            raise ValueError(f"a store image has {self.store_size} bytes, got {len(image)}")
+
+    @property
+    def store_generation(self):
+        """Counts the store's erases and writes (persist the image when it changes)."""
+        return int(self._lib.lensfw_host_store_generation(self._checked()))
 
     def limits(self):
         """The :class:`FirmwareLimits` this host library was built with."""

@@ -24,7 +24,7 @@ import csv
 import io
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,7 @@ __all__ = [
     "gravity_axis_config",
     "HilResult",
     "simulate_program",
+    "simulate_stored_program",
     "repeatability",
 ]
 
@@ -196,6 +197,18 @@ class HilSession:
             What arrives on the firmware's UART before the next tick.
         """
         self._pending += bytes(data)
+
+    def schedule_trigger_input(self, time_s, level):
+        """Change the controller's trigger input (the camera's hot shoe) at simulated time ``time_s``.
+
+        Parameters
+        ----------
+        time_s : float
+            When (s, 0 = the first simulated tick); the firmware sees it on tick ``ceil(time_s / TICK_S)``.
+        level : bool
+            True high (the idle, pulled-up level), False low (a hot shoe's contact closed).
+        """
+        self.rig.schedule_trigger_input(time_s, level)
 
     # ------------------------------------------------------------------ time
     def run_ticks(self, n_ticks, *, until=None, heartbeat_ticks=100):
@@ -570,8 +583,6 @@ def gravity_axis_config(lens=None):
     dict
         ``{axis_index: fields}`` for :func:`simulate_program`'s ``axis_config`` (empty in landscape).
     """
-    from dataclasses import replace
-
     from lensmotion.pid_reference import configure_axis_fields, default_fixed_gains
 
     lens = lens or LensParams()
@@ -623,6 +634,142 @@ def _checked_axis_config(axis_config):
                              "lensmotion.pid_reference.configure_axis_fields(axis, fixed_gains)")
         checked[int(axis)] = fields
     return checked
+
+
+def _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, heartbeat_ticks):
+    """A session with telemetry on and the axis configuration sent, after ``idle_s`` of holding at the centre."""
+    session = HilSession(lens=lens, rng=seed, firmware=firmware)
+    if telemetry:
+        session.send("telemetry_enable", enable=1, decimation_ticks=1)
+    config_seqs = []
+    if axis_config is None:
+        axis_config = gravity_axis_config(lens)
+    for axis, fields in _checked_axis_config(axis_config).items():
+        config_seqs.append(("configure_axis", session.send("configure_axis", axis=axis, **fields)))
+    idle_ticks = max(1, units.seconds_to_ticks(idle_s, strict=False))
+    session.run_ticks(idle_ticks, heartbeat_ticks=heartbeat_ticks)
+    for name, seq in config_seqs:
+        result = session.result_for(seq)
+        if result != "ok":
+            raise HilError(f"the firmware refused {name} (sequence {seq}): {result}")
+    return session
+
+
+def _refusals(session, first_sent):
+    """``(message, result)`` of every frame from ``first_sent`` on that the firmware did not accept."""
+    refusals = []
+    for (name, _), result in zip(session.sent[first_sent:], session.results[first_sent:]):
+        if name == "heartbeat":
+            continue
+        if result != "ok":
+            refusals.append((name, result if result is not None else "no_reply"))
+    return refusals
+
+
+def _program_finished(session):
+    return bool(session.replies_named("program_done")) or bool(session.faults())
+
+
+def _completed(session):
+    done = session.replies_named("program_done")
+    return bool(done) and protocol.SPEC.enum_name("done_reason", done[0][1]["reason"]) == "completed"
+
+
+def simulate_stored_program(
+    program,
+    lens=None,
+    rng=None,
+    *,
+    firmware=None,
+    edge_after_s=0.05,
+    input_edge="falling",
+    input_delay_s=0.0,
+    pulse_s=0.01,
+    idle_s=0.1,
+    tail_s=0.05,
+    axis_config=None,
+    telemetry=True,
+):
+    """Store a program in the simulated controller and run it from its trigger input, as a hot shoe would.
+
+    The program is written with ``store_begin``/``store_move``/``store_commit`` and armed (``arm_stored``); the
+    controller runs its preamble (the move to the start and the settling) and waits. ``edge_after_s`` after the
+    preamble has ended the trigger input gets its active edge, as an event in simulated time between two ticks
+    (0.4 of a tick after one), and goes back ``pulse_s`` later. No heartbeats are sent: a stored program needs
+    no host.
+
+    Parameters
+    ----------
+    program : lensmotion.program.MotionProgram
+        A move must end on its exposure start (the designers' programs do).
+    lens, rng, firmware, idle_s, tail_s, axis_config, telemetry
+        As for :func:`simulate_program`.
+    edge_after_s : float, optional
+        Wait at the start before the edge (s, default 0.05).
+    input_edge : {'falling', 'rising'}, optional
+        The edge that starts the program (default ``falling``: a hot shoe closing to ground). For ``rising`` the
+        input idles low.
+    input_delay_s : float, optional
+        Programmed delay from the edge to the first exposure move (s, whole ticks, default 0).
+    pulse_s : float, optional
+        How long the input stays at its active level (s, default 0.01).
+
+    Returns
+    -------
+    HilResult
+        As :func:`simulate_program`'s, with program ticks counted so that the reference on ``program_tick`` n
+        is the program at ``t = n`` ticks, and ``metadata``: ``start`` (``"trigger_input"``),
+        ``trigger_input_edge_s`` (when the edge came), ``first_move_tick`` (the tick that ran the first move
+        after it) and ``edge_to_first_move_s`` (their difference, the latency: at most one tick plus the
+        programmed delay).
+
+    Raises
+    ------
+    HilError
+        The firmware refused a frame of the upload or the arming, or never reached the armed state.
+    lensmotion.store.StoreError
+        No move ends on the program's exposure start.
+    """
+    from lensmotion import store
+
+    seed = resolve_seed(rng)
+    session = _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, 0)
+    idle_level = input_edge != "rising"
+    session.schedule_trigger_input(session.tick * units.TICK_S, idle_level)
+    messages = program.to_messages()
+    upload = store.store_messages(messages, input_edge=input_edge,
+                                  input_delay_ticks=units.seconds_to_ticks(input_delay_s), arm_at_boot=False)
+    first_sent = len(session.sent)
+    for message in upload:
+        session.send(message)
+        session.run_ticks(1, heartbeat_ticks=0)
+    session.send("arm_stored", enable=1)
+    session.run_ticks(2, heartbeat_ticks=0)
+    refusals = _refusals(session, first_sent)
+    if refusals:
+        raise HilError(f"the firmware refused the stored program: {refusals}")
+    preamble_ticks = store.stored_start_offset_ticks(messages)
+    session.run_ticks(preamble_ticks + 2, heartbeat_ticks=0)
+    if session.firmware.status().state != "armed":
+        raise HilError(f"the controller did not arm (state {session.firmware.status().state}, faults "
+                       f"{session.faults()})")
+    edge_s = (session.tick + units.seconds_to_ticks(edge_after_s, strict=False) + 0.4) * units.TICK_S
+    session.schedule_trigger_input(edge_s, not idle_level)
+    session.schedule_trigger_input(edge_s + pulse_s, idle_level)
+    # The stored run: from the tick after the exposure start to the program's end.
+    run_ticks = protocol.moves_duration_ticks(messages) - preamble_ticks
+    session.run_ticks(units.seconds_to_ticks(edge_after_s, strict=False) + units.seconds_to_ticks(input_delay_s)
+                      + run_ticks + 50, until=_program_finished, heartbeat_ticks=0)
+    session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=0)
+    completed = _completed(session)
+    trigger = np.array(session.trigger, dtype=bool)
+    first_move_tick, _ = _trigger_window(trigger)
+    result = _build_result(session, program, session.tick, store.stored_start_offset_ticks(messages),
+                           _refusals(session, first_sent), completed, seed)
+    metadata = dict(result.metadata, start="trigger_input", trigger_input_edge_s=edge_s,
+                    first_move_tick=first_move_tick,
+                    edge_to_first_move_s=None if first_move_tick is None else first_move_tick * units.TICK_S - edge_s)
+    return replace(result, metadata=metadata)
 
 
 def simulate_program(
@@ -679,20 +826,7 @@ def simulate_program(
         the parameter).
     """
     seed = resolve_seed(rng)
-    session = HilSession(lens=lens, rng=seed, firmware=firmware)
-    if telemetry:
-        session.send("telemetry_enable", enable=1, decimation_ticks=1)
-    config_seqs = []
-    if axis_config is None:
-        axis_config = gravity_axis_config(lens)
-    for axis, fields in _checked_axis_config(axis_config).items():
-        config_seqs.append(("configure_axis", session.send("configure_axis", axis=axis, **fields)))
-    idle_ticks = max(1, units.seconds_to_ticks(idle_s, strict=False))
-    session.run_ticks(idle_ticks, heartbeat_ticks=heartbeat_ticks)
-    for name, seq in config_seqs:
-        result = session.result_for(seq)
-        if result != "ok":
-            raise HilError(f"the firmware refused {name} (sequence {seq}): {result}")
+    session = _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, heartbeat_ticks)
     messages = program.to_messages()
     protocol.check_program(messages)
     first_sent = len(session.sent)
@@ -701,20 +835,10 @@ def simulate_program(
     load_tick = session.tick
     program_ticks = protocol.moves_duration_ticks(messages)
 
-    def finished(s):
-        return bool(s.replies_named("program_done")) or bool(s.faults())
-
-    session.run_ticks(program_ticks + 50, until=finished, heartbeat_ticks=heartbeat_ticks)
+    session.run_ticks(program_ticks + 50, until=_program_finished, heartbeat_ticks=heartbeat_ticks)
     session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=heartbeat_ticks)
-    refusals = []
-    for (name, _), result in zip(session.sent[first_sent:], session.results[first_sent:]):
-        if name == "heartbeat":
-            continue
-        if result != "ok":
-            refusals.append((name, result if result is not None else "no_reply"))
-    done = session.replies_named("program_done")
-    completed = bool(done) and protocol.SPEC.enum_name("done_reason", done[0][1]["reason"]) == "completed"
-    return _build_result(session, program, load_tick, trigger_delay_ticks, refusals, completed, seed)
+    return _build_result(session, program, load_tick, trigger_delay_ticks, _refusals(session, first_sent),
+                         _completed(session), seed)
 
 
 def _build_result(session, program, load_tick, trigger_delay_ticks, refusals, completed, seed):

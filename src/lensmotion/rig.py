@@ -14,6 +14,8 @@ same ticks they go through exactly the same states.
 
 from __future__ import annotations
 
+import math
+
 from lensmotion import units
 
 __all__ = ["Rig"]
@@ -56,6 +58,26 @@ class Rig:
         self.sensor_positions = self.lens.reset((centre, centre) if start_positions is None else start_positions)
         self.tick = 0
         self.output = None
+        self._input_events = []  # (tick, level), in time order
+
+    def schedule_trigger_input(self, time_s, level):
+        """Set the controller's trigger input (the hot shoe) to ``level`` at simulated time ``time_s``.
+
+        The firmware samples its input once a tick, at the tick's time ``n * TICK_S``: a change at ``time_s``
+        is first seen by tick ``ceil(time_s / TICK_S)``.
+
+        Parameters
+        ----------
+        time_s : float
+            Simulated time of the change (s, 0 = the rig's first tick); not before the next tick.
+        level : bool
+            True high (idle, pulled up), False low (the contact closed).
+        """
+        tick = math.ceil(time_s / units.TICK_S - 1e-9)
+        if tick < self.tick:
+            raise ValueError(f"time_s {time_s:g} s is before the rig's next tick ({self.tick * units.TICK_S:g} s)")
+        self._input_events.append((tick, bool(level)))
+        self._input_events.sort(key=lambda event: event[0])
 
     def step(self, rx=b""):
         """Run one control tick of firmware and lens.
@@ -73,6 +95,8 @@ class Rig:
         firmware = self.firmware
         if rx:
             firmware.receive(rx)
+        while self._input_events and self._input_events[0][0] <= self.tick:
+            firmware.set_trigger_input(self._input_events.pop(0)[1])
         self.output = firmware.tick(self.sensor_positions)
         self.sensor_positions = self.lens.step(self.output.drive_duty)
         self.tick += 1

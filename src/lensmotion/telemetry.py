@@ -12,13 +12,14 @@ import numpy as np
 from lensmotion import protocol, units
 from lensmotion.atomic import write_text_atomic
 
-__all__ = ["FLAG_TRIGGER", "FLAG_RUNNING", "FLAG_FAULT", "FLAG_SATURATED", "CSV_COLUMNS", "Telemetry"]
+__all__ = ["FLAG_TRIGGER", "FLAG_RUNNING", "FLAG_FAULT", "FLAG_SATURATED", "FLAG_ARMED", "CSV_COLUMNS", "Telemetry"]
 
 #: Bits of the telemetry ``flags`` byte, from the protocol definition (``protocol/messages.txt``).
 FLAG_TRIGGER = protocol.SPEC.constants["TELEMETRY_FLAG_TRIGGER"]
 FLAG_RUNNING = protocol.SPEC.constants["TELEMETRY_FLAG_RUNNING"]
 FLAG_FAULT = protocol.SPEC.constants["TELEMETRY_FLAG_FAULT"]
 FLAG_SATURATED = protocol.SPEC.constants["TELEMETRY_FLAG_SATURATED"]
+FLAG_ARMED = protocol.SPEC.constants["TELEMETRY_FLAG_ARMED"]
 
 #: Columns of :meth:`Telemetry.save_csv`.
 CSV_COLUMNS = ("firmware_tick", "program_tick", "ref_x", "ref_y", "measured_x", "measured_y", "drive_x_duty",
@@ -80,6 +81,11 @@ class Telemetry:
     def saturated(self):
         """Whether a coil drive was saturated, (n,) bool."""
         return (self.flags & FLAG_SATURATED) != 0
+
+    @property
+    def armed(self):
+        """Whether a stored program was armed, waiting for the trigger input, (n,) bool."""
+        return (self.flags & FLAG_ARMED) != 0
 
     @classmethod
     def from_samples(cls, samples, program_start_tick=None):

@@ -7,7 +7,7 @@
 /* Layout of the store (little-endian, independent of the MCU's own byte order):
  *   offset 0, LENSFW_STORE_HEADER_BYTES: magic "LFSP" (u32 0x5053464c), format (u16), header bytes (u16),
  *     moves (u32), preamble_moves (u32), records_crc32 (u32), trigger_delay_ticks (u32), trigger_ticks (u32),
- *     input_delay_ticks (u32), input_edge (u8), arm_at_boot (u8), two zero bytes, header_crc32 (u32, over the
+ *     input_delay_ticks (u32), input_edge (u8), arm_at_boot (u8), six zero bytes, header_crc32 (u32, over the
  *     40 bytes before it); the header is written last, by store_commit, so an interrupted upload is never valid.
  *   offset LENSFW_STORE_RECORDS_OFFSET: `moves` records of LENSFW_STORE_RECORD_BYTES: x_positions_q8 (i32),
  *     y_positions_q8 (i32), duration_ticks (u32; 1 = a jump). records_crc32 covers them. */

@@ -51,6 +51,19 @@ def register(subparsers):
     parser.add_argument("--cut-host-from", choices=("program", "emulator"), default="program",
                         help="what --cut-host-after-s counts from: the tick the firmware starts running a program "
                              "(default) or the emulator's start")
+    parser.add_argument("--store", metavar="FILE",
+                        help="keep the controller's program store (its flash) in FILE: loaded at start if it exists, "
+                             "written after each change, so a stored program survives a restart")
+    parser.add_argument("--hot-shoe-every-s", type=float, default=None, metavar="S",
+                        help="pulse the trigger input every S seconds like a camera's hot shoe (low for "
+                             "--hot-shoe-pulse-ms: a contact closing to ground)")
+    parser.add_argument("--hot-shoe-pulse-ms", type=int, default=10, metavar="MS",
+                        help="length of each hot-shoe pulse, whole ms (default %(default)s)")
+    parser.add_argument("--hot-shoe-active-high", action="store_true",
+                        help="pulse high instead (a push-pull exposure-active output; the input idles low)")
+    parser.add_argument("--wire-socket", metavar="PATH",
+                        help="offer the trigger input and output on this Unix datagram socket, standing in for the "
+                             "rig's trigger cables (lensmotion.wires; used by `lensmotion shoot --wire`)")
     parser.add_argument("--exit-after-s", type=float, default=None, metavar="S",
                         help="stop after this much wall-clock time")
     parser.add_argument("--record", metavar="OUT.npz",
@@ -64,6 +77,7 @@ def run(args):
     from lensmotion.line_faults import FaultConfig
     from lensmotion.ports import PtyPort, SerialPort
     from lensmotion.firmware import FirmwareUnavailableError
+    from lensmotion.wires import WireError
 
     if args.exit_after_s is not None and not (math.isfinite(args.exit_after_s) and args.exit_after_s > 0):
         raise CliError("--exit-after-s must be a positive number of seconds")
@@ -71,17 +85,25 @@ def run(args):
         raise CliError("--delay-ms must not be negative")
     if args.cut_host_after_s is not None and not (math.isfinite(args.cut_host_after_s) and args.cut_host_after_s >= 0):
         raise CliError("--cut-host-after-s must be a non-negative number of seconds")
-    if args.record:
-        folder = Path(args.record).parent
-        if not (folder if str(folder) else Path(".")).is_dir():
-            raise CliError(f"folder of --record {args.record} does not exist")
+    for option, value in (("--record", args.record), ("--store", args.store), ("--wire-socket", args.wire_socket)):
+        if value:
+            folder = Path(value).parent
+            if not (folder if str(folder) else Path(".")).is_dir():
+                raise CliError(f"folder of {option} {value} does not exist")
+    if args.hot_shoe_every_s is not None and not (math.isfinite(args.hot_shoe_every_s) and args.hot_shoe_every_s > 0):
+        raise CliError("--hot-shoe-every-s must be a positive number of seconds")
+    if args.hot_shoe_pulse_ms < 1:
+        raise CliError("--hot-shoe-pulse-ms must be at least 1")
     faults = FaultConfig(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate,
                          duplicate_rate=args.duplicate_rate, delay_ticks=args.delay_ms, delay_rate=args.delay_rate)
     port = SerialPort(args.port, args.baudrate) if args.port else PtyPort()
     try:
         emulator = Emulator(port, rng=args.seed, h2f=faults, f2h=faults, record=bool(args.record),
-                            cut_host_after_s=args.cut_host_after_s, cut_host_from=args.cut_host_from)
-    except FirmwareUnavailableError as error:
+                            cut_host_after_s=args.cut_host_after_s, cut_host_from=args.cut_host_from,
+                            store_path=args.store, hot_shoe_every_s=args.hot_shoe_every_s,
+                            hot_shoe_pulse_s=args.hot_shoe_pulse_ms / 1e3,
+                            hot_shoe_active_high=args.hot_shoe_active_high, wire_socket=args.wire_socket)
+    except (FirmwareUnavailableError, WireError, ValueError, OSError) as error:
         port.close()
         raise CliError(str(error)) from error
     stopping = threading.Event()
@@ -97,6 +119,7 @@ def run(args):
         if args.record:
             emulator.save_recording(args.record)
     finally:
+        emulator.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         port.close()
