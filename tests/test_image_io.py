@@ -101,9 +101,12 @@ def test_truncated_files_give_clear_errors(tmp_path, suffix, fraction):
 
 
 def test_garbage_and_bad_sidecar_give_clear_errors(tmp_path):
-    (tmp_path / "noise.tif").write_bytes(b"not a tiff at all" * 10)
+    (tmp_path / "noise.tif").write_bytes(bytes(np.random.default_rng(0).integers(0, 256, 200, np.uint8)))
     with pytest.raises(ValueError, match="corrupt"):
         read_image(tmp_path / "noise.tif")
+    (tmp_path / "text.tif").write_bytes(b"not a tiff at all" * 10)
+    with pytest.raises(ValueError, match="cannot read image; it is a text file, not a TIFF"):
+        read_image(tmp_path / "text.tif")
     write_image(tmp_path / "ok.tif", ramp(np.uint8))
     sidecar_path(tmp_path / "ok.tif").write_text("{broken", encoding="utf-8")
     with pytest.raises(ValueError, match="not valid JSON"):

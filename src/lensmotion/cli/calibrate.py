@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from lensmotion.cli import CliError
+from lensmotion.cli.inputs import add_raw_option
 
 __all__ = ["register", "key_for", "moving_layers", "report_created_db"]
 
@@ -42,6 +43,7 @@ def register(subparsers):
                         help="store (and exit 0 with) a fit whose R^2 is below 0.9 or whose N lies on the edge of "
                              "the searched range; without it such a fit is refused and nothing is stored")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_raw_option(parser)
     parser.set_defaults(handler=run)
 
     listing = subparsers.add_parser(
@@ -128,10 +130,10 @@ def _lens_moves(metadata):
     return bool(np.ptp(positions, axis=0).max() > 0)
 
 
-def _read(path, what):
+def _read(path, what, raw="refuse"):
     from lensmotion.cli.inputs import read_input_image
 
-    return read_input_image(path, what, "calibrate")
+    return read_input_image(path, what, "calibrate", raw=raw)
 
 
 def key_for(key_from, capture_metadata):
@@ -168,8 +170,8 @@ def run(args):
     from lensmotion.calibrate import calibrate, fit_problems
     from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256
 
-    reference, reference_metadata = _read(args.reference, "reference")
-    captured, capture_metadata = _read(args.capture, "capture")
+    reference, reference_metadata = _read(args.reference, "reference", args.raw)
+    captured, capture_metadata = _read(args.capture, "capture", args.raw)
     if reference.shape != captured.shape:
         raise CliError(f"{args.reference} is {reference.shape[0]}x{reference.shape[1]} but {args.capture} is "
                        f"{captured.shape[0]}x{captured.shape[1]}; they must match")

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from lensmotion.cli import CliError
+from lensmotion.cli.inputs import add_raw_option
 from lensmotion.paths import input_file
 
 
@@ -50,6 +51,7 @@ def register(subparsers):
     parser.add_argument("--dtype", choices=("float32", "uint16", "uint8"), default=None,
                         help="output file dtype (default float32; integer types round and refuse out-of-range)")
     parser.add_argument("--json", action="store_true", help="print one JSON object describing the run")
+    add_raw_option(parser)
     parser.set_defaults(handler=run)
 
 
@@ -183,7 +185,7 @@ def run(args):
     check_format(args.out, output_dtype)
     needs_metadata = args.calibration == "auto" and args.key_from is None
     image, input_metadata = read_input_image(args.input, "input", "deblur",
-                                             sidecar="required" if needs_metadata else "optional")
+                                             sidecar="required" if needs_metadata else "optional", raw=args.raw)
     psf, psf_description = resolve_psf(args, input_metadata)
     if image.dtype.kind in "ui":
         image = image.astype(np.float32)
