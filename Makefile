@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= demo-out
 
-.PHONY: demo test install venv toolchains bench wheel clean
+.PHONY: demo test install venv toolchains camera-python bench wheel clean
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
@@ -22,8 +22,14 @@ demo: install
 
 toolchains:
 	bash scripts/install-toolchains.sh
+	bash scripts/install-camera.sh
 
-test: install toolchains
+# PyGObject for the Aravis camera backend builds against the Debian packages install-camera.sh installs; where
+# they are missing it does not build, and the Aravis tests skip saying so.
+camera-python: install
+	$(PY) -m pip install -q "pygobject<3.51" || echo "make: PyGObject did not build; the Aravis camera tests will skip" >&2
+
+test: toolchains install camera-python
 	bash scripts/firmware-check.sh
 	$(VENV)/bin/ruff check src tests benchmarks scripts
 	LENSMOTION_REQUIRE_NATIVE=1 $(PY) -m pytest -q

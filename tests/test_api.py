@@ -94,7 +94,7 @@ def _refusal_calls():
     """One call per function of :func:`_keyword_functions`, each with the keyword ``bogus_option``."""
     import numpy as np
 
-    from lensmotion import calibrate, capture, designers, protocol, scenes
+    from lensmotion import calibrate, camera, capture, designers, protocol, scenes
     from lensmotion.link import Link
 
     image = np.random.default_rng(0).random((32, 64))
@@ -108,6 +108,7 @@ def _refusal_calls():
         "lensmotion.protocol.encode_frame": lambda: protocol.encode_frame("heartbeat", 0, bogus_option=1),
         "lensmotion.link.Link.request": lambda: Link(object()).request("heartbeat", bogus_option=1),
         "lensmotion.link.Link.submit": lambda: Link(object()).submit("heartbeat", bogus_option=1),
+        "lensmotion.camera.open_camera": lambda: camera.open_camera("aravis", bogus_option=1),
     }
     try:
         from lensmotion import firmware, hil

@@ -113,11 +113,29 @@ def test_the_store_image_read_without_the_firmware_holds_the_program():
 def test_programs_that_cannot_be_stored_say_why():
     program = designers.polyline([[2048, 2048], [2100, 2048], [2200, 2048]], [0.0, 0.1, 0.25])
     messages = program.to_messages()
-    with pytest.raises(store.StoreError, match="move must end on it"):
-        store.store_messages([*messages[:-1], protocol.Message("start", trigger_delay_ticks=50, trigger_ticks=10,
+    with pytest.raises(store.StoreError, match="ends before its exposure start"):
+        store.store_messages([*messages[:-1], protocol.Message("start", trigger_delay_ticks=900, trigger_ticks=10,
                                                                total_moves=len(messages) - 1)])
     with pytest.raises(store.StoreError, match="input_edge"):
         store.store_messages(messages, input_edge="up")
+
+
+def test_a_move_across_the_exposure_start_is_split_there():
+    program = designers.polyline([[2048, 2048], [2100, 2048], [2200, 2060]], [0.0, 0.1, 0.25])
+    messages = program.to_messages()
+    settle = units.seconds_to_ticks(program.exposure_start_s)  # the designer's settling hold before the points
+    start = protocol.Message("start", trigger_delay_ticks=settle + 130, trigger_ticks=100,
+                             total_moves=len(messages) - 1)
+    upload = store.store_messages([*messages[:-1], start])
+    records = [(m["x_positions_q8"], m["y_positions_q8"], m["duration_ticks"]) for m in upload[1:-1]]
+    assert [r[2] for r in records] == [1, settle, 100, 30, 120] and upload[0]["preamble_moves"] == 4
+    # The split point is the reference the firmware reaches 130 ticks into the points: 30 of the last 150 ticks.
+    assert records[3][:2] == (units.positions_to_fixed(2100) + (100 * 256) * 30 // 150,
+                              units.positions_to_fixed(2048) + (12 * 256) * 30 // 150)
+    held = designers.hold(0.3)  # one segment for the settling and the exposure
+    result = hil.simulate_stored_program(held, rng=SEED)
+    assert result.completed and result.exposure_ticks == 300
+    _assert_running_reference_is_the_program(held, result.telemetry)
 
 
 def test_stored_over_the_pty_survives_a_restart_and_runs_on_the_emulated_hot_shoe(tmp_path):

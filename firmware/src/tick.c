@@ -271,7 +271,8 @@ static void record_telemetry(struct lensfw *fw, uint8_t saturated)
     sample->flags = (uint8_t)((control->trigger ? LENSFW_TELEMETRY_FLAG_TRIGGER : 0u) |
                               (control->state == LENSFW_STATE_RUNNING ? LENSFW_TELEMETRY_FLAG_RUNNING : 0u) |
                               (control->state == LENSFW_STATE_FAULT ? LENSFW_TELEMETRY_FLAG_FAULT : 0u) |
-                              (control->state == LENSFW_STATE_ARMED ? LENSFW_TELEMETRY_FLAG_ARMED : 0u) |
+                              (control->state == LENSFW_STATE_ARMED && preamble_done(fw) ? LENSFW_TELEMETRY_FLAG_ARMED
+                                                                                         : 0u) |
                               (saturated ? LENSFW_TELEMETRY_FLAG_SATURATED : 0u));
     LENSFW_BARRIER();
     telemetry->head = (uint8_t)((head + 1u) & TELEMETRY_WRAP);

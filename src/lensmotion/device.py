@@ -473,7 +473,8 @@ class Device:
         self.command("arm_stored", enable=int(bool(enable)))
         return self.stored()
 
-    def watch_stored_run(self, program, *, timeout_s, telemetry=True, decimation_ticks=1, tail_ticks=20):
+    def watch_stored_run(self, program, *, timeout_s, telemetry=True, decimation_ticks=1, tail_ticks=20,
+                         on_ready=None):
         """Wait for the armed stored program to be started by its trigger input and to end; collect its telemetry.
 
         The controller needs no host for this; watching it gives the telemetry path of the exposure. Program
@@ -488,6 +489,9 @@ class Device:
             Longest wait for the edge and the run (s).
         telemetry, decimation_ticks, tail_ticks
             As for :meth:`run_messages`.
+        on_ready : callable, optional
+            Called with no arguments once the telemetry says the controller is armed and ready (its preamble has
+            run, an edge now starts the program): to trigger the camera.
 
         Returns
         -------
@@ -507,7 +511,19 @@ class Device:
         self._telemetry, self._faults, self._done = [], [], []
         if telemetry:
             self.command("telemetry_enable", enable=1, decimation_ticks=int(decimation_ticks))
-        deadline = began + float(timeout_s)
+        deadline = time.monotonic() + float(timeout_s)
+        if on_ready is not None:
+            # Ready once the controller reports itself armed at the program's start (its preamble has run).
+            if not telemetry:
+                raise ValueError("on_ready needs the telemetry (it says when the controller is ready)")
+            from lensmotion.telemetry import FLAG_ARMED
+
+            while not any(sample["flags"] & FLAG_ARMED for sample in self._telemetry[-20:]):
+                if time.monotonic() > deadline:
+                    raise DeviceError("the controller never became ready for the trigger input (is a program armed?)")
+                self.link.pump(0.002)
+                self._drain()
+            on_ready()
         next_beat = began + self.heartbeat_s
         while not self._done and not self._faults and time.monotonic() < deadline:
             self.link.pump(0.002)

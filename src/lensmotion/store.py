@@ -94,7 +94,9 @@ def store_messages(messages, *, input_edge="falling", input_delay_ticks=0, arm_a
     Parameters
     ----------
     messages : list of lensmotion.protocol.Message
-        The program as the host would stream it (``MotionProgram.to_messages()``): moves, then ``start``.
+        The program as the host would stream it (``MotionProgram.to_messages()``): moves, then ``start``. The
+        moves up to the exposure start are the preamble; a move across the exposure start is stored as two, split
+        where its reference is on that tick.
     input_edge : {'falling', 'rising'}, optional
         The trigger-input edge that starts it (default ``falling``: a hot shoe's contact closing to ground).
     input_delay_ticks : int, optional
@@ -109,7 +111,7 @@ def store_messages(messages, *, input_edge="falling", input_delay_ticks=0, arm_a
     Raises
     ------
     StoreError
-        No move ends on the exposure start (the preamble must end there), or a bad edge or delay.
+        The program ends before its exposure start, or a bad edge or delay.
     """
     moves, start = list(messages[:-1]), messages[-1]
     if start.name != "start" or not moves:
@@ -119,21 +121,29 @@ def store_messages(messages, *, input_edge="falling", input_delay_ticks=0, arm_a
         raise StoreError(f"input_delay_ticks must be a whole number of ticks >= 0, got {input_delay_ticks!r}")
     exposure_start_tick = start["trigger_delay_ticks"]
     # The preamble is the moves up to the exposure start: the reference on program tick n is the program at
-    # t = n ticks, so the preamble's moves last exposure_start_tick + 1 ticks (the move_now is tick 0).
-    elapsed = 0
+    # t = n ticks, so the preamble's moves last exposure_start_tick + 1 ticks (the move_now is tick 0). A move
+    # across that tick is split there, at the reference the firmware would have reached on it.
+    records = []
     preamble = None
-    for index, message in enumerate(moves):
-        elapsed += protocol.moves_duration_ticks([message])
-        if elapsed == exposure_start_tick + 1:
-            preamble = index + 1
-            break
-        if elapsed > exposure_start_tick + 1:
-            break
+    elapsed = 0
+    previous = None
+    for message in moves:
+        target = (message["x_positions_q8"], message["y_positions_q8"])
+        ticks = message["duration_ticks"] if message.name == "move_linear" else 1
+        if preamble is None and elapsed < exposure_start_tick + 1 < elapsed + ticks and previous is not None:
+            first = exposure_start_tick + 1 - elapsed
+            middle = tuple(p + (t - p) * first // ticks for p, t in zip(previous, target))
+            records.append((*middle, first))
+            preamble = len(records)
+            records.append((*target, ticks - first))
+        else:
+            records.append((*target, ticks))
+        elapsed += ticks
+        previous = target
+        if preamble is None and elapsed == exposure_start_tick + 1:
+            preamble = len(records)
     if preamble is None:
-        raise StoreError(f"no move ends on the exposure start (program tick {exposure_start_tick}): a stored program "
-                         "waits for the trigger input there, so a move must end on it")
-    records = [(m["x_positions_q8"], m["y_positions_q8"], m["duration_ticks"] if m.name == "move_linear" else 1)
-               for m in moves]
+        raise StoreError(f"the program ends before its exposure start (program tick {exposure_start_tick})")
     out = [protocol.Message("store_begin", moves=len(records), preamble_moves=preamble, trigger_delay_ticks=0,
                             trigger_ticks=start["trigger_ticks"], input_edge=edge,
                             input_delay_ticks=input_delay_ticks, arm_at_boot=int(bool(arm_at_boot)))]

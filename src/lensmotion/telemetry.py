@@ -84,7 +84,8 @@ class Telemetry:
 
     @property
     def armed(self):
-        """Whether a stored program was armed, waiting for the trigger input, (n,) bool."""
+        """Whether a stored program was armed and ready: at its start, an edge at the trigger input would start it,
+        (n,) bool."""
         return (self.flags & FLAG_ARMED) != 0
 
     @classmethod

@@ -8,7 +8,8 @@ import re
 import sys
 
 #: Sub-command modules under lensmotion.cli; each defines ``register(subparsers)``.
-_COMMAND_MODULES = ("demo", "design", "deblur", "simulate", "sweep", "reproduce", "emulate", "device", "capture", "calibrate")
+_COMMAND_MODULES = ("demo", "design", "deblur", "simulate", "sweep", "reproduce", "emulate", "device", "shoot", "capture",
+                    "calibrate")
 
 
 class CliError(Exception):
