@@ -35,6 +35,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from lensmotion import units
 from lensmotion.camera import PIXEL_FORMATS, Camera, CameraError, CameraSettings, Frame
 
 __all__ = ["AravisCamera", "list_devices", "INSTALL_HINT"]
@@ -50,26 +51,9 @@ N_BUFFERS = 4
 _PFNC_CODES = {"Mono8": 0x01080001, "Mono10": 0x01100003, "Mono12": 0x01100005, "Mono16": 0x01100007}
 #: (vendor, model) of cameras known to send 16-bit pixels big-endian whatever their features say.
 _BIG_ENDIAN_16BIT_CAMERAS = frozenset({("Aravis", "Fake")})
-#: Aravis gives exposures in microseconds and buffer timestamps in nanoseconds; these are its only conversions.
-_US_PER_S = 1e6
-_NS_PER_S = 1e9
+# Aravis gives exposures in microseconds and buffer timestamps in nanoseconds: converted by lensmotion.units.
 
 _aravis_modules = None
-
-
-def _seconds_to_us(seconds):
-    """Seconds to Aravis's microseconds (exposure times)."""
-    return float(seconds) * _US_PER_S
-
-
-def _us_to_seconds(microseconds):
-    """Aravis's microseconds (exposure times) to seconds."""
-    return float(microseconds) / _US_PER_S
-
-
-def _ns_to_seconds(nanoseconds):
-    """Aravis's nanoseconds (buffer timestamps) to seconds."""
-    return int(nanoseconds) / _NS_PER_S
 
 
 def _load_aravis():
@@ -337,13 +321,13 @@ class AravisCamera(Camera):
 
         with self._call("reading the exposure time limits"):
             low_us, high_us = camera.get_exposure_time_bounds()
-        exposure_us = _seconds_to_us(settings.exposure_s)
+        exposure_us = units.seconds_to_microseconds(settings.exposure_s)
         if not low_us <= exposure_us <= high_us:
             raise CameraError(f"{self._label}: exposure {settings.exposure_s:g} s is outside its limits "
-                              f"{_us_to_seconds(low_us):g} .. {_us_to_seconds(high_us):g} s")
+                              f"{units.microseconds_to_seconds(low_us):g} .. {units.microseconds_to_seconds(high_us):g} s")
         with self._call(f"setting the exposure time to {exposure_us:g} us"):
             camera.set_exposure_time(exposure_us)
-            applied_s = _us_to_seconds(camera.get_exposure_time())
+            applied_s = units.microseconds_to_seconds(camera.get_exposure_time())
 
         with self._call("setting AcquisitionMode to Continuous"):
             camera.set_acquisition_mode(Aravis.AcquisitionMode.CONTINUOUS)
@@ -446,7 +430,7 @@ class AravisCamera(Camera):
             raise CameraError(f"{self._label}: start() before acquire()")
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s!r}")
-        buffer = self._stream.timeout_pop_buffer(max(1, int(round(_seconds_to_us(timeout_s)))))
+        buffer = self._stream.timeout_pop_buffer(max(1, int(round(units.seconds_to_microseconds(timeout_s)))))
         host_time_s = time.monotonic()
         if buffer is None:
             hint = {"software": "was software_trigger() called?", "line": f"no edge on {self._settings.trigger_line}?",
@@ -454,7 +438,7 @@ class AravisCamera(Camera):
             raise CameraError(f"{self._label}: no frame within {timeout_s:g} s (trigger={self._settings.trigger!r}; "
                               f"{hint})")
         try:
-            return Frame(image=self._image(buffer), timestamp_s=_ns_to_seconds(buffer.get_timestamp()),
+            return Frame(image=self._image(buffer), timestamp_s=units.nanoseconds_to_seconds(buffer.get_timestamp()),
                          host_time_s=host_time_s, settings=self._settings,
                          camera={key: self._info[key] for key in ("backend", "vendor", "model", "serial", "device_id",
                                                                   "sensor_width_px", "sensor_height_px")})

@@ -35,6 +35,9 @@ __all__ = [
     "seconds_to_ticks",
     "ticks_to_seconds",
     "is_tick_aligned",
+    "seconds_to_microseconds",
+    "microseconds_to_seconds",
+    "nanoseconds_to_seconds",
     "positions_to_microns",
     "microns_to_positions",
     "positions_to_fixed",
@@ -124,6 +127,21 @@ def ticks_to_seconds(ticks):
     """
     result = np.asarray(ticks, dtype=float) * TICK_S
     return float(result) if result.ndim == 0 else result
+
+
+def seconds_to_microseconds(duration_s):
+    """Seconds to microseconds (GenICam exposure times are in microseconds)."""
+    return float(duration_s) * 1e6
+
+
+def microseconds_to_seconds(duration_us):
+    """Microseconds to seconds."""
+    return float(duration_us) / 1e6
+
+
+def nanoseconds_to_seconds(time_ns):
+    """Nanoseconds (camera buffer timestamps) to seconds."""
+    return int(time_ns) / 1e9
 
 
 def is_tick_aligned(duration_s):
