@@ -147,7 +147,7 @@ void lensfw_init(struct lensfw *fw, struct lensfw_hal *hal);
 /* The 1 kHz control step (timer ISR): sample the ADCs, advance the sequencer, run the PIDs, drive the coils,
  * set the trigger, check safety, record telemetry. Integer arithmetic only, no division, bounded time.
  * Budget, measured on the Cortex-M4 build (-Os, arm-none-eabi-gcc 12) under QEMU mps2-an386 with -icount
- * (scripts/tick-budget.sh, 2026-12-18): 516 instructions a tick holding still, 570 running a move with 1 kHz
+ * (scripts/tick-budget.sh, 2026-12-18): 516 instructions a tick holding still, 574 running a move with 1 kHz
  * telemetry. At 1 to 1.5 cycles an instruction that is at most about 860 of the 16 000 cycles a 1 ms tick has at
  * the 16 MHz reset clock (5%); on the STM32 the two ADC conversions add about 2 x 1 us of waiting. The check
  * fails when a scenario exceeds LENSFW_TICK_BUDGET_INSTRUCTIONS. */
