@@ -23,6 +23,20 @@ def pytest_sessionstart(session):
             raise pytest.UsageError(f"LENSMOTION_REQUIRE_NATIVE=1 but the firmware library cannot be used: {error}")
 
 
+def pytest_collection_modifyitems(config, items):
+    """Skip the tests marked ``native`` when the firmware host library cannot be loaded, saying why."""
+    from lensmotion import firmware
+
+    try:
+        firmware.load_library()
+        return
+    except firmware.FirmwareUnavailableError as error:
+        skip = pytest.mark.skip(reason=f"firmware host library unavailable (built by `make install`): {error}")
+    for item in items:
+        if item.get_closest_marker("native") is not None:
+            item.add_marker(skip)
+
+
 @pytest.fixture
 def rng():
     """A seeded numpy Generator, so random test data is reproducible."""

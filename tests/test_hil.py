@@ -10,20 +10,11 @@ import numpy as np
 import pytest
 
 from lensmotion import designers, units
+from lensmotion.firmware import Firmware
 from lensmotion.lens_model import LensParams, MechanicsParams
+from lensmotion.hil import HilSession, repeatability, simulate_program
 
-try:
-    from lensmotion.firmware import Firmware
-
-    Firmware()
-    _MISSING = None
-except (ImportError, OSError, RuntimeError) as error:  # the host library is built by `make install`
-    _MISSING = f"firmware host library unavailable: {error}"
-
-pytestmark = [pytest.mark.native, pytest.mark.skipif(_MISSING is not None, reason=_MISSING or "")]
-
-if _MISSING is None:
-    from lensmotion.hil import HilSession, repeatability, simulate_program
+pytestmark = pytest.mark.native  # skipped, with the reason, where the firmware library is missing (conftest)
 
 
 def _parabola(displacement=1000, n_segments=16, exposure_s=0.3):

@@ -11,18 +11,9 @@ import pytest
 
 from lensmotion import designers, image_io, units
 
-try:
-    from lensmotion.firmware import Firmware
+from lensmotion.emulator import EmulatorProcess
 
-    Firmware()
-    _MISSING = None
-except (ImportError, OSError, RuntimeError) as error:  # the host library is built by `make install`
-    _MISSING = f"firmware host library unavailable: {error}"
-
-pytestmark = [pytest.mark.native, pytest.mark.skipif(_MISSING is not None, reason=_MISSING or "")]
-
-if _MISSING is None:
-    from lensmotion.emulator import EmulatorProcess
+pytestmark = pytest.mark.native  # skipped, with the reason, where the firmware library is missing (conftest)
 
 DISPLACEMENT_POSITIONS = 250
 SIDECAR_KEYS = {"kind", "trigger_direction", "program", "optics", "exposure_s", "camera", "run", "telemetry_csv",

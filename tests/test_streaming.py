@@ -9,20 +9,11 @@ import pytest
 
 from lensmotion import designers, protocol, units
 
-try:
-    from lensmotion.firmware import Firmware
+from lensmotion import hil
+from lensmotion.device import Device
+from lensmotion.emulator import EmulatorProcess
 
-    Firmware()
-    _MISSING = None
-except (ImportError, OSError, RuntimeError) as error:  # the host library is built by `make install`
-    _MISSING = f"firmware host library unavailable: {error}"
-
-pytestmark = [pytest.mark.native, pytest.mark.skipif(_MISSING is not None, reason=_MISSING or "")]
-
-if _MISSING is None:
-    from lensmotion import hil
-    from lensmotion.device import Device
-    from lensmotion.emulator import EmulatorProcess
+pytestmark = pytest.mark.native  # skipped, with the reason, where the firmware library is missing (conftest)
 
 SEED = 7
 #: Per byte, both directions: about 30% of host frames and 15% of acks arrive damaged or not at all.
