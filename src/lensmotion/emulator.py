@@ -417,6 +417,16 @@ def replay(rx, n_ticks, rng, lens=None):
     return session
 
 
+def _exit_with_parent():
+    """In the child, before exec (Linux): have the kernel send SIGTERM when the parent dies, so that an emulator
+    started by a process that is killed (a timed-out test run) does not go on ticking on its own."""
+    import ctypes
+    import signal
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+
+
 class EmulatorProcess:
     """``lensmotion emulate --pty`` in a child process: start it, learn its port path, stop it, read its statistics.
 
@@ -441,7 +451,8 @@ class EmulatorProcess:
         import sys
 
         command = [python or sys.executable, "-m", "lensmotion", "emulate", "--pty", *map(str, args)]
-        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                        preexec_fn=_exit_with_parent if sys.platform == "linux" else None)
         selector = selectors.DefaultSelector()
         selector.register(self.process.stdout, selectors.EVENT_READ)
         ready = selector.select(timeout=start_timeout_s)
