@@ -172,7 +172,7 @@ int32_t lensfw_host_store_read(const struct lensfw_host *host, uint8_t *out, int
     if (n <= 0) {
         return 0;
     }
-    memcpy(out, host->store, (size_t)n);
+    memmove(out, host->store, (size_t)n); /* memmove: memcpy would need glibc 2.14 and lose the manylinux1 tag */
     return n;
 }
 
@@ -181,7 +181,7 @@ int32_t lensfw_host_store_load(struct lensfw_host *host, const uint8_t *data, in
     if (len != (int32_t)LENSFW_HOST_STORE_BYTES) {
         return -1;
     }
-    memcpy(host->store, data, (size_t)len);
+    memmove(host->store, data, (size_t)len);
     host->hal.store_generation++;
     return 0;
 }
