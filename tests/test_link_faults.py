@@ -137,6 +137,28 @@ def test_out_of_order_and_unknown_messages_are_refused_clearly():
         Link(port).request("status", **fields)  # a firmware-to-host message sent the wrong way
 
 
+def test_a_crc_valid_reply_with_an_undefined_code_is_noise_and_ignored():
+    """On a noisy line about one random candidate frame in 65 536 passes the CRC-16: a nak or ack whose code the
+    protocol does not define is such noise, and must neither refuse nor complete the frame in flight."""
+    forged = []
+
+    def inject(data):
+        out = data
+        if forged:
+            out = forged.pop() + data
+        return out
+
+    port = FirmwarePort(f2h=inject)
+    link = Link(port)
+    link.identify()
+    seq = link.next_seq
+    undefined = max(protocol.SPEC.enums["result"].values()) + 46
+    forged.append(protocol.encode_frame("ack", 0, seq=seq, result=undefined, queue_free=0)
+                  + protocol.encode_frame("nak", 1, seq=seq, error=undefined, expected_seq=seq))
+    assert link.request("heartbeat") == "ok"
+    assert link.stats.implausible_replies == 2
+
+
 def test_identify_resynchronises_after_another_host():
     port = FirmwarePort()
     first = Link(port, first_seq=7)

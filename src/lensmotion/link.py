@@ -83,6 +83,9 @@ class LinkStats:
         ``nak`` frames received (for any sequence number: framing naks of damaged frames included).
     stale_replies : int
         Acks and naks for a sequence number other than the one awaited (answers to extra copies).
+    implausible_replies : int
+        Acks and naks whose result code the protocol does not define: line noise that happened to pass the
+        CRC-16 (about one random candidate frame in 65 536 does), ignored.
     frames_received : int
         Valid firmware frames decoded.
     frame_errors : int
@@ -100,6 +103,7 @@ class LinkStats:
     ack_timeouts: int = 0
     naks: int = 0
     stale_replies: int = 0
+    implausible_replies: int = 0
     frames_received: int = 0
     frame_errors: int = 0
     skipped_bytes: int = 0
@@ -346,6 +350,10 @@ class Link:
 
     def _answer(self, reply):
         """Apply one ack or nak to the frames in flight; return True when the window must be written again."""
+        code = reply["result"] if reply.name == "ack" else reply["error"]
+        if protocol.SPEC.enum_name("result", code) is None:
+            self.stats.implausible_replies += 1  # not a frame the firmware sent: noise that passed the CRC
+            return False
         by_seq = [ticket for ticket in self._in_flight if ticket.seq == reply["seq"] and ticket.ack is None]
         if reply.name == "ack":
             if not by_seq:
