@@ -6,6 +6,18 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property tests (hypothesis): no per-example deadline (the machines are shared and noisy), a bounded number of
+# examples so the suite's time stays predictable, and no example database written into the checkout.
+settings.register_profile(
+    "lensmotion",
+    deadline=None,
+    max_examples=200,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "lensmotion"))
 
 
 def pytest_sessionstart(session):
