@@ -79,6 +79,7 @@ struct lensfw_hal {
     volatile uint8_t rx[RX_RING_BYTES];
     volatile uint8_t rx_head;
     volatile uint8_t rx_tail;
+    uint8_t primask_on_entry; /* PRIMASK when the critical section was entered (1: interrupts were masked) */
 };
 
 struct lensfw_hal lensfw_board_hal;
@@ -170,16 +171,23 @@ void hal_uart_write(struct lensfw_hal *hal, uint8_t byte)
     hal->tx_head = (uint8_t)((hal->tx_head + 1u) % TX_RING_BYTES);
 }
 
+/* Critical sections mask interrupts with PRIMASK. A SysTick count to zero inside one still pends the exception
+ * (ICSR.PENDSTSET), which is taken at the cpsie: the tick is delayed by the section's length, never lost. (Clearing
+ * SYST_CSR.TICKINT instead, as this port once did, loses it: on ARMv7-M a count to zero while TICKINT = 0 does not
+ * pend SysTick.) The state on entry is kept, so a section entered with interrupts already masked stays masked. */
 void hal_critical_enter(struct lensfw_hal *hal)
 {
-    (void)hal;
-    SYST_CSR &= ~(1u << 1); /* mask the SysTick interrupt only */
+    uint32_t primask;
+    __asm__ __volatile__("mrs %0, primask" : "=r"(primask));
+    __asm__ __volatile__("cpsid i" ::: "memory");
+    hal->primask_on_entry = (uint8_t)(primask & 1u);
 }
 
 void hal_critical_exit(struct lensfw_hal *hal)
 {
-    (void)hal;
-    SYST_CSR |= (1u << 1);
+    if (hal->primask_on_entry == 0u) {
+        __asm__ __volatile__("cpsie i" ::: "memory");
+    }
 }
 
 void hal_tick_timer_start(struct lensfw_hal *hal, uint16_t hz)
