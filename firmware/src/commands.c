@@ -114,38 +114,42 @@ static uint8_t stored_program_owns_queue(const struct lensfw *fw)
                      fw->control.input.stored_run);
 }
 
+/* Queue a move. The checks against the controller's state, the choice of the start point and the push are one
+ * critical section: a tick in between could otherwise latch a fault or end the program, and the move would be
+ * queued with the start point of a queue that no longer exists (D1). The tick is delayed by the push's two
+ * divisions, never lost. */
 static uint8_t enqueue_move(struct lensfw *fw, int32_t x_q8, int32_t y_q8, uint32_t duration_ticks)
 {
     int32_t target[2];
-    if (faulted(fw)) {
-        return LENSFW_RESULT_FAULTED;
-    }
-    if (stored_program_owns_queue(fw)) {
-        return LENSFW_RESULT_BAD_STATE;
-    }
+    uint8_t result = LENSFW_RESULT_OK;
     if (!in_window(x_q8) || !in_window(y_q8)) {
-        return LENSFW_RESULT_OUT_OF_WINDOW;
+        return faulted(fw) ? LENSFW_RESULT_FAULTED : LENSFW_RESULT_OUT_OF_WINDOW;
     }
     if (duration_ticks == 0u || duration_ticks > (uint32_t)INT32_MAX) {
-        return refuse_bad_command(fw);
+        return faulted(fw) ? LENSFW_RESULT_FAULTED : refuse_bad_command(fw);
     }
-    if (lensfw_seq_depth(&fw->seq) >= LENSFW_QUEUE_CAPACITY) {
-        fw->request.fault = LENSFW_FAULT_QUEUE_OVERFLOW;
-        return LENSFW_RESULT_QUEUE_FULL;
-    }
-    hal_critical_enter(fw->hal);
-    if (fw->control.state != LENSFW_STATE_RUNNING && !fw->request.start && lensfw_seq_depth(&fw->seq) == 0u) {
-        /* Nothing pending: the move starts from where the reference is now. */
-        fw->link.tail_ref_q8[0] = fw->control.ref_q8[0];
-        fw->link.tail_ref_q8[1] = fw->control.ref_q8[1];
-    }
-    hal_critical_exit(fw->hal);
     target[0] = x_q8;
     target[1] = y_q8;
-    lensfw_seq_push(&fw->seq, fw->link.tail_ref_q8, target, duration_ticks);
-    fw->link.tail_ref_q8[0] = x_q8;
-    fw->link.tail_ref_q8[1] = y_q8;
-    return LENSFW_RESULT_OK;
+    hal_critical_enter(fw->hal);
+    if (faulted(fw)) {
+        result = LENSFW_RESULT_FAULTED;
+    } else if (stored_program_owns_queue(fw)) {
+        result = LENSFW_RESULT_BAD_STATE;
+    } else if (lensfw_seq_depth(&fw->seq) >= LENSFW_QUEUE_CAPACITY) {
+        fw->request.fault = LENSFW_FAULT_QUEUE_OVERFLOW;
+        result = LENSFW_RESULT_QUEUE_FULL;
+    } else {
+        if (fw->control.state != LENSFW_STATE_RUNNING && !fw->request.start && lensfw_seq_depth(&fw->seq) == 0u) {
+            /* Nothing pending: the move starts from where the reference is now. */
+            fw->link.tail_ref_q8[0] = fw->control.ref_q8[0];
+            fw->link.tail_ref_q8[1] = fw->control.ref_q8[1];
+        }
+        lensfw_seq_push(&fw->seq, fw->link.tail_ref_q8, target, duration_ticks);
+        fw->link.tail_ref_q8[0] = x_q8;
+        fw->link.tail_ref_q8[1] = y_q8;
+    }
+    hal_critical_exit(fw->hal);
+    return result;
 }
 
 uint8_t lensfw_on_identify(struct lensfw *fw)
@@ -231,16 +235,19 @@ uint8_t lensfw_on_start(struct lensfw *fw, const struct lensfw_msg_start *m)
     return LENSFW_RESULT_OK;
 }
 
+/* A stop (and a clear_fault) takes effect before the next frame is handled, not at the next tick: a move that
+ * follows it in the same main-loop pass is queued after the stop, so it is kept, not dropped with the stopped
+ * program (D1). */
 uint8_t lensfw_on_stop(struct lensfw *fw)
 {
     fw->store.armed_mode = 0; /* a stop also disarms the stored program */
-    fw->request.stop = 1;
+    lensfw_stop_now(fw);
     return LENSFW_RESULT_OK;
 }
 
 uint8_t lensfw_on_clear_fault(struct lensfw *fw)
 {
-    fw->request.clear = 1;
+    lensfw_clear_fault_now(fw);
     return LENSFW_RESULT_OK;
 }
 

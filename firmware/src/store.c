@@ -284,6 +284,14 @@ uint8_t lensfw_on_arm_stored(struct lensfw *fw, const struct lensfw_msg_arm_stor
     return LENSFW_RESULT_OK;
 }
 
+/* Whether the queue is the stored program's to fill: armed (or arming) or running it. */
+static uint8_t feeding_stored_program(const struct lensfw *fw)
+{
+    uint8_t state = fw->control.state;
+    return (uint8_t)((state == LENSFW_STATE_IDLE && fw->request.arm) || state == LENSFW_STATE_ARMED ||
+                     (state == LENSFW_STATE_RUNNING && fw->control.input.stored_run));
+}
+
 void lensfw_store_poll(struct lensfw *fw)
 {
     struct lensfw_store *store = &fw->store;
@@ -293,30 +301,38 @@ void lensfw_store_poll(struct lensfw *fw)
     if (store->armed_mode) {
         if (state == LENSFW_STATE_FAULT || !store->valid) {
             store->armed_mode = 0; /* a fault disarms; the host clears it and arms again */
-        } else if (state == LENSFW_STATE_IDLE && !fw->request.arm && !fw->request.stop &&
-                   lensfw_seq_depth(&fw->seq) == 0u && !fw->request.start) {
-            /* (Re)arm: the program starts from wherever the reference is now. */
+        } else {
+            /* (Re)arm when idle: the program starts from wherever the reference is now. */
             hal_critical_enter(fw->hal);
-            fw->link.tail_ref_q8[0] = fw->control.ref_q8[0];
-            fw->link.tail_ref_q8[1] = fw->control.ref_q8[1];
+            if (fw->control.state == LENSFW_STATE_IDLE && !fw->request.arm && lensfw_seq_depth(&fw->seq) == 0u &&
+                !fw->request.start) {
+                fw->link.tail_ref_q8[0] = fw->control.ref_q8[0];
+                fw->link.tail_ref_q8[1] = fw->control.ref_q8[1];
+                store->cursor = 0;
+                fw->request.arm = 1;
+            }
             hal_critical_exit(fw->hal);
-            store->cursor = 0;
-            fw->request.arm = 1;
         }
     }
     /* Feed the queue from the store while the stored program is armed or running (even once disarmed: a run in
-     * progress finishes). */
-    if (!((state == LENSFW_STATE_IDLE && fw->request.arm) || state == LENSFW_STATE_ARMED ||
-          (state == LENSFW_STATE_RUNNING && fw->control.input.stored_run))) {
-        return;
-    }
-    while (store->cursor < store->header.moves && lensfw_seq_depth(&fw->seq) < LENSFW_QUEUE_CAPACITY) {
+     * progress finishes). Each push rechecks that, inside a critical section with it: a fault or a stop that the
+     * tick handled since the last look dropped the queue, and a move pushed now would start from a stale point. */
+    while (store->cursor < store->header.moves) {
+        uint8_t pushed = 0;
         hal_store_read(fw->hal, record_offset(store->cursor), record, (uint16_t)sizeof(record));
         target[0] = (int32_t)get_u32(record);
         target[1] = (int32_t)get_u32(record + 4);
-        lensfw_seq_push(&fw->seq, fw->link.tail_ref_q8, target, get_u32(record + 8));
-        fw->link.tail_ref_q8[0] = target[0];
-        fw->link.tail_ref_q8[1] = target[1];
+        hal_critical_enter(fw->hal);
+        if (feeding_stored_program(fw) && lensfw_seq_depth(&fw->seq) < LENSFW_QUEUE_CAPACITY) {
+            lensfw_seq_push(&fw->seq, fw->link.tail_ref_q8, target, get_u32(record + 8));
+            fw->link.tail_ref_q8[0] = target[0];
+            fw->link.tail_ref_q8[1] = target[1];
+            pushed = 1;
+        }
+        hal_critical_exit(fw->hal);
+        if (!pushed) {
+            return;
+        }
         store->cursor++;
     }
 }

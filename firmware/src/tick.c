@@ -4,6 +4,8 @@
 #include "lensfw/fixed.h"
 
 #define CENTRE_Q8 ((int32_t)LENSFW_CENTRE_POSITION * 256)
+#define SAFE_MIN_Q8 ((int32_t)LENSFW_SAFE_MIN_POSITION * 256)
+#define SAFE_MAX_Q8 ((int32_t)LENSFW_SAFE_MAX_POSITION * 256)
 #define TELEMETRY_MASK (LENSFW_TELEMETRY_CAPACITY - 1u)
 #define TELEMETRY_WRAP (2u * LENSFW_TELEMETRY_CAPACITY - 1u)
 
@@ -52,6 +54,38 @@ static void latch_fault(struct lensfw *fw, uint8_t code, uint8_t axis)
     latch_fault_at(fw, code, axis, 0u);
 }
 
+void lensfw_stop_now(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    hal_critical_enter(fw->hal);
+    fw->request.start = 0;
+    fw->request.arm = 0;
+    if (control->state != LENSFW_STATE_FAULT) {
+        uint8_t was_running = (uint8_t)(control->state == LENSFW_STATE_RUNNING);
+        lensfw_seq_clear(&fw->seq);
+        control->state = LENSFW_STATE_IDLE;
+        control->input.stored_run = 0;
+        control->input.countdown = 0;
+        if (was_running) {
+            end_program(fw, LENSFW_DONE_REASON_STOPPED);
+        }
+    }
+    hal_critical_exit(fw->hal);
+}
+
+void lensfw_clear_fault_now(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    hal_critical_enter(fw->hal);
+    fw->request.fault = LENSFW_FAULT_NONE; /* one raised by an earlier frame of this pass is cleared with it */
+    if (control->state == LENSFW_STATE_FAULT) {
+        control->state = LENSFW_STATE_IDLE;
+        control->fault = LENSFW_FAULT_NONE;
+        control->watchdog_count = 0;
+    }
+    hal_critical_exit(fw->hal);
+}
+
 static void handle_requests(struct lensfw *fw)
 {
     struct lensfw_control *control = &fw->control;
@@ -61,29 +95,6 @@ static void handle_requests(struct lensfw *fw)
         request->fault = LENSFW_FAULT_NONE;
         if (control->state != LENSFW_STATE_FAULT) {
             latch_fault(fw, fault, 0xffu);
-        }
-    }
-    if (request->clear) {
-        request->clear = 0;
-        if (control->state == LENSFW_STATE_FAULT) {
-            control->state = LENSFW_STATE_IDLE;
-            control->fault = LENSFW_FAULT_NONE;
-            control->watchdog_count = 0;
-        }
-    }
-    if (request->stop) {
-        request->stop = 0;
-        request->start = 0;
-        request->arm = 0;
-        if (control->state != LENSFW_STATE_FAULT) {
-            uint8_t was_running = (uint8_t)(control->state == LENSFW_STATE_RUNNING);
-            lensfw_seq_clear(&fw->seq);
-            control->state = LENSFW_STATE_IDLE;
-            control->input.stored_run = 0;
-            control->input.countdown = 0;
-            if (was_running) {
-                end_program(fw, LENSFW_DONE_REASON_STOPPED);
-            }
         }
     }
     if (request->start) {
@@ -214,13 +225,31 @@ static void run_program(struct lensfw *fw)
     control->program_tick++;
 }
 
+/* Defence in depth: whatever the queue holds (a start point gone stale, a corrupted move), the reference never
+ * leaves the safe window. It stops at the window's edge, and `out_of_window` latches holding it there. */
+static void keep_reference_in_window(struct lensfw *fw)
+{
+    struct lensfw_control *control = &fw->control;
+    uint8_t axis;
+    for (axis = 0; axis < LENSFW_AXES; ++axis) {
+        int32_t ref_q8 = control->ref_q8[axis];
+        if (ref_q8 < SAFE_MIN_Q8 || ref_q8 > SAFE_MAX_Q8) {
+            control->ref_q8[axis] = ref_q8 < SAFE_MIN_Q8 ? SAFE_MIN_Q8 : SAFE_MAX_Q8;
+            control->ref_slope_q8[0] = 0;
+            control->ref_slope_q8[1] = 0;
+            if (control->state != LENSFW_STATE_FAULT) {
+                latch_fault_at(fw, LENSFW_FAULT_OUT_OF_WINDOW, axis, 1u);
+            }
+        }
+    }
+}
+
 static void check_watchdog(struct lensfw *fw)
 {
     struct lensfw_control *control = &fw->control;
-    /* Armed while a host program is loaded or running; a stored program needs no host. */
-    uint8_t armed = (uint8_t)((control->state == LENSFW_STATE_RUNNING ||
-                               (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u)) &&
-                              !control->input.stored_run && !fw->request.arm);
+    /* Armed while a host program runs (from its start: an upload over a lossy link may take long, and nothing
+     * moves before the start); a stored program needs no host. */
+    uint8_t armed = (uint8_t)(control->state == LENSFW_STATE_RUNNING && !control->input.stored_run);
     if (!armed) {
         fw->request.frame_seen = 0;
         control->watchdog_count = 0;
@@ -291,6 +320,7 @@ void lensfw_tick(struct lensfw *fw)
     handle_requests(fw);
     watch_trigger_input(fw);
     run_program(fw);
+    keep_reference_in_window(fw);
     check_watchdog(fw);
     for (axis = 0; axis < LENSFW_AXES; ++axis) {
         const struct lensfw_axis_config *cfg = &fw->config.axis[axis];

@@ -73,6 +73,11 @@ struct lensfw_hal {
     uint8_t trigger_input;   /* level of the trigger input */
     uint8_t store[TEST_STORE_BYTES];
     uint8_t store_fail;      /* 1: erase and program report failure */
+    /* Set: every hal_critical_exit() runs one tick of tick_fw, as a timer interrupt that became pending inside the
+     * critical section would (the D1 reproduction; the fuzz harness's interrupt HAL). */
+    struct lensfw *tick_fw;
+    uint8_t tick_on_critical_exit;
+    uint8_t in_tick;
 };
 
 /* A frame the firmware sent, decoded from hal->tx. */

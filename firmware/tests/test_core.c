@@ -10,6 +10,7 @@ static struct lensfw_hal hal;
 #define MAX_FRAMES 16u
 
 static struct test_frame frames[MAX_FRAMES];
+static uint16_t frame_count; /* frames in `frames` after the last command(): its ack first, then its replies */
 static uint8_t next_seq;
 
 static void setup(void)
@@ -45,6 +46,7 @@ static uint8_t command(uint8_t id, const uint8_t *payload, uint8_t len)
     if (i > 0u) {
         memmove(frames, frames + i, (n - i) * sizeof(frames[0])); /* the ack first, replies after it */
     }
+    frame_count = (uint16_t)(n - i);
     next_seq++;
     return frames[0].payload[1];
 }
@@ -256,13 +258,14 @@ static void test_program_timing_and_trigger(void)
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
     test_ticks(&fw, 10);
     CHECK_EQ(command(LENSFW_MSG_STOP, NULL, 0), LENSFW_RESULT_OK);
-    test_ticks(&fw, 1);
+    /* The stop takes effect before the next frame: program_done follows its ack in the same pass. */
     CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK(frame_count >= 2u);
+    CHECK_EQ(frames[frame_count - 1u].id, LENSFW_MSG_PROGRAM_DONE);
+    CHECK_EQ(frames[frame_count - 1u].payload[4], LENSFW_DONE_REASON_STOPPED);
+    test_ticks(&fw, 1);
     CHECK_EQ(fw.control.ref_q8[0], Q8(1210));
     CHECK_EQ(hal.trigger, 0);
-    n = take();
-    CHECK_EQ(frames[n - 1u].id, LENSFW_MSG_PROGRAM_DONE);
-    CHECK_EQ(frames[n - 1u].payload[4], LENSFW_DONE_REASON_STOPPED);
 }
 
 static uint8_t configure_x(int32_t kv_q16)
@@ -389,8 +392,11 @@ static void test_watchdog_and_tracking(void)
     /* Idle with an empty queue: no watchdog. */
     test_ticks(&fw, 500);
     CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
-    /* Running: heartbeats every 40 ticks keep it alive... */
+    /* Loaded but not started (an upload over a lossy link may pause long): no watchdog either; nothing moves. */
     CHECK_EQ(move_linear(Q8(2048), Q8(2048), 1000), LENSFW_RESULT_OK);
+    test_ticks(&fw, 500);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    /* Running: heartbeats every 40 ticks keep it alive... */
     CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
     for (i = 0; i < 10u; ++i) {
         test_ticks(&fw, 40);
@@ -506,6 +512,155 @@ static void test_streaming_and_underrun(void)
     test_ticks(&fw, 1);
     CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
     CHECK_EQ(fw.control.ref_q8[0], Q8(1020)); /* still no jump after the fault is cleared */
+}
+
+/* ---- D1: a move handled next to a stop ---- */
+
+/* Deliver a stop and a move_now to X `x_positions` in one main-loop pass; return the acks' two results packed as
+ * (stop << 8) | move. */
+static uint16_t stop_and_move_in_one_pass(int32_t x_positions)
+{
+    uint8_t bytes[2u * LENSFW_FRAME_MAX_BYTES];
+    uint8_t p[LENSFW_MSG_MOVE_NOW_SIZE];
+    struct lensfw_msg_move_now m;
+    uint8_t len;
+    uint16_t n;
+    uint16_t i;
+    uint16_t results = 0;
+    uint8_t acks = 0;
+    m.x_positions_q8 = Q8(x_positions);
+    m.y_positions_q8 = Q8(2048);
+    len = lensfw_frame_build(bytes, next_seq, LENSFW_MSG_STOP, NULL, 0);
+    len = (uint8_t)(len + lensfw_frame_build(bytes + len, (uint8_t)(next_seq + 1u), LENSFW_MSG_MOVE_NOW, p,
+                                             lensfw_pack_move_now(p, &m)));
+    test_send(&fw, bytes, len);
+    n = take();
+    for (i = 0; i < n; ++i) {
+        CHECK(frames[i].id != LENSFW_MSG_NAK);
+        if (frames[i].id == LENSFW_MSG_ACK) {
+            CHECK_EQ(frames[i].payload[0], (uint8_t)(next_seq + acks));
+            results = (uint16_t)((results << 8) | frames[i].payload[1]);
+            acks++;
+        }
+    }
+    CHECK_EQ(acks, 2);
+    next_seq = (uint8_t)(next_seq + 2u);
+    return results;
+}
+
+/* A program that runs X from 1000 to 3000 over 200 ticks; stopped after 100 ticks, at X 2000. */
+static void run_until_mid_move(void)
+{
+    CHECK_EQ(move_now(Q8(1000), Q8(2048)), LENSFW_RESULT_OK);
+    CHECK_EQ(move_linear(Q8(3000), Q8(2048), 200), LENSFW_RESULT_OK);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 101);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_RUNNING);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(2000));
+}
+
+/* The reference during the rest of a run: it must stay in the safe window and end on `x_positions`. */
+static void run_to_end_inside_window(int32_t x_positions)
+{
+    uint16_t i = 0;
+    do { /* the first tick starts the program */
+        test_ticks(&fw, 1);
+        CHECK(fw.control.ref_q8[0] >= Q8(LENSFW_SAFE_MIN_POSITION));
+        CHECK(fw.control.ref_q8[0] <= Q8(LENSFW_SAFE_MAX_POSITION));
+    } while (++i < 50u && fw.control.state == LENSFW_STATE_RUNNING);
+    CHECK(i > 1u);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(x_positions));
+}
+
+/* D1 (a): a stop and a move acked in one main-loop pass, with no tick between them: the acked move is kept (it
+ * once was dropped by the next tick's clear, and the following start refused). */
+static void test_move_acked_next_to_stop_is_kept(void)
+{
+    setup();
+    run_until_mid_move();
+    CHECK_EQ(stop_and_move_in_one_pass(1500), (LENSFW_RESULT_OK << 8) | LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    run_to_end_inside_window(1500);
+}
+
+/* D1 (b): the tick interrupt fires at every critical-section exit of the main loop. The move queued next to the
+ * stop starts from the reference where the stop left it, X 2000. (It once kept the cancelled move's end point, X 3000,
+ * as its start point, and the sequencer took the reference to 2000 + (600 - 3000) = -400, out of the window and
+ * the travel.) */
+static void test_move_next_to_stop_with_interrupts_starts_from_the_reference(void)
+{
+    setup();
+    run_until_mid_move();
+    hal.tick_fw = &fw;
+    hal.tick_on_critical_exit = 1;
+    CHECK_EQ(stop_and_move_in_one_pass(600), (LENSFW_RESULT_OK << 8) | LENSFW_RESULT_OK);
+    test_ticks(&fw, 2);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 1);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    run_to_end_inside_window(600);
+    hal.tick_on_critical_exit = 0;
+}
+
+/* A fault that the tick latches while the main loop queues a move leaves the controller faulted, centred and
+ * empty: no move survives the fault to run, after clear_fault and start, from a start point the fault made stale. */
+static void test_fault_while_queueing_leaves_the_queue_empty(void)
+{
+    setup();
+    fw.config.axis[0].max_error_positions = 10;
+    fw.config.axis[0].max_error_ticks = 3;
+    fw.control.error_ticks[0] = 3;
+    hal.adc[0] = 3000; /* far from the reference: the next tick latches `tracking` */
+    hal.tick_fw = &fw;
+    hal.tick_on_critical_exit = 1;
+    (void)move_now(Q8(1000), Q8(2048));
+    hal.tick_on_critical_exit = 0;
+    CHECK_EQ(fw.control.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_TRACKING);
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 0);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(LENSFW_CENTRE_POSITION));
+    hal.adc[0] = LENSFW_CENTRE_POSITION;
+    fw.config.axis[0].max_error_positions = 0;
+    CHECK_EQ(command(LENSFW_MSG_CLEAR_FAULT, NULL, 0), LENSFW_RESULT_OK);
+    test_ticks(&fw, 1);
+    CHECK_EQ(fw.control.state, LENSFW_STATE_IDLE);
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_BAD_STATE); /* nothing queued */
+}
+
+/* Defence in depth: whatever the queue holds, the tick never lets the reference leave the safe window; it stops
+ * at the window's edge and latches `out_of_window`. (A move with a corrupted start point is planted directly.) */
+static void test_reference_never_leaves_the_window(void)
+{
+    int32_t from[2];
+    int32_t target[2];
+    uint16_t n;
+    uint16_t i;
+    setup();
+    from[0] = Q8(1000);
+    from[1] = Q8(2048);
+    target[0] = Q8(3500);
+    target[1] = Q8(2048);
+    CHECK(lensfw_seq_push(&fw.seq, from, target, 100)); /* +25 positions a tick from the centre: 2048 -> 4548 */
+    CHECK_EQ(start(0, 0), LENSFW_RESULT_OK);
+    for (i = 0; i < 120u; ++i) {
+        test_ticks(&fw, 1);
+        CHECK(fw.control.ref_q8[0] >= Q8(LENSFW_SAFE_MIN_POSITION));
+        CHECK(fw.control.ref_q8[0] <= Q8(LENSFW_SAFE_MAX_POSITION));
+    }
+    CHECK_EQ(fw.control.state, LENSFW_STATE_FAULT);
+    CHECK_EQ(fw.control.fault, LENSFW_FAULT_OUT_OF_WINDOW);
+    CHECK_EQ(fw.control.ref_q8[0], Q8(LENSFW_SAFE_MAX_POSITION)); /* held at the edge, not sent to the centre */
+    CHECK_EQ(lensfw_seq_depth(&fw.seq), 0);
+    n = take();
+    for (i = 0; i < n && frames[i].id != LENSFW_MSG_FAULT_REPORT; ++i) {
+    }
+    CHECK(i < n);
+    CHECK_EQ(frames[i].payload[0], LENSFW_FAULT_OUT_OF_WINDOW);
+    CHECK_EQ(frames[i].payload[5], 0); /* axis X */
 }
 
 /* ---- stored programs ---- */
@@ -757,6 +912,10 @@ int main(void)
     test_telemetry();
     test_streaming_and_underrun();
     test_resent_window();
+    test_move_acked_next_to_stop_is_kept();
+    test_move_next_to_stop_with_interrupts_starts_from_the_reference();
+    test_fault_while_queueing_leaves_the_queue_empty();
+    test_reference_never_leaves_the_window();
     test_crc32();
     test_stored_program_runs_on_the_trigger_input();
     test_stored_program_delay_disarm_and_refusals();

@@ -55,7 +55,11 @@ void hal_critical_enter(struct lensfw_hal *hal)
 
 void hal_critical_exit(struct lensfw_hal *hal)
 {
-    (void)hal;
+    if (hal->tick_on_critical_exit && hal->tick_fw != NULL && !hal->in_tick) {
+        hal->in_tick = 1;
+        lensfw_tick(hal->tick_fw);
+        hal->in_tick = 0;
+    }
 }
 
 uint8_t hal_trigger_input_read(struct lensfw_hal *hal)

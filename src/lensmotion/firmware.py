@@ -18,7 +18,7 @@ Typical hardware-in-the-loop use::
 
 Timing: bytes passed to :meth:`Firmware.receive` are processed at once (as if the main loop ran before the next
 tick); a ``start`` takes effect on the next :meth:`Firmware.tick`, which executes the program's first command.
-While a program is loaded or running, a valid frame must arrive at least every ``watchdog_ticks`` (default
+While a host program runs (from its ``start``), a valid frame must arrive at least every ``watchdog_ticks`` (default
 ``DEFAULT_WATCHDOG_TICKS`` = 500 ticks; ``configure_system`` changes it, 0 disables) or the ``link_lost`` fault
 latches: send ``heartbeat`` frames during long programs.
 """

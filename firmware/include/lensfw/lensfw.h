@@ -33,7 +33,7 @@ struct lensfw_axis_config {
 /* Settings; written by the main loop inside hal_critical_enter/exit, read by the tick. */
 struct lensfw_config {
     struct lensfw_axis_config axis[LENSFW_AXES];
-    uint16_t watchdog_ticks; /* ticks without a valid frame before link_lost while a program is loaded; 0 off */
+    uint16_t watchdog_ticks; /* ticks without a valid frame before link_lost while a host program runs; 0 off */
 };
 
 /* The trigger input (hot shoe) as the tick sees it, and the stored program it starts; written by the tick. */
@@ -74,8 +74,6 @@ struct lensfw_control {
 /* Requests from the main loop to the tick (the tick clears them). */
 struct lensfw_requests {
     volatile uint8_t start;
-    volatile uint8_t stop;
-    volatile uint8_t clear;
     volatile uint8_t fault;      /* LENSFW_FAULT_* to latch, 0 = none */
     volatile uint8_t frame_seen; /* a valid frame arrived: feed the link watchdog */
     volatile uint8_t arm;        /* the stored program's first moves are queued: wait for the trigger input */
@@ -147,12 +145,18 @@ void lensfw_init(struct lensfw *fw, struct lensfw_hal *hal);
 /* The 1 kHz control step (timer ISR): sample the ADCs, advance the sequencer, run the PIDs, drive the coils,
  * set the trigger, check safety, record telemetry. Integer arithmetic only, no division, bounded time.
  * Budget, measured on the Cortex-M4 build (-Os, arm-none-eabi-gcc 12) under QEMU mps2-an386 with -icount
- * (scripts/tick-budget.sh, 2026-12-18): 516 instructions a tick holding still, 574 running a move with 1 kHz
+ * (scripts/tick-budget.sh, 2026-12-18): 512 instructions a tick holding still, 579 running a move with 1 kHz
  * telemetry. At 1 to 1.5 cycles an instruction that is at most about 860 of the 16 000 cycles a 1 ms tick has at
  * the 16 MHz reset clock (5%); on the STM32 the two ADC conversions add about 2 x 1 us of waiting. The check
  * fails when a scenario exceeds LENSFW_TICK_BUDGET_INSTRUCTIONS. */
 #define LENSFW_TICK_BUDGET_INSTRUCTIONS 800
 void lensfw_tick(struct lensfw *fw);
+
+/* Main loop (tick.c, which owns the control state): stop now, atomically with respect to the tick (the queue is
+ * dropped, a running program ends `stopped`, a pending start or arm is cancelled; a latched fault stays); and
+ * clear a latched or pending fault (the reference stays where the fault left it). */
+void lensfw_stop_now(struct lensfw *fw);
+void lensfw_clear_fault_now(struct lensfw *fw);
 
 /* Main-loop work: parse received bytes, execute commands, send replies, notifications and telemetry, and feed
  * the move queue from the store during a stored run. */
