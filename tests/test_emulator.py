@@ -444,3 +444,24 @@ def test_an_emulator_without_a_seed_records_the_one_it_drew(tmp_path):
     emulator.step()
     rec = load_recording(emulator.save_recording(tmp_path / "record.npz"))
     assert int(rec["seed"]) == emulator.seed and rec["stats"]["seed"] == emulator.seed
+
+
+def test_device_run_reports_a_port_that_disappears_mid_run(tmp_path):
+    """The emulator killed 1 s into a 3 s program (the port vanishes, reads fail): `device run` reports the dead
+    line as ``link_error`` with ``status: null`` and exit status 1, as docs/protocol.md says, not a traceback."""
+    program = designers.parabolic(3.0, 1000, 8)
+    program_path = tmp_path / "parabola.json"
+    program.save(program_path)
+    with EmulatorProcess("--seed", 12) as emulator:
+        command = [sys.executable, "-m", "lensmotion", "device", "run", str(program_path), "--port", emulator.path,
+                   "--json"]
+        run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.0)
+        emulator.process.kill()
+        emulator.process.communicate()
+        out, err = run.communicate(timeout=60)
+    assert run.returncode == 1, out + err
+    assert "Traceback" not in err, err
+    summary = json.loads(out)
+    assert not summary["ok"] and not summary["completed"] and summary["status"] is None
+    assert "port" in summary["link_error"], summary["link_error"]

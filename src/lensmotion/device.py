@@ -283,6 +283,14 @@ class Device:
                 name = protocol.SPEC.enum_label("fault", frame["fault"])
                 self._faults.append(name)
 
+    def _pump(self, timeout_s):
+        """Read and decode what has arrived (``Link.pump``); a port that fails (unplugged, the emulator gone) is a
+        :class:`DeviceError`, as every other failure of the line."""
+        try:
+            self.link.pump(timeout_s)
+        except LinkError as error:
+            raise DeviceError(str(error)) from error
+
     def _request(self, message, /, **fields):
         try:
             result = self.link.request(message, **fields)
@@ -347,7 +355,7 @@ class Device:
             self._request(request)
             deadline = time.monotonic() + self.link.ack_timeout_s
             while getattr(self, counter) == before and time.monotonic() < deadline:
-                self.link.pump(0.002)
+                self._pump(0.002)
                 self._drain()
             if getattr(self, counter) > before:
                 return dict(getattr(self, reply))
@@ -521,12 +529,12 @@ class Device:
             while not any(sample["flags"] & FLAG_ARMED for sample in self._telemetry[-20:]):
                 if time.monotonic() > deadline:
                     raise DeviceError("the controller never became ready for the trigger input (is a program armed?)")
-                self.link.pump(0.002)
+                self._pump(0.002)
                 self._drain()
             on_ready()
         next_beat = began + self.heartbeat_s
         while not self._done and not self._faults and time.monotonic() < deadline:
-            self.link.pump(0.002)
+            self._pump(0.002)
             self._drain()
             if time.monotonic() >= next_beat:
                 next_beat = time.monotonic() + self.heartbeat_s
@@ -536,7 +544,7 @@ class Device:
             waited = time.monotonic()
             while time.monotonic() - waited < 0.5 and not (self._telemetry and
                                                             self._telemetry[-1]["tick"] >= end_tick + tail_ticks):
-                self.link.pump(0.002)
+                self._pump(0.002)
                 self._drain()
         if telemetry:
             self._request("telemetry_enable", enable=0, decimation_ticks=1)
@@ -741,7 +749,7 @@ class Device:
             if self._feed_stream():
                 next_beat = time.monotonic() + self.heartbeat_s
             else:
-                link.pump(0.002)
+                self._pump(0.002)
             self._drain()
             now = time.monotonic()
             if self._faults and now > expected_end:
@@ -763,7 +771,7 @@ class Device:
         end_tick = self._done[0]["tick"] if self._done else None
         began = time.monotonic()
         while time.monotonic() - began < 0.5:
-            link.pump(0.002)
+            self._pump(0.002)
             self._drain()
             if end_tick is None:
                 if time.monotonic() - began >= tail_ticks * units.TICK_S + 0.02:
