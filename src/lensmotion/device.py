@@ -740,7 +740,6 @@ class Device:
         return bool(self._stream or self._stream_tickets)
 
     def _wait_for_end(self, program_ticks, timeout_s, tail_ticks):
-        link = self.link
         now = time.monotonic()
         expected_end = now + program_ticks * units.TICK_S
         give_up = expected_end + timeout_s
