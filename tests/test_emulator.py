@@ -367,10 +367,10 @@ def _malformed_frames():
     good = protocol.encode_frame("heartbeat", 9)
     bad_crc = bytearray(protocol.encode_frame("move_now", 9, x_positions_q8=CENTRE_Q8, y_positions_q8=CENTRE_Q8))
     bad_crc[-1] ^= 0x55
-    unknown = bytes([0x7E, 6, 9, 200])
-    unknown += protocol.crc16(unknown[1:]).to_bytes(2, "little")
-    bad_payload = bytes([0x7E, 8, 9, protocol.SPEC.message("heartbeat").id, 1, 2])
-    bad_payload += protocol.crc16(bad_payload[1:]).to_bytes(2, "little")
+    unknown = bytes([0x7E, 8, 9, 200])
+    unknown += protocol.frame_crc(unknown[1:]).to_bytes(4, "little")
+    bad_payload = bytes([0x7E, 10, 9, protocol.SPEC.message("heartbeat").id, 1, 2])
+    bad_payload += protocol.frame_crc(bad_payload[1:]).to_bytes(4, "little")
     too_short = bytes([0x7E, 3, 9, 1])
     oversized = bytes([0x7E, 200, 9, 1])
     truncated = good[:5]

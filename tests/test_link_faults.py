@@ -125,21 +125,22 @@ def test_silent_line_raises_after_the_attempts():
     assert link.stats.retransmissions == 2
 
 
-def test_out_of_order_and_unknown_messages_are_refused_clearly():
+def test_out_of_order_and_wrong_way_messages_are_refused_clearly():
     port = FirmwarePort()
     Link(port).identify()  # the firmware now expects sequence 1
     stranger = Link(port, first_seq=100)
     with pytest.raises(LinkRefusedError, match="expects sequence 1") as caught:
         stranger.request("heartbeat")
     assert caught.value.error == "out_of_order"
-    with pytest.raises(LinkRefusedError, match="unknown_message"):
+    with pytest.raises(ValueError, match="status is a firmware-to-host message"):
         fields = {f.name: 0 for f in protocol.SPEC.message("status").fields}
-        Link(port).request("status", **fields)  # a firmware-to-host message sent the wrong way
+        Link(port).request("status", **fields)
 
 
 def test_a_crc_valid_reply_with_an_undefined_code_is_noise_and_ignored():
-    """On a noisy line about one random candidate frame in 65 536 passes the CRC-16: a nak or ack whose code the
-    protocol does not define is such noise, and must neither refuse nor complete the frame in flight."""
+    """On a noisy line a damaged candidate frame now and then passes the frame check: a nak or ack whose code the
+    protocol does not define, or a nak that no frame this host encodes can earn (``unknown_message``), is such
+    noise, and must neither refuse nor complete the frame in flight."""
     forged = []
 
     def inject(data):
@@ -153,10 +154,12 @@ def test_a_crc_valid_reply_with_an_undefined_code_is_noise_and_ignored():
     link.identify()
     seq = link.next_seq
     undefined = max(protocol.SPEC.enums["result"].values()) + 46
+    unknown = protocol.SPEC.enums["result"]["unknown_message"]
     forged.append(protocol.encode_frame("ack", 0, seq=seq, result=undefined, queue_free=0)
-                  + protocol.encode_frame("nak", 1, seq=seq, error=undefined, expected_seq=seq))
+                  + protocol.encode_frame("nak", 1, seq=seq, error=undefined, expected_seq=seq)
+                  + protocol.encode_frame("nak", 2, seq=seq, error=unknown, expected_seq=seq))
     assert link.request("heartbeat") == "ok"
-    assert link.stats.implausible_replies == 2
+    assert link.stats.implausible_replies == 3
 
 
 def test_identify_resynchronises_after_another_host():
@@ -222,3 +225,33 @@ def test_commands_arrive_exactly_once_and_in_order(tmp_path, faults, count):
     assert all(sum(direction.values()) > 0 for direction in injected)
     assert sum(r.retransmissions for r in results) > 0
     assert link.retransmissions >= sum(r.retransmissions for r in results)
+
+
+def test_a_thousand_commands_arrive_exactly_once_and_in_order_at_five_percent_loss_and_corruption(tmp_path):
+    """5% of the bytes lost and 5% damaged, both ways (a 20-byte frame arrives intact about one time in seven):
+    the upload of a 1000-move program into the controller's store, 1002 commands, completes with every command
+    acknowledged ``ok`` (the firmware's CRC-32 over what it stored agrees at ``store_commit``), and the store file,
+    read back without the firmware, holds the moves exactly once and in order. (Its time against a clean line is
+    measured by benchmarks/bench_link_loss.py, not asserted here.)"""
+    from lensmotion import designers, store
+    from lensmotion.device import open_port
+
+    t = np.arange(999)
+    xy = np.stack([CENTRE + 300 * np.sin(2 * np.pi * t / 999), CENTRE + 200 * np.cos(2 * np.pi * t / 333)], axis=1)
+    upload = store.store_messages(designers.polyline(xy, units.ticks_to_seconds(2 * t)).to_messages(),
+                                  arm_at_boot=False)
+    assert len(upload) == 1002
+    store_path = tmp_path / "store.bin"
+    with EmulatorProcess("--seed", 5, "--store", store_path, "--drop-rate", 0.05, "--corrupt-rate", 0.05) as emulator:
+        port = open_port(emulator.path)
+        link = Link(port, ack_timeout_s=0.01, give_up_s=30.0, max_attempts=1000)
+        link.identify()
+        results = link.send_all(upload)
+        port.close()
+        stats = emulator.stop()
+    assert results == ["ok"] * len(upload)
+    expected = [(m["x_positions_q8"], m["y_positions_q8"], m["duration_ticks"]) for m in upload[1:-1]]
+    assert [tuple(move) for move in store.parse_store_image(store_path.read_bytes()).moves] == expected
+    assert min(stats["faults_h2f"]["dropped"], stats["faults_h2f"]["corrupted"], stats["faults_f2h"]["dropped"],
+               stats["faults_f2h"]["corrupted"]) > 1000
+    assert link.stats.redundant_copies > len(upload)  # the bad line was answered with extra copies

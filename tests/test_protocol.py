@@ -13,22 +13,22 @@ from lensmotion import protocol
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def crc16_bitwise(data):
-    """CRC16-CCITT (poly 0x1021, init 0xffff) written out bit by bit, independent of binascii."""
-    crc = 0xFFFF
+def crc32_bitwise(data):
+    """CRC-32 (IEEE 802.3: reflected poly 0xedb88320, init and xor-out 0xffffffff) bit by bit, without zlib."""
+    crc = 0xFFFFFFFF
     for byte in data:
-        crc ^= byte << 8
+        crc ^= byte
         for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
+            crc = (crc >> 1) ^ 0xEDB88320 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFFFFFF
 
 
-def test_crc16_check_value_and_independent_implementation():
-    assert protocol.crc16(b"123456789") == 0x29B1
+def test_frame_crc_check_value_and_independent_implementation():
+    assert protocol.frame_crc(b"123456789") == 0xCBF43926
     rng = np.random.default_rng(1)
     for _ in range(20):
         data = rng.integers(0, 256, rng.integers(0, 64)).astype(np.uint8).tobytes()
-        assert protocol.crc16(data) == crc16_bitwise(data)
+        assert protocol.frame_crc(data) == crc32_bitwise(data)
 
 
 def test_generated_header_is_current():
@@ -64,8 +64,8 @@ def test_spec_matches_units_constants():
     ("frobnicate", "unknown item"),
 ])
 def test_bad_spec_is_rejected_with_reason(bad, message):
-    base = "const FRAME_SYNC 126\nconst FRAME_MIN_BYTES 6\nconst FRAME_MAX_BYTES 64\n" \
-           "const FRAME_HEADER_BYTES 4\nconst FRAME_CRC_BYTES 2\n"
+    base = "const FRAME_SYNC 126\nconst FRAME_MIN_BYTES 8\nconst FRAME_MAX_BYTES 64\n" \
+           "const FRAME_HEADER_BYTES 4\nconst FRAME_CRC_BYTES 4\n"
     with pytest.raises(protocol.ProtocolError, match=message):
         protocol.load_spec(text=base + bad)
 
@@ -80,15 +80,15 @@ def test_every_message_round_trips_with_extreme_values():
                 fields[f.name] = [low, high, int(rng.integers(low, high, endpoint=True))][trial % 3]
             seq = int(rng.integers(0, 256))
             frame = protocol.encode_frame(message.name, seq, **fields)
-            assert len(frame) == message.payload_size + 6
+            assert len(frame) == message.payload_size + 8
             decoded = protocol.decode_frame(frame)
             assert (decoded.seq, decoded.name, decoded.fields) == (seq, message.name, fields)
 
 
 def test_golden_frame_built_by_hand():
     payload = struct.pack("<iiI", 1000 * 256, 2048 * 256 + 3, 25)
-    body = bytes([6 + len(payload), 17, 9]) + payload
-    expected = bytes([0x7E]) + body + struct.pack("<H", crc16_bitwise(body))
+    body = bytes([8 + len(payload), 17, 9]) + payload
+    expected = bytes([0x7E]) + body + struct.pack("<I", crc32_bitwise(body))
     assert protocol.encode_frame("move_linear", 17, x_positions_q8=256000, y_positions_q8=524291,
                                  duration_ticks=25) == expected
 
@@ -97,8 +97,9 @@ def test_golden_dump():
     data = protocol.encode_frame("move_now", 0, x_positions_q8=524288, y_positions_q8=524288)
     data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window", queue_free=5)
     assert protocol.dump(b"\x00" + data) == (
-        "7e 0e 00 08 00 00 08 00 00 00 08 00 61 2a  seq=0 move_now x_positions_q8=524288 y_positions_q8=524288\n"
-        "7e 09 03 03 00 08 05 f0 ea  seq=3 ack seq=0 result=out_of_window(8) queue_free=5\n"
+        "7e 10 00 08 00 00 08 00 00 00 08 00 5a df 23 5a  seq=0 move_now x_positions_q8=524288 "
+        "y_positions_q8=524288\n"
+        "7e 0b 03 03 00 08 05 d9 fa a3 36  seq=3 ack seq=0 result=out_of_window(8) queue_free=5\n"
         "(1 bytes outside frames skipped)"
     )
 
@@ -121,8 +122,8 @@ def test_decoder_resynchronises_and_reports_malformed_frames():
     corrupted = bytearray(protocol.encode_frame("move_now", 9, x_positions_q8=0x7E7E7E7E, y_positions_q8=0x7E7E7E7E))
     corrupted[-1] ^= 0xFF
     unknown = protocol.encode_frame("heartbeat", 4)
-    unknown = unknown[:3] + bytes([250]) + unknown[4:-2]
-    unknown += struct.pack("<H", protocol.crc16(unknown[1:]))
+    unknown = unknown[:3] + bytes([250]) + unknown[4:-4]
+    unknown += struct.pack("<I", protocol.frame_crc(unknown[1:]))
     stream = b"\x01\x02" + good[0] + bytes([0x7E, 0x02]) + bytes([0x7E, 0xFF]) + bytes(corrupted) + good[1] \
         + unknown + good[2]
     decoder = protocol.FrameDecoder()

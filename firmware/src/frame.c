@@ -1,26 +1,33 @@
-/* Serial framing: CRC16-CCITT, frame building, and the receive parser mirrored by lensmotion.protocol. */
+/* Serial framing: the CRC-32 frame check, frame building, and the receive parser mirrored by lensmotion.protocol. */
 #include "lensfw/frame.h"
 
 #include <string.h>
 
-uint16_t lensfw_crc16(const uint8_t *data, uint8_t len)
+uint32_t lensfw_crc32_update(uint32_t crc, const uint8_t *data, uint32_t len)
 {
-    uint16_t crc = 0xffffu;
-    uint8_t i;
+    uint32_t i;
     uint8_t bit;
+    crc = ~crc;
     for (i = 0; i < len; ++i) {
-        crc = (uint16_t)(crc ^ ((uint16_t)data[i] << 8));
+        crc ^= data[i];
         for (bit = 0; bit < 8u; ++bit) {
-            crc = (crc & 0x8000u) ? (uint16_t)((crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
+            crc = (crc >> 1) ^ (0xedb88320u & (0u - (crc & 1u)));
         }
     }
-    return crc;
+    return ~crc;
+}
+
+static void put_crc(uint8_t *out, uint32_t crc)
+{
+    out[0] = (uint8_t)(crc & 0xffu);
+    out[1] = (uint8_t)((crc >> 8) & 0xffu);
+    out[2] = (uint8_t)((crc >> 16) & 0xffu);
+    out[3] = (uint8_t)(crc >> 24);
 }
 
 uint8_t lensfw_frame_build(uint8_t *out, uint8_t seq, uint8_t msg_id, const uint8_t *payload, uint8_t payload_len)
 {
     uint8_t total;
-    uint16_t crc;
     if (payload_len > LENSFW_FRAME_MAX_BYTES - LENSFW_FRAME_HEADER_BYTES - LENSFW_FRAME_CRC_BYTES) {
         return 0;
     }
@@ -32,9 +39,8 @@ uint8_t lensfw_frame_build(uint8_t *out, uint8_t seq, uint8_t msg_id, const uint
     if (payload_len) {
         memcpy(out + LENSFW_FRAME_HEADER_BYTES, payload, payload_len);
     }
-    crc = lensfw_crc16(out + 1, (uint8_t)(total - 1u - LENSFW_FRAME_CRC_BYTES));
-    out[total - 2u] = (uint8_t)(crc & 0xffu);
-    out[total - 1u] = (uint8_t)(crc >> 8);
+    put_crc(out + total - LENSFW_FRAME_CRC_BYTES,
+            lensfw_crc32_update(0u, out + 1, (uint32_t)(total - 1u - LENSFW_FRAME_CRC_BYTES)));
     return total;
 }
 
@@ -74,7 +80,8 @@ uint8_t lensfw_rx_next(struct lensfw_rx *rx)
 {
     uint8_t i;
     uint8_t length;
-    uint16_t crc;
+    uint32_t crc;
+    const uint8_t *tail;
     for (;;) {
         if (rx->len == 0u) {
             return LENSFW_RX_NONE;
@@ -103,8 +110,9 @@ uint8_t lensfw_rx_next(struct lensfw_rx *rx)
         if (rx->len < length) {
             return LENSFW_RX_NONE;
         }
-        crc = (uint16_t)(rx->buf[length - 2u] | ((uint16_t)rx->buf[length - 1u] << 8));
-        if (lensfw_crc16(rx->buf + 1, (uint8_t)(length - 3u)) != crc) {
+        tail = rx->buf + length - LENSFW_FRAME_CRC_BYTES;
+        crc = (uint32_t)tail[0] | ((uint32_t)tail[1] << 8) | ((uint32_t)tail[2] << 16) | ((uint32_t)tail[3] << 24);
+        if (lensfw_crc32_update(0u, rx->buf + 1, (uint32_t)(length - 1u - LENSFW_FRAME_CRC_BYTES)) != crc) {
             return report(rx, LENSFW_RESULT_BAD_CRC);
         }
         rx->frame_len = length;

@@ -8,20 +8,6 @@
 #define SAFE_MAX_Q8 ((int32_t)LENSFW_SAFE_MAX_POSITION * 256)
 #define HEADER_CRC_OFFSET 40u
 
-uint32_t lensfw_crc32_update(uint32_t crc, const uint8_t *data, uint32_t len)
-{
-    uint32_t i;
-    uint8_t bit;
-    crc = ~crc;
-    for (i = 0; i < len; ++i) {
-        crc ^= data[i];
-        for (bit = 0; bit < 8u; ++bit) {
-            crc = (crc >> 1) ^ (0xedb88320u & (0u - (crc & 1u)));
-        }
-    }
-    return ~crc;
-}
-
 static void put_u32(uint8_t *out, uint32_t value)
 {
     out[0] = (uint8_t)value;

@@ -140,14 +140,16 @@ uint16_t test_take_frames(struct lensfw_hal *hal, struct test_frame *out, uint16
     uint16_t pos = 0;
     while (pos < hal->tx_len) {
         uint8_t len = hal->tx[pos + 1u];
-        uint16_t crc = (uint16_t)(hal->tx[pos + len - 2u] | (hal->tx[pos + len - 1u] << 8));
+        const uint8_t *tail = hal->tx + pos + len - LENSFW_FRAME_CRC_BYTES;
+        uint32_t crc = (uint32_t)tail[0] | ((uint32_t)tail[1] << 8) | ((uint32_t)tail[2] << 16) |
+                       ((uint32_t)tail[3] << 24);
         CHECK(hal->tx[pos] == LENSFW_FRAME_SYNC);
         CHECK(len >= LENSFW_FRAME_MIN_BYTES && len <= LENSFW_FRAME_MAX_BYTES);
-        CHECK(lensfw_crc16(hal->tx + pos + 1u, (uint8_t)(len - 3u)) == crc);
+        CHECK(lensfw_crc32_update(0u, hal->tx + pos + 1u, (uint32_t)(len - 1u - LENSFW_FRAME_CRC_BYTES)) == crc);
         CHECK(count < max);
         out[count].seq = hal->tx[pos + 2u];
         out[count].id = hal->tx[pos + 3u];
-        out[count].payload_len = (uint8_t)(len - 6u);
+        out[count].payload_len = (uint8_t)(len - LENSFW_FRAME_HEADER_BYTES - LENSFW_FRAME_CRC_BYTES);
         memcpy(out[count].payload, hal->tx + pos + 4u, out[count].payload_len);
         count++;
         pos = (uint16_t)(pos + len);

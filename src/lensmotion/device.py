@@ -220,7 +220,7 @@ class Device:
         Device path / pyserial URL (opened with :func:`open_port`), or an open port.
     baudrate : int, optional
         Line speed when opening ``port`` (default :data:`lensmotion.link.DEFAULT_BAUDRATE`; 1 kHz telemetry is
-        27 kB/s, so at 115200 baud use ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
+        29 kB/s, so at 115200 baud use ``decimation_ticks`` of 3 or more; a pseudo-terminal ignores the rate).
     ack_timeout_s : float, optional
         Retransmission timeout (see :class:`lensmotion.link.Link`; default 0.05 s).
     max_attempts, give_up_s : optional
@@ -431,15 +431,18 @@ class Device:
                               f"{self.stored()['capacity_moves']}")
         self.command(begin)
         written = 0
+
+        def check_stored_move(ticket):
+            nonlocal written
+            if ticket.result != "ok":
+                raise DeviceError(f"the controller refused stored move {written + 1}: {ticket.result} (the store "
+                                  "holds no valid program)")
+            written += 1
+            if progress is not None:
+                progress(written)
+
         try:
-            pending = collections.deque()
-            for message in moves:
-                pending.append(self.link.submit(message))
-                while pending and pending[0].done:
-                    written = self._check_stored_move(pending.popleft(), written, progress)
-            while pending:
-                self.link.wait(pending[0])
-                written = self._check_stored_move(pending.popleft(), written, progress)
+            self.link.send_all(moves, check_stored_move)
         except LinkError as error:
             raise DeviceError(str(error)) from error
         self._drain()
@@ -453,16 +456,6 @@ class Device:
             self.command("arm_stored", enable=1)
             info = self.stored()
         return info
-
-    @staticmethod
-    def _check_stored_move(ticket, written, progress):
-        if ticket.result != "ok":
-            raise DeviceError(f"the controller refused stored move {written + 1}: {ticket.result} (the store holds "
-                              "no valid program)")
-        written += 1
-        if progress is not None:
-            progress(written)
-        return written
 
     def arm_stored(self, enable=True):
         """Arm or disarm the stored program.

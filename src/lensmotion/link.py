@@ -12,7 +12,15 @@ before writing the next frame. When the oldest unacknowledged frame's ack does n
 or a ``nak`` says a frame was damaged or arrived out of order, every unacknowledged frame is written again, in
 order ("go back"). Because the serial line keeps byte order and the window is within the firmware's memory of
 repeats, each command is executed exactly once and its own result comes back, however many copies are sent,
-lost or corrupted. :meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and
+lost or corrupted.
+
+On a bad line the link also sends every frame several times in a row (``redundancy`` copies, adapted as it
+goes): at a 5% byte loss plus 5% byte corruption a 20-byte frame arrives intact about one time in seven, so one
+copy at a time would make every frame wait out its losses one round trip after another. The count doubles after
+each loss the link detects (a nak, a fast retransmit, a timeout), up to ``max_redundancy``, and comes down by
+one after every ``window`` frames acknowledged from their first writing; on a clean line it stays at 1, and
+nothing but the single copy is written. Extra copies cost nothing but bytes: the firmware acknowledges a repeat
+from its window without running it again. :meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and
 :meth:`Link.service` let a caller keep several in flight (a streamed program). Firmware-to-host frames other than
 acks and naks are queued in :attr:`Link.inbox` for the caller.
 """
@@ -43,8 +51,11 @@ DEFAULT_BAUDRATE = 500_000
 
 #: ``nak`` errors that mean "a frame arrived damaged or out of order": the host writes its window again.
 RETRANSMIT_ERRORS = frozenset({"bad_crc", "truncated", "bad_length", "oversized", "out_of_order"})
+#: ``nak`` errors that no frame this host encodes can earn (it speaks the controller's messages.txt, checked at
+#: identify): such a nak answers noise that passed the frame check, and is ignored.
+_NOT_FOR_OUR_FRAMES = frozenset({"unknown_message", "bad_payload"})
 #: Frames in flight by default; at most the firmware's ``LENSFW_LINK_WINDOW`` (16).
-DEFAULT_WINDOW = 8
+DEFAULT_WINDOW = 16
 _FIRMWARE_WINDOW = 16
 
 
@@ -76,7 +87,9 @@ class LinkStats:
     bytes_written : int
         Bytes written to the port, retransmissions included.
     retransmissions : int
-        Extra copies written (after an ack timeout or a framing nak).
+        Frames written again (after an ack timeout or a nak; each counted once however many copies).
+    redundant_copies : int
+        Extra copies written beside a frame on a bad line (see ``redundancy``).
     ack_timeouts : int
         Waits for an ack that ran out.
     naks : int
@@ -85,7 +98,7 @@ class LinkStats:
         Acks and naks for a sequence number other than the one awaited (answers to extra copies).
     implausible_replies : int
         Acks and naks whose result code the protocol does not define: line noise that happened to pass the
-        CRC-16 (about one random candidate frame in 65 536 does), ignored.
+        frame check, ignored.
     frames_received : int
         Valid firmware frames decoded.
     frame_errors : int
@@ -100,6 +113,7 @@ class LinkStats:
     frames_sent: int = 0
     bytes_written: int = 0
     retransmissions: int = 0
+    redundant_copies: int = 0
     ack_timeouts: int = 0
     naks: int = 0
     stale_replies: int = 0
@@ -168,6 +182,8 @@ class Link:
         make the link give up during a brief stall of the other side.
     window : int, optional
         Frames in flight at most (default :data:`DEFAULT_WINDOW`; 1 is stop-and-wait; at most 16).
+    max_redundancy : int, optional
+        Most copies of a frame written back to back on a bad line (default 16; 1 turns redundancy off).
     first_seq : int, optional
         Sequence number of the first frame (0..255); :meth:`identify` restarts the numbering anyway.
     clock : callable, optional
@@ -178,11 +194,13 @@ class Link:
     inbox : collections.deque of protocol.Frame
         Firmware frames other than ``ack``/``nak`` (telemetry, status, program_done, fault_report,
         identify_response), oldest first; the caller pops them.
+    redundancy : int
+        Copies of each frame written now (1 on a clean line).
     stats : LinkStats
     """
 
     def __init__(self, port, *, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0, window=DEFAULT_WINDOW,
-                 first_seq=0, clock=time.monotonic):
+                 max_redundancy=16, first_seq=0, clock=time.monotonic):
         if not ack_timeout_s > 0:
             raise ValueError(f"ack_timeout_s must be positive, got {ack_timeout_s!r}")
         if int(max_attempts) < 1:
@@ -191,7 +209,14 @@ class Link:
             raise ValueError(f"first_seq must be 0..255, got {first_seq!r}")
         if not (isinstance(window, int) and 1 <= window <= _FIRMWARE_WINDOW):
             raise ValueError(f"window must be a whole number in 1..{_FIRMWARE_WINDOW}, got {window!r}")
+        if not (isinstance(max_redundancy, int) and 1 <= max_redundancy <= 64):
+            raise ValueError(f"max_redundancy must be a whole number in 1..64, got {max_redundancy!r}")
         self.window = window
+        self.max_redundancy = max_redundancy
+        self.redundancy = 1
+        #: Frames acknowledged from their first writing for each copy fewer.
+        self.clean_acks_per_step = 1
+        self._clean_acks = 0
         self.port = port
         self.ack_timeout_s = float(ack_timeout_s)
         self.max_attempts = int(max_attempts)
@@ -316,6 +341,8 @@ class Link:
             raise TypeError("give fields only with a message name")
         if message.name == "identify":
             raise ValueError("use Link.identify() for the identify handshake")
+        if protocol.SPEC.message(message.name).direction != "h2f":
+            raise ValueError(f"{message.name} is a firmware-to-host message; the host cannot send it")
         while len(self._in_flight) >= self.window:
             self.service(0.002)
         return self._write_new(message)
@@ -327,8 +354,25 @@ class Link:
         ticket = Ticket(message, seq, frame, now, now)
         self._in_flight.append(ticket)
         self.stats.frames_sent += 1
-        self._write(frame)
+        self._write_copies(frame)
         return ticket
+
+    def _write_copies(self, frame):
+        """Write ``frame`` ``redundancy`` times back to back."""
+        self.stats.redundant_copies += self.redundancy - 1
+        self._write(frame * self.redundancy)
+
+    def _loss_seen(self):
+        """A loss was detected: write more copies of each frame from now on."""
+        self.redundancy = min(self.max_redundancy, self.redundancy * 2)
+        self._clean_acks = 0
+
+    def _acked_first_time(self):
+        """A frame was acknowledged from its first writing: one copy fewer from now on."""
+        self._clean_acks += 1
+        if self._clean_acks >= self.clean_acks_per_step and self.redundancy > 1:
+            self.redundancy -= 1
+            self._clean_acks = 0
 
     def _go_back(self, reason):
         """Write every unacknowledged frame again, in order (the firmware re-acks those it already ran)."""
@@ -341,12 +385,13 @@ class Link:
         if reason == "timeout":
             self.stats.ack_timeouts += 1
             self.flush_partial()
+        self._loss_seen()
         for ticket in self._in_flight:
             if ticket.ack is None:
                 ticket.copies += 1
                 ticket.last_sent = now
                 self.stats.retransmissions += 1
-                self._write(ticket.frame)
+                self._write_copies(ticket.frame)
 
     def _answer(self, reply):
         """Apply one ack or nak to the frames in flight; return True when the window must be written again."""
@@ -361,6 +406,8 @@ class Link:
                 return False
             ticket = by_seq[0]
             ticket.ack = reply
+            if ticket.copies == 1:
+                self._acked_first_time()
             self.queue_free = reply["queue_free"]
             self._credit_ticket = ticket
             # The firmware runs frames in order: an ack for this copy means every earlier frame written before
@@ -370,6 +417,12 @@ class Link:
             return any(other.ack is None and other.last_sent <= ticket.last_sent for other in earlier)
         error = _result_name(reply["error"])
         ticket = by_seq[0] if by_seq else None
+        if error in _NOT_FOR_OUR_FRAMES:
+            # The host encodes every frame from messages.txt, whose hash identify checked: a firmware nak saying
+            # "unknown message" or "bad payload" answers line noise that passed the frame check and happened to
+            # carry this sequence number, not our frame.
+            self.stats.implausible_replies += 1
+            return False
         if error not in RETRANSMIT_ERRORS:
             if ticket is None:
                 self.stats.stale_replies += 1
@@ -386,9 +439,10 @@ class Link:
         # A nak for a frame written before the oldest unacknowledged one was last written is already answered by
         # that copy: go back only once per loss. A framing nak names no frame; within a quarter of the ack
         # timeout of the last go-back it most likely answers a copy written before it (a later loss still shows
-        # as an out_of_order nak or a timeout).
+        # as an out_of_order nak or a timeout). With several copies of each frame written, one damaged copy says
+        # nothing about the others: only an out_of_order nak or a timeout then means a frame is lost.
         if ticket is None:
-            return self.clock() - oldest.last_sent >= self.ack_timeout_s / 4
+            return self.redundancy == 1 and self.clock() - oldest.last_sent >= self.ack_timeout_s / 4
         return oldest.last_sent <= ticket.last_sent
 
     def service(self, timeout_s=0.0):
@@ -438,6 +492,40 @@ class Link:
         while ticket.ack is None or (done is not None and not done()):
             self.service(0.002)
         return ticket.ack
+
+    def send_all(self, messages, on_answer=None):
+        """Send messages reliably, keeping the window full, and return their results in order.
+
+        Parameters
+        ----------
+        messages : iterable of lensmotion.protocol.Message
+            Host-to-firmware messages (not ``identify``).
+        on_answer : callable, optional
+            ``on_answer(ticket)`` for each acknowledged message, in order, as soon as its ack is in; an exception
+            it raises stops the sending (what was written stays in flight).
+
+        Returns
+        -------
+        list of str
+            The ``result`` enum name of each ack (``"ok"`` or why that command was refused).
+        """
+        pending = collections.deque()
+        results = []
+
+        def collect():
+            while pending and pending[0].done:
+                ticket = pending.popleft()
+                results.append(ticket.result)
+                if on_answer is not None:
+                    on_answer(ticket)
+
+        for message in messages:
+            pending.append(self.submit(message))
+            collect()
+        while pending:
+            self.wait(pending[0])
+            collect()
+        return results
 
     def request(self, message, /, **fields):
         """Send one host message reliably and return the firmware's result for it.

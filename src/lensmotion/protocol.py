@@ -6,18 +6,18 @@ This module parses that file and is pure Python: it needs no native library.
 Frame layout (all multi-byte values little-endian)::
 
     byte 0      SYNC (0x7e)
-    byte 1      LEN: total frame length in bytes, 6..64, SYNC and CRC included
+    byte 1      LEN: total frame length in bytes, 8..64, SYNC and CRC included
     byte 2      SEQ: sequence number (uint8, wraps)
     byte 3      ID: message id
     bytes 4..   payload: the message's fields, packed, fixed width
-    last 2      CRC16-CCITT (poly 0x1021, init 0xffff, no reflection) of bytes 1..LEN-3, low byte first
+    last 4      CRC-32 (IEEE 802.3, zlib's: reflected poly 0xedb88320, init and xor-out 0xffffffff) of bytes
+                1..LEN-5, low byte first
 
 Host-to-firmware frames are acknowledged (``ack``) or refused (``nak``); see ``docs/protocol.md``.
 """
 
 from __future__ import annotations
 
-import binascii
 import importlib.resources
 import operator
 import re
@@ -42,7 +42,7 @@ __all__ = [
     "spec_path",
     "normalise_spec_text",
     "protocol_hash",
-    "crc16",
+    "frame_crc",
     "SPEC",
     "PROTOCOL_HASH",
     "encode_frame",
@@ -324,6 +324,9 @@ def load_spec(path=None, text=None):
     if missing:
         raise ProtocolError(f"protocol definition lacks constants {missing}")
     overhead = constants["FRAME_HEADER_BYTES"] + constants["FRAME_CRC_BYTES"]
+    if constants["FRAME_CRC_BYTES"] != 4 or constants["FRAME_MIN_BYTES"] != overhead:
+        raise ProtocolError("this host checks frames with a 4-byte CRC-32 (FRAME_CRC_BYTES 4, FRAME_MIN_BYTES = "
+                            "FRAME_HEADER_BYTES + 4)")
     for message in messages.values():
         if message.payload_size + overhead > constants["FRAME_MAX_BYTES"]:
             raise ProtocolError(f"message {message.name} does not fit a {constants['FRAME_MAX_BYTES']}-byte frame")
@@ -337,9 +340,13 @@ PROTOCOL_HASH = SPEC.hash
 _C = SPEC.constants
 
 
-def crc16(data):
-    """CRC16-CCITT (poly 0x1021, init 0xffff, no reflection, no final xor) of ``data``."""
-    return binascii.crc_hqx(bytes(data), 0xFFFF)
+def frame_crc(data):
+    """The frame check: CRC-32 (IEEE 802.3, as :func:`zlib.crc32`) of ``data`` (a frame's bytes 1..LEN-5).
+
+    A CRC-32 rather than a CRC-16: on a line with a few percent of its bytes damaged, and a host writing many
+    copies of each frame, a CRC-16 lets about one damaged candidate frame in 65 536 through, several a run.
+    """
+    return zlib.crc32(bytes(data))
 
 
 def _field_value(message, field_def, value):
@@ -428,7 +435,7 @@ class Message:
             raise ProtocolError(f"sequence number {seq} outside 0..255")
         body = bytes([self.definition.payload_size + _C["FRAME_HEADER_BYTES"] + _C["FRAME_CRC_BYTES"], int(seq),
                       self.id]) + self.payload()
-        return bytes([_C["FRAME_SYNC"]]) + body + struct.pack("<H", crc16(body))
+        return bytes([_C["FRAME_SYNC"]]) + body + struct.pack("<I", frame_crc(body))
 
 
 class Frame:
@@ -525,7 +532,7 @@ def encode_frame(name, seq, /, **fields):
 
 def _check_frame(data):
     """Return the result-enum name of what is wrong with a complete candidate frame, or None."""
-    if crc16(data[1:-2]) != struct.unpack("<H", data[-2:])[0]:
+    if frame_crc(data[1:-4]) != struct.unpack("<I", data[-4:])[0]:
         return "bad_crc"
     message = SPEC.by_id.get(data[3])
     if message is None:

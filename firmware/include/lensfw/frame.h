@@ -1,4 +1,4 @@
-/* Serial framing: CRC16-CCITT, frame building and the resynchronising receive parser. */
+/* Serial framing: the CRC-32 frame check, frame building and the resynchronising receive parser. */
 #ifndef LENSFW_FRAME_H
 #define LENSFW_FRAME_H
 
@@ -6,8 +6,9 @@
 
 #include "lensfw/protocol_gen.h"
 
-/* CRC16-CCITT: polynomial 0x1021, initial value 0xffff, no reflection, no final xor. */
-uint16_t lensfw_crc16(const uint8_t *data, uint8_t len);
+/* CRC-32 (IEEE 802.3, zlib's: reflected, polynomial 0xEDB88320, init and xor-out 0xffffffff) continued over
+ * `len` bytes; start from 0. The frame check (over bytes 1..LEN-5, sent low byte first) and the store's check. */
+uint32_t lensfw_crc32_update(uint32_t crc, const uint8_t *data, uint32_t len);
 
 /* Write a complete frame (SYNC, LEN, SEQ, ID, payload, CRC) into out (LENSFW_FRAME_MAX_BYTES bytes);
  * returns its length, or 0 if the payload does not fit. */

@@ -41,7 +41,4 @@ struct lensfw_store {
     uint32_t capacity_moves;           /* records the port's store holds */
 };
 
-/* CRC-32 (IEEE 802.3, reflected, polynomial 0xEDB88320) continued over `len` bytes; start from 0. */
-uint32_t lensfw_crc32_update(uint32_t crc, const uint8_t *data, uint32_t len);
-
 #endif /* LENSFW_STORE_H */
