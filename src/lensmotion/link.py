@@ -17,8 +17,8 @@ lost or corrupted.
 On a bad line the link also sends every frame several times in a row (``redundancy`` copies, adapted as it
 goes): at a 5% byte loss plus 5% byte corruption a 20-byte frame arrives intact about one time in seven, so one
 copy at a time would make every frame wait out its losses one round trip after another. The count doubles after
-each loss the link detects (a nak, a fast retransmit, a timeout), up to ``max_redundancy``, and comes down by
-one after every ``window`` frames acknowledged from their first writing; on a clean line it stays at 1, and
+each loss the link detects (a nak, a fast retransmit; not a timeout, which may only mean a slow line), up to
+``max_redundancy``, and comes down by one after every frame acknowledged from its first writing; on a clean line it stays at 1, and
 nothing but the single copy is written. Extra copies cost nothing but bytes: the firmware acknowledges a repeat
 from its window without running it again. :meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and
 :meth:`Link.service` let a caller keep several in flight (a streamed program). Firmware-to-host frames other than
@@ -385,7 +385,8 @@ class Link:
         if reason == "timeout":
             self.stats.ack_timeouts += 1
             self.flush_partial()
-        self._loss_seen()
+        else:
+            self._loss_seen()  # a timeout may mean a slow line (a stalled emulator), not a lossy one: no more copies
         for ticket in self._in_flight:
             if ticket.ack is None:
                 ticket.copies += 1
