@@ -241,3 +241,20 @@ def test_cli_capture_then_calibrate_stores_in_the_database(tmp_path, capsys):
     assert main(["calibrate", "--reference", str(tmp_path / "ref.tif"), "--capture", str(tmp_path / "cap.tif"),
                  "--db", str(tmp_path / "bad.tif")]) == 2
     assert "bad.tif" in capsys.readouterr().err
+
+
+def test_sidecars_as_capture_and_shoot_write_them_pass_the_check(tmp_path):
+    from lensmotion.cli.calibrate import check_sidecar, key_for, moving_layers
+
+    program = designers.parabolic(0.3, 100 / G, 14)
+    shot = {"kind": "lensmotion-shot", "program": program.to_dict(), "optics": units.Optics().to_dict(),
+            "camera": {"exposure_s": 0.3}}
+    assert check_sidecar(tmp_path / "shot.tif", shot) is shot
+    key, again = key_for(None, shot)
+    assert again == program and key.px_per_position == units.Optics().px_per_position
+    scene = scenes.Scene(np.ones((8, 8)), (scenes.Layer(np.ones((8, 8)), np.ones((8, 8)), (30.0, 0.0), "car"),
+                                            scenes.Layer(np.ones((8, 8)), np.ones((8, 8)), (0.0, 0.0), "post")))
+    captured = {"scene": scene.describe(), "program": program.to_dict()}
+    assert check_sidecar(tmp_path / "cap.tif", captured) is captured
+    assert moving_layers(captured) == ["car"]
+    assert moving_layers({"scene": []}) == [] and check_sidecar(tmp_path / "other.tif", {"note": 1}) == {"note": 1}

@@ -44,6 +44,23 @@ def test_hand_edited_programs_are_refused_by_every_reader(tmp_path, program_file
     assert not (tmp_path / "x.tif").exists()
 
 
+@pytest.mark.parametrize("literal, message", [
+    (str(10 ** 400), "exposure_s is a number too large to represent"),
+    ("7" * 4400, "program file holds a number too large to read"),
+    ("[" * 100_000 + "]" * 100_000, "program file is nested too deeply"),
+])
+def test_hostile_program_files_are_refused_by_every_reader(tmp_path, program_file, capsys, literal, message):
+    text = program_file.read_text()
+    data = json.loads(text)
+    bad = tmp_path / "bad.json"
+    bad.write_text(text.replace(f'"exposure_s": {data["exposure_s"]!r}', f'"exposure_s": {literal}'))
+    assert bad.read_text() != text
+    for argv in (["device", "dump", bad], ["simulate-lens", bad],
+                 ["capture", "--scene", "bar", "--program", bad, "--out", tmp_path / "x.tif"]):
+        fails(capsys, argv, f"bad.json: {message}")
+    assert not (tmp_path / "x.tif").exists()
+
+
 def test_outputs_that_are_folders_or_files_in_the_way(tmp_path, program_file, capsys):
     fails(capsys, ["design", "parabolic", "--save", tmp_path], "is a folder")
     blocker = tmp_path / "blocker"
@@ -126,3 +143,105 @@ def test_help_is_written_for_users_not_developers():
 
 def build_help(command):
     return dict(_parsers())[command].format_help()
+
+
+@pytest.fixture(scope="module")
+def capture_pair(tmp_path_factory):
+    """A stationary-lens reference and a motion capture written by `lensmotion capture`, with their sidecars."""
+    folder = tmp_path_factory.mktemp("pair")
+    designers.hold(0.3).save(folder / "hold.json")
+    designers.parabolic(0.3, 100, 14).save(folder / "mi.json")
+    for name, program in (("ref", "hold"), ("cap", "mi")):
+        assert main(["capture", "--scene", "head", "--static", "--shape", "40,300", "--seed", "3", "--program",
+                     str(folder / f"{program}.json"), "--out", str(folder / f"{name}.tif")]) == 0
+    return folder
+
+
+def _pair_with_sidecar(capture_pair, tmp_path, which, change=None, text=None):
+    """Copies of the pair in ``tmp_path``, the ``which`` image's sidecar changed by ``change(data)`` or replaced."""
+    import shutil
+
+    for name in ("ref.tif", "cap.tif", "ref.tif.json", "cap.tif.json"):
+        shutil.copy(capture_pair / name, tmp_path / name)
+    sidecar = tmp_path / f"{which}.tif.json"
+    if change is not None:
+        data = json.loads(sidecar.read_text())
+        change(data)
+        text = json.dumps(data)
+    sidecar.write_text(text)
+    return ["calibrate", "--reference", tmp_path / "ref.tif", "--capture", tmp_path / "cap.tif",
+            "--db", tmp_path / "cal.sqlite", "--accept-poor-fit"]
+
+
+def test_an_intact_capture_pair_calibrates(capture_pair, tmp_path, capsys):
+    argv = _pair_with_sidecar(capture_pair, tmp_path, "cap", change=lambda d: None)
+    assert main([str(a) for a in argv]) == 0, capsys.readouterr().err
+    assert "stored as calibration 1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("which, change, message", [
+    ("cap", lambda d: d.update(scene=[]), "'scene' must be an object, got a list"),
+    ("ref", lambda d: d.update(scene=[]), "'scene' must be an object, got a list"),
+    ("cap", lambda d: d["scene"].update(layers={"a": 1}), "'scene.layers' must be a list, got an object"),
+    ("cap", lambda d: d["scene"].update(layers=[5]), "'scene.layers[0]' must be an object, got a number"),
+    ("ref", lambda d: d["scene"]["layers"][0].update(velocity_px_per_s="fast"),
+     "'scene.layers[0].velocity_px_per_s' must be a list of numbers, got 'fast'"),
+    ("cap", lambda d: d["scene"]["layers"][0].update(velocity_px_per_s=[1, None]),
+     "'scene.layers[0].velocity_px_per_s' must be a list of numbers, got [1, None]"),
+    ("cap", lambda d: d["scene"]["layers"][0].update(name=7), "'scene.layers[0].name' must be a string, got 7"),
+    ("cap", lambda d: d.update(optics={"bogus": 1}),
+     "'optics' has an unknown field 'bogus' (it holds focal_length_mm, pixel_pitch_um, px_per_position, "
+     "subject_distance_m)"),
+    ("cap", lambda d: d.update(optics=[1, 2]), "'optics' must be an object, got a list"),
+    ("cap", lambda d: d["optics"].update(px_per_position="0.178"),
+     "'optics.px_per_position' must be a number, got '0.178'"),
+    ("cap", lambda d: d["optics"].update(px_per_position=True), "'optics.px_per_position' must be a number, got True"),
+    ("cap", lambda d: d["optics"].update(px_per_position=0), "'optics': Optics.px_per_position must be non-zero"),
+    ("cap", lambda d: d["optics"].update(focal_length_mm=10 ** 400), "'optics.focal_length_mm' is a number too large"),
+    ("cap", lambda d: d.update(program=5), "'program': a program must be a JSON object, got int"),
+    ("cap", lambda d: d["program"].update(exposure_s="long"), "'program': exposure_s must be a number, got 'long'"),
+    ("ref", lambda d: d["program"].pop("segments"), "'program': program is missing the key(s) segments"),
+])
+def test_a_malformed_capture_sidecar_names_the_file_and_the_field(capture_pair, tmp_path, capsys, which, change,
+                                                                   message):
+    fails(capsys, _pair_with_sidecar(capture_pair, tmp_path, which, change), f"{which}.tif.json: {message}")
+    assert not (tmp_path / "cal.sqlite").exists()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[" * 100_000 + "]" * 100_000, "metadata sidecar is not valid JSON (nested too deeply)"),
+    ('{"seed": ' + "1" * 5000 + "}", "metadata sidecar is not valid JSON (it holds a number too large to read"),
+    ("[1, 2]", "metadata sidecar must hold a JSON object, got list"),
+])
+def test_a_hostile_sidecar_file_is_refused(capture_pair, tmp_path, capsys, text, message):
+    fails(capsys, _pair_with_sidecar(capture_pair, tmp_path, "cap", text=text), f"cap.tif.json: {message}")
+
+
+def test_image_files_claiming_too_many_pixels_are_refused_unread(capture_pair, tmp_path, capsys):
+    import struct
+
+    import tifffile
+    from PIL import Image
+
+    bomb = tmp_path / "bomb.png"
+    Image.new("1", (14000, 14000)).save(bomb)
+    huge = tmp_path / "huge.tif"
+    tifffile.imwrite(huge, [[1, 2], [3, 4]], dtype="uint16", photometric="minisblack")
+    content = bytearray(huge.read_bytes())
+    with tifffile.TiffFile(huge) as tiff:
+        for code in (256, 257):
+            offset = tiff.pages[0].tags[code].valueoffset
+            content[offset:offset + 4] = struct.pack("<I", 473_000)
+    huge.write_bytes(bytes(content))
+    for path, message in ((bomb, "bomb.png: the image is 14000x14000 (196,000,000 pixels), more than the"),
+                          (huge, "huge.tif: the image is 473000x473000 (223,729,000,000 pixels), more than the")):
+        fails(capsys, ["deblur", path, "--psf-length", "3", "--out", tmp_path / "out.tif"], message)
+        fails(capsys, ["calibrate", "--reference", path, "--capture", capture_pair / "cap.tif", "--no-store"], message)
+    assert not (tmp_path / "out.tif").exists()
+
+
+def test_deblur_refuses_a_malformed_sidecar_of_its_input(capture_pair, tmp_path, capsys):
+    _pair_with_sidecar(capture_pair, tmp_path, "cap", change=lambda d: d.update(optics={"bogus": 1}))
+    fails(capsys, ["deblur", tmp_path / "cap.tif", "--calibration", "auto", "--db", tmp_path / "cal.sqlite",
+                   "--out", tmp_path / "out.tif"], "the capture's sidecar: 'optics' has an unknown field 'bogus'")
+    assert not (tmp_path / "out.tif").exists()

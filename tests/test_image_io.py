@@ -255,3 +255,131 @@ def test_tifffile_complaints_do_not_leak_onto_stderr(tmp_path, capfd):
     with pytest.raises(ValueError, match="corrupt, truncated or not a TIF"):
         read_image(tmp_path / "empty.tif")
     assert capfd.readouterr().err == ""
+
+
+# --- hostile files: a pixel limit read from the header, and every decoder failure a clear ValueError --------------
+
+
+def _patched_tiff(tmp_path, values, counts=None, name="patched.tif"):
+    """A valid 8x8 uint16 TIFF written by tifffile, then tag values (and counts) overwritten in place."""
+    import struct
+
+    path = tmp_path / name
+    tifffile.imwrite(path, ramp(np.uint16, (8, 8)), photometric="minisblack")
+    content = bytearray(path.read_bytes())
+    with tifffile.TiffFile(path) as tiff:
+        tags = {code: (tiff.pages[0].tags[code].valueoffset, int(tiff.pages[0].tags[code].dtype))
+                for code in set(values) | set(counts or {})}
+    for code, count in (counts or {}).items():
+        offset = tags[code][0] - 4
+        content[offset:offset + 4] = struct.pack("<I", count)
+    for code, value in values.items():
+        offset, datatype = tags[code]
+        form = {3: "<H", 4: "<I"}[datatype]
+        content[offset:offset + struct.calcsize(form)] = struct.pack(form, value)
+    path.write_bytes(bytes(content))
+    return path
+
+
+@pytest.fixture(scope="module")
+def bomb_png(tmp_path_factory):
+    """A valid 14000x14000 black 1-bit PNG: 24 KB on disk, 196 million pixels."""
+    from PIL import Image
+
+    path = tmp_path_factory.mktemp("bomb") / "bomb.png"
+    Image.new("1", (14000, 14000)).save(path)
+    return path
+
+
+def test_the_pixel_limit_allows_the_sensor_and_well_beyond():
+    assert image_io.MAX_PIXELS >= 8 * 4872 * 3248
+
+
+def test_a_tiff_header_asking_for_416_gib_is_refused_before_decoding(tmp_path):
+    path = _patched_tiff(tmp_path, {256: 473_000, 257: 473_000})
+    with pytest.raises(ValueError, match=r"patched\.tif: the image is 473000x473000 \(223,729,000,000 pixels\), more "
+                                         r"than the 134,217,728 pixels"):
+        read_image(path)
+    with pytest.raises(ValueError, match="223,729,000,000 pixels"):
+        image_io.image_info(path)
+
+
+def test_a_png_decompression_bomb_is_refused_before_decoding(bomb_png):
+    assert bomb_png.stat().st_size < 200_000
+    for function in (read_image, image_io.is_colour, image_io.image_info):
+        with pytest.raises(ValueError, match=r"bomb\.png: the image is 14000x14000 \(196,000,000 pixels\), more than "
+                                             "the 134,217,728 pixels"):
+            function(bomb_png)
+
+
+@pytest.mark.parametrize("suffix", [".png", ".tif"])
+def test_max_pixels_raises_or_lowers_the_limit(tmp_path, suffix):
+    path = tmp_path / f"small{suffix}"
+    write_image(path, ramp(np.uint16, (20, 30)))
+    with pytest.raises(ValueError, match=r"20x30 \(600 pixels\), more than the 599 pixels"):
+        read_image(path, max_pixels=599)
+    with pytest.raises(ValueError, match="more than the 599 pixels"):
+        image_io.image_info(path, max_pixels=599)
+    assert read_image(path, max_pixels=600)[0].shape == (20, 30)
+    assert image_io.image_info(path, max_pixels=600).shape == (20, 30)
+
+
+def test_a_tiff_stack_counts_every_page(tmp_path):
+    path = tmp_path / "stack.tif"
+    write_image(path, np.zeros((3, 10, 10), np.float32))
+    with pytest.raises(ValueError, match=r"the image is 3x10x10 \(300 pixels\), more than the 299 pixels"):
+        read_image(path, max_pixels=299)
+    assert read_image(path, max_pixels=300)[0].shape == (3, 10, 10)
+
+
+def test_pillow_warns_about_nothing_lensmotion_allows(tmp_path, monkeypatch):
+    from PIL import Image
+
+    path = tmp_path / "small.png"
+    write_image(path, ramp(np.uint8, (20, 30)))
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 400)
+    assert read_image(path)[0].shape == (20, 30), "Pillow's DecompressionBombWarning is not an error"
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 100)
+    for function in (read_image, image_io.is_colour):
+        with pytest.raises(ValueError, match=r"small\.png: cannot read image; Pillow refuses images of more than 200 "
+                                             r"pixels \(PIL\.Image\.MAX_IMAGE_PIXELS"):
+            function(path)
+
+
+@pytest.mark.parametrize("values, counts, cause, functions", [
+    ({256: 0}, None, "ZeroDivisionError", (read_image, image_io.image_info)),
+    ({257: 8}, {257: 2}, "TypeError", (read_image, image_io.image_info, image_io.is_colour)),
+])
+def test_tiff_decoder_failures_are_corrupt_file_errors(tmp_path, values, counts, cause, functions):
+    path = _patched_tiff(tmp_path, values, counts)
+    for function in functions:
+        with pytest.raises(ValueError, match=rf"patched\.tif: cannot read image; the file is corrupt, truncated or "
+                                             rf"not a TIFF \({cause}: "):
+            function(path)
+
+
+@pytest.mark.parametrize("suffix", [".tif", ".png"])
+@pytest.mark.parametrize("error", [MemoryError("Unable to allocate 417. GiB"), AssertionError("dtype is None"),
+                                   ZeroDivisionError("integer division or modulo by zero")])
+def test_whatever_a_decoder_raises_is_a_corrupt_file_error(tmp_path, monkeypatch, suffix, error):
+    import imageio.v3
+
+    path = tmp_path / f"ok{suffix}"
+    write_image(path, ramp(np.uint16))
+
+    def fail(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(tifffile.TiffFile, "asarray", fail)
+    monkeypatch.setattr(imageio.v3, "imread", fail)
+    what = "a PNG" if suffix == ".png" else "a TIFF"
+    with pytest.raises(ValueError, match=rf"ok\{suffix}: cannot read image; the file is corrupt, truncated or not "
+                                         rf"{what} \({type(error).__name__}: {error}\)"):
+        read_image(path)
+
+
+def test_a_broken_tiff_named_dng_is_a_corrupt_file_error(tmp_path):
+    path = _patched_tiff(tmp_path, {257: 8}, {257: 2}, name="patched.dng")
+    with pytest.raises(ValueError, match=r"patched\.dng: cannot read image; the file is corrupt, truncated or not a "
+                                         r"DNG \(TypeError: "):
+        read_image(path)

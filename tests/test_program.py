@@ -295,3 +295,93 @@ def test_limits_travel_with_the_program_file(tmp_path):
         MotionProgram.load(tmp_path / "fast.json", limits=ActuatorLimits())
     default = designers.linear(0.3, (1800.0, 2048.0), (2300.0, 2048.0))
     assert default.limits is None and "actuator_limits" not in default.to_dict()
+
+
+# --- hostile files: every malformed program is a ProgramError naming the problem ----------------------------------
+
+
+def _program_text_with(replace):
+    """A valid program's JSON text with one value's literal text replaced: ``replace(data)`` gives (key path, text)."""
+    data = _valid_dict()
+    path, literal = replace(data)
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = "@@LITERAL@@"
+    return json.dumps(data).replace('"@@LITERAL@@"', literal)
+
+
+HUGE = str(10 ** 400)
+
+
+@pytest.mark.parametrize("replace, message", [
+    (lambda d: (["exposure_s"], HUGE), "exposure_s is a number too large"),
+    (lambda d: (["exposure_start_s"], "-" + HUGE), "exposure_start_s is a number too large"),
+    (lambda d: (["segments", 1, "duration_s"], HUGE), "segment 1 duration_s is a number too large"),
+    (lambda d: (["start_positions"], f"[{HUGE}, 2048]"), "start position is a number too large"),
+    (lambda d: (["segments", 0, "target_positions"], f"[2048, {HUGE}]"), "segment 0 target is a number too large"),
+    (lambda d: (["actuator_limits"], f'{{"max_speed_positions_per_s": {HUGE}, '
+                                     '"max_acceleration_positions_per_s2": 1e7}'),
+     "actuator_limits max_speed_positions_per_s is a number too large"),
+    (lambda d: (["exposure_s"], "9" * 4301), r"number too large to read \(an integer of more than 4300 digits\)"),
+    (lambda d: (["design"], '{"seed": ' + "1" * 5000 + "}"), "number too large to read"),
+])
+def test_numbers_too_large_for_a_float_are_program_errors(replace, message):
+    with pytest.raises(ProgramError, match=message):
+        MotionProgram.from_json(_program_text_with(replace))
+
+
+@pytest.mark.parametrize("text", [
+    "[" * 100_000 + "]" * 100_000,
+    '{"a": ' * 100_000 + "1" + "}" * 100_000,
+    _program_text_with(lambda d: (["design"], '{"x": ' + "[" * 500 + "]" * 500 + "}")),
+    _program_text_with(lambda d: (["start_positions"], "[" * 900 + "]" * 900)),
+])
+def test_deeply_nested_files_are_program_errors(text):
+    with pytest.raises(ProgramError, match="nested too deeply"):
+        MotionProgram.from_json(text)
+
+
+def test_from_dict_refuses_deep_and_cyclic_data_without_recursing():
+    deep = _valid_dict()
+    inner = deep["design"]
+    for _ in range(10_000):
+        inner["x"] = {}
+        inner = inner["x"]
+    with pytest.raises(ProgramError, match="nested too deeply"):
+        MotionProgram.from_dict(deep)
+    cyclic = _valid_dict()
+    cyclic["design"]["self"] = cyclic["design"]
+    with pytest.raises(ProgramError, match="nested too deeply"):
+        MotionProgram.from_dict(cyclic)
+
+
+def test_bytes_that_are_not_utf8_json_are_program_errors():
+    with pytest.raises(ProgramError, match="not a text file"):
+        MotionProgram.from_json(b'{"format": "\xff\xfe"}')
+    assert MotionProgram.from_json(simple_program().to_json().encode()) == simple_program()
+
+
+def test_error_messages_stay_short_for_huge_values():
+    text = _program_text_with(lambda d: (["start_positions"], "[" + ", ".join(['"a"'] * 100_000) + "]"))
+    with pytest.raises(ProgramError, match="pair of numbers") as caught:
+        MotionProgram.from_json(text)
+    assert len(str(caught.value)) < 200
+
+
+def test_constructor_refuses_integers_too_large_for_a_float():
+    with pytest.raises(ProgramError, match="segment 0 duration is a number too large"):
+        simple_program(segments=(Segment((1000.0, 2000.0), 10 ** 400),))
+    with pytest.raises(ProgramError, match="exposure_s is a number too large"):
+        simple_program(exposure_s=10 ** 400)
+
+
+def test_load_names_the_file_of_a_hostile_program(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000, encoding="utf-8")
+    with pytest.raises(ProgramError, match=r"deep\.json: program file is nested too deeply"):
+        MotionProgram.load(path)
+    path = tmp_path / "huge.json"
+    path.write_text(_program_text_with(lambda d: (["exposure_s"], "1" * 4400)), encoding="utf-8")
+    with pytest.raises(ProgramError, match=r"huge\.json: program file holds a number too large to read"):
+        MotionProgram.load(path)

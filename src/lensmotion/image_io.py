@@ -36,18 +36,22 @@ import contextlib
 import dataclasses
 import json
 import logging
+import math
+import operator
 import os
+import struct
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from lensmotion.atomic import atomic_path
+from lensmotion.atomic import atomic_paths
 from lensmotion.paths import input_file
 
-__all__ = ["FORMAT_DTYPES", "RAW_EXTENSIONS", "LUMINANCE_WEIGHTS", "ImageInfo", "check_format", "image_info",
-           "is_colour", "read_image", "write_image", "sidecar_path", "read_metadata"]
+__all__ = ["FORMAT_DTYPES", "RAW_EXTENSIONS", "LUMINANCE_WEIGHTS", "MAX_PIXELS", "ImageInfo", "check_format",
+           "image_info", "is_colour", "read_image", "write_image", "sidecar_path", "read_metadata"]
 
 #: File dtypes each format stores (by lower-case extension); the formats :func:`write_image` writes.
 FORMAT_DTYPES = {
@@ -62,6 +66,12 @@ RAW_EXTENSIONS = (".dng", ".3fr", ".arw", ".cr2", ".cr3", ".crw", ".dcr", ".erf"
                   ".mos", ".mrw", ".nef", ".nrw", ".orf", ".pef", ".raf", ".rw2", ".rwl", ".sr2", ".srf", ".srw")
 #: Rec. 709 luminance weights used by ``colour="luminance"``.
 LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
+#: Most pixels :func:`read_image` reads from one file by default (every page of a stack counted), checked from the
+#: file's header before anything is decoded: 2**27, eight full 4872x3248 frames of the KAI-16000 and more, or a
+#: 11585x11585 image (256 MiB as uint16). A corrupt header asking for hundreds of GiB, or a small compressed file
+#: that decodes to billions of pixels (a decompression bomb), is refused with a message instead of exhausting
+#: memory. Pass ``max_pixels=`` to :func:`read_image` to read larger files.
+MAX_PIXELS = 2 ** 27
 
 _RAW_OPTIONS = ("refuse", "mosaic", "green")
 
@@ -156,6 +166,11 @@ def read_metadata(path):
         metadata = json.loads(sidecar.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ValueError(f"{sidecar}: metadata sidecar is not valid JSON ({error})") from None
+    except RecursionError:
+        raise ValueError(f"{sidecar}: metadata sidecar is not valid JSON (nested too deeply)") from None
+    except ValueError:  # an integer literal beyond Python's int string-conversion limit
+        raise ValueError(f"{sidecar}: metadata sidecar is not valid JSON (it holds a number too large to read, an "
+                         f"integer of more than {sys.get_int_max_str_digits()} digits)") from None
     if not isinstance(metadata, dict):
         raise ValueError(f"{sidecar}: metadata sidecar must hold a JSON object, got {type(metadata).__name__}")
     return metadata
@@ -228,14 +243,66 @@ def _check_content(path, suffix):
                      f"{advice}")
 
 
-def _read_png(path):
+def _check_pixels(path, shape, samples, max_pixels):
+    """Refuse an image of ``shape`` (from the file's header) holding more than ``max_pixels`` pixels."""
+    count = math.prod(int(size) for size in shape) // max(1, int(samples))
+    if count > max_pixels:
+        raise _Refused(f"{path}: the image is {'x'.join(str(int(size)) for size in shape)} ({count:,} pixels), more "
+                       f"than the {max_pixels:,} pixels lensmotion reads from a file; refused unread: a corrupt "
+                       "header, or a file that decodes to far more data than it holds (pass max_pixels= to "
+                       "read_image for a larger image)")
+
+
+def _check_max_pixels(max_pixels):
+    try:
+        limit = operator.index(max_pixels)
+    except TypeError:
+        limit = 0
+    if isinstance(max_pixels, bool) or limit < 1:
+        raise ValueError(f"max_pixels must be a positive integer, got {max_pixels!r}")
+    return limit
+
+
+def _png_shape(path):
+    """(rows, columns) from a PNG's IHDR chunk, which the format requires first."""
+    with open(path, "rb") as handle:
+        head = handle.read(24)
+    if len(head) < 24 or head[12:16] != b"IHDR":
+        raise EOFError("the PNG does not start with an IHDR chunk")
+    columns, rows = struct.unpack(">II", head[16:24])
+    return rows, columns
+
+
+@contextlib.contextmanager
+def _pillow_limit(path):
+    """Decode through Pillow with lensmotion's own pixel limit in charge (checked before, from the header).
+
+    Pillow warns about images over ``PIL.Image.MAX_IMAGE_PIXELS`` (the warning is dropped: the file passed
+    :data:`MAX_PIXELS`) and refuses those over twice that, a refusal said in words here.
+    """
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            yield
+    except Image.DecompressionBombError:
+        limit = Image.MAX_IMAGE_PIXELS
+        raise _Refused(f"{path}: cannot read image; Pillow refuses images of more than {2 * limit:,} pixels "
+                       f"(PIL.Image.MAX_IMAGE_PIXELS = {limit:,}, doubled), a guard against decompression bombs; "
+                       "raise it to read this PNG") from None
+
+
+def _read_png(path, max_pixels):
     import imageio.v3 as iio
 
     with open(path, "rb") as handle:
         handle.seek(max(0, path.stat().st_size - len(_PNG_END)))
         if handle.read() != _PNG_END:
             raise EOFError("the PNG does not end with an IEND chunk")
-    image = iio.imread(path)
+    _check_pixels(path, _png_shape(path), 1, max_pixels)
+    with _pillow_limit(path):
+        image = iio.imread(path)
     white = None if image.dtype.kind == "f" else int(np.iinfo(image.dtype).max)
     return image, image.ndim == 3, white, f"{image.dtype.itemsize * 8}-bit PNG"
 
@@ -282,7 +349,7 @@ def _tiff_white_level(page, dtype):
     return white, source
 
 
-def _read_tiff(path):
+def _read_tiff(path, max_pixels):
     import tifffile
 
     with _quiet_tifffile(), tifffile.TiffFile(path) as tiff:
@@ -301,6 +368,7 @@ def _read_tiff(path):
                            f"expects monochrome data and reads mosaics only from camera raw files "
                            f"({', '.join(RAW_EXTENSIONS[:4])}, ...) with raw='mosaic' or raw='green'")
         series = tiff.series[0] if tiff.series else None
+        _check_pixels(path, series.shape if series is not None else page.shape, page.samplesperpixel, max_pixels)
         _check_extents(path, series.pages if series is not None else [page])
         try:
             image = tiff.asarray()
@@ -394,7 +462,7 @@ def _check_dng(path):
     try:
         with _quiet_tifffile(), tifffile.TiffFile(path) as tiff:
             is_dng = bool(tiff.pages) and _TAG_DNG_VERSION in tiff.pages[0].tags
-    except (OSError, ValueError, KeyError, IndexError, EOFError) as error:
+    except _READ_ERRORS as error:
         raise ValueError(f"{path}: cannot read image; the file is corrupt, truncated or not a DNG "
                          f"({type(error).__name__}: {error})") from None
     if not is_dng:
@@ -423,7 +491,7 @@ def _cfa_cell(colors, period, path):
     return cell
 
 
-def _read_raw(path, suffix, colour, raw):
+def _read_raw(path, suffix, colour, raw, max_pixels):
     """A camera raw file through rawpy (LibRaw): (image, ImageInfo)."""
     if suffix == ".dng":
         _check_dng(path)
@@ -431,7 +499,9 @@ def _read_raw(path, suffix, colour, raw):
     try:
         with _libraw_messages(path) as messages, rawpy.imread(str(path)) as handle:
             stack = handle.raw_type == rawpy.RawType.Stack
-            data = np.array(handle.raw_image_visible)  # a copy: LibRaw frees its buffer on close
+            visible = handle.raw_image_visible
+            _check_pixels(path, visible.shape[:2], 1, max_pixels)
+            data = np.array(visible)  # a copy: LibRaw frees its buffer on close
             colours = handle.num_colors
             desc = handle.color_desc.decode("ascii", "replace")
             period = None if stack or handle.raw_pattern is None else handle.raw_pattern.shape
@@ -499,24 +569,28 @@ def _corrupt(path, suffix, error):
                       f"({type(error).__name__}: {error})")
 
 
-#: What reading a broken file raises from tifffile, imagecodecs (RuntimeError subclasses), Pillow and imageio.
-_READ_ERRORS = (OSError, ValueError, SyntaxError, KeyError, IndexError, EOFError, RuntimeError)
+#: What decoding a broken file raises. tifffile, imagecodecs, Pillow and imageio raise OSError, ValueError, KeyError,
+#: EOFError or RuntimeError on most corrupt files, but a corrupt header also makes them divide by zero, compare a
+#: tuple with an int (TypeError), fail an internal assert or ask numpy for an impossible array (MemoryError): every
+#: exception from decoding is reported as a corrupt file, naming it, except a missing package (ImportError).
+_READ_ERRORS = Exception
 
 
-def _load(path, colour, raw):
+def _load(path, colour, raw, max_pixels):
     if colour not in ("refuse", "luminance"):
         raise ValueError(f"colour must be 'refuse' or 'luminance', got {colour!r}")
     if raw not in _RAW_OPTIONS:
         raise ValueError(f"raw must be one of {', '.join(map(repr, _RAW_OPTIONS))}, got {raw!r}")
+    max_pixels = _check_max_pixels(max_pixels)
     path, suffix = _open_checked(path)
     _check_content(path, suffix)
     if suffix in RAW_EXTENSIONS:
-        image, info = _read_raw(path, suffix, colour, raw)
+        image, info = _read_raw(path, suffix, colour, raw, max_pixels)
     else:
         reader = _read_png if suffix == ".png" else _read_tiff
         try:
-            image, colour_file, white, white_from = reader(path)
-        except (_MissingPackageError, _Refused):
+            image, colour_file, white, white_from = reader(path, max_pixels)
+        except (_MissingPackageError, _Refused, ImportError):
             raise
         except _READ_ERRORS as error:
             raise _corrupt(path, suffix, error) from None
@@ -539,7 +613,7 @@ def _load(path, colour, raw):
     return path, image, info
 
 
-def is_colour(path):
+def is_colour(path, *, max_pixels=MAX_PIXELS):
     """Whether an image file holds colour (RGB, RGBA, palette, YCbCr, CMYK, a colour raw) rather than monochrome data.
 
     Reads only the file's header (a raw file is opened by LibRaw).
@@ -548,11 +622,19 @@ def is_colour(path):
     ----------
     path : str or os.PathLike
         ``.png``, ``.tif``, ``.tiff`` or camera raw (:data:`RAW_EXTENSIONS`) file.
+    max_pixels : int, optional
+        A PNG with more pixels than this is refused, as by :func:`read_image` (default :data:`MAX_PIXELS`).
 
     Returns
     -------
     bool
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_image`, for a file that is not what its extension says, corrupt, or too large.
     """
+    max_pixels = _check_max_pixels(max_pixels)
     path, suffix = _open_checked(path)
     _check_content(path, suffix)
     if suffix in RAW_EXTENSIONS:
@@ -568,16 +650,20 @@ def is_colour(path):
         if suffix == ".png":
             import imageio.v3 as iio
 
-            return len(iio.improps(path).shape) == 3
+            _check_pixels(path, _png_shape(path), 1, max_pixels)
+            with _pillow_limit(path):
+                return len(iio.improps(path).shape) == 3
         import tifffile
 
         with _quiet_tifffile(), tifffile.TiffFile(path) as tiff:
             return bool(tiff.pages) and tiff.pages[0].photometric in _COLOUR_PHOTOMETRICS + (_PHOTOMETRIC_CFA,)
+    except (_Refused, ImportError):
+        raise
     except _READ_ERRORS as error:
         raise _corrupt(path, suffix, error) from None
 
 
-def read_image(path, *, colour="refuse", raw="refuse", sidecar="read"):
+def read_image(path, *, colour="refuse", raw="refuse", sidecar="read", max_pixels=MAX_PIXELS):
     """Read a monochrome PNG, TIFF or camera raw file and its metadata sidecar.
 
     Parameters
@@ -595,6 +681,9 @@ def read_image(path, *, colour="refuse", raw="refuse", sidecar="read"):
         (except that ``'green'`` is refused: there are no green sites) and for PNG/TIFF.
     sidecar : {'read', 'ignore'}, optional
         Read ``<path>.json`` (default) or skip it and return ``{}`` (read it with :func:`read_metadata`).
+    max_pixels : int, optional
+        Most pixels read (every page of a TIFF stack counted), checked from the file's header before decoding
+        (default :data:`MAX_PIXELS`); a file claiming more is refused.
 
     Returns
     -------
@@ -609,19 +698,20 @@ def read_image(path, *, colour="refuse", raw="refuse", sidecar="read"):
     Raises
     ------
     ValueError
-        Unknown extension, a file whose content is not what its extension says, corrupt or truncated file,
-        colour data with ``colour='refuse'``, a colour raw mosaic with ``raw='refuse'``, values above the maximum
-        the file declares, NaN or infinite values, an unreadable sidecar, or rawpy missing for a raw file.
+        Unknown extension, a file whose content is not what its extension says, corrupt or truncated file
+        (whatever the decoder raised is named in the message), more than ``max_pixels`` pixels, colour data with
+        ``colour='refuse'``, a colour raw mosaic with ``raw='refuse'``, values above the maximum the file
+        declares, NaN or infinite values, an unreadable sidecar, or rawpy missing for a raw file.
     FileNotFoundError
         If ``path`` does not exist.
     """
     if sidecar not in ("read", "ignore"):
         raise ValueError(f"sidecar must be 'read' or 'ignore', got {sidecar!r}")
-    path, image, _ = _load(path, colour, raw)
+    path, image, _ = _load(path, colour, raw, max_pixels)
     return image, read_metadata(path) if sidecar == "read" else {}
 
 
-def image_info(path, *, colour="refuse", raw="refuse"):
+def image_info(path, *, colour="refuse", raw="refuse", max_pixels=MAX_PIXELS):
     """Describe what :func:`read_image` returns for ``path`` with the same options: levels and colour layout.
 
     Reads the file (the values are checked the same way), not its sidecar.
@@ -631,6 +721,8 @@ def image_info(path, *, colour="refuse", raw="refuse"):
     path : str or os.PathLike
         An image file :func:`read_image` reads.
     colour, raw : str, optional
+        As for :func:`read_image`.
+    max_pixels : int, optional
         As for :func:`read_image`.
 
     Returns
@@ -645,7 +737,7 @@ def image_info(path, *, colour="refuse", raw="refuse"):
     ValueError, FileNotFoundError
         As :func:`read_image`.
     """
-    return _load(path, colour, raw)[2]
+    return _load(path, colour, raw, max_pixels)[2]
 
 
 def check_format(path, dtype):
@@ -697,7 +789,11 @@ def _json_default(value):
 
 
 def write_image(path, image, *, metadata=None, dtype=None):
-    """Write a monochrome image and its metadata sidecar, both atomically.
+    """Write a monochrome image and its metadata sidecar, both atomically and as a pair.
+
+    Both are written and fsynced in full beside their targets, then the sidecar is renamed into place and the
+    image last (:func:`~lensmotion.atomic.atomic_paths`): a reader never finds the new image with the old
+    sidecar, and a failure or interrupt before the image's rename puts the old sidecar back.
 
     Parameters
     ----------
@@ -738,7 +834,7 @@ def write_image(path, image, *, metadata=None, dtype=None):
                           allow_nan=False)
     except (TypeError, ValueError) as error:
         raise ValueError(f"{path}: metadata cannot be written as JSON ({error})") from None
-    with atomic_path(path) as temporary_image, atomic_path(sidecar_path(path)) as temporary_sidecar:
+    with atomic_paths(path, sidecar_path(path)) as (temporary_image, temporary_sidecar):
         if suffix == ".png":
             import imageio.v3 as iio
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import math
+import reprlib
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +30,7 @@ __all__ = [
     "MotionProgram",
     "ProgramError",
     "MAX_PROGRAM_DURATION_S",
+    "MAX_NESTING_DEPTH",
 ]
 
 #: Value of the ``format`` key of a program file.
@@ -81,29 +84,70 @@ class Segment:
 MAX_PROGRAM_DURATION_S = 600.0
 
 
+#: Deepest nesting of arrays and objects a program file may have (a program itself needs 4 levels).
+MAX_NESTING_DEPTH = 64
+
+_short = reprlib.Repr()
+_short.maxstring, _short.maxother, _short.maxlong, _short.maxlevel = 40, 40, 40, 3
+
+
+def _shown(value):
+    """``repr(value)``, shortened for messages (a file may hold huge strings, lists or integers)."""
+    return _short.repr(value)
+
+
+def _too_large(what):
+    return ProgramError(f"{what} is a number too large to represent (an integer of more than 308 digits)")
+
+
+def _float(value, what):
+    """``float(value)``, an integer beyond the float range refused as a :class:`ProgramError` naming ``what``."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise _too_large(what) from None
+    except (TypeError, ValueError):
+        raise ProgramError(f"{what} must be a number, got {_shown(value)}") from None
+
+
 def _number(value, what):
     """A JSON number as float; booleans, strings and other types are refused."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProgramError(f"{what} must be a number, got {value!r}")
-    return float(value)
+        raise ProgramError(f"{what} must be a number, got {_shown(value)}")
+    return _float(value, what)
 
 
 def _as_pair(value, what):
     try:
         items = list(value)
     except TypeError as error:
-        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {value!r}") from error
+        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {_shown(value)}") from error
     if any(isinstance(v, (bool, str, bytes)) for v in items):
-        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {value!r}")
+        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {_shown(value)}")
     try:
         pair = tuple(float(v) for v in items)
+    except OverflowError:
+        raise _too_large(what) from None
     except (TypeError, ValueError) as error:
-        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {value!r}") from error
+        raise ProgramError(f"{what} must be an (x, y) pair of numbers, got {_shown(value)}") from error
     if len(pair) != 2:
         raise ProgramError(f"{what} must be an (x, y) pair, got {len(pair)} values")
     if not all(math.isfinite(v) for v in pair):
         raise ProgramError(f"{what} must be finite, got {pair!r}")
     return pair
+
+
+def _check_nesting(data):
+    """Refuse data nested deeper than :data:`MAX_NESTING_DEPTH` (or cyclic), without recursing."""
+    pending = [(data, 1)]
+    while pending:
+        value, depth = pending.pop()
+        if isinstance(value, (dict, list, tuple)):
+            if depth > MAX_NESTING_DEPTH:
+                raise ProgramError(f"program file is nested too deeply (more than {MAX_NESTING_DEPTH} levels of "
+                                   "arrays and objects)")
+            items = value.values() if isinstance(value, dict) else value
+            pending.extend((item, depth + 1) for item in items)
 
 
 def _check_in_window(pair, what):
@@ -159,9 +203,9 @@ class MotionProgram:
             if not isinstance(segment, Segment):
                 raise ProgramError(f"segment {index} is a {type(segment).__name__}, not a Segment")
             target = _as_pair(segment.target_positions, f"segment {index} target")
-            duration_s = float(segment.duration_s)
+            duration_s = _float(segment.duration_s, f"segment {index} duration")
             if not math.isfinite(duration_s):
-                raise ProgramError(f"segment {index} duration must be finite, got {segment.duration_s!r}")
+                raise ProgramError(f"segment {index} duration must be finite, got {duration_s!r}")
             if duration_s < units.TICK_S * (1 - 1e-9):
                 raise ProgramError(
                     f"segment {index} lasts {duration_s * 1e3:g} ms, shorter than one "
@@ -183,7 +227,7 @@ class MotionProgram:
         for index, segment in enumerate(self.segments):
             _check_in_window(segment.target_positions, f"segment {index} target")
         for name in ("exposure_start_s", "exposure_s"):
-            value = float(getattr(self, name))
+            value = _float(getattr(self, name), name)
             if not math.isfinite(value):
                 raise ProgramError(f"{name} must be finite, got {value!r}")
             object.__setattr__(self, name, value)
@@ -206,7 +250,7 @@ class MotionProgram:
             raise ProgramError(f"limits must be ActuatorLimits, got {type(self.limits).__name__}")
         if self.limits is not None:
             for key in ("max_speed_positions_per_s", "max_acceleration_positions_per_s2"):
-                value = getattr(self.limits, key)
+                value = _float(getattr(self.limits, key), f"actuator limit {key}")
                 if not (math.isfinite(value) and value > 0):
                     raise ProgramError(f"actuator limit {key} must be positive and finite, got {value!r}")
 
@@ -397,11 +441,14 @@ class MotionProgram:
         """Build a program from :meth:`to_dict` output, checking the format and version."""
         if not isinstance(data, dict):
             raise ProgramError(f"a program must be a JSON object, got {type(data).__name__}")
+        _check_nesting(data)
         if data.get("format") != PROGRAM_FORMAT:
-            raise ProgramError(f"not a lensmotion program (format is {data.get('format')!r}, expected {PROGRAM_FORMAT!r})")
+            raise ProgramError(f"not a lensmotion program (format is {_shown(data.get('format'))}, expected "
+                               f"{PROGRAM_FORMAT!r})")
         version = data.get("version")
         if version != PROGRAM_VERSION:
-            raise ProgramError(f"unknown program file version {version!r} (this lensmotion reads version {PROGRAM_VERSION})")
+            raise ProgramError(f"unknown program file version {_shown(version)} (this lensmotion reads version "
+                               f"{PROGRAM_VERSION})")
         missing = [key for key in ("start_positions", "segments", "exposure_start_s", "exposure_s") if key not in data]
         if missing:
             raise ProgramError(f"program is missing the key(s) {', '.join(missing)}")
@@ -414,10 +461,10 @@ class MotionProgram:
             segments.append(Segment(item["target_positions"], _number(item["duration_s"], f"segment {index} duration_s")))
         name = data.get("name", "custom")
         if not isinstance(name, str):
-            raise ProgramError(f"program 'name' must be a string, got {name!r}")
+            raise ProgramError(f"program 'name' must be a string, got {_shown(name)}")
         design = data.get("design", {})
         if not isinstance(design, dict):
-            raise ProgramError(f"program 'design' must be an object, got {design!r}")
+            raise ProgramError(f"program 'design' must be an object, got {_shown(design)}")
         limits = data.get("actuator_limits")
         if limits is not None:
             if not isinstance(limits, dict) or set(limits) != {"max_speed_positions_per_s",
@@ -441,11 +488,35 @@ class MotionProgram:
 
     @classmethod
     def from_json(cls, text):
-        """Parse a program file's text."""
+        """Parse a program file's text.
+
+        Parameters
+        ----------
+        text : str or bytes
+            The file's content (bytes are decoded as UTF-8, -16 or -32, as JSON allows).
+
+        Returns
+        -------
+        MotionProgram
+
+        Raises
+        ------
+        ProgramError
+            For any malformed file: not JSON, not UTF text, nested deeper than :data:`MAX_NESTING_DEPTH`, a
+            number too large, or a program that fails the checks of :meth:`from_dict`.
+        """
         try:
             data = json.loads(text)
         except json.JSONDecodeError as error:
             raise ProgramError(f"program file is not valid JSON: {error}") from error
+        except UnicodeDecodeError as error:
+            raise ProgramError(f"program file is not a text file ({error.reason} at byte {error.start})") from None
+        except RecursionError:
+            raise ProgramError(f"program file is nested too deeply (more than {MAX_NESTING_DEPTH} levels of arrays "
+                               "and objects)") from None
+        except ValueError:  # an integer literal beyond Python's int string-conversion limit
+            raise ProgramError(f"program file holds a number too large to read (an integer of more than "
+                               f"{sys.get_int_max_str_digits()} digits)") from None
         return cls.from_dict(data)
 
     def save(self, path):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import reprlib
 import sys
 from pathlib import Path
 
@@ -11,7 +13,7 @@ import numpy as np
 from lensmotion.cli import CliError
 from lensmotion.cli.inputs import add_raw_option
 
-__all__ = ["register", "key_for", "moving_layers", "report_created_db"]
+__all__ = ["register", "key_for", "moving_layers", "check_sidecar", "report_created_db"]
 
 
 def register(subparsers):
@@ -113,27 +115,142 @@ def report_created_db(db):
         print(f"lensmotion: created the calibration database {db.path} (choose another with --db)", file=sys.stderr)
 
 
+def _kind(value):
+    """What a JSON value is, in words, for messages."""
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, (int, float)):
+        return "a number"
+    names = {dict: "an object", list: "a list", str: "a string", type(None): "null"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _shown(value):
+    """``repr(value)``, shortened for messages."""
+    return reprlib.repr(value)
+
+
+def _is_number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _scene_problem(metadata):
+    """What is wrong with a sidecar's ``scene`` (as ``lensmotion capture`` writes it), or None."""
+    if "scene" not in metadata:
+        return None
+    scene = metadata["scene"]
+    if not isinstance(scene, dict):
+        return f"'scene' must be an object, got {_kind(scene)}"
+    layers = scene.get("layers", [])
+    if not isinstance(layers, list):
+        return f"'scene.layers' must be a list, got {_kind(layers)}"
+    for index, layer in enumerate(layers):
+        where = f"'scene.layers[{index}]"
+        if not isinstance(layer, dict):
+            return f"{where}' must be an object, got {_kind(layer)}"
+        if not isinstance(layer.get("name", "?"), str):
+            return f"{where}.name' must be a string, got {_shown(layer['name'])}"
+        velocity = layer.get("velocity_px_per_s", [])
+        if not (isinstance(velocity, list) and all(_is_number(v) for v in velocity)):
+            return f"{where}.velocity_px_per_s' must be a list of numbers, got {_shown(velocity)}"
+    return None
+
+
+def _optics(metadata):
+    """``(Optics or None, problem or None)`` from a sidecar's ``optics`` (None when it records none)."""
+    from lensmotion.units import Optics
+
+    if "optics" not in metadata:
+        return None, None
+    optics = metadata["optics"]
+    if not isinstance(optics, dict):
+        return None, f"'optics' must be an object, got {_kind(optics)}"
+    names = sorted(field.name for field in dataclasses.fields(Optics))
+    unknown = sorted(set(optics) - set(names))
+    if unknown:
+        return None, (f"'optics' has an unknown field{'s' if len(unknown) > 1 else ''} "
+                      f"{', '.join(map(repr, unknown))} (it holds {', '.join(names)})")
+    for name, value in optics.items():
+        if not _is_number(value):
+            return None, f"'optics.{name}' must be a number, got {_shown(value)}"
+        try:
+            float(value)
+        except OverflowError:
+            return None, f"'optics.{name}' is a number too large to represent"
+    try:
+        return Optics(**optics), None
+    except ValueError as error:
+        return None, f"'optics': {error}"
+
+
+def _program(metadata):
+    """``(MotionProgram or None, problem or None)`` from a sidecar's ``program`` (None when it records none)."""
+    from lensmotion.program import MotionProgram, ProgramError
+
+    if "program" not in metadata:
+        return None, None
+    try:
+        return MotionProgram.from_dict(metadata["program"]), None
+    except ProgramError as error:
+        return None, f"'program': {error}"
+
+
+def check_sidecar(path, metadata):
+    """Check the fields of an image's sidecar that ``calibrate`` and ``deblur`` use: scene, optics and program.
+
+    A sidecar may lack any of them; one that holds them in another form than ``lensmotion capture`` (or
+    ``lensmotion shoot``) writes is refused here, where it is read, rather than failing where a field is used.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The image file (its sidecar is ``<path>.json``).
+    metadata : dict
+        The sidecar's content.
+
+    Returns
+    -------
+    dict
+        ``metadata``, unchanged.
+
+    Raises
+    ------
+    CliError
+        Naming the sidecar file and the malformed field.
+    """
+    from lensmotion.image_io import sidecar_path
+
+    for problem in (_scene_problem(metadata), _optics(metadata)[1], _program(metadata)[1]):
+        if problem is not None:
+            raise CliError(f"{sidecar_path(path)}: {problem}; fix or delete the sidecar")
+    return metadata
+
+
 def moving_layers(metadata):
-    """Names of the scene layers with a non-zero velocity in a capture sidecar written by ``lensmotion capture``."""
-    layers = metadata.get("scene", {}).get("layers", []) if isinstance(metadata, dict) else []
+    """Names of the scene layers with a non-zero velocity in a capture sidecar written by ``lensmotion capture``.
+
+    A ``scene`` not in that form (see :func:`check_sidecar`) has no moving layers.
+    """
+    if not isinstance(metadata, dict) or _scene_problem(metadata) is not None:
+        return []
+    layers = metadata.get("scene", {}).get("layers", [])
     return [layer.get("name", "?") for layer in layers if any(v != 0 for v in layer.get("velocity_px_per_s", ()))]
 
 
 def _lens_moves(metadata):
     """Whether the program in a capture sidecar moves the lens during the exposure (None without a program)."""
-    from lensmotion.program import MotionProgram, ProgramError
-
-    try:
-        positions = MotionProgram.from_dict(metadata["program"]).exposure_path(rate_hz=1000)[1]
-    except (KeyError, TypeError, ProgramError):
+    program, _ = _program(metadata)
+    if program is None:
         return None
+    positions = program.exposure_path(rate_hz=1000)[1]
     return bool(np.ptp(positions, axis=0).max() > 0)
 
 
 def _read(path, what, raw="refuse"):
     from lensmotion.cli.inputs import read_input_image
 
-    return read_input_image(path, what, "calibrate", raw=raw)
+    image, metadata = read_input_image(path, what, "calibrate", raw=raw)
+    return image, check_sidecar(path, metadata)
 
 
 def key_for(key_from, capture_metadata):
@@ -150,25 +267,32 @@ def key_for(key_from, capture_metadata):
     -------
     tuple
         ``(CalibrationKey or None, MotionProgram or None)``.
+
+    Raises
+    ------
+    CliError
+        If the sidecar's program or optics are malformed (:func:`check_sidecar` names the sidecar file too).
     """
     from lensmotion.calibration_db import CalibrationKey
     from lensmotion.program import MotionProgram
-    from lensmotion.units import Optics
 
     if key_from is not None:
-        program = MotionProgram.load(key_from)
-    elif "program" in capture_metadata:
-        program = MotionProgram.from_dict(capture_metadata["program"])
+        program, program_problem = MotionProgram.load(key_from), None
     else:
+        program, program_problem = _program(capture_metadata)
+    optics, problem = _optics(capture_metadata)
+    problem = program_problem or problem
+    if problem is not None:
+        raise CliError(f"the capture's sidecar: {problem}")
+    if program is None:
         return None, None
-    optics = Optics(**capture_metadata["optics"]) if "optics" in capture_metadata else None
     return CalibrationKey.from_program(program, optics), program
 
 
 def run(args):
     """Handler of ``lensmotion calibrate``."""
     from lensmotion.calibrate import calibrate, fit_problems
-    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256
+    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256, keep_unstored_fit
 
     reference, reference_metadata = _read(args.reference, "reference", args.raw)
     captured, capture_metadata = _read(args.capture, "capture", args.raw)
@@ -218,7 +342,9 @@ def run(args):
                 summary["db"] = str(db.path)
                 report_created_db(db)
         except CalibrationDBError as error:
-            raise CliError(str(error)) from None
+            kept = keep_unstored_fit(args.db, result, key, sources=sources, program=program, error=error)
+            raise CliError(f"{error}; the fit was not stored but kept in {kept} (`lensmotion deblur --psf {kept}` "
+                           "uses its kernel)") from None
     if args.json:
         print(json.dumps(summary))
     else:
