@@ -1,4 +1,4 @@
-"""Ctrl-C on a long command: one line, exit status 130, and no partial output folder or file left behind."""
+"""Ctrl-C or SIGTERM on a long command: one line, exit status 130 or 143, and no partial output folder or file left."""
 
 from __future__ import annotations
 
@@ -60,3 +60,64 @@ def test_ctrl_c_during_the_demo_leaves_no_partial_report(tmp_path):
     status, _, err = _interrupt_after(["demo", "--out", "demo-out", "--path", "ideal", "--quiet"], 6.0, tmp_path)
     assert status == 130 and "Traceback" not in err
     assert list(tmp_path.iterdir()) == [], "neither demo-out nor its staging folder is left"
+
+
+#: Runs ``lensmotion ARGV`` with the TIFF writer slowed down (1 MiB every 20 ms, "writing" on stderr once
+#: under way), so that a signal reliably lands in the middle of writing an output file.
+_SLOW_TIFF_CLI = """
+import sys, time
+import tifffile
+
+real_imwrite = tifffile.imwrite
+
+def slow_imwrite(path, data, **kwargs):
+    with open(path, "wb") as handle:
+        for chunk in range(300):
+            handle.write(b"x" * (1 << 20))
+            handle.flush()
+            if chunk == 3:
+                print("writing", file=sys.stderr, flush=True)
+            time.sleep(0.02)
+    real_imwrite(path, data, **kwargs)
+
+tifffile.imwrite = slow_imwrite
+from lensmotion.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize(("signum", "status", "word"), [(signal.SIGINT, 130, "interrupted"),
+                                                        (signal.SIGTERM, 143, "terminated")])
+def test_a_signal_while_writing_an_image_keeps_the_previous_pair(tmp_path, signum, status, word):
+    """Ctrl-C (to the process group) or SIGTERM while `lensmotion capture` writes its TIFF: one line, exit 130 or
+    143, no traceback, no temporary, and the previous image and sidecar exactly as they were."""
+    from lensmotion import designers
+
+    designers.hold(0.3).save(tmp_path / "hold.json")
+    (tmp_path / "cap.tif").write_bytes(b"the previous image")
+    (tmp_path / "cap.tif.json").write_text('{"run": "previous"}\n')
+    before = {path.name: path.read_bytes() for path in tmp_path.iterdir()}
+    process = subprocess.Popen([sys.executable, "-c", _SLOW_TIFF_CLI, "capture", "--scene", "head", "--shape", "32,64",
+                                "--program", "hold.json", "--out", "cap.tif"], cwd=tmp_path, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        lines = []
+        for line in process.stderr:
+            lines.append(line)
+            if line.strip() == "writing":
+                break
+        assert lines and lines[-1].strip() == "writing", "".join(lines)
+        if signum == signal.SIGINT:
+            os.killpg(process.pid, signal.SIGINT)
+        else:
+            process.send_signal(signal.SIGTERM)
+        _, rest = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    err = "".join(lines) + rest
+    assert process.returncode == status, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert err.strip().splitlines()[-1] == f"lensmotion capture: {word}; nothing partial was written"
+    assert {path.name: path.read_bytes() for path in tmp_path.iterdir()} == before, "no temporary, nothing replaced"

@@ -4,17 +4,23 @@ One file (default ``platformdirs.user_data_dir("lensmotion")/calibrations.sqlite
 naming the application, ``PRAGMA user_version`` for the schema version, and one row per calibration: the key
 (canonical JSON plus indexed columns), the kernel as a blob with its dtype and shape, the fit figures, the UTC
 ISO time it was made, and what it was made from (input paths and SHA-256 hashes, the program JSON). Reads open
-the file read-only and never create it; writes create it and run in transactions; a corrupt file, a foreign SQLite database or a newer schema raises
-:class:`CalibrationDBError` naming the file.
+the file read-only and never create it; writes create it and run in ``BEGIN IMMEDIATE`` transactions, the
+schema's creation included, so processes storing into one new file at once all succeed. A file another process
+holds locked is waited for (:data:`DEFAULT_LOCK_TIMEOUT_S`), then reported as locked. A corrupt or truncated
+file, a damaged row, a foreign SQLite database or a newer schema raises :class:`CalibrationDBError` naming the
+file (and the row). :func:`keep_unstored_fit` saves a fit that could not be stored, so it is not lost.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
 import json
 import math
+import os
 import sqlite3
+import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -22,15 +28,19 @@ import numpy as np
 
 from lensmotion.calibrate import Calibration, fit_problems
 
-__all__ = ["SCHEMA_VERSION", "CalibrationKey", "CalibrationDB", "CalibrationDBError", "default_db_path", "file_sha256"]
+__all__ = ["SCHEMA_VERSION", "DEFAULT_LOCK_TIMEOUT_S", "CalibrationKey", "CalibrationDB", "CalibrationDBError",
+           "default_db_path", "file_sha256", "keep_unstored_fit"]
 
 #: Version of the database layout, stored in ``PRAGMA user_version``.
 SCHEMA_VERSION = 1
+#: Seconds a read or a write waits for a lock another process holds on the database before it gives up.
+DEFAULT_LOCK_TIMEOUT_S = 30.0
 _APPLICATION = "lensmotion-calibrations"
 
-_SCHEMA = """
-CREATE TABLE meta (name TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE calibrations (
+#: The layout, one statement each, run inside the creating transaction (idempotent, as a second line of defence).
+_SCHEMA = (
+    "CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    """CREATE TABLE IF NOT EXISTS calibrations (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     key_json TEXT NOT NULL,
     exposure_s REAL, displacement_positions REAL, n_segments INTEGER, axis TEXT, focal_length_mm REAL,
@@ -40,9 +50,53 @@ CREATE TABLE calibrations (
     kernel BLOB NOT NULL, kernel_dtype TEXT NOT NULL, kernel_shape TEXT NOT NULL,
     origin_row REAL NOT NULL, origin_col REAL NOT NULL,
     created_utc TEXT NOT NULL, sources_json TEXT NOT NULL, program_json TEXT, metadata_json TEXT NOT NULL
-);
-CREATE INDEX calibrations_key ON calibrations (key_json, id);
-"""
+)""",
+    "CREATE INDEX IF NOT EXISTS calibrations_key ON calibrations (key_json, id)",
+)
+#: Exceptions that decoding a damaged row can raise (bad JSON, missing keys, wrong types, impossible shapes).
+_DECODE_ERRORS = (ValueError, TypeError, KeyError, AttributeError, IndexError, OverflowError)
+_NULLABLE_FLOATS = ("gain", "offset", "rms_residual", "relative_residual", "r_squared")
+_FLOATS = ("shift_x_px", "shift_y_px", "origin_row", "origin_col")
+
+
+def _is_locked(error):
+    """Whether an SQLite error means another connection holds a lock (SQLITE_BUSY or SQLITE_LOCKED)."""
+    return getattr(error, "sqlite_errorcode", None) in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED) or \
+        "database is locked" in str(error) or "database table is locked" in str(error)
+
+
+def _json_object(text, what):
+    """A JSON object (dict) from a stored column; anything else raises ValueError or TypeError."""
+    if not isinstance(text, str):
+        raise TypeError(f"{what} is {type(text).__name__}, not JSON text")
+    value = json.loads(text)
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} is not a JSON object")
+    return value
+
+
+def _number(data, name, *, nullable=False, integer=False):
+    """A stored numeric column as float (int for ``integer``); NULL gives NaN (None for ``integer``) if allowed."""
+    value = data[name]
+    if value is None and nullable:
+        return None if integer else math.nan
+    allowed = (int,) if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, allowed):
+        raise TypeError(f"{name} is {type(value).__name__} {value!r}, not a number")
+    return int(value) if integer else float(value)
+
+
+def _kernel(data):
+    """The kernel array of a stored row: a float blob of the stored 2-D shape."""
+    blob, dtype = data["kernel"], np.dtype(data["kernel_dtype"])
+    if not isinstance(blob, bytes):
+        raise TypeError(f"kernel is {type(blob).__name__}, not a blob")
+    if dtype.kind != "f":
+        raise ValueError(f"kernel dtype {dtype} is not a floating-point type")
+    shape = json.loads(data["kernel_shape"])
+    if not (isinstance(shape, list) and len(shape) == 2 and all(type(n) is int and n > 0 for n in shape)):
+        raise ValueError(f"kernel shape {shape!r} is not two positive integers")
+    return np.frombuffer(blob, dtype=dtype).reshape(shape).astype(np.float64)
 
 
 def _quality_rank(calibration):
@@ -52,7 +106,7 @@ def _quality_rank(calibration):
 
 
 class CalibrationDBError(RuntimeError):
-    """The database file cannot be used: corrupt, not a lensmotion database, or a newer schema."""
+    """The database file cannot be used: corrupt, damaged rows, locked, not a lensmotion database, or newer."""
 
 
 def default_db_path():
@@ -151,15 +205,24 @@ class CalibrationDB:
         The SQLite file (default :func:`default_db_path`). An existing file is opened read-only and checked
         at once (corrupt, foreign or newer files raise :class:`CalibrationDBError`). Only the default file's
         folder is created when missing; a given path's folder must exist, as for every other output.
+    timeout : float, optional
+        Seconds every read and write waits while another process holds the file locked (default
+        :data:`DEFAULT_LOCK_TIMEOUT_S`, 30 s); then :class:`CalibrationDBError` says the file is "locked by
+        another process" and nothing is written.
 
     Attributes
     ----------
     created : bool
-        True once :meth:`store` has created the file (so a caller can say where it is).
+        True once :meth:`store` has laid out a new database (so a caller can say where it is).
+    timeout : float
+        The lock timeout in seconds.
     """
 
-    def __init__(self, path=None):
+    def __init__(self, path=None, *, timeout=None):
         self.path = Path(path) if path is not None else default_db_path()
+        self.timeout = float(DEFAULT_LOCK_TIMEOUT_S if timeout is None else timeout)
+        if not self.timeout >= 0:
+            raise ValueError(f"timeout must be a non-negative number of seconds, got {timeout!r}")
         self._creates_folder = path is None
         self.created = False
         self._connection = None
@@ -167,6 +230,13 @@ class CalibrationDB:
         self._empty = False
         if self.path.exists():
             self._open(write=False)
+
+    def _failure(self, error, message):
+        """The :class:`CalibrationDBError` for an SQLite ``error``: "locked by another process", or ``message``."""
+        if _is_locked(error):
+            return CalibrationDBError(f"{self.path}: locked by another process (waited {self.timeout:g} s); nothing "
+                                      "was changed, try again once the other lensmotion command has finished")
+        return CalibrationDBError(f"{self.path}: {message} ({error})")
 
     def _open(self, *, write):
         """Connect read-only (the file must exist) or for writing (created with its folder when absent)."""
@@ -183,17 +253,18 @@ class CalibrationDB:
                         raise CalibrationDBError(f"{self.path}: folder {self.path.parent} does not exist; create it "
                                                  "first (only the default database's folder is created)")
                     self.path.parent.mkdir(parents=True, exist_ok=True)
-                new = not self.path.exists()
-                self._connection = sqlite3.connect(self.path)
-                self.created = self.created or new
+                self._connection = sqlite3.connect(self.path, timeout=self.timeout)
             else:
-                self._connection = sqlite3.connect(self.path.resolve().as_uri() + "?mode=ro", uri=True)
+                self._connection = sqlite3.connect(self.path.resolve().as_uri() + "?mode=ro", uri=True,
+                                                   timeout=self.timeout)
             self._writable, self._empty = write, False
             self._check_or_create()
-        except sqlite3.DatabaseError as error:
+        except CalibrationDBError:
             self._close_quietly()
-            raise CalibrationDBError(f"{self.path}: not a usable SQLite database ({error}); is the file corrupt?") \
-                from None
+            raise
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
+            self._close_quietly()
+            raise self._failure(error, "not a usable SQLite database; is the file corrupt?") from None
 
     def _close_quietly(self):
         connection = getattr(self, "_connection", None)
@@ -202,28 +273,49 @@ class CalibrationDB:
             self._connection = None
             self._writable = False
 
+    @contextlib.contextmanager
+    def _write_transaction(self):
+        """``BEGIN IMMEDIATE`` (waits up to :attr:`timeout` for other writers), commit on success, else roll back."""
+        connection = self._connection
+        connection.execute("BEGIN IMMEDIATE")
+        try:
+            yield connection
+            connection.commit()
+        except BaseException:
+            with contextlib.suppress(sqlite3.Error):
+                connection.rollback()
+            raise
+
     def _check_or_create(self):
+        """Check the layout; a writer lays it out in the same write transaction, so concurrent creators agree."""
+        if not self._writable:
+            self._check_layout()
+            return
+        with self._write_transaction():
+            self._check_layout()
+
+    def _check_layout(self):
         connection = self._connection
         tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         if not tables:
             if not self._writable:
                 self._empty = True  # an empty SQLite file: nothing stored yet, the first store lays out the schema
                 return
-            with connection:
-                connection.executescript("BEGIN;" + _SCHEMA + f"INSERT INTO meta VALUES ('application', '{_APPLICATION}');"
-                                         f"PRAGMA user_version = {SCHEMA_VERSION}; COMMIT;")
+            for statement in _SCHEMA:
+                connection.execute(statement)
+            connection.execute("INSERT OR IGNORE INTO meta VALUES ('application', ?)", (_APPLICATION,))
+            connection.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            self.created = True
             return
         application = None
         if "meta" in tables:
             row = connection.execute("SELECT value FROM meta WHERE name = 'application'").fetchone()
             application = row[0] if row else None
         if application != _APPLICATION or "calibrations" not in tables:
-            self._close_quietly()
             raise CalibrationDBError(f"{self.path}: an SQLite database of another application (tables "
-                                     f"{', '.join(sorted(tables))}), not a lensmotion calibration database")
+                                     f"{', '.join(sorted(map(str, tables)))}), not a lensmotion calibration database")
         version = connection.execute("PRAGMA user_version").fetchone()[0]
         if version > SCHEMA_VERSION:
-            self._close_quietly()
             raise CalibrationDBError(f"{self.path}: schema version {version} is newer than this lensmotion "
                                      f"understands ({SCHEMA_VERSION}); upgrade lensmotion")
 
@@ -253,6 +345,13 @@ class CalibrationDB:
         -------
         int
             Row id.
+
+        Raises
+        ------
+        CalibrationDBError
+            The file is corrupt, foreign or newer, its folder is missing, or another process kept it locked for
+            longer than :attr:`timeout` ("locked by another process"); nothing is stored then, and
+            :func:`keep_unstored_fit` can save the fit elsewhere.
         """
         if not isinstance(calibration, Calibration):
             raise ValueError(f"expected a Calibration, got {type(calibration).__name__}")
@@ -276,30 +375,49 @@ class CalibrationDB:
             "sources_json": json.dumps(sources or {}, sort_keys=True), "program_json": program_json,
             "metadata_json": json.dumps({"axis": calibration.axis, **calibration.metadata}, sort_keys=True),
         }
-        if not self._writable:
-            self._open(write=True)
         columns = ", ".join(f'"{name}"' for name in row)
         placeholders = ", ".join(f":{name}" for name in row)
         try:
-            with self._connection:
-                cursor = self._connection.execute(f"INSERT INTO calibrations ({columns}) VALUES ({placeholders})", row)
+            if not self._writable:
+                self._open(write=True)
+            with self._write_transaction() as connection:
+                cursor = connection.execute(f"INSERT INTO calibrations ({columns}) VALUES ({placeholders})", row)
         except sqlite3.DatabaseError as error:
-            raise CalibrationDBError(f"{self.path}: cannot store the calibration ({error})") from None
+            raise self._failure(error, "cannot store the calibration") from None
         return int(cursor.lastrowid)
 
     def _record(self, row):
-        """A :class:`Calibration` from one ``SELECT *`` row (id, time, key and sources in its metadata)."""
-        names = [d[0] for d in self._cursor_description]
-        data = dict(zip(names, row))
-        kernel = np.frombuffer(data["kernel"], dtype=np.dtype(data["kernel_dtype"])).reshape(
-            json.loads(data["kernel_shape"])).copy()
-        metadata = json.loads(data["metadata_json"])
-        axis = metadata.pop("axis")
-        metadata.update({"id": data["id"], "created_utc": data["created_utc"], "key": json.loads(data["key_json"]),
-                         "sources": json.loads(data["sources_json"])})
-        return Calibration(kernel, (data["origin_row"], data["origin_col"]), data["method"], axis, data["n_px"],
-                           (data["shift_x_px"], data["shift_y_px"]), data["gain"], data["offset"],
-                           data["rms_residual"], data["relative_residual"], data["r_squared"], metadata)
+        """A :class:`Calibration` from one ``SELECT *`` row (id, time, key and sources in its metadata).
+
+        A row that does not decode (damaged JSON, wrong types, a kernel blob that does not fit its shape)
+        raises :class:`CalibrationDBError` naming the file and the row id.
+        """
+        data = dict(zip([d[0] for d in self._cursor_description], row))
+        row_id = data.get("id")
+        try:
+            kernel = _kernel(data)
+            metadata = _json_object(data["metadata_json"], "metadata_json")
+            axis = metadata.pop("axis")
+            if axis not in ("x", "y"):
+                raise ValueError(f"axis is {axis!r}, not 'x' or 'y'")
+            method, created_utc = data["method"], data["created_utc"]
+            if method not in ("sqrt", "nonparametric") or not isinstance(created_utc, str):
+                raise ValueError(f"method {method!r} or created_utc {created_utc!r} is not valid")
+            metadata.update({"id": _number(data, "id", integer=True), "created_utc": created_utc,
+                             "key": _json_object(data["key_json"], "key_json"),
+                             "sources": _json_object(data["sources_json"], "sources_json")})
+            floats = {name: _number(data, name) for name in _FLOATS}
+            floats.update({name: _number(data, name, nullable=True) for name in _NULLABLE_FLOATS})
+            calibration = Calibration(kernel, (floats["origin_row"], floats["origin_col"]), method, axis,
+                                      _number(data, "n_px", nullable=True, integer=True),
+                                      (floats["shift_x_px"], floats["shift_y_px"]), floats["gain"], floats["offset"],
+                                      floats["rms_residual"], floats["relative_residual"], floats["r_squared"],
+                                      metadata)
+            _quality_rank(calibration)
+        except _DECODE_ERRORS as error:
+            raise CalibrationDBError(f"{self.path}: calibration {row_id!r} is damaged and cannot be read "
+                                     f"({type(error).__name__}: {error}); is the file corrupt?") from None
+        return calibration
 
     def _query(self, sql, parameters=()):
         if self._connection is None:
@@ -310,8 +428,8 @@ class CalibrationDB:
             cursor = self._connection.execute(sql, parameters)
             self._cursor_description = cursor.description
             return cursor.fetchall()
-        except sqlite3.DatabaseError as error:
-            raise CalibrationDBError(f"{self.path}: cannot read calibrations ({error})") from None
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
+            raise self._failure(error, "cannot read calibrations; is the file corrupt?") from None
 
     def matching(self, key, *, method=None):
         """Every calibration stored under ``key`` (optionally of one method), best first.
@@ -366,13 +484,13 @@ class CalibrationDB:
         if missing:
             raise CalibrationDBError(f"{self.path}: no calibration with id {', '.join(map(str, missing))}; "
                                      "nothing deleted")
-        if not self._writable:
-            self._open(write=True)
         try:
-            with self._connection:
-                self._connection.executemany("DELETE FROM calibrations WHERE id = ?", [(value,) for value in ids])
+            if not self._writable:
+                self._open(write=True)
+            with self._write_transaction() as connection:
+                connection.executemany("DELETE FROM calibrations WHERE id = ?", [(value,) for value in ids])
         except sqlite3.DatabaseError as error:
-            raise CalibrationDBError(f"{self.path}: cannot delete calibrations ({error})") from None
+            raise self._failure(error, "cannot delete calibrations") from None
         return ids
 
     def prunable(self):
@@ -407,3 +525,54 @@ class CalibrationDB:
                               "rms_residual": record.rms_residual, "r_squared": record.r_squared,
                               "created_utc": record.metadata["created_utc"], "problems": fit_problems(record)})
         return summaries
+
+
+def keep_unstored_fit(db_path, calibration, key, *, sources=None, program=None, error=None):
+    """Save a fit that could not be stored in the database to a JSON file, so the work is not lost.
+
+    The file is written atomically beside the database (else in the working folder, else the temporary folder)
+    as ``<database stem>.unstored-<UTC time>-<process id>.json``. It holds the calibration
+    (:meth:`~lensmotion.calibrate.Calibration.to_dict`), its key, sources and program, the database and why
+    the store failed; its top-level ``kernel`` makes it a PSF file for ``lensmotion deblur --psf``.
+
+    Parameters
+    ----------
+    db_path : str or os.PathLike or None
+        The database the fit was for (None: :func:`default_db_path`).
+    calibration : Calibration
+    key : CalibrationKey
+    sources : dict, optional
+    program : MotionProgram or dict, optional
+    error : Exception, optional
+        Why the fit was not stored.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    OSError
+        No candidate folder could be written.
+    """
+    from lensmotion.atomic import write_text_atomic
+
+    db_path = Path(db_path) if db_path is not None else default_db_path()
+    if program is not None and not isinstance(program, dict):
+        program = program.to_dict()
+    record = {"database": str(db_path), "error": None if error is None else str(error),
+              "key": json.loads(key.canonical()), "sources": sources or {}, "program": program,
+              "calibration": calibration.to_dict(), "kernel": np.asarray(calibration.kernel).tolist()}
+    text = json.dumps(record, indent=2, sort_keys=True, default=str) + "\n"
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    name = f"{db_path.stem}.unstored-{stamp}-{os.getpid()}.json"
+    failures = []
+    for folder in (db_path.parent, Path.cwd(), Path(tempfile.gettempdir())):
+        try:
+            write_text_atomic(folder / name, text)
+        except OSError as failure:
+            failures.append(f"{folder}: {failure}")
+            continue
+        return folder / name
+    raise OSError(f"cannot save the unstored calibration anywhere ({'; '.join(failures)})")

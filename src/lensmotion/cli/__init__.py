@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import re
+import signal
 import sys
+import threading
 
 #: Sub-command modules under lensmotion.cli; each defines ``register(subparsers)``.
 _COMMAND_MODULES = ("demo", "design", "deblur", "simulate", "sweep", "reproduce", "emulate", "device", "shoot", "capture",
@@ -14,6 +18,36 @@ _COMMAND_MODULES = ("demo", "design", "deblur", "simulate", "sweep", "reproduce"
 
 class CliError(Exception):
     """A user-facing error: printed as one line and exit status 2, without a traceback."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM during a command, raised like Ctrl-C so that ``finally`` blocks and atomic writes clean up."""
+
+
+@contextlib.contextmanager
+def sigterm_raises_terminated():
+    """While the block runs, SIGTERM raises :class:`Terminated` in this process instead of killing it.
+
+    Only the main thread can install signal handlers; elsewhere the block runs unchanged. A child forked
+    inside the block (which inherits the handler) is terminated by SIGTERM as usual.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    owner = os.getpid()
+
+    def terminate(signum, frame):
+        if os.getpid() != owner:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 def build_parser():
@@ -83,21 +117,29 @@ def main(argv=None):
     """Entry point of the ``lensmotion`` console script.
 
     Errors the user can fix print one line and exit with status 2; Ctrl-C prints one line and exits with 130,
-    and leaves no partial output (files are written atomically, output folders are staged).
+    SIGTERM likewise with 143, and neither leaves partial output (files are written atomically, output folders
+    are staged, and SIGTERM is raised as :class:`Terminated` so that their cleanup runs).
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    command = "lensmotion"
     try:
-        return args.handler(args) or 0
-    except BrokenPipeError:
-        sys.stderr.close()
-        return 0
+        with sigterm_raises_terminated():
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            command = f"lensmotion {args.command}"
+            try:
+                return args.handler(args) or 0
+            except BrokenPipeError:
+                sys.stderr.close()
+                return 0
+            except (CliError, ValueError, OSError) as error:
+                print(f"{command}: error: {with_option_names(str(error), parser, args)}", file=sys.stderr)
+                return 2
+    except Terminated:
+        print(f"{command}: terminated; nothing partial was written", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
-        print(f"lensmotion {args.command}: interrupted; nothing partial was written", file=sys.stderr)
+        print(f"{command}: interrupted; nothing partial was written", file=sys.stderr)
         return 130
-    except (CliError, ValueError, OSError) as error:
-        print(f"lensmotion {args.command}: error: {with_option_names(str(error), parser, args)}", file=sys.stderr)
-        return 2
 
 
 if __name__ == "__main__":
