@@ -60,6 +60,26 @@ elseif(LENSFW_TARGET STREQUAL "cortex-m4")
   target_link_libraries(lensfw_tick_bench.elf PRIVATE lensfw_core)
   target_compile_options(lensfw_tick_bench.elf PRIVATE ${LENSFW_WARNINGS})
   target_link_options(lensfw_tick_bench.elf PRIVATE -T ${CMAKE_CURRENT_SOURCE_DIR}/port/qemu-bench/mps2_an386.ld)
+  # The same port built for QEMU's netduinoplus2 (STM32F405, SYSCLK 168 MHz; docs/firmware.md), executed
+  # with USART2 on a pty by tests/test_cortex_m_qemu.py, and the critical-section self-test for that board
+  # (semihosting; scripts/run-cortex-m-qemu.sh critical-test).
+  # QEMU's USART takes one byte per turn of QEMU's main loop, which on a busy host can leave milliseconds between
+  # two bytes of a frame: that core allows 100 quiet ticks inside a frame (LENSFW_RX_TIMEOUT_TICKS, 5 on the MCU).
+  add_library(lensfw_core_netduinoplus2 STATIC ${LENSFW_CORE_SOURCES})
+  target_include_directories(lensfw_core_netduinoplus2 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  target_compile_definitions(lensfw_core_netduinoplus2 PRIVATE LENSFW_RX_TIMEOUT_TICKS=100)
+  target_compile_options(lensfw_core_netduinoplus2 PRIVATE ${LENSFW_WARNINGS})
+  add_executable(lensfw_netduinoplus2.elf ${LENSFW_CORTEX_M_SOURCES})
+  target_compile_definitions(lensfw_netduinoplus2.elf PRIVATE LENSFW_BOARD_NETDUINOPLUS2)
+  target_link_libraries(lensfw_netduinoplus2.elf PRIVATE lensfw_core_netduinoplus2)
+  target_compile_options(lensfw_netduinoplus2.elf PRIVATE ${LENSFW_WARNINGS})
+  target_link_options(lensfw_netduinoplus2.elf PRIVATE -T ${CMAKE_CURRENT_SOURCE_DIR}/port/cortex-m/stm32f401.ld)
+  add_executable(lensfw_critical_test.elf port/netduinoplus2/critical_test.c port/cortex-m/hal_stm32f4.c
+                 port/cortex-m/startup.c)
+  target_compile_definitions(lensfw_critical_test.elf PRIVATE LENSFW_BOARD_NETDUINOPLUS2)
+  target_include_directories(lensfw_critical_test.elf PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  target_compile_options(lensfw_critical_test.elf PRIVATE ${LENSFW_WARNINGS})
+  target_link_options(lensfw_critical_test.elf PRIVATE -T ${CMAKE_CURRENT_SOURCE_DIR}/port/cortex-m/stm32f401.ld)
 elseif(LENSFW_TARGET STREQUAL "avr")
   if(LENSFW_BUILD_TESTS)
     enable_testing()

@@ -48,9 +48,13 @@ if need arm-none-eabi-gcc; then
         exit 1
     fi
     echo "no software division or floating-point helpers in the image"
+    # The same port for QEMU's netduinoplus2 (tests/test_cortex_m_qemu.py runs it with USART2 on a pty).
+    arm-none-eabi-size build/firmware-arm/lensfw_netduinoplus2.elf
     echo "== tick budget under QEMU (build/firmware-arm/lensfw_tick_bench.elf)"
     if command -v qemu-system-arm >/dev/null 2>&1; then
         bash scripts/tick-budget.sh build/firmware-arm/lensfw_tick_bench.elf
+        echo "== critical section on QEMU's netduinoplus2 (build/firmware-arm/lensfw_critical_test.elf)"
+        bash scripts/run-cortex-m-qemu.sh critical-test build/firmware-arm/lensfw_critical_test.elf
     elif [ "${LENSMOTION_SKIP_CROSS:-0}" = 1 ]; then
         echo "SKIPPED: qemu-system-arm not installed (LENSMOTION_SKIP_CROSS=1)"
     else

@@ -1,5 +1,12 @@
 /* Cortex-M4 port (STM32F401-class registers): SysTick 1 kHz, ADC1 PSD channels, TIM3 PWM + polarity, USART2,
- * the trigger input on PB5, and the program store in flash sector 5. */
+ * the trigger input on PB5, and the program store in flash sector 5.
+ *
+ * The board is chosen at compile time. By default the STM32F401 at its reset clock (16 MHz HSI; LENSFW_CORE_CLOCK_HZ
+ * overrides it). LENSFW_BOARD_NETDUINOPLUS2 builds the same port for QEMU's netduinoplus2 machine (an STM32F405 with
+ * the same register map for everything used here), executed by tests/test_cortex_m_qemu.py: its SYSCLK is fixed at
+ * 168 MHz (QEMU models no RCC), and its ADC model converts when DR is read but never sets SR.EOC, so the EOC wait is
+ * left out there. Nothing else in this file differs (that image links a core with a longer receive timeout:
+ * firmware/CMakeLists.txt). */
 #include <stdint.h>
 
 #include "lensfw/hal.h"
@@ -38,7 +45,18 @@
 #define SYST_RVR REG32(0xe000e014u)
 #define SYST_CVR REG32(0xe000e018u)
 
-#define CORE_CLOCK_HZ 16000000u /* HSI after reset */
+#if defined(LENSFW_BOARD_NETDUINOPLUS2)
+#ifndef LENSFW_CORE_CLOCK_HZ
+#define LENSFW_CORE_CLOCK_HZ 168000000u /* QEMU's netduinoplus2: SYSCLK, which SysTick counts with CLKSOURCE = 1 */
+#endif
+#define ADC_WAIT_EOC 0 /* QEMU's STM32F2xx ADC model has no EOC flag: the value is made when DR is read */
+#else
+#ifndef LENSFW_CORE_CLOCK_HZ
+#define LENSFW_CORE_CLOCK_HZ 16000000u /* STM32F401: HSI after reset */
+#endif
+#define ADC_WAIT_EOC 1
+#endif
+#define CORE_CLOCK_HZ LENSFW_CORE_CLOCK_HZ
 #define PWM_PERIOD_COUNTS 511u  /* 10-bit signed duty: 0..511 magnitude, 31.3 kHz at 16 MHz */
 #define UART_BAUD 500000u
 #define TX_RING_BYTES 256u
@@ -126,8 +144,10 @@ uint16_t hal_adc_read(struct lensfw_hal *hal, uint8_t axis)
     (void)hal;
     ADC1_SQR3 = axis;
     ADC1_CR2 |= (1u << 30); /* SWSTART */
+#if ADC_WAIT_EOC
     while ((ADC1_SR & (1u << 1)) == 0u) { /* EOC: 15 ADC cycles at 12 bits, about 1 us */
     }
+#endif
     return (uint16_t)(ADC1_DR & 0x0fffu);
 }
 
