@@ -243,5 +243,5 @@ def test_image_files_claiming_too_many_pixels_are_refused_unread(capture_pair, t
 def test_deblur_refuses_a_malformed_sidecar_of_its_input(capture_pair, tmp_path, capsys):
     _pair_with_sidecar(capture_pair, tmp_path, "cap", change=lambda d: d.update(optics={"bogus": 1}))
     fails(capsys, ["deblur", tmp_path / "cap.tif", "--calibration", "auto", "--db", tmp_path / "cal.sqlite",
-                   "--out", tmp_path / "out.tif"], "the capture's sidecar: 'optics' has an unknown field 'bogus'")
+                   "--out", tmp_path / "out.tif"], "cap.tif.json: 'optics' has an unknown field 'bogus'")
     assert not (tmp_path / "out.tif").exists()

@@ -186,6 +186,10 @@ def run(args):
     needs_metadata = args.calibration == "auto" and args.key_from is None
     image, input_metadata = read_input_image(args.input, "input", "deblur",
                                              sidecar="required" if needs_metadata else "optional", raw=args.raw)
+    if input_metadata:
+        from lensmotion.cli.calibrate import check_sidecar
+
+        check_sidecar(Path(args.input), input_metadata)
     psf, psf_description = resolve_psf(args, input_metadata)
     if image.dtype.kind in "ui":
         image = image.astype(np.float32)
