@@ -386,3 +386,22 @@ def test_flipped_bytes_and_foreign_files_raise_the_module_error_naming_the_file(
         with pytest.raises(CalibrationDBError, match=str(path)):
             with CalibrationDB(path) as db:
                 db.list()
+
+
+def test_a_damaged_row_is_listed_as_damaged_and_can_be_deleted(tmp_path, capsys):
+    """`lensmotion calibrations` shows a row that does not decode as DAMAGED instead of failing the whole listing,
+    and `--delete` removes it; the other rows are untouched."""
+    from lensmotion.cli import main
+
+    path = tmp_path / "cal.sqlite"
+    with CalibrationDB(path) as db:
+        for n_px in (10, 11, 12):
+            db.store(_calibration(n_px), CalibrationKey(0.3))
+    _damage_row(path, "metadata_json", '{"axis": "x", "n_ra')
+    assert main(["calibrations", "--db", str(path)]) == 0
+    listing = capsys.readouterr().out
+    assert "3 calibration(s)" in listing and "   2  DAMAGED:" in listing and "calibration 2" in listing
+    assert main(["calibrations", "--db", str(path), "--delete", "2"]) == 0
+    assert "deleted 1 calibration(s)" in capsys.readouterr().out
+    with CalibrationDB(path) as db:
+        assert [row["id"] for row in db.list()] == [1, 3]

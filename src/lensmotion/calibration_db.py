@@ -514,12 +514,28 @@ class CalibrationDB:
         """Delete what :meth:`prunable` lists; return the deleted ids."""
         return self.delete(self.prunable())
 
-    def list(self):
-        """Summaries (dicts, no kernels) of every stored calibration, oldest first, with their fit problems."""
+    def list(self, *, damaged="raise"):
+        """Summaries (dicts, no kernels) of every stored calibration, oldest first, with their fit problems.
+
+        Parameters
+        ----------
+        damaged : {'raise', 'report'}, optional
+            What a row that cannot be decoded does: raise :class:`CalibrationDBError` (default), or appear as
+            ``{"id": ..., "damaged": "why"}`` so that it can still be listed and deleted.
+        """
+        if damaged not in ("raise", "report"):
+            raise ValueError(f"damaged must be 'raise' or 'report', got {damaged!r}")
         rows = self._query("SELECT * FROM calibrations ORDER BY id")
         summaries = []
         for row in rows:
-            record = self._record(row)
+            try:
+                record = self._record(row)
+            except CalibrationDBError as error:
+                if damaged == "raise":
+                    raise
+                columns = [description[0] for description in self._cursor_description]
+                summaries.append({"id": int(row[columns.index("id")]), "damaged": str(error)})
+                continue
             summaries.append({"id": record.metadata["id"], "key": record.metadata["key"], "method": record.method,
                               "n_px": record.n_px, "shift_px": list(record.shift_px),
                               "rms_residual": record.rms_residual, "r_squared": record.r_squared,

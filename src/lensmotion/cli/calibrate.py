@@ -65,6 +65,9 @@ def register(subparsers):
 
 def _print_rows(rows):
     for row in rows:
+        if "damaged" in row:
+            print(f"{row['id']:>4}  DAMAGED: {row['damaged']}")
+            continue
         key = row["key"]
         size = f"N={row['n_px']}" if row["n_px"] is not None else "kernel"
         flag = f"  POOR: {'; '.join(row['problems'])}" if row.get("problems") else ""
@@ -84,7 +87,7 @@ def run_list(args):
         with CalibrationDB(args.db) as db:
             path = str(db.path)
             if args.delete or args.prune:
-                rows = {row["id"]: row for row in db.list()}
+                rows = {row["id"]: row for row in db.list(damaged="report" if args.delete else "raise")}
                 ids = sorted(set(args.delete)) if args.delete else db.prunable()
                 unknown = [value for value in ids if value not in rows]
                 if unknown:
@@ -98,7 +101,7 @@ def run_list(args):
                     print(f"{verb} {len(deleted)} calibration(s) from {path}")
                     _print_rows([rows[value] for value in deleted])
                 return 0
-            rows = db.list()
+            rows = db.list(damaged="report")
     except CalibrationDBError as error:
         raise CliError(str(error)) from None
     if args.json:
