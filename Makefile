@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= demo-out
 
-.PHONY: demo test install venv toolchains camera-python bench wheel clean
+.PHONY: demo test install venv toolchains camera-python bench wheel clean fuzz fuzz-check
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
@@ -31,8 +31,22 @@ camera-python: install
 
 test: toolchains install camera-python
 	bash scripts/firmware-check.sh
+	$(MAKE) fuzz-check
 	$(VENV)/bin/ruff check src tests benchmarks scripts
 	LENSMOTION_REQUIRE_NATIVE=1 $(PY) -m pytest -q
+
+# The firmware's libFuzzer harnesses (firmware/fuzz/, docs/reliability.md) under ASan+UBSan: `fuzz-check` (run by
+# `test`) a bounded campaign of FUZZ_CHECK_SECONDS per harness, `fuzz` a long one of FUZZ_SECONDS per harness that
+# keeps its corpus in build/fuzz/. Without clang and libFuzzer the campaign is skipped, saying why, where they cannot be
+# installed (scripts/fuzz.sh).
+FUZZ_CHECK_SECONDS ?= 25
+FUZZ_SECONDS ?= 600
+
+fuzz-check:
+	LENSMOTION_FUZZ_CHECK_SECONDS=$(FUZZ_CHECK_SECONDS) bash scripts/fuzz.sh check
+
+fuzz:
+	LENSMOTION_FUZZ_SECONDS=$(FUZZ_SECONDS) bash scripts/fuzz.sh run
 
 # A platform wheel (manylinux, via auditwheel) in dist/, installed into a fresh venv and run from there.
 wheel: venv

@@ -47,14 +47,17 @@ __all__ = [
     "library_path",
     "load_library",
     "pid_step_native",
+    "ParserEvent",
+    "parse_frames_native",
 ]
 
 #: Version of the C ABI this module speaks (``LENSFW_ABI_VERSION`` in firmware/include/lensfw/config.h).
-ABI_VERSION = 4
+ABI_VERSION = 5
 _STATUS_WORDS = 16
 _AXIS_CONFIG_WORDS = 9
 _PID_CONFIG_WORDS = 7
 _PID_STATE_WORDS = 5
+_PARSE_EVENT_WORDS = 4
 _TX_CHUNK = 65536
 
 _Int32Array2 = ctypes.c_int32 * 2
@@ -118,6 +121,29 @@ class FirmwareStatus(NamedTuple):
     tx_dropped: int
     program_tick: int
     tx_pending_bytes: int
+
+
+class ParserEvent(NamedTuple):
+    """One event of the firmware's receive parser (:func:`parse_frames_native`).
+
+    Attributes
+    ----------
+    kind : str
+        ``"frame"`` (a CRC-valid frame) or ``"error"`` (a candidate dropped).
+    result : str
+        A ``result`` enum name: for a frame, what the main loop makes of it as a host-to-firmware frame (``ok``,
+        ``unknown_message``, ``bad_payload``); for an error, why it was dropped (``bad_crc``, ``bad_length``,
+        ``oversized``, ``truncated``).
+    seq : int
+        The frame's sequence number, or the dropped candidate's SEQ byte (0 if it had none).
+    raw : bytes
+        The frame's bytes (empty for an error).
+    """
+
+    kind: str
+    result: str
+    seq: int
+    raw: bytes
 
 
 class FirmwareLimits(NamedTuple):
@@ -225,6 +251,7 @@ def load_library():
         "lensfw_host_store_load": (i32, [p, ctypes.c_char_p, i32]),
         "lensfw_host_store_generation": (u32, [p]),
         "lensfw_host_set_trigger_input": (None, [p, i32]),
+        "lensfw_host_parse_frames": (i32, [ctypes.c_char_p, i32, i32, pi32, i32, pu8, i32, pi32]),
     }
     try:
         for name, (restype, argtypes) in signatures.items():
@@ -443,3 +470,40 @@ def pid_step_native(config, state, ref_positions_q8, measured_positions, ref_slo
     st = (ctypes.c_int32 * _PID_STATE_WORDS)(*(int(v) for v in state))
     drive = lib.lensfw_pid_step_for_test(cfg, st, int(ref_positions_q8), int(ref_slope_positions_q8), int(measured_positions))
     return int(drive), tuple(st)
+
+
+def parse_frames_native(data, finish=True):
+    """Run the firmware's receive parser (``firmware/src/frame.c``) over ``data`` as its main loop drives it.
+
+    Parameters
+    ----------
+    data : bytes-like
+        A byte stream, as the controller's UART would receive it.
+    finish : bool, optional
+        The stream ends here: a pending partial frame is dropped as at the receive timeout (``truncated``, the rest
+        rescanned), as :meth:`lensmotion.protocol.FrameDecoder.finish` does. Default True.
+
+    Returns
+    -------
+    events : list of ParserEvent
+    skipped : int
+        Bytes skipped while hunting for SYNC (saturating at 65535, as in the firmware).
+    """
+    lib = load_library()
+    data = bytes(data)
+    max_events = len(data) + 1
+    events = (ctypes.c_int32 * (_PARSE_EVENT_WORDS * max_events))()
+    frames = (ctypes.c_uint8 * max(1, len(data)))()
+    skipped = ctypes.c_int32()
+    count = lib.lensfw_host_parse_frames(data, len(data), 1 if finish else 0, events, max_events, frames,
+                                         max(1, len(data)), ctypes.byref(skipped))
+    if count < 0:
+        raise RuntimeError("lensfw_host_parse_frames: more events than bytes (cannot happen)")
+    out = []
+    offset = 0
+    for i in range(count):
+        kind, result, seq, length = events[i * _PARSE_EVENT_WORDS:(i + 1) * _PARSE_EVENT_WORDS]
+        raw = bytes(frames[offset:offset + length])
+        offset += length
+        out.append(ParserEvent("frame" if kind == 1 else "error", protocol.SPEC.enum_label("result", result), seq, raw))
+    return out, int(skipped.value)

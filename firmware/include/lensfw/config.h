@@ -32,6 +32,6 @@
 #define LENSFW_RX_TIMEOUT_TICKS 5 /* a partial frame is dropped (nak truncated) after this many quiet ticks */
 #endif
 /* Version of the host library's C ABI (lensfw_host.h); bump on any change of an exported signature. */
-#define LENSFW_ABI_VERSION 4u
+#define LENSFW_ABI_VERSION 5u
 
 #endif /* LENSFW_CONFIG_H */

@@ -4,6 +4,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "lensfw/dispatch_gen.h"
 #include "lensfw/lensfw.h"
 
 #define HOST_RX_BYTES 1024u
@@ -281,6 +282,89 @@ void lensfw_host_limits(int32_t *out)
     out[0] = LENSFW_QUEUE_CAPACITY;
     out[1] = LENSFW_TELEMETRY_CAPACITY;
     out[2] = LENSFW_RX_TIMEOUT_TICKS;
+}
+
+/* Where lensfw_host_parse_frames() writes its events and frames. */
+struct parse_out {
+    int32_t *events;
+    int32_t max_events;
+    int32_t count;
+    uint8_t *frames;
+    int32_t frames_max;
+    int32_t frames_used;
+    uint8_t overflow;
+};
+
+static void parse_event(struct parse_out *out, int32_t kind, int32_t result, int32_t seq, const uint8_t *frame,
+                        int32_t length)
+{
+    int32_t *event;
+    if (out->count >= out->max_events || length > out->frames_max - out->frames_used) {
+        out->overflow = 1;
+        return;
+    }
+    event = out->events + out->count * LENSFW_HOST_PARSE_EVENT_WORDS;
+    event[0] = kind;
+    event[1] = result;
+    event[2] = seq;
+    event[3] = length;
+    if (length > 0) {
+        memmove(out->frames + out->frames_used, frame, (size_t)length);
+        out->frames_used += length;
+    }
+    out->count++;
+}
+
+/* As commands.c's drain_rx(), with the size check of handle_frame(). */
+static void parse_drain(struct lensfw_rx *rx, struct parse_out *out)
+{
+    uint8_t event;
+    while ((event = lensfw_rx_next(rx)) != LENSFW_RX_NONE) {
+        if (event == LENSFW_RX_FRAME) {
+            int16_t size = lensfw_h2f_payload_size(rx->buf[3]);
+            int32_t result = LENSFW_RESULT_OK;
+            if (size < 0) {
+                result = LENSFW_RESULT_UNKNOWN_MESSAGE;
+            } else if ((int16_t)(rx->frame_len - LENSFW_FRAME_HEADER_BYTES - LENSFW_FRAME_CRC_BYTES) != size) {
+                result = LENSFW_RESULT_BAD_PAYLOAD;
+            }
+            parse_event(out, 1, result, rx->buf[2], rx->buf, rx->frame_len);
+            lensfw_rx_consume(rx);
+        } else {
+            parse_event(out, 2, rx->error, rx->error_seq, NULL, 0);
+        }
+    }
+}
+
+int32_t lensfw_host_parse_frames(const uint8_t *data, int32_t len, int32_t finish, int32_t *events,
+                                 int32_t max_events, uint8_t *frames, int32_t frames_max, int32_t *skipped)
+{
+    struct lensfw_rx rx;
+    struct parse_out out;
+    int32_t i;
+    out.events = events;
+    out.max_events = max_events;
+    out.count = 0;
+    out.frames = frames;
+    out.frames_max = frames_max;
+    out.frames_used = 0;
+    out.overflow = 0;
+    lensfw_rx_init(&rx);
+    for (i = 0; i < len; ++i) { /* as lensfw_poll() */
+        if (!lensfw_rx_push(&rx, data[i])) {
+            parse_drain(&rx, &out);
+            lensfw_rx_push(&rx, data[i]);
+        }
+        parse_drain(&rx, &out);
+    }
+    if (finish) { /* as lensfw_poll() at the receive timeout */
+        while (lensfw_rx_truncate(&rx)) {
+            parse_event(&out, 2, LENSFW_RESULT_TRUNCATED, rx.error_seq, NULL, 0);
+            parse_drain(&rx, &out);
+        }
+    }
+    *skipped = rx.skipped;
+    return out.overflow ? -1 : out.count;
 }
 
 int32_t lensfw_pid_step_for_test(const int32_t *cfg, int32_t *state, int32_t ref_q8, int32_t ref_slope_q8,

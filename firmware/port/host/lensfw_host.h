@@ -57,6 +57,18 @@ LENSFW_EXPORT int32_t lensfw_host_store_load(struct lensfw_host *host, const uin
 LENSFW_EXPORT uint32_t lensfw_host_store_generation(const struct lensfw_host *host);
 /* Level of the trigger input (hot shoe) from the next tick on: 0 low, otherwise high (the idle level). */
 LENSFW_EXPORT void lensfw_host_set_trigger_input(struct lensfw_host *host, int32_t level);
+/* Number of int32 values of one event of lensfw_host_parse_frames(). */
+#define LENSFW_HOST_PARSE_EVENT_WORDS 4
+/* The firmware's receive parser alone (frame.c), driven over `len` bytes as lensfw_poll() drives it, for comparing it
+ * with lensmotion.protocol.FrameDecoder. Each event is kind (1 a CRC-valid frame, 2 an error), result (a frame: ok,
+ * unknown_message or bad_payload, as the main loop judges a host-to-firmware frame; an error: its LENSFW_RESULT_*
+ * code), seq (the frame's, or the dropped candidate's SEQ byte, 0 if it had none), length (a frame's bytes, which are
+ * appended to `frames`; 0 for an error). finish != 0: the stream ends there and a pending partial frame is dropped
+ * as at the receive timeout (`truncated`, the rest rescanned). *skipped: bytes skipped while hunting for SYNC.
+ * Returns the number of events, or -1 if they do not fit max_events or their frames frames_max bytes. */
+LENSFW_EXPORT int32_t lensfw_host_parse_frames(const uint8_t *data, int32_t len, int32_t finish, int32_t *events,
+                                               int32_t max_events, uint8_t *frames, int32_t frames_max,
+                                               int32_t *skipped);
 /* The PID step alone, for bit-exact tests: cfg = kp_q16, ki_q16, kd_q16, kv_q16, d_filter_alpha_q15,
  * feedforward_duty, duty_limit; state = integral_q16, rate_q8, prev_measured_positions, primed, saturated
  * (updated in place); ref_slope_q8 the reference slope (positions/tick, Q.8). Returns the drive. */
