@@ -94,7 +94,7 @@ def test_emulate_option_errors_name_the_option_and_the_expected_form(capsys, opt
 def parabola_run(tmp_path_factory):
     """One `lensmotion device run --json --trace` against a recording emulator, and the in-process HIL run."""
     folder = tmp_path_factory.mktemp("pty")
-    program = designers.parabolic(0.1, 1000, 8)
+    program = designers.parabolic(0.1, 1000, 24)  # 25 moves: more than the link's window of 16 frames in flight
     program_path = folder / "parabola.json"
     program.save(program_path)
     record = folder / "record.npz"

@@ -335,7 +335,7 @@ static void send_notifications(struct lensfw *fw)
         uint8_t payload[LENSFW_MSG_FAULT_REPORT_SIZE];
         struct lensfw_msg_fault_report msg;
         hal_critical_enter(fw->hal);
-        msg.fault = fw->control.fault;
+        msg.fault = notice->fault_code; /* the fault that latched, even if cleared since */
         msg.tick = notice->fault_tick;
         msg.axis = notice->fault_axis;
         notice->fault_pending = 0;

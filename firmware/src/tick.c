@@ -40,6 +40,7 @@ static void latch_fault_at(struct lensfw *fw, uint8_t code, uint8_t axis, uint8_
     fw->request.arm = 0;
     control->input.stored_run = 0;
     control->input.countdown = 0;
+    fw->notice.fault_code = code;
     fw->notice.fault_axis = axis;
     fw->notice.fault_tick = control->tick;
     fw->notice.fault_pending = 1;
@@ -68,6 +69,7 @@ void lensfw_stop_now(struct lensfw *fw)
         control->input.countdown = 0;
         if (was_running) {
             end_program(fw, LENSFW_DONE_REASON_STOPPED);
+            hal_trigger_write(fw->hal, 0u); /* the exposure ends with the stop's ack, not at the next tick */
         }
     }
     hal_critical_exit(fw->hal);
@@ -109,10 +111,14 @@ static void handle_requests(struct lensfw *fw)
         }
     }
     if (request->arm) {
-        /* The main loop queued the stored program's first moves: run its preamble, then wait for the edge. */
+        /* The main loop asked to arm and queues the stored program's first moves: once one is queued, run its
+         * preamble, then wait for the edge. (A tick between the request and the first push leaves the request
+         * pending; it used to drop it, and the main loop asked again.) */
         const struct lensfw_store_header *header = &fw->store.header;
-        request->arm = 0;
-        if (control->state == LENSFW_STATE_IDLE && lensfw_seq_depth(&fw->seq) > 0u) {
+        if (control->state != LENSFW_STATE_IDLE) {
+            request->arm = 0;
+        } else if (lensfw_seq_depth(&fw->seq) > 0u) {
+            request->arm = 0;
             control->state = LENSFW_STATE_ARMED;
             control->input.stored_run = 1;
             control->input.edge = header->input_edge;
@@ -128,6 +134,7 @@ static void handle_requests(struct lensfw *fw)
     }
     if (request->disarm) {
         request->disarm = 0;
+        request->arm = 0; /* an arm still waiting for its first move is cancelled with it */
         if (control->state == LENSFW_STATE_ARMED) {
             lensfw_seq_clear(&fw->seq);
             control->state = LENSFW_STATE_IDLE;

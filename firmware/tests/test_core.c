@@ -263,6 +263,7 @@ static void test_program_timing_and_trigger(void)
     CHECK(frame_count >= 2u);
     CHECK_EQ(frames[frame_count - 1u].id, LENSFW_MSG_PROGRAM_DONE);
     CHECK_EQ(frames[frame_count - 1u].payload[4], LENSFW_DONE_REASON_STOPPED);
+    CHECK_EQ(hal.trigger, 0); /* the trigger output drops with the stop, not at the next tick */
     test_ticks(&fw, 1);
     CHECK_EQ(fw.control.ref_q8[0], Q8(1210));
     CHECK_EQ(hal.trigger, 0);

@@ -88,6 +88,7 @@ struct lensfw_notices {
     uint32_t done_tick;
     uint32_t done_commands;
     volatile uint8_t fault_pending;
+    uint8_t fault_code; /* LENSFW_FAULT_* that latched (the report says it even if a clear_fault came since) */
     uint8_t fault_axis;
     uint32_t fault_tick;
 };
