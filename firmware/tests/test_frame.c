@@ -7,20 +7,27 @@
 
 static struct lensfw_rx rx;
 
+/* Take every event the parser has now, after n of them: frames are consumed and recorded as 0xf0, errors by code. */
+static uint8_t collect(uint8_t *events, uint8_t n, uint8_t max_events)
+{
+    uint8_t event;
+    while ((event = lensfw_rx_next(&rx)) != LENSFW_RX_NONE) {
+        CHECK(n < max_events);
+        events[n++] = event == LENSFW_RX_FRAME ? 0xf0u : rx.error;
+        if (event == LENSFW_RX_FRAME) {
+            lensfw_rx_consume(&rx);
+        }
+    }
+    return n;
+}
+
 static uint8_t feed(const uint8_t *data, uint8_t len, uint8_t *events, uint8_t max_events)
 {
     uint8_t i;
     uint8_t n = 0;
-    uint8_t event;
     for (i = 0; i < len; ++i) {
         CHECK(lensfw_rx_push(&rx, data[i]));
-        while ((event = lensfw_rx_next(&rx)) != LENSFW_RX_NONE) {
-            CHECK(n < max_events);
-            events[n++] = event == LENSFW_RX_FRAME ? 0xf0u : rx.error;
-            if (event == LENSFW_RX_FRAME) {
-                lensfw_rx_consume(&rx);
-            }
-        }
+        n = collect(events, n, max_events);
     }
     return n;
 }
@@ -29,17 +36,10 @@ static uint8_t feed(const uint8_t *data, uint8_t len, uint8_t *events, uint8_t m
 static uint8_t flush(uint8_t *events, uint8_t max_events)
 {
     uint8_t n = 0;
-    uint8_t event;
     while (lensfw_rx_truncate(&rx)) {
         CHECK(n < max_events);
         events[n++] = rx.error;
-        while ((event = lensfw_rx_next(&rx)) != LENSFW_RX_NONE) {
-            CHECK(n < max_events);
-            events[n++] = event == LENSFW_RX_FRAME ? 0xf0u : rx.error;
-            if (event == LENSFW_RX_FRAME) {
-                lensfw_rx_consume(&rx);
-            }
-        }
+        n = collect(events, n, max_events);
     }
     return n;
 }

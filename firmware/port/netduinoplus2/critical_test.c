@@ -8,6 +8,7 @@
 #include <stdint.h>
 
 #include "lensfw/hal.h"
+#include "../semihost.h"
 
 #define REG32(addr) (*(volatile uint32_t *)(addr))
 #define SYST_CSR REG32(0xe000e010u)
@@ -26,31 +27,6 @@ static uint32_t failures;
 void SysTick_Handler(void)
 {
     ticks++;
-}
-
-static int semihost(int op, const void *arg)
-{
-    register int r0 __asm__("r0") = op;
-    register const void *r1 __asm__("r1") = arg;
-    __asm__ __volatile__("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
-    return r0;
-}
-
-static void print(const char *text)
-{
-    semihost(0x04, text);
-}
-
-static void print_number(uint32_t value)
-{
-    char digits[12];
-    int i = 11;
-    digits[i] = '\0';
-    do {
-        digits[--i] = (char)('0' + (int)(value % 10u));
-        value /= 10u;
-    } while (value != 0u && i > 0);
-    print(&digits[i]);
 }
 
 static void check(const char *name, uint32_t got, uint32_t expected)
@@ -188,7 +164,7 @@ int main(void)
     check("old-tickint-ticks-next-period", old.later, 1u);
 
     print(failures == 0u ? "critical-test PASS\n" : "critical-test FAIL\n");
-    semihost(0x18, (const void *)(failures == 0u ? 0x20026u : 0x20023u)); /* ApplicationExit / RunTimeError */
+    semihost_exit(failures == 0u);
     for (;;) {
     }
 }

@@ -3,6 +3,7 @@
 
 #include "lensfw/dispatch_gen.h"
 #include "lensfw/lensfw.h"
+#include "../semihost.h"
 
 #define REG32(addr) (*(volatile uint32_t *)(addr))
 #define SYST_CSR REG32(0xe000e010u)
@@ -113,32 +114,6 @@ void SysTick_Handler(void)
 {
 }
 
-/* ARM semihosting (QEMU -semihosting): SYS_WRITE0 prints a string, SYS_EXIT ends the run. */
-static int semihost(int op, const void *arg)
-{
-    register int r0 __asm__("r0") = op;
-    register const void *r1 __asm__("r1") = arg;
-    __asm__ __volatile__("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
-    return r0;
-}
-
-static void print(const char *text)
-{
-    semihost(0x04, text);
-}
-
-static void print_number(uint32_t value)
-{
-    char digits[12];
-    int i = 11;
-    digits[i] = '\0';
-    do {
-        digits[--i] = (char)('0' + (int)(value % 10u));
-        value /= 10u;
-    } while (value != 0u && i > 0);
-    print(&digits[i]);
-}
-
 /* Instructions per lensfw_tick(), averaged over TICKS_PER_SCENARIO ticks in batches of BATCH_TICKS; between
  * batches (not timed) the telemetry ring is emptied, as the main loop would, so every tick records its sample. */
 static uint32_t instructions_per_tick(void)
@@ -201,7 +176,7 @@ int main(void)
     lensfw_on_move_linear(&controller, &ramp);
     lensfw_on_start(&controller, &start);
     report("program-with-telemetry", instructions_per_tick());
-    semihost(0x18, (const void *)0x20026u); /* ADP_Stopped_ApplicationExit */
+    semihost_exit(1);
     for (;;) {
     }
 }
