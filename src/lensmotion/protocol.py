@@ -345,6 +345,16 @@ def frame_crc(data):
 
     A CRC-32 rather than a CRC-16: on a line with a few percent of its bytes damaged, and a host writing many
     copies of each frame, a CRC-16 lets about one damaged candidate frame in 65 536 through, several a run.
+
+    Parameters
+    ----------
+    data : bytes-like
+        The bytes to check.
+
+    Returns
+    -------
+    int
+        The CRC (0..2**32 - 1), sent low byte first after them.
     """
     return zlib.crc32(bytes(data))
 

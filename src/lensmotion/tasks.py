@@ -77,8 +77,29 @@ def _call(function, params, seed_sequence):
 
 
 def _ignore_interrupts():
-    """Worker initialiser: Ctrl-C reaches the whole process group; only the parent handles it."""
+    """Worker initialiser: Ctrl-C reaches the whole process group; only the parent handles it.
+
+    The worker starts with SIGINT blocked (see :func:`_sigint_blocked`), so a Ctrl-C while it is still importing
+    cannot kill it (the pool would then be broken and the parent fail with ``BrokenProcessPool`` instead of the
+    interrupt); once ignored, the signal is unblocked.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+@contextlib.contextmanager
+def _sigint_blocked():
+    """Block SIGINT in this thread while worker processes are started, so that they inherit it blocked; a Ctrl-C
+    meanwhile is delivered here when the block ends."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 class LocalPool:
@@ -126,7 +147,7 @@ class LocalPool:
         """
         from concurrent.futures import as_completed
 
-        with _environment(_SINGLE_THREADED):
+        with _environment(_SINGLE_THREADED), _sigint_blocked():
             futures = [self._executor.submit(_call, function, params, seed)
                        for params, seed in zip(parameter_list, seeds)]
         index_of = {future: index for index, future in enumerate(futures)}

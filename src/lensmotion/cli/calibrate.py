@@ -233,6 +233,15 @@ def moving_layers(metadata):
     """Names of the scene layers with a non-zero velocity in a capture sidecar written by ``lensmotion capture``.
 
     A ``scene`` not in that form (see :func:`check_sidecar`) has no moving layers.
+
+    Parameters
+    ----------
+    metadata : dict
+        The sidecar's content.
+
+    Returns
+    -------
+    list of str
     """
     if not isinstance(metadata, dict) or _scene_problem(metadata) is not None:
         return []
