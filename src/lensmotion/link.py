@@ -400,12 +400,13 @@ class Link:
         if protocol.SPEC.enum_name("result", code) is None:
             self.stats.implausible_replies += 1  # not a frame the firmware sent: noise that passed the CRC
             return False
-        by_seq = [ticket for ticket in self._in_flight if ticket.seq == reply["seq"] and ticket.ack is None]
+        seq = reply["seq"]
+        awaited = next((ticket for ticket in self._in_flight if ticket.seq == seq and ticket.ack is None), None)
         if reply.name == "ack":
-            if not by_seq:
+            if awaited is None:
                 self.stats.stale_replies += 1
                 return False
-            ticket = by_seq[0]
+            ticket = awaited
             ticket.ack = reply
             if ticket.copies == 1:
                 self._acked_first_time()
@@ -417,7 +418,7 @@ class Link:
             earlier = itertools.takewhile(lambda other: other is not ticket, self._in_flight)
             return any(other.ack is None and other.last_sent <= ticket.last_sent for other in earlier)
         error = _result_name(reply["error"])
-        ticket = by_seq[0] if by_seq else None
+        ticket = awaited
         if error in _NOT_FOR_OUR_FRAMES:
             # The host encodes every frame from messages.txt, whose hash identify checked: a firmware nak saying
             # "unknown message" or "bad payload" answers line noise that passed the frame check and happened to

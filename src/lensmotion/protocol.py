@@ -19,6 +19,7 @@ Host-to-firmware frames are acknowledged (``ack``) or refused (``nak``); see ``d
 from __future__ import annotations
 
 import importlib.resources
+import functools
 import operator
 import re
 import struct
@@ -126,12 +127,12 @@ class MessageDef:
     fields: tuple[FieldDef, ...]
     doc: str = field(default="", compare=False)
 
-    @property
+    @functools.cached_property
     def struct(self):
         """A :class:`struct.Struct` packing the payload."""
         return struct.Struct("<" + "".join(f.struct_code for f in self.fields))
 
-    @property
+    @functools.cached_property
     def payload_size(self):
         """Payload size in bytes."""
         return self.struct.size
@@ -606,36 +607,38 @@ class FrameDecoder:
 
     def feed(self, data):
         """Add bytes; return the list of :class:`Frame` and :class:`FrameError` completed by them, in order."""
-        self._buffer += bytes(data)
+        buffer = bytes(self._buffer) + bytes(data)
         events = []
         sync, min_len, max_len = _C["FRAME_SYNC"], _C["FRAME_MIN_BYTES"], _C["FRAME_MAX_BYTES"]
-        buffer = self._buffer
-        while buffer:
-            start = buffer.find(sync)
+        end = len(buffer)
+        position = 0  # the bytes before it are used up (one pass over the buffer, no deleting from its front)
+        while position < end:
+            start = buffer.find(sync, position)
             if start < 0:
-                self.skipped_bytes += len(buffer)
-                buffer.clear()
+                self.skipped_bytes += end - position
+                position = end
                 break
-            if start:
-                self.skipped_bytes += start
-                del buffer[:start]
-            if len(buffer) < 2:
+            self.skipped_bytes += start - position
+            position = start
+            if end - position < 2:
                 break
-            length = buffer[1]
+            length = buffer[position + 1]
             if length > max_len or length < min_len:
-                events.append(FrameError("oversized" if length > max_len else "bad_length", bytes(buffer[:2])))
-                del buffer[:1]
+                events.append(FrameError("oversized" if length > max_len else "bad_length",
+                                         buffer[position:position + 2]))
+                position += 1
                 continue
-            if len(buffer) < length:
+            if end - position < length:
                 break
-            candidate = bytes(buffer[:length])
+            candidate = buffer[position:position + length]
             reason = _check_frame(candidate)
             if reason == "bad_crc":
                 events.append(FrameError(reason, candidate))
-                del buffer[:1]
+                position += 1
                 continue
-            del buffer[:length]
+            position += length
             events.append(FrameError(reason, candidate) if reason else _frame_from_bytes(candidate))
+        self._buffer = bytearray(buffer[position:])
         return events
 
     def finish(self):
