@@ -34,7 +34,7 @@ def lissajous_program(moves):
     return designers.polyline(xy, units.ticks_to_seconds(2 * t))
 
 
-def upload_through_link(program, rate, seed, *, max_redundancy=32, cap_s=None):
+def upload_through_link(program, rate, seed, *, max_redundancy=48, cap_s=None):
     """Store ``program`` on a fresh emulator at byte loss and corruption ``rate``; time it and read back the store.
 
     Returns

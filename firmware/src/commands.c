@@ -1,6 +1,8 @@
 /* The main loop's protocol: frames in, one handler per host message (dispatch_gen.h), acks, replies, telemetry out. */
 #include "lensfw/lensfw.h"
 
+#include <string.h>
+
 #include "lensfw/dispatch_gen.h"
 #include "lensfw/fixed.h"
 
@@ -49,6 +51,34 @@ static void send_nak(struct lensfw *fw, uint8_t seq, uint8_t error)
     msg.expected_seq = (uint8_t)(fw->link.last_seq + 1u);
     lensfw_send(fw, LENSFW_MSG_NAK, payload, lensfw_pack_nak(payload, &msg));
     if (fw->link.rx_errors < 0xffffu) {
+        fw->link.rx_errors++;
+    }
+}
+
+/* Whether one more answer fits this tick's limit (LENSFW_LINK_ANSWERS_PER_TICK), counting it if so; *count is one
+ * of the link's per-tick counters, reset when the tick changes. */
+static uint8_t answer_allowed(struct lensfw *fw, uint8_t *count)
+{
+    struct lensfw_link *link = &fw->link;
+    if (link->answers_tick_lo != fw->control.tick_lo) {
+        link->answers_tick_lo = fw->control.tick_lo;
+        memset(link->reacks, 0, sizeof(link->reacks));
+        link->order_naks = 0;
+        link->framing_naks = 0;
+    }
+    if (*count >= LENSFW_LINK_ANSWERS_PER_TICK) {
+        return 0;
+    }
+    (*count)++;
+    return 1;
+}
+
+/* A nak within this tick's limit for its kind; beyond it the error is only counted. */
+static void send_limited_nak(struct lensfw *fw, uint8_t *count, uint8_t seq, uint8_t error)
+{
+    if (answer_allowed(fw, count)) {
+        send_nak(fw, seq, error);
+    } else if (fw->link.rx_errors < 0xffffu) {
         fw->link.rx_errors++;
     }
 }
@@ -281,15 +311,24 @@ static void handle_frame(struct lensfw *fw, const uint8_t *frame, uint8_t len)
     fw->request.frame_seen = 1;
     /* identify is always executed and restarts the numbering; any other frame must be the next one. A repeat of
      * one of the last LENSFW_LINK_WINDOW frames (the host resends what it has in flight after a loss) is
-     * acknowledged again with its result and not executed again. */
+     * acknowledged again with its result and not executed again. Both answers are limited per tick
+     * (LENSFW_LINK_ANSWERS_PER_TICK), as copies of one frame come in bursts on a bad line. */
     if (msg_id != LENSFW_MSG_IDENTIFY && link->have_seq) {
         uint8_t behind = (uint8_t)(link->last_seq - seq);
         if (behind < link->window_count) {
-            send_ack(fw, seq, link->results[seq % LENSFW_LINK_WINDOW]);
+            if (answer_allowed(fw, &link->reacks[seq % LENSFW_LINK_WINDOW])) {
+                send_ack(fw, seq, link->results[seq % LENSFW_LINK_WINDOW]);
+            }
             return;
         }
         if (seq != (uint8_t)(link->last_seq + 1u)) {
-            send_nak(fw, seq, LENSFW_RESULT_OUT_OF_ORDER);
+            uint8_t expected = (uint8_t)(link->last_seq + 1u);
+            if (link->order_naks_expected != expected) {
+                (void)answer_allowed(fw, &link->order_naks); /* brings the counters to this tick */
+                link->order_naks_expected = expected;
+                link->order_naks = 0;
+            }
+            send_limited_nak(fw, &link->order_naks, seq, LENSFW_RESULT_OUT_OF_ORDER);
             return;
         }
     }
@@ -321,7 +360,7 @@ static void drain_rx(struct lensfw *fw)
             handle_frame(fw, rx->buf, rx->frame_len);
             lensfw_rx_consume(rx);
         } else {
-            send_nak(fw, rx->error_seq, rx->error);
+            send_limited_nak(fw, &fw->link.framing_naks, rx->error_seq, rx->error);
         }
     }
 }

@@ -664,6 +664,53 @@ static void test_reference_never_leaves_the_window(void)
     CHECK_EQ(frames[i].payload[5], 0); /* axis X */
 }
 
+/* ---- answers per tick ---- */
+
+/* Copies of one frame in one burst (a host's redundant copies on a bad line) get at most
+ * LENSFW_LINK_ANSWERS_PER_TICK answers a tick: re-acks of a repeated frame, naks of an early one. */
+static void test_answers_to_a_burst_of_copies_are_limited_per_tick(void)
+{
+    uint8_t one[LENSFW_FRAME_MAX_BYTES];
+    uint8_t burst[20u * 12u];
+    uint8_t len;
+    uint16_t n;
+    uint16_t i;
+    uint8_t copy;
+    setup();
+    CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK); /* sequence 0 */
+    len = lensfw_frame_build(one, 0, LENSFW_MSG_HEARTBEAT, NULL, 0);     /* repeats of it */
+    CHECK((uint16_t)len * 20u <= sizeof(burst));
+    for (copy = 0; copy < 20u; ++copy) {
+        memcpy(burst + copy * len, one, len);
+    }
+    test_send(&fw, burst, (uint16_t)(20u * len));
+    n = take();
+    CHECK_EQ(n, LENSFW_LINK_ANSWERS_PER_TICK);
+    for (i = 0; i < n; ++i) {
+        CHECK_EQ(frames[i].id, LENSFW_MSG_ACK);
+        CHECK_EQ(frames[i].payload[0], 0);
+    }
+    len = lensfw_frame_build(one, 5, LENSFW_MSG_HEARTBEAT, NULL, 0); /* 4 numbers early: naked out_of_order */
+    for (copy = 0; copy < 20u; ++copy) {
+        memcpy(burst + copy * len, one, len);
+    }
+    test_send(&fw, burst, (uint16_t)(20u * len));
+    n = take();
+    CHECK_EQ(n, LENSFW_LINK_ANSWERS_PER_TICK);
+    for (i = 0; i < n; ++i) {
+        CHECK_EQ(frames[i].id, LENSFW_MSG_NAK);
+        CHECK_EQ(frames[i].payload[1], LENSFW_RESULT_OUT_OF_ORDER);
+        CHECK_EQ(frames[i].payload[2], 1); /* expected */
+    }
+    test_ticks(&fw, 1); /* a new tick: answers again */
+    take();
+    test_send(&fw, burst, len);
+    CHECK_EQ(take(), 1);
+    CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
+    next_seq = 1;
+    CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK); /* the link itself is unharmed */
+}
+
 /* ---- stored programs ---- */
 
 static uint8_t store_begin(uint32_t moves, uint32_t preamble, uint32_t trigger_ticks, uint8_t edge,
@@ -917,6 +964,7 @@ int main(void)
     test_move_next_to_stop_with_interrupts_starts_from_the_reference();
     test_fault_while_queueing_leaves_the_queue_empty();
     test_reference_never_leaves_the_window();
+    test_answers_to_a_burst_of_copies_are_limited_per_tick();
     test_crc32();
     test_stored_program_runs_on_the_trigger_input();
     test_stored_program_delay_disarm_and_refusals();

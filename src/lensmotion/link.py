@@ -183,7 +183,7 @@ class Link:
     window : int, optional
         Frames in flight at most (default :data:`DEFAULT_WINDOW`; 1 is stop-and-wait; at most 16).
     max_redundancy : int, optional
-        Most copies of a frame written back to back on a bad line (default 32; 1 turns redundancy off).
+        Most copies of a frame written back to back on a bad line (default 48; 1 turns redundancy off).
     first_seq : int, optional
         Sequence number of the first frame (0..255); :meth:`identify` restarts the numbering anyway.
     clock : callable, optional
@@ -200,7 +200,7 @@ class Link:
     """
 
     def __init__(self, port, *, ack_timeout_s=0.05, max_attempts=40, give_up_s=1.0, window=DEFAULT_WINDOW,
-                 max_redundancy=32, first_seq=0, clock=time.monotonic):
+                 max_redundancy=48, first_seq=0, clock=time.monotonic):
         if not ack_timeout_s > 0:
             raise ValueError(f"ack_timeout_s must be positive, got {ack_timeout_s!r}")
         if int(max_attempts) < 1:

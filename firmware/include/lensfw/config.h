@@ -28,6 +28,12 @@
 #ifndef LENSFW_LINK_WINDOW
 #define LENSFW_LINK_WINDOW 16 /* frames the host may have in flight: a repeat of any of them is re-acked, not re-run */
 #endif
+#ifndef LENSFW_LINK_ANSWERS_PER_TICK
+/* Within one tick, at most this many re-acks of one repeated frame, naks out_of_order for one expected number,
+ * and framing naks: a host that writes many copies of each frame on a bad line needs a few answers, not one per
+ * copy (at 500 kbaud about 2.5 frames arrive in a tick, so a real line never reaches the limit). */
+#define LENSFW_LINK_ANSWERS_PER_TICK 8
+#endif
 #ifndef LENSFW_RX_TIMEOUT_TICKS
 #define LENSFW_RX_TIMEOUT_TICKS 5 /* a partial frame is dropped (nak truncated) after this many quiet ticks */
 #endif

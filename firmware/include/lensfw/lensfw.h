@@ -120,6 +120,11 @@ struct lensfw_link {
     uint8_t last_seq;
     uint8_t window_count;                    /* how many of the last window's results are known (<= WINDOW) */
     uint8_t results[LENSFW_LINK_WINDOW];     /* result of each of the last frames, by seq % LENSFW_LINK_WINDOW */
+    uint8_t answers_tick_lo;                 /* the tick the answer counts below are for */
+    uint8_t reacks[LENSFW_LINK_WINDOW];      /* re-acks of each repeated frame in that tick, by seq % WINDOW */
+    uint8_t order_naks;                      /* naks out_of_order for order_naks_expected in that tick */
+    uint8_t order_naks_expected;
+    uint8_t framing_naks;                    /* naks of damaged frames in that tick */
     uint8_t tx_seq;
     void (*reply)(struct lensfw *fw); /* a reply a handler asked to send after its ack (identify, status) */
     int32_t tail_ref_q8[LENSFW_AXES]; /* target of the last queued move */
