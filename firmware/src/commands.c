@@ -55,9 +55,8 @@ static void send_nak(struct lensfw *fw, uint8_t seq, uint8_t error)
     }
 }
 
-/* Whether one more answer fits this tick's limit (LENSFW_LINK_ANSWERS_PER_TICK), counting it if so; *count is one
- * of the link's per-tick counters, reset when the tick changes. */
-static uint8_t answer_allowed(struct lensfw *fw, uint8_t *count)
+/* Start the per-tick answer counts afresh when the tick has changed since they were last used. */
+static void refresh_answer_counts(struct lensfw *fw)
 {
     struct lensfw_link *link = &fw->link;
     if (link->answers_tick_lo != fw->control.tick_lo) {
@@ -66,6 +65,13 @@ static uint8_t answer_allowed(struct lensfw *fw, uint8_t *count)
         link->order_naks = 0;
         link->framing_naks = 0;
     }
+}
+
+/* Whether one more answer fits this tick's limit (LENSFW_LINK_ANSWERS_PER_TICK), counting it if so; *count is one
+ * of the link's per-tick counters. */
+static uint8_t answer_allowed(struct lensfw *fw, uint8_t *count)
+{
+    refresh_answer_counts(fw);
     if (*count >= LENSFW_LINK_ANSWERS_PER_TICK) {
         return 0;
     }
@@ -323,8 +329,8 @@ static void handle_frame(struct lensfw *fw, const uint8_t *frame, uint8_t len)
         }
         if (seq != (uint8_t)(link->last_seq + 1u)) {
             uint8_t expected = (uint8_t)(link->last_seq + 1u);
+            refresh_answer_counts(fw);
             if (link->order_naks_expected != expected) {
-                (void)answer_allowed(fw, &link->order_naks); /* brings the counters to this tick */
                 link->order_naks_expected = expected;
                 link->order_naks = 0;
             }

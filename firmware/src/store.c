@@ -2,6 +2,8 @@
  * queue from the store in the main loop while the trigger input runs the program with no host. */
 #include "lensfw/lensfw.h"
 
+#include <string.h>
+
 #include "lensfw/dispatch_gen.h"
 
 #define SAFE_MIN_Q8 ((int32_t)LENSFW_SAFE_MIN_POSITION * 256)
@@ -152,12 +154,22 @@ uint8_t lensfw_on_store_begin(struct lensfw *fw, const struct lensfw_msg_store_b
     return LENSFW_RESULT_OK;
 }
 
+/* Program `len` (at most a header's) bytes at `offset` and read them back into `back`: 1 when the store holds
+ * exactly them (0: programming failed, or the bytes did not take: not erased, or worn). */
+static uint8_t program_verified(struct lensfw *fw, uint32_t offset, const uint8_t *data, uint8_t len, uint8_t *back)
+{
+    if (!hal_store_program(fw->hal, offset, data, len)) {
+        return 0;
+    }
+    hal_store_read(fw->hal, offset, back, len);
+    return (uint8_t)(memcmp(back, data, len) == 0);
+}
+
 uint8_t lensfw_on_store_move(struct lensfw *fw, const struct lensfw_msg_store_move *m)
 {
     struct lensfw_store *store = &fw->store;
     uint8_t record[LENSFW_STORE_RECORD_BYTES];
     uint8_t back[LENSFW_STORE_RECORD_BYTES];
-    uint8_t i;
     if (!store->writing || store->written >= store->header.moves) {
         return LENSFW_RESULT_BAD_STATE;
     }
@@ -166,16 +178,9 @@ uint8_t lensfw_on_store_move(struct lensfw *fw, const struct lensfw_msg_store_mo
                                                                                   : LENSFW_RESULT_OUT_OF_WINDOW;
     }
     pack_record(record, m->x_positions_q8, m->y_positions_q8, m->duration_ticks);
-    if (!hal_store_program(fw->hal, record_offset(store->written), record, (uint16_t)sizeof(record))) {
-        store->writing = 0;
+    if (!program_verified(fw, record_offset(store->written), record, (uint8_t)sizeof(record), back)) {
+        store->writing = 0; /* the upload is void */
         return LENSFW_RESULT_STORE_FAILED;
-    }
-    hal_store_read(fw->hal, record_offset(store->written), back, (uint16_t)sizeof(back));
-    for (i = 0; i < LENSFW_STORE_RECORD_BYTES; ++i) {
-        if (back[i] != record[i]) {
-            store->writing = 0; /* the store did not take the bytes (not erased, or worn): the upload is void */
-            return LENSFW_RESULT_STORE_FAILED;
-        }
     }
     store->crc32 = lensfw_crc32_update(store->crc32, back, (uint32_t)sizeof(back));
     store->written++;
@@ -187,7 +192,6 @@ uint8_t lensfw_on_store_commit(struct lensfw *fw, const struct lensfw_msg_store_
     struct lensfw_store *store = &fw->store;
     uint8_t raw[LENSFW_STORE_HEADER_BYTES];
     uint8_t back[LENSFW_STORE_HEADER_BYTES];
-    uint8_t i;
     if (!store->writing || store->written != store->header.moves) {
         return LENSFW_RESULT_BAD_STATE;
     }
@@ -197,14 +201,8 @@ uint8_t lensfw_on_store_commit(struct lensfw *fw, const struct lensfw_msg_store_
     }
     store->header.records_crc32 = store->crc32;
     pack_header(raw, &store->header);
-    if (!hal_store_program(fw->hal, 0u, raw, (uint16_t)sizeof(raw))) {
+    if (!program_verified(fw, 0u, raw, (uint8_t)sizeof(raw), back)) {
         return LENSFW_RESULT_STORE_FAILED;
-    }
-    hal_store_read(fw->hal, 0u, back, (uint16_t)sizeof(back));
-    for (i = 0; i < LENSFW_STORE_HEADER_BYTES; ++i) {
-        if (back[i] != raw[i]) {
-            return LENSFW_RESULT_STORE_FAILED;
-        }
     }
     store->valid = 1;
     return LENSFW_RESULT_OK;
@@ -303,7 +301,8 @@ void lensfw_store_poll(struct lensfw *fw)
     /* Feed the queue from the store while the stored program is armed or running (even once disarmed: a run in
      * progress finishes). Each push rechecks that, inside a critical section with it: a fault or a stop that the
      * tick handled since the last look dropped the queue, and a move pushed now would start from a stale point. */
-    while (store->cursor < store->header.moves) {
+    while (store->cursor < store->header.moves && lensfw_seq_depth(&fw->seq) < LENSFW_QUEUE_CAPACITY &&
+           feeding_stored_program(fw)) { /* a look first, so that a full queue costs no flash read a pass */
         uint8_t pushed = 0;
         hal_store_read(fw->hal, record_offset(store->cursor), record, (uint16_t)sizeof(record));
         target[0] = (int32_t)get_u32(record);

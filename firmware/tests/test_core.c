@@ -666,36 +666,37 @@ static void test_reference_never_leaves_the_window(void)
 
 /* ---- answers per tick ---- */
 
-/* Copies of one frame in one burst (a host's redundant copies on a bad line) get at most
- * LENSFW_LINK_ANSWERS_PER_TICK answers a tick: re-acks of a repeated frame, naks of an early one. */
-static void test_answers_to_a_burst_of_copies_are_limited_per_tick(void)
+/* Deliver 20 copies of a heartbeat with sequence number `seq` in one main-loop pass; return the frames sent. */
+static uint16_t send_twenty_copies(uint8_t seq)
 {
     uint8_t one[LENSFW_FRAME_MAX_BYTES];
     uint8_t burst[20u * 12u];
-    uint8_t len;
-    uint16_t n;
-    uint16_t i;
+    uint8_t len = lensfw_frame_build(one, seq, LENSFW_MSG_HEARTBEAT, NULL, 0);
     uint8_t copy;
-    setup();
-    CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK); /* sequence 0 */
-    len = lensfw_frame_build(one, 0, LENSFW_MSG_HEARTBEAT, NULL, 0);     /* repeats of it */
     CHECK((uint16_t)len * 20u <= sizeof(burst));
     for (copy = 0; copy < 20u; ++copy) {
         memcpy(burst + copy * len, one, len);
     }
     test_send(&fw, burst, (uint16_t)(20u * len));
-    n = take();
+    return take();
+}
+
+/* Copies of one frame in one burst (a host's redundant copies on a bad line) get at most
+ * LENSFW_LINK_ANSWERS_PER_TICK answers a tick: re-acks of a repeated frame, naks of an early one. */
+static void test_answers_to_a_burst_of_copies_are_limited_per_tick(void)
+{
+    uint8_t one[LENSFW_FRAME_MAX_BYTES];
+    uint16_t n;
+    uint16_t i;
+    setup();
+    CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK); /* sequence 0 */
+    n = send_twenty_copies(0);                                           /* repeats of it */
     CHECK_EQ(n, LENSFW_LINK_ANSWERS_PER_TICK);
     for (i = 0; i < n; ++i) {
         CHECK_EQ(frames[i].id, LENSFW_MSG_ACK);
         CHECK_EQ(frames[i].payload[0], 0);
     }
-    len = lensfw_frame_build(one, 5, LENSFW_MSG_HEARTBEAT, NULL, 0); /* 4 numbers early: naked out_of_order */
-    for (copy = 0; copy < 20u; ++copy) {
-        memcpy(burst + copy * len, one, len);
-    }
-    test_send(&fw, burst, (uint16_t)(20u * len));
-    n = take();
+    n = send_twenty_copies(5); /* 4 numbers early: naked out_of_order */
     CHECK_EQ(n, LENSFW_LINK_ANSWERS_PER_TICK);
     for (i = 0; i < n; ++i) {
         CHECK_EQ(frames[i].id, LENSFW_MSG_NAK);
@@ -704,7 +705,7 @@ static void test_answers_to_a_burst_of_copies_are_limited_per_tick(void)
     }
     test_ticks(&fw, 1); /* a new tick: answers again */
     take();
-    test_send(&fw, burst, len);
+    test_send(&fw, one, lensfw_frame_build(one, 5, LENSFW_MSG_HEARTBEAT, NULL, 0));
     CHECK_EQ(take(), 1);
     CHECK_EQ(frames[0].id, LENSFW_MSG_NAK);
     next_seq = 1;

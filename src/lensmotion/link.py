@@ -214,9 +214,6 @@ class Link:
         self.window = window
         self.max_redundancy = max_redundancy
         self.redundancy = 1
-        #: Frames acknowledged from their first writing for each copy fewer.
-        self.clean_acks_per_step = 1
-        self._clean_acks = 0
         self.port = port
         self.ack_timeout_s = float(ack_timeout_s)
         self.max_attempts = int(max_attempts)
@@ -365,14 +362,11 @@ class Link:
     def _loss_seen(self):
         """A loss was detected: write more copies of each frame from now on."""
         self.redundancy = min(self.max_redundancy, self.redundancy * 2)
-        self._clean_acks = 0
 
     def _acked_first_time(self):
         """A frame was acknowledged from its first writing: one copy fewer from now on."""
-        self._clean_acks += 1
-        if self._clean_acks >= self.clean_acks_per_step and self.redundancy > 1:
+        if self.redundancy > 1:
             self.redundancy -= 1
-            self._clean_acks = 0
 
     def _go_back(self, reason):
         """Write every unacknowledged frame again, in order (the firmware re-acks those it already ran)."""

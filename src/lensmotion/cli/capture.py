@@ -21,14 +21,15 @@ def parse_pair(text, what):
         raise CliError(f"{what} must be two numbers separated by a comma, got {text!r}") from None
 
 
-def parse_shape(text):
-    """Parse ``ROWS,COLS`` into two positive integers."""
+def parse_shape(text, option="--shape", separator=","):
+    """Parse an image size ``ROWS<separator>COLS`` (each at least 8) given to ``option``."""
     try:
-        rows, cols = (int(v) for v in text.split(","))
+        rows, cols = (int(v) for v in text.lower().split(separator))
     except ValueError:
-        raise CliError(f"--shape must be ROWS,COLS (two integers), got {text!r}") from None
+        raise CliError(f"{option} must be ROWS{separator}COLS (two integers, e.g. 256{separator}512), got "
+                       f"{text!r}") from None
     if rows < 8 or cols < 8:
-        raise CliError(f"--shape must be at least 8,8, got {rows},{cols}")
+        raise CliError(f"{option} must be at least 8{separator}8, got {text!r}")
     return rows, cols
 
 

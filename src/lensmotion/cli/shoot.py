@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from lensmotion.cli import CliError
+from lensmotion.cli.capture import parse_shape
 from lensmotion.link import DEFAULT_BAUDRATE
 
 __all__ = ["register", "run"]
@@ -52,16 +53,6 @@ def register(subparsers):
     parser.set_defaults(handler=run)
 
 
-def _shape(text):
-    try:
-        rows, cols = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise CliError(f"--sim-shape must be ROWSxCOLS, e.g. 256x512, got {text!r}") from None
-    if rows < 8 or cols < 8:
-        raise CliError(f"--sim-shape must be at least 8x8, got {text!r}")
-    return rows, cols
-
-
 def run(args):
     """Handle ``lensmotion shoot``."""
     from lensmotion import units
@@ -81,7 +72,7 @@ def run(args):
     if args.camera.partition(":")[0] == "sim":
         options = {"rng": args.seed}
         if args.sim_shape:
-            options["shape"] = _shape(args.sim_shape)
+            options["shape"] = parse_shape(args.sim_shape, "--sim-shape", "x")
         if args.px_per_position is not None:
             options["optics"] = units.Optics(px_per_position=args.px_per_position)
     elif args.sim_shape or args.seed is not None:
