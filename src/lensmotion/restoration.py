@@ -31,6 +31,12 @@ full-sensor captures need:
   prime factors and a row pitch away from multiples of 4 KiB. A vertical PSF is handled by
   transposing the image once.
 
+* **Running sums for PSFs made of rectangles** (``engine='boxes'``, chosen by ``'auto'`` where it is cheaper): a
+  box, a '+' or a lens path of constant-velocity segments is a sum of a few weighted rectangles
+  (:mod:`lensmotion.boxes`), and the native kernel (native/src/lensrl.c, :mod:`lensmotion.native_rl`) blurs with
+  them in a few reads per pixel whatever their size, fused with the ratio and the update of each iteration.
+  Exact by default; ``psf_tolerance`` admits an approximation whose L1 error is bounded and reported.
+
 Dtype policy (as scikit-image's ``_supported_float_type``): float16 and float32 images are processed
 and returned as float32, float64 as float64, integer and boolean images as float64. The PSF is cast
 to the image's working type.
@@ -51,13 +57,23 @@ except ImportError:  # pragma: no cover - exercised only where ducc0 is not inst
     _ducc_fft = None
 import scipy.fft
 
-__all__ = ["BOUNDARIES", "METHODS", "Restoration", "deconvolve", "richardson_lucy", "richardson_lucy_tv", "wiener",
-           "working_dtype", "fft_length"]
+from lensmotion import boxes as _boxes
+from lensmotion import native_rl
+
+__all__ = ["BOUNDARIES", "ENGINES", "METHODS", "Restoration", "deconvolve", "richardson_lucy", "richardson_lucy_tv",
+           "richardson_lucy_reference", "wiener", "working_dtype", "fft_length", "choose_engine"]
 
 #: Boundary models accepted by the deconvolution functions.
 BOUNDARIES = ("reflect", "valid", "zero", "periodic")
 #: Methods of :func:`deconvolve`: Richardson-Lucy, TV-regularised Richardson-Lucy, Wiener.
 METHODS = ("rl", "tv", "wiener")
+#: How the blur is evaluated: chosen per problem, FFTs, or running sums over the PSF's rectangles (native).
+ENGINES = ("auto", "fft", "boxes")
+#: Largest running-sum cost (reads per pixel per blur, :meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) for which
+#: ``engine='auto'`` prefers the rectangles to FFTs. Measured on the 2-core development machine at 3248x4872: one
+#: native blur costs about 6 ms per unit of cost on one core against about 45 ms for a 2D FFT round trip
+#: (benchmarks/suite.py, docs/performance.md); the margin keeps the choice on the safe side of noise.
+_BOX_COST_LIMIT = {1: 8.0, 2: 24.0}
 
 #: Rows per block of the 1D fast path: 16 rows of about 5000 floats keep the block's real and
 #: complex buffers (about 0.6 MB) inside a Zen 4 core's 1 MB L2 cache.
@@ -236,7 +252,8 @@ class _Problem:
     ``(P,)``) or image planes for a 2D PSF (grid shape ``(Pm, Pn)``).
     """
 
-    def __init__(self, stack, psf_grid_axes, psf, boundary, flux_preserving, float_type, workers, initial):
+    def __init__(self, stack, psf_grid_axes, psf, boundary, flux_preserving, float_type, workers, initial,
+                 box_kernel=None):
         self.boundary = boundary
         self.axes = psf_grid_axes
         self.float_type = float_type
@@ -246,11 +263,18 @@ class _Problem:
         self.one_d = len(self.axes) == 1
         self.workers = workers
         self.fft = _Fft(self.grid_shape, 1 if self.one_d else workers)
+        self.box_kernel = box_kernel
+        self.ratio = None
 
-        kernel = _kernel_on_grid(psf, self.axes, float_type)
-        transfer = scipy.fft.rfftn(kernel, axes=tuple(range(kernel.ndim)))
-        self.transfer = transfer.astype(self.complex_type)
-        self.transfer_conj = np.conj(self.transfer)
+        if box_kernel is None:
+            kernel = _kernel_on_grid(psf, self.axes, float_type)
+            transfer = self._transform(kernel)
+            self.transfer = transfer
+            self.transfer_conj = np.conj(transfer)
+        else:
+            self.box_forward = box_kernel.offsets()
+            self.box_adjoint = box_kernel.offsets(adjoint=True)
+            self.box_weights = box_kernel.weights.astype(np.float32)
 
         pad = [(0, 0)] + [axis.pad_widths() for axis in self.axes]
         mode = "symmetric" if boundary == "reflect" else "constant"
@@ -261,11 +285,11 @@ class _Problem:
 
         self.inverse_norm = None
         if self.masked:
-            norm = self._sensitivity(kernel) if flux_preserving else np.ones(self.grid_shape)
-            inverse = np.zeros(self.grid_shape, dtype=np.float64)
+            norm = self._sensitivity() if flux_preserving else np.ones(self.grid_shape, dtype=float_type)
+            inverse = np.zeros(self.grid_shape, dtype=float_type)
             inside = norm[support]
-            inverse[support] = np.where(inside > 1e-6, 1.0 / np.maximum(inside, 1e-6), 0.0)
-            self.inverse_norm = inverse.astype(float_type)
+            np.divide(1, inside, out=inverse[support], where=inside > 1e-6)
+            self.inverse_norm = inverse
 
         self.estimate = np.zeros_like(self.data)
         if initial is None:
@@ -279,13 +303,32 @@ class _Problem:
         self.previous = None
         self.gradient = None
 
-    def _sensitivity(self, kernel):
-        """``H^T 1_D``: how much of each grid pixel's light lands on observed pixels."""
-        indicator = np.zeros(self.grid_shape)
-        indicator[self.data_region] = 1.0
-        axes = tuple(range(indicator.ndim))
-        spectrum = scipy.fft.rfftn(indicator, axes=axes) * np.conj(scipy.fft.rfftn(kernel, axes=axes))
-        return scipy.fft.irfftn(spectrum, s=self.grid_shape, axes=axes)
+    def _transform(self, kernel):
+        """Transfer function of a grid-placed kernel, in the working precision on the iterations' FFT path."""
+        spectrum = np.empty(self.fft.spectrum_shape(()), dtype=self.complex_type)
+        self.fft.forward(kernel.astype(self.float_type), spectrum)
+        return spectrum
+
+    def _sensitivity(self):
+        """``H^T 1_D``: how much of each grid pixel's light lands on observed pixels (working precision)."""
+        indicator = np.zeros(self.grid_shape, dtype=self.float_type)
+        indicator[self.data_region] = 1
+        if self.box_kernel is not None:
+            plane = indicator.reshape(1, -1) if self.one_d else indicator
+            out = np.empty_like(plane)
+            edges = np.linspace(0, plane.shape[0], min(plane.shape[0], self.workers) + 1).round().astype(int)
+
+            def blur(start, stop):
+                native_rl.box_step(native_rl.BLUR, plane, out, self.box_adjoint, self.box_weights, rows=(start, stop))
+            with ThreadPoolExecutor(len(edges) - 1) as pool:
+                list(pool.map(blur, edges[:-1], edges[1:]))
+            return out.reshape(self.grid_shape)
+        spectrum = np.empty(self.fft.spectrum_shape(()), dtype=self.complex_type)
+        self.fft.forward(indicator, spectrum)
+        spectrum *= self.transfer_conj
+        out = np.empty_like(indicator)
+        self.fft.inverse(spectrum, out)
+        return out
 
     def enable_acceleration(self):
         self.previous = self.estimate.copy()
@@ -390,7 +433,7 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
     """Run the iterations; return (iterations done, last relative change)."""
     if accelerate:
         problem.enable_acceleration()
-    groups = problem.blocks()
+    groups = problem.blocks() if problem.box_kernel is None else [None] * problem.workers
     want_change = tol is not None
     alpha = 0.0
     relative_change = None
@@ -399,7 +442,9 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
     try:
         for iteration in range(num_iter):
             regularized = _tv_factor(problem, tv_weight) if tv_weight else None
-            if pool is None:
+            if problem.box_kernel is not None:
+                sums = _box_iteration(problem, alpha, want_change, regularized, pool)
+            elif pool is None:
                 sums = _run_worker(problem, groups[0], alpha, want_change, regularized)
             else:
                 futures = [pool.submit(_run_worker, problem, group, alpha, want_change, regularized)
@@ -420,6 +465,63 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
     return done, relative_change
 
 
+def _box_bands(problem):
+    """``(plane, start, stop)`` row bands of the estimate, about two per thread and plane."""
+    planes = problem.estimate.reshape((1,) + problem.estimate.shape) if problem.one_d else problem.estimate
+    rows = planes.shape[1]
+    count = max(1, min(rows, 2 * problem.workers))
+    edges = np.linspace(0, rows, count + 1).round().astype(int)
+    return [(plane, int(a), int(b)) for plane in range(planes.shape[0]) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def _as_planes(problem, array):
+    if array is None:
+        return None
+    return array.reshape((1,) + array.shape) if problem.one_d else array
+
+
+def _box_iteration(problem, alpha, want_change, regularized, pool):
+    """One (accelerated) Richardson-Lucy iteration with the native running-sum blur; return the partial sums.
+
+    Three passes over row bands, each split among the threads: the Biggs-Andrews extrapolation (with acceleration),
+    the ratio ``y / H x`` on the data, and the update ``x <- x * H^T(ratio) / H^T 1`` with its sums.
+    """
+    if problem.ratio is None:
+        problem.ratio = np.empty_like(problem.estimate)
+    estimate, ratio, data = (_as_planes(problem, a) for a in (problem.estimate, problem.ratio, problem.data))
+    previous, gradient = _as_planes(problem, problem.previous), _as_planes(problem, problem.gradient)
+    factor = _as_planes(problem, regularized)
+    if problem.one_d:
+        region = (0, estimate.shape[1], problem.data_region[0].start, problem.data_region[0].stop)
+    else:
+        region = (problem.data_region[0].start, problem.data_region[0].stop, problem.data_region[1].start,
+                  problem.data_region[1].stop)
+    bands = _box_bands(problem)
+
+    def run(task):
+        futures = [pool.submit(task, *band) for band in bands] if pool is not None else None
+        results = [f.result() for f in futures] if futures is not None else [task(*band) for band in bands]
+        return sum(results[1:], results[0]) if results and results[0] is not None else None
+
+    if previous is not None:
+        def extrapolate(plane, start, stop):
+            native_rl.extrapolate(estimate[plane, start:stop], previous[plane, start:stop], alpha)
+        run(extrapolate)
+
+    def ratio_pass(plane, start, stop):
+        native_rl.box_step(native_rl.RATIO, estimate[plane], ratio[plane], problem.box_forward, problem.box_weights,
+                           rows=(start, stop), data=data[plane], region=region, eps=_DIVISION_EPS)
+    run(ratio_pass)
+
+    def update_pass(plane, start, stop):
+        return native_rl.box_step(
+            native_rl.UPDATE, ratio[plane], estimate[plane], problem.box_adjoint, problem.box_weights,
+            rows=(start, stop), inverse_norm=problem.inverse_norm,
+            factor=None if factor is None else factor[plane], gradient=None if gradient is None else gradient[plane],
+            region=region, sums_change=want_change)
+    return run(update_pass)
+
+
 def _tv_factor(problem, weight):
     """Dey et al. (2006) total-variation factor ``1 / (1 - weight * div(grad x / |grad x|))``.
 
@@ -438,10 +540,73 @@ def _tv_factor(problem, weight):
     return problem.stack_view(factor)
 
 
-def _prepare(image, psf, boundary, flux_preserving, workers, initial):
+def choose_engine(psf, *, boundary="valid", dtype=np.float32, engine="auto", psf_tolerance=0.0):
+    """Say how Richardson-Lucy will blur with ``psf``: by FFTs, or by running sums over its rectangles.
+
+    Parameters
+    ----------
+    psf : (L,), (1, L), (L, 1) or (K, L) array_like
+        The PSF (normalised or not).
+    boundary : str
+        Boundary model; the running sums serve ``'valid'`` and ``'zero'`` (the masked models, where the blur is
+        not circular).
+    dtype : numpy dtype
+        Image dtype; the native kernel works in float32 (float16/float32 images).
+    engine : {'auto', 'fft', 'boxes'}
+        ``'auto'`` takes the rectangles where the native library is present, the model and dtype allow it and the
+        running-sum cost (:meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) is below the FFT's; ``'boxes'``
+        insists (and raises with the reason where it cannot); ``'fft'`` never uses them.
+    psf_tolerance : float
+        Relative L1 error allowed in writing the PSF as rectangles (default 0: exact).
+
+    Returns
+    -------
+    (str, BoxKernel or None, str)
+        ``('boxes', kernel, reason)`` or ``('fft', None, reason)``.
+
+    Raises
+    ------
+    ValueError
+        For ``engine='boxes'`` where the running sums cannot serve, or an unknown engine.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if not (0 <= psf_tolerance < 1):
+        raise ValueError(f"psf_tolerance must be in [0, 1), got {psf_tolerance!r}")
+    if engine == "fft":
+        return "fft", None, "engine='fft' asked for"
+    kernel = np.asarray(psf, dtype=np.float64)
+    kernel = kernel[np.newaxis] if kernel.ndim == 1 else kernel
+    one_d = kernel.ndim == 2 and 1 in kernel.shape
+    if one_d:
+        kernel = kernel.reshape(1, -1)
+    reasons = []
+    if boundary not in ("valid", "zero"):
+        reasons.append(f"boundary {boundary!r} is circular on the FFT grid (running sums serve 'valid' and 'zero')")
+    if working_dtype(dtype) != np.float32:
+        reasons.append(f"the native kernel works in float32, the image is processed in {working_dtype(dtype)}")
+    if not reasons and not native_rl.available():
+        reasons.append("the native library is not installed")
+    if reasons:
+        if engine == "boxes":
+            raise ValueError("engine='boxes' cannot serve this problem: " + "; ".join(reasons))
+        return "fft", None, "; ".join(reasons)
+    box_kernel = _boxes.decompose(kernel / kernel.sum(), tolerance=psf_tolerance)
+    cost = box_kernel.cost_per_pixel()
+    limit = _BOX_COST_LIMIT[1 if one_d else 2]
+    summary = (f"{len(box_kernel.weights)} rectangles, {cost:g} reads per pixel, L1 error "
+               f"{box_kernel.relative_error:.2%}")
+    if engine == "auto" and cost > limit:
+        return "fft", None, f"{summary}: more than the FFT's {limit:g}"
+    return "boxes", box_kernel, summary
+
+
+def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="auto", psf_tolerance=0.0):
     """Build the problem for the fast 1D path or the 2D path; return (problem, finish) with finish(out)."""
     image, float_type = _check_image(image)
     psf = _check_psf(psf, float_type, flux_preserving)
+    chosen, box_kernel, reason = choose_engine(psf, boundary=boundary, dtype=float_type, engine=engine,
+                                               psf_tolerance=psf_tolerance)
     planes = image if image.ndim == 3 else image[np.newaxis]
     if psf.shape[0] > planes.shape[1] or psf.shape[1] > planes.shape[2]:
         raise ValueError(f"psf shape {psf.shape} is larger than the image plane {planes.shape[1:]}")
@@ -454,7 +619,8 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial):
         count, rows, cols = oriented.shape
         stack = np.ascontiguousarray(oriented).reshape(count * rows, cols)
         axis = _Axis(cols, kernel.size, boundary)
-        problem = _Problem(stack, [axis], kernel, boundary, flux_preserving, float_type, workers, initial)
+        problem = _Problem(stack, [axis], kernel, boundary, flux_preserving, float_type, workers, initial,
+                           box_kernel=box_kernel)
 
         def to_planes(array):
             shaped = array.reshape(count, rows, -1)
@@ -472,13 +638,15 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial):
             return result[0] if squeeze else result
     else:
         axes = [_Axis(planes.shape[1], psf.shape[0], boundary), _Axis(planes.shape[2], psf.shape[1], boundary)]
-        problem = _Problem(planes, axes, psf, boundary, flux_preserving, float_type, workers, initial)
+        problem = _Problem(planes, axes, psf, boundary, flux_preserving, float_type, workers, initial,
+                           box_kernel=box_kernel)
         problem.image_view = lambda stacked: stacked[(slice(None),) + problem.data_region]
         problem.stack_view = lambda planar: np.pad(planar, [(0, 0)] + [a.pad_widths() for a in axes], mode="edge")
 
         def finish(stacked):
             result = np.ascontiguousarray(stacked[(slice(None),) + problem.data_region])
             return result[0] if squeeze else result
+    problem.engine = (chosen, reason, None if box_kernel is None else box_kernel.relative_error)
     return problem, finish
 
 
@@ -491,7 +659,7 @@ def _check_iterations(num_iter, tol):
 
 
 def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, accelerate=False, tol=None,
-                    flux_preserving=True, initial=None, workers=None, progress=None):
+                    flux_preserving=True, initial=None, workers=None, progress=None, engine="auto", psf_tolerance=0.0):
     """Richardson-Lucy deconvolution with edge-safe boundaries and a fast path for 1D motion PSFs.
 
     Parameters
@@ -528,6 +696,12 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
         Threads (default: the CPU count, at most 8).
     progress : callable, optional
         Called as ``progress(iteration, num_iter)`` after every iteration.
+    engine : {'auto', 'fft', 'boxes'}, optional
+        How the blur is evaluated (:func:`choose_engine`): ``'auto'`` (default) uses the native running sums where
+        the PSF is a few rectangles (a box, a '+', a path of constant-velocity segments) and FFTs otherwise.
+    psf_tolerance : float, optional
+        Relative L1 error allowed in writing the PSF as rectangles (default 0, exact); the achieved error is in
+        :class:`Restoration` ``parameters['psf_error']``.
 
     Returns
     -------
@@ -559,29 +733,80 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
     30
     """
     return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=clip, accelerate=accelerate, tol=tol,
-                            flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress)[0]
+                            flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress,
+                            engine=engine, psf_tolerance=psf_tolerance)[0]
 
 
 def _richardson_lucy(image, psf, num_iter, *, boundary, clip, accelerate, tol, flux_preserving, initial, workers,
-                     progress, tv_weight=0.0):
-    """:func:`richardson_lucy` (or, with ``tv_weight``, its TV form): ``(estimate, iterations, relative_change)``."""
+                     progress, tv_weight=0.0, engine="auto", psf_tolerance=0.0):
+    """:func:`richardson_lucy` (or, with ``tv_weight``, its TV form).
+
+    Returns ``(estimate, iterations, relative_change, engine)`` with ``engine`` = ``(name, reason, psf_error)``.
+    """
     _check_boundary(boundary)
     num_iter = _check_iterations(num_iter, tol)
-    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial)
+    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial, engine, psf_tolerance)
     if np.any(problem.data < 0):
         raise ValueError("image has negative values; Richardson-Lucy needs non-negative (e.g. dark-subtracted "
                          "and clipped) data")
     iterations, change = _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=tv_weight)
-    problem.data = None
+    problem.data = problem.ratio = None
     problem.previous = problem.gradient = None
     result = finish(problem.estimate)
     if clip:
         np.minimum(result, 1, out=result)
-    return result, iterations, change
+    return result, iterations, change, problem.engine
+
+
+def richardson_lucy_reference(image, psf, num_iter):
+    """Plain Richardson-Lucy for the ``'valid'`` model, float64, with ``scipy.signal.fftconvolve``: the yardstick.
+
+    The scene is the image grown by the PSF support (``(M + K - 1, N + L - 1)``), its blur is
+    ``fftconvolve(x, psf, 'valid')`` and the adjoint ``fftconvolve(r, flipped psf, 'full')``; every iteration is
+    ``x <- x * H^T(y / H x) / H^T 1``, started at the image mean (and 0 where ``H^T 1`` vanishes: scene pixels
+    no observed pixel sees). No blocks, no padding rules, no acceleration:
+    obviously the algorithm, slow, kept to check the fast paths (tests, benchmarks/suite.py).
+
+    Parameters
+    ----------
+    image : (M, N) array_like
+        Blurred, non-negative image.
+    psf : (K, L) or (L,) array_like
+        PSF centred as in :func:`richardson_lucy`; normalised to unit sum here.
+    num_iter : int
+        Iterations.
+
+    Returns
+    -------
+    (M, N) ndarray of float64
+        The estimate on the image's pixels.
+    """
+    import scipy.signal
+
+    data = np.asarray(image, dtype=np.float64)
+    kernel = np.atleast_2d(np.asarray(psf, dtype=np.float64))
+    kernel = kernel / kernel.sum()
+    flipped = kernel[::-1, ::-1]
+    rows, cols = data.shape
+    k_rows, k_cols = kernel.shape
+    estimate = np.full((rows + k_rows - 1, cols + k_cols - 1), data.mean())
+    sensitivity = scipy.signal.fftconvolve(np.ones_like(data), flipped, mode="full")
+    seen = sensitivity > 1e-6
+    estimate[~seen] = 0
+    for _ in range(_check_iterations(num_iter, None)):
+        blurred = scipy.signal.fftconvolve(estimate, kernel, mode="valid")
+        ratio = data / np.maximum(blurred, _DIVISION_EPS)
+        correction = scipy.signal.fftconvolve(ratio, flipped, mode="full")
+        estimate *= np.divide(correction, sensitivity, out=np.zeros_like(correction), where=seen)
+        np.maximum(estimate, 0, out=estimate)
+    top = k_rows - 1 - (k_rows - 1) // 2
+    left = k_cols - 1 - (k_cols - 1) // 2
+    return estimate[top:top + rows, left:left + cols]
 
 
 def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundary="valid", tol=None,
-                       flux_preserving=True, initial=None, workers=None, progress=None):
+                       flux_preserving=True, initial=None, workers=None, progress=None, engine="auto",
+                       psf_tolerance=0.0):
     """Total-variation regularised Richardson-Lucy (Dey et al. 2006): edge-preserving, less noise.
 
     Each multiplicative update is divided by ``1 - regularization * div(grad x / |grad x|)`` (the
@@ -590,7 +815,7 @@ def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundar
 
     Parameters
     ----------
-    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress
+    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress, engine, psf_tolerance
         As in :func:`richardson_lucy`.
     regularization : float, optional
         TV weight lambda (default 0.002, the order Dey et al. use for data in [0, 1]); 0 gives
@@ -611,7 +836,7 @@ def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundar
         raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
     return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=False, accelerate=False, tol=tol,
                             flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress,
-                            tv_weight=regularization)[0]
+                            tv_weight=regularization, engine=engine, psf_tolerance=psf_tolerance)[0]
 
 
 def wiener(image, psf, balance=0.01, *, boundary="reflect", flux_preserving=True, workers=None):
@@ -690,7 +915,8 @@ class Restoration:
 
 
 def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerate=False, tol=None, balance=0.01,
-               regularization=0.002, flux_preserving=True, workers=None, progress=None):
+               regularization=0.002, flux_preserving=True, workers=None, progress=None, engine="auto",
+               psf_tolerance=0.0):
     """Deconvolve with one of :data:`METHODS` and say how it went.
 
     Parameters
@@ -719,6 +945,9 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
         Threads.
     progress : callable, optional
         ``progress(iteration, num_iter)`` after every iteration ('rl', 'tv').
+    engine, psf_tolerance : optional
+        Blur evaluation of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters`` records the engine used, why,
+        and the PSF's L1 error in rectangles.
 
     Returns
     -------
@@ -738,10 +967,11 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
             raise ValueError("accelerate is an option of 'rl' only")
         if not (0 <= regularization < 0.5):
             raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
-    result, iterations, change = _richardson_lucy(
+    result, iterations, change, (engine_used, reason, psf_error) = _richardson_lucy(
         image, psf, num_iter, boundary=boundary, clip=False, accelerate=accelerate, tol=tol,
         flux_preserving=flux_preserving, initial=None, workers=workers, progress=progress,
-        tv_weight=regularization if method == "tv" else 0.0)
-    parameters = {"boundary": boundary, "num_iter": int(num_iter), "tol": tol}
+        tv_weight=regularization if method == "tv" else 0.0, engine=engine, psf_tolerance=psf_tolerance)
+    parameters = {"boundary": boundary, "num_iter": int(num_iter), "tol": tol, "engine": engine_used,
+                  "engine_reason": reason, "psf_error": psf_error}
     parameters.update({"accelerate": accelerate} if method == "rl" else {"regularization": regularization})
     return Restoration(result, method, iterations, change, parameters)

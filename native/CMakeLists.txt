@@ -1,0 +1,26 @@
+# lensrl: the native Richardson-Lucy kernels for rectangle-sum PSFs (src/lensmotion/native_rl.py binds them).
+cmake_minimum_required(VERSION 3.20)
+project(lensrl C)
+
+set(CMAKE_C_STANDARD 99)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+add_library(lensrl SHARED src/lensrl.c)
+target_include_directories(lensrl PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+set_target_properties(lensrl PROPERTIES C_VISIBILITY_PRESET default)
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  # -fopenmp-simd: the `omp simd` reductions vectorise without an OpenMP runtime; no -ffast-math, so every other
+  # loop keeps IEEE semantics.
+  target_compile_options(lensrl PRIVATE -O3 -fopenmp-simd -fno-math-errno -Wall -Wextra -Wpedantic -Wconversion
+                         -Wshadow -Werror)
+endif()
+if(CMAKE_SYSTEM_NAME STREQUAL "Linux")
+  target_link_options(lensrl PRIVATE -Wl,--no-undefined)
+endif()
+if(SKBUILD)
+  install(TARGETS lensrl LIBRARY DESTINATION lensmotion RUNTIME DESTINATION lensmotion)
+endif()

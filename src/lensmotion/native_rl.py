@@ -1,0 +1,167 @@
+"""ctypes binding of the native Richardson-Lucy kernels (native/src/lensrl.c): rectangle-sum blurs by running sums.
+
+The library is found through ``$LENSMOTION_RL_LIB`` (a path), else the copy installed in the package. Where it is
+missing, :func:`available` is False and :mod:`lensmotion.restoration` uses its FFT path; ``LENSMOTION_REQUIRE_NATIVE=1``
+turns the absence into an error (CI sets it, so a broken build cannot pass as a fallback).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.resources
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["ABI_VERSION", "NativeUnavailableError", "available", "box_step", "extrapolate", "BLUR", "RATIO", "UPDATE"]
+
+#: The ABI this binding speaks (``LENSRL_ABI_VERSION`` in native/include/lensrl.h).
+ABI_VERSION = 1
+#: Modes of :func:`box_step` (``enum lensrl_mode``).
+BLUR, RATIO, UPDATE = 0, 1, 2
+_ERRORS = {-1: "bad argument", -2: "out of memory"}
+
+
+class NativeUnavailableError(RuntimeError):
+    """The native kernel library is missing, does not load, or has another ABI version."""
+
+
+def _library_path():
+    override = os.environ.get("LENSMOTION_RL_LIB")
+    if override:
+        path = Path(override)
+        if not path.is_file():
+            raise NativeUnavailableError(f"LENSMOTION_RL_LIB={override!r} is not a file")
+        return path
+    names = {"win32": ("lensrl.dll",), "darwin": ("liblensrl.dylib", "liblensrl.so")}.get(sys.platform,
+                                                                                          ("liblensrl.so",))
+    package = importlib.resources.files("lensmotion")
+    for name in names:
+        candidate = package / name
+        if candidate.is_file():
+            return Path(str(candidate))
+    raise NativeUnavailableError(
+        "native deblurring library not found: install lensmotion with `make install` (builds it with CMake), or "
+        "build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
+        "LENSMOTION_RL_LIB=build/firmware-host/native/liblensrl.so")
+
+
+_LIBRARY = None
+_LOAD_ERROR = None
+
+
+def _load():
+    global _LIBRARY, _LOAD_ERROR
+    if _LIBRARY is not None:
+        return _LIBRARY
+    if _LOAD_ERROR is not None:
+        raise _LOAD_ERROR
+    try:
+        path = _library_path()
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as error:
+            raise NativeUnavailableError(f"cannot load native deblurring library {path}: {error}") from error
+        lib.lensrl_abi_version.restype = ctypes.c_int32
+        lib.lensrl_abi_version.argtypes = []
+        version = lib.lensrl_abi_version()
+        if version != ABI_VERSION:
+            raise NativeUnavailableError(f"{path} has ABI version {version}, this package needs {ABI_VERSION}")
+    except NativeUnavailableError as error:
+        _LOAD_ERROR = error
+        raise
+    p, i32, i64 = ctypes.c_void_p, ctypes.c_int32, ctypes.c_int64
+    lib.lensrl_box_step.restype = i32
+    lib.lensrl_box_step.argtypes = [i32, p, i64, p, i64, p, p, i64, p, p, i64, i32, i32, i32, i32, i32, p, p, p,
+                                    ctypes.c_float, i32, p]
+    lib.lensrl_extrapolate.restype = None
+    lib.lensrl_extrapolate.argtypes = [p, p, i64, ctypes.c_float]
+    _LIBRARY = lib
+    return lib
+
+
+def available():
+    """Whether the native library loads (raises instead when ``LENSMOTION_REQUIRE_NATIVE=1``)."""
+    try:
+        _load()
+    except NativeUnavailableError:
+        if os.environ.get("LENSMOTION_REQUIRE_NATIVE") == "1":
+            raise
+        return False
+    return True
+
+
+def _pointer(array, dtype=np.float32):
+    if array is None:
+        return None
+    if array.dtype != dtype or array.strides[-1] != array.itemsize:
+        raise TypeError(f"native kernel needs {np.dtype(dtype).name} rows with unit stride, got {array.dtype}")
+    return array.ctypes.data
+
+
+def _pitch(array):
+    if array is None:
+        return 0
+    if array.ndim == 1 or array.shape[0] == 1:
+        return array.shape[-1]
+    return array.strides[0] // array.itemsize
+
+
+def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inverse_norm=None, factor=None,
+             gradient=None, region=None, eps=1e-12, sums_change=False, sums=None):
+    """Run one native pass (:data:`BLUR`, :data:`RATIO` or :data:`UPDATE`) over ``rows`` of a float32 plane.
+
+    Parameters
+    ----------
+    mode : int
+        What is written once the blur ``b = sum_r w_r box_r(source)`` of a row is known (see lensrl.h).
+    source, out : (M, N) float32 ndarray
+        The blurred plane and the output plane (the estimate itself for :data:`UPDATE`); rows of unit stride.
+    offsets : (R, 4) int32 ndarray
+        ``(dy0, dy1, dx0, dx1)`` per rectangle (:meth:`lensmotion.boxes.BoxKernel.offsets`).
+    weights : (R,) float32 ndarray
+    rows : (int, int), optional
+        Output rows ``[start, stop)`` (default all).
+    data, factor, gradient : (M, N) float32 ndarray, optional
+        Observed data (:data:`RATIO`), TV factor and Biggs-Andrews gradient (:data:`UPDATE`); one pitch.
+    inverse_norm : (M, N) or (N,) float32 ndarray, optional
+        ``1 / H^T 1``; a single row applies to every row.
+    region : (int, int, int, int), optional
+        Data region ``(row0, row1, col0, col1)`` (default the whole plane).
+    eps : float
+        Floor of the blurred estimate in the ratio.
+    sums_change : bool
+        Accumulate the relative-change sums over the region.
+    sums : (4,) float64 ndarray, optional
+        Accumulator (see lensrl.h); a new one is made if omitted.
+
+    Returns
+    -------
+    (4,) float64 ndarray
+        ``sums``.
+    """
+    lib = _load()
+    m, n = source.shape
+    start, stop = (0, m) if rows is None else rows
+    region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
+    sums = np.zeros(4) if sums is None else sums
+    aux = next((a for a in (data, factor, gradient) if a is not None), None)
+    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
+    status = lib.lensrl_box_step(
+        int(mode), _pointer(source), _pitch(source), _pointer(out), _pitch(out), _pointer(data),
+        _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient), _pitch(aux), m, n, int(start),
+        int(stop), len(weights), _pointer(offsets, np.int32), _pointer(weights), region.ctypes.data, float(eps),
+        int(bool(sums_change)), sums.ctypes.data)
+    if status != 0:
+        raise ValueError(f"native box step refused its arguments: {_ERRORS.get(status, status)}")
+    return sums
+
+
+def extrapolate(estimate, previous, alpha):
+    """``estimate <- max(estimate + alpha (estimate - previous), 0)``, ``previous <- old estimate`` (float32, in place)."""
+    lib = _load()
+    if estimate.shape != previous.shape or not (estimate.flags.c_contiguous and previous.flags.c_contiguous):
+        raise TypeError("estimate and previous must be C-contiguous arrays of one shape")
+    lib.lensrl_extrapolate(_pointer(estimate), _pointer(previous), estimate.size, float(alpha))

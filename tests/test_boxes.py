@@ -1,0 +1,202 @@
+"""Rectangle decompositions of PSFs and the native running-sum kernel, against plain shifted sums and scipy."""
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from lensmotion import boxes, designers, native_rl
+from lensmotion import psf as psf_module
+from lensmotion.restoration import choose_engine, deconvolve, richardson_lucy, richardson_lucy_reference
+
+needs_native = pytest.mark.skipif(not native_rl.available(), reason="native library liblensrl not built "
+                                  "(cmake --build build/firmware-host; LENSMOTION_RL_LIB)")
+
+
+def cross_kernel(arm):
+    kernel = np.zeros((2 * arm + 1, 2 * arm + 1))
+    kernel[arm, :] = 1.0
+    kernel[:, arm] = 1.0
+    kernel[arm, arm] = 10.0
+    return kernel
+
+
+@pytest.mark.parametrize("kernel", [np.ones((15, 15)), cross_kernel(6), np.ones((1, 178)),
+                                    np.arange(1, 13, dtype=float)[::-1].reshape(3, 4)])
+def test_exact_decomposition_adds_up_to_the_kernel(kernel):
+    decomposition = boxes.decompose(kernel)
+    np.testing.assert_array_equal(decomposition.to_array(), kernel)
+    assert decomposition.relative_error == 0.0
+
+
+def test_a_box_is_one_rectangle_and_a_cross_a_few():
+    assert len(boxes.decompose(np.ones((15, 15))).weights) == 1
+    # the '+': the horizontal arm split around the centre, the centre, and the vertical arm above and below it
+    assert len(boxes.decompose(cross_kernel(6)).weights) == 5
+
+
+@pytest.mark.parametrize("tolerance", [0.005, 0.02, 0.1])
+def test_approximate_decomposition_stays_within_its_budget_and_is_cheaper(tolerance):
+    kernel = 1 / np.sqrt(np.arange(1, 179))
+    exact = boxes.decompose(kernel)
+    approximate = boxes.decompose(kernel, tolerance=tolerance)
+    measured = np.abs(approximate.to_array() - kernel[np.newaxis]).sum() / kernel.sum()
+    assert approximate.relative_error == pytest.approx(measured)
+    assert 0 < approximate.relative_error <= tolerance
+    assert approximate.cost_per_pixel() < exact.cost_per_pixel()
+
+
+def test_the_cross_designers_kernel_takes_a_few_rectangles_within_one_percent():
+    kernel = psf_module.program_psf(designers.cross(0.4, 300)).kernel
+    approximate = boxes.decompose(kernel, tolerance=0.01)
+    assert approximate.relative_error <= 0.01
+    assert len(approximate.weights) <= 12
+
+
+@pytest.mark.parametrize("bad, message", [(np.zeros((3, 3)), "sums to zero"), (-np.ones(3), "non-negative"),
+                                          (np.ones((2, 2, 2)), "1D or 2D")])
+def test_decompose_refuses_bad_kernels(bad, message):
+    with pytest.raises(ValueError, match=message):
+        boxes.decompose(bad)
+
+
+def _random_kernel(rng, shape):
+    kernel = rng.integers(0, 3, size=shape).astype(float)
+    kernel.flat[rng.integers(kernel.size)] += 1.0
+    return kernel
+
+
+@needs_native
+@pytest.mark.parametrize("shape", [(1, 1), (1, 8), (5, 1), (4, 6), (7, 7), (3, 10)])
+def test_native_blur_equals_shifted_sums_and_scipy_same_mode(shape):
+    rng = np.random.default_rng(sum(shape))
+    image = rng.random((37, 53)).astype(np.float32)
+    kernel = _random_kernel(rng, shape)
+    decomposition = boxes.decompose(kernel)
+    offsets, weights = decomposition.offsets(), decomposition.weights.astype(np.float32)
+    out = np.zeros_like(image)
+    native_rl.box_step(native_rl.BLUR, image, out, offsets, weights)
+    np.testing.assert_allclose(out, boxes.box_blur_reference(image, offsets, weights), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(out, scipy.signal.convolve(image.astype(np.float64), kernel, mode="same"),
+                               rtol=1e-5, atol=1e-4)
+
+
+@needs_native
+def test_native_adjoint_is_the_transpose_of_the_blur():
+    rng = np.random.default_rng(5)
+    x = rng.random((41, 47)).astype(np.float32)
+    y = rng.random((41, 47)).astype(np.float32)
+    decomposition = boxes.decompose(_random_kernel(rng, (6, 9)))
+    weights = decomposition.weights.astype(np.float32)
+    hx, hty = np.zeros_like(x), np.zeros_like(y)
+    native_rl.box_step(native_rl.BLUR, x, hx, decomposition.offsets(), weights)
+    native_rl.box_step(native_rl.BLUR, y, hty, decomposition.offsets(adjoint=True), weights)
+    left = np.vdot(hx.astype(np.float64), y)
+    right = np.vdot(x.astype(np.float64), hty)
+    assert left == pytest.approx(right, rel=1e-6)
+
+
+@needs_native
+def test_native_blur_of_long_bands_has_no_running_sum_drift():
+    # 600 rows: the running column sums restart every 256 rows; a bright first row must not leak below it
+    image = np.full((600, 40), 1e-3, dtype=np.float32)
+    image[0] = 1e6
+    decomposition = boxes.decompose(np.ones((9, 3)))
+    out = np.zeros_like(image)
+    native_rl.box_step(native_rl.BLUR, image, out, decomposition.offsets(), decomposition.weights.astype(np.float32))
+    np.testing.assert_allclose(out[20:-20, 5:-5], 27e-3, rtol=1e-4)
+
+
+@needs_native
+def test_native_step_refuses_bad_arguments():
+    image = np.ones((10, 10), np.float32)
+    out = np.zeros_like(image)
+    empty_rect = np.array([[0, 0, 0, 1]], dtype=np.int32)
+    with pytest.raises(ValueError, match="refused"):
+        native_rl.box_step(native_rl.BLUR, image, out, empty_rect, np.ones(1, np.float32))
+    with pytest.raises(ValueError, match="refused"):
+        native_rl.box_step(native_rl.BLUR, image, out, np.array([[0, 1, 0, 1]], np.int32), np.ones(1, np.float32),
+                           rows=(5, 11))
+    with pytest.raises(TypeError, match="float32"):
+        native_rl.box_step(native_rl.BLUR, image.astype(np.float64), out, empty_rect, np.ones(1, np.float32))
+
+
+def _blurred_scene(kernel, shape=(48, 72), seed=0):
+    rng = np.random.default_rng(seed)
+    scene = rng.random((shape[0] + kernel.shape[0] - 1, shape[1] + kernel.shape[1] - 1)) + 0.1
+    return scipy.signal.fftconvolve(scene, kernel / kernel.sum(), mode="valid").astype(np.float32)
+
+
+@needs_native
+@pytest.mark.parametrize("kernel", [np.ones((1, 21)), np.ones((9, 1)), np.ones((5, 5)), cross_kernel(4),
+                                    np.ones((2, 6))])
+def test_rl_on_rectangles_matches_the_plain_reference(kernel):
+    blurred = _blurred_scene(kernel)
+    reference = richardson_lucy_reference(blurred, kernel, 12)
+    result = deconvolve(blurred, kernel, num_iter=12, engine="boxes")
+    assert result.parameters["engine"] == "boxes"
+    np.testing.assert_allclose(result.image, reference, rtol=0, atol=2e-5 * reference.max())
+
+
+@needs_native
+@pytest.mark.parametrize("options", [dict(accelerate=True), dict(tol=1e-9), dict(boundary="zero"),
+                                     dict(method="tv", regularization=0.01)])
+def test_rl_on_rectangles_matches_the_fft_path_with_every_option(options):
+    kernel = cross_kernel(3)
+    blurred = _blurred_scene(kernel, seed=1)
+    options = dict(options)
+    method = options.pop("method", "rl")
+    fft = deconvolve(blurred, kernel, method, num_iter=10, engine="fft", **options)
+    native = deconvolve(blurred, kernel, method, num_iter=10, engine="boxes", **options)
+    np.testing.assert_allclose(native.image, fft.image, rtol=0, atol=1e-4 * fft.image.max())
+    if "tol" in options:
+        assert native.relative_change == pytest.approx(fft.relative_change, rel=1e-3)
+
+
+@needs_native
+def test_rl_on_stacks_and_with_one_worker():
+    kernel = np.ones((3, 5))
+    planes = np.stack([_blurred_scene(kernel, seed=s) for s in range(3)])
+    stacked = richardson_lucy(planes, kernel, 5, engine="boxes", workers=1)
+    for plane, result in zip(planes, stacked):
+        np.testing.assert_allclose(result, richardson_lucy(plane, kernel, 5, engine="fft"), atol=1e-4)
+
+
+@needs_native
+def test_auto_engine_takes_rectangles_only_where_they_are_cheap():
+    assert choose_engine(np.ones((15, 15)))[0] == "boxes"
+    assert choose_engine(np.ones((1, 178)))[0] == "boxes"
+    name, _, reason = choose_engine(1 / np.sqrt(np.arange(1, 179)))
+    assert name == "fft" and "178 rectangles" in reason
+    assert choose_engine(np.ones((15, 15)), boundary="reflect")[0] == "fft"
+    assert choose_engine(np.ones((15, 15)), dtype=np.float64)[0] == "fft"
+
+
+def test_boxes_engine_names_why_it_cannot_serve():
+    with pytest.raises(ValueError, match="circular"):
+        choose_engine(np.ones((5, 5)), boundary="periodic", engine="boxes")
+    with pytest.raises(ValueError, match="float32"):
+        choose_engine(np.ones((5, 5)), dtype=np.float64, engine="boxes")
+    with pytest.raises(ValueError, match="unknown engine"):
+        choose_engine(np.ones((5, 5)), engine="gpu")
+
+
+def test_without_the_native_library_auto_falls_back_to_ffts(monkeypatch):
+    monkeypatch.setattr(native_rl, "available", lambda: False)
+    kernel = np.ones((5, 5))
+    blurred = _blurred_scene(kernel)
+    result = deconvolve(blurred, kernel, num_iter=5)
+    assert result.parameters["engine"] == "fft"
+    assert "not installed" in result.parameters["engine_reason"]
+    np.testing.assert_allclose(result.image, richardson_lucy_reference(blurred, kernel, 5), atol=1e-4)
+    with pytest.raises(ValueError, match="not installed"):
+        deconvolve(blurred, kernel, num_iter=5, engine="boxes")
+
+
+@needs_native
+def test_an_approximated_psf_reports_its_error_and_stays_close():
+    kernel = psf_module.program_psf(designers.cross(0.4, 60)).kernel
+    blurred = _blurred_scene(kernel, shape=(80, 96))
+    exact = richardson_lucy_reference(blurred, kernel, 8)
+    result = deconvolve(blurred, kernel, num_iter=8, engine="boxes", psf_tolerance=0.01)
+    assert 0 < result.parameters["psf_error"] <= 0.01
+    assert np.abs(result.image - exact).max() <= 0.05 * exact.max()
