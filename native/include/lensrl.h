@@ -37,18 +37,21 @@ int32_t lensrl_abi_version(void);
  * wide), whatever the rectangles' sizes.
  *
  * mode LENSRL_BLUR: out = b.
- * mode LENSRL_RATIO: out = data / max(b, eps) for region_rows x region_cols, else 0.
+ * mode LENSRL_RATIO: out = data / max(b, eps) for region_rows x region_cols, else 0; with inverse_variance,
+ *   sums[4] += sum over the region of (data - b)^2 * inverse_variance (the discrepancy's chi-square).
  * mode LENSRL_UPDATE: c = b * inverse_norm (if given) * factor (if given); out is the estimate, updated in place to
  *   max(out * c, 0). If gradient is given, g = out * (c - 1) is written there and sums[0] += <g, old gradient>,
  *   sums[1] += <old gradient, old gradient>. If sums_change is nonzero, over the data region sums[2] += g^2 and
  *   sums[3] += (new estimate)^2.
- * All planes are float32 with the given row pitches (in elements; data, factor and gradient share aux_pitch, and a
+ * sums has 5 entries. All planes are float32 with the given row pitches (in elements; data, inverse_variance,
+ * factor and gradient share aux_pitch, and a
  * norm_pitch of 0 uses one inverse_norm row for every row); in and out must not overlap.
  * region = (row0, row1, col0, col1), half open. Returns LENSRL_OK or a negative error.
  */
 int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *out, int64_t out_pitch,
-                        const float *data, const float *inverse_norm, int64_t norm_pitch, const float *factor,
-                        float *gradient, int64_t aux_pitch, int32_t rows, int32_t cols, int32_t row_start, int32_t row_stop,
+                        const float *data, const float *inverse_variance, const float *inverse_norm,
+                        int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
+                        int32_t cols, int32_t row_start, int32_t row_stop,
                         int32_t n_rects, const int32_t *rects, const float *weights, const int32_t *region,
                         float eps, int32_t sums_change, double *sums);
 

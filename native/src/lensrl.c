@@ -149,6 +149,18 @@ LENSRL_INLINE void add_tap(double *restrict blurred, const double *restrict tap,
     for (int32_t x = 0; x < cols; x++) blurred[x] += weight * tap[x];
 }
 
+/* Over one row of the data region: sum of (data - b)^2 * inverse_variance (the discrepancy's chi-square). */
+LENSRL_INLINE double chi_square(const double *restrict blurred, const float *restrict data,
+                                const float *restrict inverse_variance, int32_t count) {
+    double total = 0.0;
+#pragma omp simd reduction(+ : total)
+    for (int32_t x = 0; x < count; x++) {
+        double residual = (double)data[x] - blurred[x];
+        total += residual * residual * (double)inverse_variance[x];
+    }
+    return total;
+}
+
 /* out = data / max(b, eps) on columns [col0, col1), 0 elsewhere (three loops, so that each vectorises). */
 LENSRL_INLINE void write_ratio(float *restrict out, const double *restrict blurred, const float *restrict data,
                                int32_t col0, int32_t col1, int32_t cols, float eps) {
@@ -199,6 +211,7 @@ typedef struct {
     float *out;
     int64_t out_pitch;
     const float *data;
+    const float *inverse_variance;
     const float *inverse_norm;
     int64_t norm_pitch;
     const float *factor;
@@ -220,7 +233,7 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
     const int32_t margin = work->margin;
     double *blurred = work->blurred;
     double *prefix = work->prefix + margin;
-    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0;
     for (int32_t y = row_start; y < row_stop; y++) {
         memset(blurred, 0, (size_t)cols * sizeof *blurred);
         for (int32_t g = 0; g < work->n_groups; g++) {
@@ -262,6 +275,9 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
         } else if (step->mode == LENSRL_RATIO) {
             write_ratio(out, blurred, step->data + aux, inside_rows ? col0 : cols, inside_rows ? col1 : cols, cols,
                         step->eps);
+            if (step->inverse_variance && inside_rows)
+                s4 += chi_square(blurred + col0, step->data + aux + col0, step->inverse_variance + aux + col0,
+                                 col1 - col0);
         } else {
             const float *inverse_norm = step->inverse_norm ? step->inverse_norm + (int64_t)y * step->norm_pitch : NULL;
             const float *factor = step->factor ? step->factor + aux : NULL;
@@ -284,11 +300,13 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
     sums[1] += s1;
     sums[2] += s2;
     sums[3] += s3;
+    sums[4] += s4;
 }
 
 int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *out, int64_t out_pitch,
-                        const float *data, const float *inverse_norm, int64_t norm_pitch, const float *factor,
-                        float *gradient, int64_t aux_pitch, int32_t rows, int32_t cols, int32_t row_start, int32_t row_stop,
+                        const float *data, const float *inverse_variance, const float *inverse_norm,
+                        int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
+                        int32_t cols, int32_t row_start, int32_t row_stop,
                         int32_t n_rects, const int32_t *rects, const float *weights, const int32_t *region,
                         float eps, int32_t sums_change, double *sums) {
     if (in == NULL || out == NULL || rects == NULL || weights == NULL || region == NULL || sums == NULL)
@@ -300,7 +318,8 @@ int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *
         region[2] > region[3])
         return LENSRL_BAD_ARGUMENT;
     if (mode == LENSRL_RATIO && data == NULL) return LENSRL_BAD_ARGUMENT;
-    if (mode != LENSRL_BLUR && aux_pitch < cols && (data || factor || gradient)) return LENSRL_BAD_ARGUMENT;
+    if (mode != LENSRL_BLUR && aux_pitch < cols && (data || inverse_variance || factor || gradient))
+        return LENSRL_BAD_ARGUMENT;
     if (inverse_norm != NULL && norm_pitch != 0 && norm_pitch < cols) return LENSRL_BAD_ARGUMENT;
     for (int32_t r = 0; r < n_rects; r++) {
         const int32_t *rect = rects + 4 * r;
@@ -310,7 +329,7 @@ int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *
     lensrl_work work;
     int32_t status = work_init(&work, cols, n_rects, rects);
     if (status == LENSRL_OK) {
-        lensrl_step step = {mode, in, in_pitch, out, out_pitch, data, inverse_norm, norm_pitch, factor, gradient, aux_pitch,
+        lensrl_step step = {mode, in, in_pitch, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch, factor, gradient, aux_pitch,
                             rows, cols, rects, weights, region, eps, sums_change};
         process_rows(&step, &work, row_start, row_stop, sums);
     }

@@ -74,7 +74,7 @@ def _load():
         raise
     p, i32, i64 = ctypes.c_void_p, ctypes.c_int32, ctypes.c_int64
     lib.lensrl_box_step.restype = i32
-    lib.lensrl_box_step.argtypes = [i32, p, i64, p, i64, p, p, i64, p, p, i64, i32, i32, i32, i32, i32, p, p, p,
+    lib.lensrl_box_step.argtypes = [i32, p, i64, p, i64, p, p, p, i64, p, p, i64, i32, i32, i32, i32, i32, p, p, p,
                                     ctypes.c_float, i32, p]
     lib.lensrl_extrapolate.restype = None
     lib.lensrl_extrapolate.argtypes = [p, p, i64, ctypes.c_float]
@@ -109,8 +109,8 @@ def _pitch(array):
     return array.strides[0] // array.itemsize
 
 
-def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inverse_norm=None, factor=None,
-             gradient=None, region=None, eps=1e-12, sums_change=False, sums=None):
+def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inverse_variance=None, inverse_norm=None,
+             factor=None, gradient=None, region=None, eps=1e-12, sums_change=False, sums=None):
     """Run one native pass (:data:`BLUR`, :data:`RATIO` or :data:`UPDATE`) over ``rows`` of a float32 plane.
 
     Parameters
@@ -124,8 +124,10 @@ def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inver
     weights : (R,) float32 ndarray
     rows : (int, int), optional
         Output rows ``[start, stop)`` (default all).
-    data, factor, gradient : (M, N) float32 ndarray, optional
-        Observed data (:data:`RATIO`), TV factor and Biggs-Andrews gradient (:data:`UPDATE`); one pitch.
+    data, inverse_variance, factor, gradient : (M, N) float32 ndarray, optional
+        Observed data and its inverse noise variance (:data:`RATIO`; with the latter, ``sums[4]`` accumulates the
+        chi-square ``sum (data - b)^2 / variance`` over the region), TV factor and Biggs-Andrews gradient
+        (:data:`UPDATE`); one pitch.
     inverse_norm : (M, N) or (N,) float32 ndarray, optional
         ``1 / H^T 1``; a single row applies to every row.
     region : (int, int, int, int), optional
@@ -134,24 +136,26 @@ def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inver
         Floor of the blurred estimate in the ratio.
     sums_change : bool
         Accumulate the relative-change sums over the region.
-    sums : (4,) float64 ndarray, optional
+    sums : (5,) float64 ndarray, optional
         Accumulator (see lensrl.h); a new one is made if omitted.
 
     Returns
     -------
-    (4,) float64 ndarray
+    (5,) float64 ndarray
         ``sums``.
     """
     lib = _load()
     m, n = source.shape
     start, stop = (0, m) if rows is None else rows
     region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
-    sums = np.zeros(4) if sums is None else sums
-    aux = next((a for a in (data, factor, gradient) if a is not None), None)
+    sums = np.zeros(5) if sums is None else sums
+    if sums.shape != (5,) or sums.dtype != np.float64:
+        raise TypeError("sums must be a float64 array of 5 entries")
+    aux = next((a for a in (data, inverse_variance, factor, gradient) if a is not None), None)
     norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
     status = lib.lensrl_box_step(
         int(mode), _pointer(source), _pitch(source), _pointer(out), _pitch(out), _pointer(data),
-        _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient), _pitch(aux), m, n, int(start),
+        _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient), _pitch(aux), m, n, int(start),
         int(stop), len(weights), _pointer(offsets, np.int32), _pointer(weights), region.ctypes.data, float(eps),
         int(bool(sums_change)), sums.ctypes.data)
     if status != 0:

@@ -60,13 +60,23 @@ import scipy.fft
 from lensmotion import boxes as _boxes
 from lensmotion import native_rl
 
-__all__ = ["BOUNDARIES", "ENGINES", "METHODS", "Restoration", "deconvolve", "richardson_lucy", "richardson_lucy_tv",
-           "richardson_lucy_reference", "wiener", "working_dtype", "fft_length", "choose_engine"]
+__all__ = ["BOUNDARIES", "DEFAULT_DISCREPANCY", "ENGINES", "METHODS", "STOPS", "NoiseModel", "Restoration",
+           "choose_engine", "deconvolve", "fft_length", "richardson_lucy", "richardson_lucy_reference",
+           "richardson_lucy_tv", "wiener", "working_dtype"]
 
 #: Boundary models accepted by the deconvolution functions.
 BOUNDARIES = ("reflect", "valid", "zero", "periodic")
 #: Methods of :func:`deconvolve`: Richardson-Lucy, TV-regularised Richardson-Lucy, Wiener.
 METHODS = ("rl", "tv", "wiener")
+#: When the iterative methods stop: after ``num_iter`` (or ``tol``), or by the discrepancy principle.
+STOPS = ("iterations", "discrepancy")
+#: Default target of ``chi^2 / M`` for ``stop='discrepancy'``. Morozov's classical 1 (the value the true scene
+#: gives) stops Richardson-Lucy early: its estimate fits part of the noise before its PSNR peaks (it has many
+#: effective degrees of freedom). On simulated captures of the head scene (d = 250..1200 positions, 300-500 ms,
+#: accelerated) the PSNR peak lay at chi^2 / M = 0.64-0.81, and stopping at 0.65 came within 0.1 dB of it; on the
+#: bar scene (sparse, sharp edges) the peak lies lower (0.42-0.61) and 0.65 stopped 0.04-1.0 dB short
+#: (docs/performance.md).
+DEFAULT_DISCREPANCY = 0.65
 #: How the blur is evaluated: chosen per problem, FFTs, or running sums over the PSF's rectangles (native).
 ENGINES = ("auto", "fft", "boxes")
 #: Largest running-sum cost (reads per pixel per blur, :meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) for which
@@ -253,7 +263,7 @@ class _Problem:
     """
 
     def __init__(self, stack, psf_grid_axes, psf, boundary, flux_preserving, float_type, workers, initial,
-                 box_kernel=None):
+                 box_kernel=None, noise=None):
         self.boundary = boundary
         self.axes = psf_grid_axes
         self.float_type = float_type
@@ -281,6 +291,13 @@ class _Problem:
         self.data = np.pad(stack, pad, mode=mode) if any(sum(p) for p in pad) else np.array(stack, copy=True)
         self.masked = boundary in ("valid", "zero")
         self.data_region = tuple(axis.data for axis in self.axes)
+        self.data_pixels = self.items * math.prod(axis.length for axis in self.axes)
+        self.inverse_variance = None
+        if noise is not None:
+            observed = (slice(None),) + self.data_region
+            self.inverse_variance = np.zeros_like(self.data)
+            self.inverse_variance[observed] = noise.inverse_variance(self.data[observed])
+            self.data_pixels = max(1, int(np.count_nonzero(self.inverse_variance)))
         support = tuple(slice(*axis.support) for axis in self.axes)
 
         self.inverse_norm = None
@@ -344,10 +361,18 @@ class _Problem:
         return [blocks[i:i + per_thread] for i in range(0, len(blocks), per_thread)]
 
     def correction(self, estimate, spectrum, out):
-        """Write ``H^T(y / H x)`` (masked and normalised as the boundary model needs) into ``out``."""
+        """Write ``H^T(y / H x)`` (masked and normalised as the boundary model needs) into ``out``.
+
+        Returns the block's chi-square ``sum (y - H x)^2 / variance`` (0 without a noise model).
+        """
         self.fft.forward(estimate, spectrum)
         spectrum *= self.transfer
         self.fft.inverse(spectrum, out)
+        chi_square = 0.0
+        if self.variance_block is not None:
+            residual = np.subtract(self.data_block, out)
+            np.square(residual, out=residual)
+            chi_square = float(np.vdot(residual.ravel(), self.variance_block.ravel()))
         np.maximum(out, _DIVISION_EPS, out=out)
         np.divide(self.data_block, out, out=out)
         if self.masked:
@@ -357,7 +382,7 @@ class _Problem:
         self.fft.inverse(spectrum, out)
         if self.inverse_norm is not None:
             out *= self.inverse_norm
-        return out
+        return chi_square
 
 
 def _zero_outside(array, region):
@@ -372,7 +397,7 @@ def _zero_outside(array, region):
 
 def _run_worker(problem, blocks, alpha, want_change, regularized):
     """Apply one (accelerated) Richardson-Lucy step to ``blocks``; return partial sums."""
-    sums = np.zeros(4)
+    sums = np.zeros(5)
     if not blocks:
         return sums
     largest = max(stop - start for start, stop in blocks)
@@ -395,7 +420,8 @@ def _run_worker(problem, blocks, alpha, want_change, regularized):
         elif problem.gradient is not None:
             problem.previous[rows] = x
         view.data_block = problem.data[rows]
-        view.correction(x, spectrum[:count], out)
+        view.variance_block = None if problem.inverse_variance is None else problem.inverse_variance[rows]
+        sums[4] += view.correction(x, spectrum[:count], out)
         if regularized is not None:
             out *= regularized[rows]
         if problem.gradient is not None:
@@ -425,18 +451,24 @@ class _ProblemView:
     def __init__(self, problem):
         self.__dict__.update(problem.__dict__)
         self.data_block = None
+        self.variance_block = None
 
     correction = _Problem.correction
 
 
-def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
-    """Run the iterations; return (iterations done, last relative change)."""
+def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None, discrepancy=None):
+    """Run the iterations; return (iterations done, last relative change, last discrepancy).
+
+    With ``discrepancy`` (a target for ``chi^2 / M``, the problem carrying its inverse variance), the iterations
+    stop after the first one whose starting estimate fits the data to within the noise (Morozov's principle).
+    """
     if accelerate:
         problem.enable_acceleration()
     groups = problem.blocks() if problem.box_kernel is None else [None] * problem.workers
     want_change = tol is not None
     alpha = 0.0
     relative_change = None
+    fit = None
     done = 0
     pool = ThreadPoolExecutor(len(groups)) if len(groups) > 1 else None
     try:
@@ -455,14 +487,18 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None):
                 alpha = float(np.clip(sums[0] / sums[1], 0.0, 1.0)) if sums[1] > 0 else 0.0
             if want_change:
                 relative_change = math.sqrt(sums[2] / sums[3]) if sums[3] > 0 else 0.0
+            if discrepancy is not None:
+                fit = float(sums[4] / problem.data_pixels)
             if progress is not None:
                 progress(done, num_iter)
             if want_change and relative_change < tol:
                 break
+            if discrepancy is not None and fit <= discrepancy:
+                break
     finally:
         if pool is not None:
             pool.shutdown()
-    return done, relative_change
+    return done, relative_change, fit
 
 
 def _box_bands(problem):
@@ -491,6 +527,7 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
     estimate, ratio, data = (_as_planes(problem, a) for a in (problem.estimate, problem.ratio, problem.data))
     previous, gradient = _as_planes(problem, problem.previous), _as_planes(problem, problem.gradient)
     factor = _as_planes(problem, regularized)
+    variance = _as_planes(problem, problem.inverse_variance)
     if problem.one_d:
         region = (0, estimate.shape[1], problem.data_region[0].start, problem.data_region[0].stop)
     else:
@@ -509,9 +546,11 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
         run(extrapolate)
 
     def ratio_pass(plane, start, stop):
-        native_rl.box_step(native_rl.RATIO, estimate[plane], ratio[plane], problem.box_forward, problem.box_weights,
-                           rows=(start, stop), data=data[plane], region=region, eps=_DIVISION_EPS)
-    run(ratio_pass)
+        return native_rl.box_step(native_rl.RATIO, estimate[plane], ratio[plane], problem.box_forward,
+                                  problem.box_weights, rows=(start, stop), data=data[plane],
+                                  inverse_variance=None if variance is None else variance[plane], region=region,
+                                  eps=_DIVISION_EPS)
+    fit = run(ratio_pass)
 
     def update_pass(plane, start, stop):
         return native_rl.box_step(
@@ -519,7 +558,9 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
             rows=(start, stop), inverse_norm=problem.inverse_norm,
             factor=None if factor is None else factor[plane], gradient=None if gradient is None else gradient[plane],
             region=region, sums_change=want_change)
-    return run(update_pass)
+    sums = run(update_pass)
+    sums[4] = fit[4]
+    return sums
 
 
 def _tv_factor(problem, weight):
@@ -538,6 +579,82 @@ def _tv_factor(problem, weight):
     denominator = 1.0 - weight * divergence
     factor = np.where(denominator > 0.1, 1.0 / np.maximum(denominator, 0.1), 10.0).astype(problem.float_type)
     return problem.stack_view(factor)
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Variance of a pixel value in DN, for the discrepancy stopping rule (the CCD model of :mod:`lensmotion.sensor`).
+
+    ``variance(y) = s / gain + read_noise^2 + (prnu * s)^2 + 1/12`` with ``s = max(y - offset, 0)`` in DN: shot noise
+    of signal and dark current, read noise, the fixed PRNU pattern (which the blur model cannot explain) and
+    quantisation.
+
+    Attributes
+    ----------
+    gain_e_per_dn : float
+        Electrons per DN.
+    read_noise_dn : float
+        Read noise (DN rms).
+    offset_dn : float
+        Level of zero signal (the bias, DN).
+    prnu_sigma : float
+        Relative rms of the pixel response non-uniformity.
+    saturation_dn : float or None
+        Values at or above this are clipped by the ADC: the model cannot explain them, so they are left out of the
+        discrepancy (None: no clipping).
+    """
+
+    gain_e_per_dn: float
+    read_noise_dn: float
+    offset_dn: float = 0.0
+    prnu_sigma: float = 0.0
+    saturation_dn: object = None
+
+    def __post_init__(self):
+        if not (self.gain_e_per_dn > 0 and math.isfinite(self.gain_e_per_dn)):
+            raise ValueError(f"gain_e_per_dn must be positive, got {self.gain_e_per_dn!r}")
+        for name in ("read_noise_dn", "offset_dn", "prnu_sigma"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.saturation_dn is not None and not (self.saturation_dn > self.offset_dn):
+            raise ValueError(f"saturation_dn must lie above offset_dn, got {self.saturation_dn!r}")
+
+    @classmethod
+    def from_sensor(cls, sensor):
+        """The model of a capture's sensor (``metadata['sensor']`` of a lensmotion capture, or its sidecar).
+
+        Parameters
+        ----------
+        sensor : dict
+            ``gain_e_per_dn``, ``read_noise_e``, ``bias_dn`` and optionally ``prnu_sigma``.
+
+        Raises
+        ------
+        ValueError
+            If a field is missing or out of range.
+        """
+        try:
+            gain = float(sensor["gain_e_per_dn"])
+            bits = sensor.get("bits")
+            return cls(gain, float(sensor["read_noise_e"]) / gain, float(sensor["bias_dn"]),
+                       float(sensor.get("prnu_sigma", 0.0)), None if bits is None else float(2 ** int(bits) - 1))
+        except (KeyError, TypeError) as error:
+            raise ValueError(f"sensor metadata lacks a noise field: {error}") from error
+
+    def variance(self, values):
+        """Variance (DN^2) of pixels whose value is ``values`` (DN), same shape, float64."""
+        signal = np.maximum(np.asarray(values, dtype=np.float64) - self.offset_dn, 0)
+        return signal / self.gain_e_per_dn + self.read_noise_dn ** 2 + (self.prnu_sigma * signal) ** 2 + 1 / 12
+
+    def inverse_variance(self, values):
+        """``1 / variance(values)`` in the dtype of ``values`` (float32 for float32), 0 where saturated."""
+        values = np.asarray(values)
+        dtype = values.dtype if values.dtype.kind == "f" else np.float64
+        inverse = 1.0 / self.variance(values)
+        if self.saturation_dn is not None:
+            inverse[values >= self.saturation_dn] = 0
+        return inverse.astype(dtype)
 
 
 def choose_engine(psf, *, boundary="valid", dtype=np.float32, engine="auto", psf_tolerance=0.0):
@@ -601,7 +718,7 @@ def choose_engine(psf, *, boundary="valid", dtype=np.float32, engine="auto", psf
     return "boxes", box_kernel, summary
 
 
-def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="auto", psf_tolerance=0.0):
+def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="auto", psf_tolerance=0.0, noise=None):
     """Build the problem for the fast 1D path or the 2D path; return (problem, finish) with finish(out)."""
     image, float_type = _check_image(image)
     psf = _check_psf(psf, float_type, flux_preserving)
@@ -620,7 +737,7 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="au
         stack = np.ascontiguousarray(oriented).reshape(count * rows, cols)
         axis = _Axis(cols, kernel.size, boundary)
         problem = _Problem(stack, [axis], kernel, boundary, flux_preserving, float_type, workers, initial,
-                           box_kernel=box_kernel)
+                           box_kernel=box_kernel, noise=noise)
 
         def to_planes(array):
             shaped = array.reshape(count, rows, -1)
@@ -639,7 +756,7 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="au
     else:
         axes = [_Axis(planes.shape[1], psf.shape[0], boundary), _Axis(planes.shape[2], psf.shape[1], boundary)]
         problem = _Problem(planes, axes, psf, boundary, flux_preserving, float_type, workers, initial,
-                           box_kernel=box_kernel)
+                           box_kernel=box_kernel, noise=noise)
         problem.image_view = lambda stacked: stacked[(slice(None),) + problem.data_region]
         problem.stack_view = lambda planar: np.pad(planar, [(0, 0)] + [a.pad_widths() for a in axes], mode="edge")
 
@@ -659,7 +776,8 @@ def _check_iterations(num_iter, tol):
 
 
 def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, accelerate=False, tol=None,
-                    flux_preserving=True, initial=None, workers=None, progress=None, engine="auto", psf_tolerance=0.0):
+                    flux_preserving=True, initial=None, workers=None, progress=None, engine="auto", psf_tolerance=0.0,
+                    stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY):
     """Richardson-Lucy deconvolution with edge-safe boundaries and a fast path for 1D motion PSFs.
 
     Parameters
@@ -702,6 +820,16 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
     psf_tolerance : float, optional
         Relative L1 error allowed in writing the PSF as rectangles (default 0, exact); the achieved error is in
         :class:`Restoration` ``parameters['psf_error']``.
+    stop : {'iterations', 'discrepancy'}, optional
+        ``'iterations'`` (default) runs ``num_iter`` (or until ``tol``); ``'discrepancy'`` also stops after the first
+        iteration whose estimate ``x`` fits the data to within the noise, ``sum((y - H x)^2 / var(y)) / M <=
+        discrepancy`` over the M observed pixels (Morozov's discrepancy principle), before Richardson-Lucy starts
+        to fit the noise; it needs ``noise``.
+    noise : NoiseModel, optional
+        The sensor's noise, for ``stop='discrepancy'`` (:meth:`NoiseModel.from_sensor` reads a capture's).
+    discrepancy : float, optional
+        Target of ``chi^2 / M`` (default :data:`DEFAULT_DISCREPANCY`, 0.65; 1 is the value the true scene gives,
+        which stops RL early).
 
     Returns
     -------
@@ -734,28 +862,47 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
     """
     return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=clip, accelerate=accelerate, tol=tol,
                             flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress,
-                            engine=engine, psf_tolerance=psf_tolerance)[0]
+                            engine=engine, psf_tolerance=psf_tolerance, stop=stop, noise=noise,
+                            discrepancy=discrepancy)[0]
+
+
+def _check_stop(stop, noise, discrepancy):
+    if stop not in STOPS:
+        raise ValueError(f"unknown stop {stop!r}; choose one of {', '.join(STOPS)}")
+    if stop == "iterations":
+        return None
+    if not isinstance(noise, NoiseModel):
+        raise ValueError("stop='discrepancy' needs noise=NoiseModel(...) (the sensor's gain, read noise and bias; "
+                         "NoiseModel.from_sensor reads a capture's sidecar)")
+    if not (discrepancy > 0 and math.isfinite(discrepancy)):
+        raise ValueError(f"discrepancy must be a positive number, got {discrepancy!r}")
+    return noise
 
 
 def _richardson_lucy(image, psf, num_iter, *, boundary, clip, accelerate, tol, flux_preserving, initial, workers,
-                     progress, tv_weight=0.0, engine="auto", psf_tolerance=0.0):
+                     progress, tv_weight=0.0, engine="auto", psf_tolerance=0.0, stop="iterations", noise=None,
+                     discrepancy=DEFAULT_DISCREPANCY):
     """:func:`richardson_lucy` (or, with ``tv_weight``, its TV form).
 
-    Returns ``(estimate, iterations, relative_change, engine)`` with ``engine`` = ``(name, reason, psf_error)``.
+    Returns ``(estimate, iterations, relative_change, engine, fit)`` with ``engine`` = ``(name, reason,
+    psf_error)`` and ``fit`` the last ``chi^2 / M`` (None unless ``stop='discrepancy'``).
     """
     _check_boundary(boundary)
     num_iter = _check_iterations(num_iter, tol)
-    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial, engine, psf_tolerance)
+    noise = _check_stop(stop, noise, discrepancy)
+    problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial, engine, psf_tolerance,
+                               noise)
     if np.any(problem.data < 0):
         raise ValueError("image has negative values; Richardson-Lucy needs non-negative (e.g. dark-subtracted "
                          "and clipped) data")
-    iterations, change = _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=tv_weight)
-    problem.data = problem.ratio = None
+    iterations, change, fit = _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=tv_weight,
+                                       discrepancy=None if noise is None else discrepancy)
+    problem.data = problem.ratio = problem.inverse_variance = None
     problem.previous = problem.gradient = None
     result = finish(problem.estimate)
     if clip:
         np.minimum(result, 1, out=result)
-    return result, iterations, change, problem.engine
+    return result, iterations, change, problem.engine, fit
 
 
 def richardson_lucy_reference(image, psf, num_iter):
@@ -806,7 +953,7 @@ def richardson_lucy_reference(image, psf, num_iter):
 
 def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundary="valid", tol=None,
                        flux_preserving=True, initial=None, workers=None, progress=None, engine="auto",
-                       psf_tolerance=0.0):
+                       psf_tolerance=0.0, stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY):
     """Total-variation regularised Richardson-Lucy (Dey et al. 2006): edge-preserving, less noise.
 
     Each multiplicative update is divided by ``1 - regularization * div(grad x / |grad x|)`` (the
@@ -815,7 +962,8 @@ def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundar
 
     Parameters
     ----------
-    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress, engine, psf_tolerance
+    image, psf, num_iter, boundary, tol, flux_preserving, initial, workers, progress, engine, psf_tolerance, stop, \
+    noise, discrepancy
         As in :func:`richardson_lucy`.
     regularization : float, optional
         TV weight lambda (default 0.002, the order Dey et al. use for data in [0, 1]); 0 gives
@@ -836,7 +984,8 @@ def richardson_lucy_tv(image, psf, num_iter=30, *, regularization=0.002, boundar
         raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
     return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=False, accelerate=False, tol=tol,
                             flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress,
-                            tv_weight=regularization, engine=engine, psf_tolerance=psf_tolerance)[0]
+                            tv_weight=regularization, engine=engine, psf_tolerance=psf_tolerance, stop=stop,
+                            noise=noise, discrepancy=discrepancy)[0]
 
 
 def wiener(image, psf, balance=0.01, *, boundary="reflect", flux_preserving=True, workers=None):
@@ -916,7 +1065,7 @@ class Restoration:
 
 def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerate=False, tol=None, balance=0.01,
                regularization=0.002, flux_preserving=True, workers=None, progress=None, engine="auto",
-               psf_tolerance=0.0):
+               psf_tolerance=0.0, stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY):
     """Deconvolve with one of :data:`METHODS` and say how it went.
 
     Parameters
@@ -948,6 +1097,9 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
     engine, psf_tolerance : optional
         Blur evaluation of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters`` records the engine used, why,
         and the PSF's L1 error in rectangles.
+    stop, noise, discrepancy : optional
+        Stopping rule of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters['discrepancy']`` is the last
+        ``chi^2 / M`` when it is ``'discrepancy'``.
 
     Returns
     -------
@@ -956,8 +1108,8 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if method == "wiener":
-        if accelerate or tol is not None:
-            raise ValueError("accelerate and tol are options of the iterative methods, not of 'wiener'")
+        if accelerate or tol is not None or stop != "iterations":
+            raise ValueError("accelerate, tol and stop are options of the iterative methods, not of 'wiener'")
         boundary = "reflect" if boundary is None else boundary
         result = wiener(image, psf, balance, boundary=boundary, flux_preserving=flux_preserving, workers=workers)
         return Restoration(result, method, None, None, {"boundary": boundary, "balance": balance})
@@ -967,11 +1119,14 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
             raise ValueError("accelerate is an option of 'rl' only")
         if not (0 <= regularization < 0.5):
             raise ValueError(f"regularization must be in [0, 0.5), got {regularization!r}")
-    result, iterations, change, (engine_used, reason, psf_error) = _richardson_lucy(
+    result, iterations, change, (engine_used, reason, psf_error), fit = _richardson_lucy(
         image, psf, num_iter, boundary=boundary, clip=False, accelerate=accelerate, tol=tol,
         flux_preserving=flux_preserving, initial=None, workers=workers, progress=progress,
-        tv_weight=regularization if method == "tv" else 0.0, engine=engine, psf_tolerance=psf_tolerance)
+        tv_weight=regularization if method == "tv" else 0.0, engine=engine, psf_tolerance=psf_tolerance, stop=stop,
+        noise=noise, discrepancy=discrepancy)
     parameters = {"boundary": boundary, "num_iter": int(num_iter), "tol": tol, "engine": engine_used,
-                  "engine_reason": reason, "psf_error": psf_error}
+                  "engine_reason": reason, "psf_error": psf_error, "stop": stop}
+    if stop == "discrepancy":
+        parameters.update({"discrepancy_target": discrepancy, "discrepancy": fit})
     parameters.update({"accelerate": accelerate} if method == "rl" else {"regularization": regularization})
     return Restoration(result, method, iterations, change, parameters)

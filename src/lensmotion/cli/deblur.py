@@ -46,6 +46,14 @@ def register(subparsers):
                              "for wiener)")
     parser.add_argument("--accelerate", action="store_true", help="Biggs-Andrews acceleration (rl only)")
     parser.add_argument("--tol", type=float, default=None, help="stop when the relative change is below this")
+    parser.add_argument("--stop", choices=("auto", "iterations", "discrepancy"), default="auto",
+                        help="when rl/tv stop: 'discrepancy' once the estimate fits the data to within the sensor's "
+                             "noise (from the input's capture sidecar), before RL fits the noise; 'iterations' after "
+                             "--iterations; 'auto' (default) = discrepancy where the sidecar has the sensor's noise, "
+                             "else iterations")
+    parser.add_argument("--discrepancy", type=float, default=None, metavar="TARGET",
+                        help="discrepancy target, chi^2 per observed pixel (default 0.65: RL's PSNR peaks below "
+                             "the noise level 1; docs/performance.md)")
     parser.add_argument("--balance", type=float, default=0.01, help="Wiener noise-to-signal ratio (default 0.01)")
     parser.add_argument("--regularization", type=float, default=0.002, help="TV weight (default 0.002)")
     parser.add_argument("--dtype", choices=("float32", "uint16", "uint8"), default=None,
@@ -152,20 +160,53 @@ def resolve_psf(args, input_metadata=None):
     return kernel, description
 
 
-def _deconvolve(args, image, psf, progress):
+def stopping_rule(args, metadata):
+    """``(stop, noise model or None, why)`` for ``--stop`` and the input's metadata (its capture's sensor)."""
+    from lensmotion.restoration import NoiseModel
+
+    sensor = metadata.get("sensor") if isinstance(metadata, dict) else None
+    noisy_capture = isinstance(sensor, dict) and metadata.get("noise", True) is not False
+    if args.method == "wiener" or args.stop == "iterations":
+        return "iterations", None, "asked for" if args.stop == "iterations" else "wiener is not iterative"
+    if not noisy_capture:
+        if args.stop == "discrepancy":
+            raise CliError("--stop discrepancy needs the sensor's noise model, and the input has none: it comes from "
+                           "the sidecar of a lensmotion capture with noise (sensor gain, read noise and bias)")
+        return "iterations", None, "the input's sidecar has no sensor noise model"
+    if args.discrepancy is None:
+        from lensmotion.restoration import DEFAULT_DISCREPANCY
+
+        args.discrepancy = DEFAULT_DISCREPANCY
+    if not (args.discrepancy > 0):
+        raise CliError(f"--discrepancy must be positive, got {args.discrepancy}")
+    try:
+        noise = NoiseModel.from_sensor(sensor)
+    except ValueError as error:
+        raise CliError(f"the input's sidecar has a bad sensor noise model: {error}") from None
+    return "discrepancy", noise, "the input's sidecar has the sensor's noise model"
+
+
+def _deconvolve(args, image, psf, progress, metadata):
     from lensmotion import restoration
 
     if args.method != "wiener" and args.iterations < 1:
         raise CliError(f"--iterations must be >= 1, got {args.iterations}")
     if args.method != "rl" and args.accelerate:
         raise CliError("--accelerate goes with --method rl")
+    if args.method == "wiener" and args.stop == "discrepancy":
+        raise CliError("--stop discrepancy goes with --method rl or tv")
+    stop, noise, why = stopping_rule(args, metadata)
     run = restoration.deconvolve(image, psf, args.method, num_iter=args.iterations, boundary=args.boundary,
                                  accelerate=args.accelerate, tol=args.tol if args.method != "wiener" else None,
-                                 balance=args.balance, regularization=args.regularization, progress=progress)
+                                 balance=args.balance, regularization=args.regularization, progress=progress,
+                                 stop=stop, noise=noise, **({"discrepancy": args.discrepancy} if noise else {}))
     if args.method == "wiener":
         return run.image, {"balance": args.balance}
     details = {"iterations_requested": args.iterations, "iterations": run.iterations,
-               "relative_change": run.relative_change}
+               "relative_change": run.relative_change, "stop": stop, "stop_reason": why,
+               "engine": run.parameters["engine"], "engine_reason": run.parameters["engine_reason"]}
+    if stop == "discrepancy":
+        details.update({"discrepancy_target": args.discrepancy, "discrepancy": run.parameters["discrepancy"]})
     details.update({"accelerate": args.accelerate} if args.method == "rl" else {"regularization": args.regularization})
     return run.image, details
 
@@ -196,7 +237,7 @@ def run(args):
     start = time.perf_counter()
     with tqdm(total=args.iterations if args.method != "wiener" else 1, desc="deblur", unit="it",
               file=sys.stderr, disable=None) as bar:
-        result, details = _deconvolve(args, image, psf, lambda done, total: bar.update(1))
+        result, details = _deconvolve(args, image, psf, lambda done, total: bar.update(1), input_metadata)
         bar.n = bar.total
         bar.refresh()
     elapsed_s = time.perf_counter() - start
@@ -210,6 +251,9 @@ def run(args):
     else:
         done = details.get("iterations")
         steps = f", {done} iterations" if done is not None else ""
+        if details.get("stop") == "discrepancy":
+            steps += f", stopped by discrepancy {details['discrepancy']:.3g}" if done < args.iterations else \
+                f", discrepancy {details['discrepancy']:.3g} still above {args.discrepancy:g}"
         print(f"wrote {args.out} ({args.method}{steps}, PSF {psf_description['source']} "
               f"{'x'.join(map(str, psf_description['shape']))}, {elapsed_s:.2f} s)")
     return 0
