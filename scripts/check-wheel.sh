@@ -24,5 +24,11 @@ lm="$scratch/venv/bin/lensmotion"
 import importlib.util, lensmotion
 assert importlib.util.find_spec("distributed") is None, "Dask is an extra, not a dependency"
 assert importlib.util.find_spec("yaml") is None, "pyyaml is an extra, not a dependency"
+import numpy as np
+from lensmotion import native_rl
+from lensmotion.restoration import deconvolve
+assert native_rl.available(), "the wheel lacks the native deblurring library"
+blurred = np.random.default_rng(0).random((40, 60)).astype(np.float32) + 0.1
+assert deconvolve(blurred, np.ones((5, 5)), num_iter=3).parameters["engine"] == "boxes"
 print("check-wheel: lensmotion", lensmotion.__version__, "runs from", lensmotion.__file__)
 PY

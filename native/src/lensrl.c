@@ -28,6 +28,7 @@ typedef struct {
     int32_t dy1;
     int32_t first; /* index into the sorted rectangle order */
     int32_t count;
+    int32_t taps_only; /* one row high and every rectangle one pixel wide: no column sum, no running sum */
 } lensrl_group;
 
 typedef struct {
@@ -80,6 +81,12 @@ static int32_t work_init(lensrl_work *work, int32_t cols, int32_t n_rects, const
             if (rects[4 * r] == work->groups[g].dy0 && rects[4 * r + 1] == work->groups[g].dy1) work->order[k++] = r;
         }
         placed = k;
+        int32_t taps_only = work->groups[g].dy1 - work->groups[g].dy0 == 1;
+        for (int32_t j = work->groups[g].first; j < placed; j++) {
+            const int32_t *rect = rects + 4 * work->order[j];
+            if (rect[3] - rect[2] != 1) taps_only = 0;
+        }
+        work->groups[g].taps_only = taps_only;
     }
     work->margin = margin;
     work->stride = (int64_t)cols + 2 * (int64_t)margin + 8;
@@ -143,6 +150,10 @@ LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict r
 LENSRL_INLINE void add_box(double *restrict blurred, const double *restrict high, const double *restrict low,
                            int32_t cols, double weight) {
     for (int32_t x = 0; x < cols; x++) blurred[x] += weight * (high[x] - low[x]);
+}
+
+LENSRL_INLINE void add_float_tap(double *restrict blurred, const float *restrict tap, int32_t count, double weight) {
+    for (int32_t x = 0; x < count; x++) blurred[x] += weight * (double)tap[x];
 }
 
 LENSRL_INLINE void add_tap(double *restrict blurred, const double *restrict tap, int32_t cols, double weight) {
@@ -238,6 +249,20 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
         memset(blurred, 0, (size_t)cols * sizeof *blurred);
         for (int32_t g = 0; g < work->n_groups; g++) {
             const lensrl_group *group = work->groups + g;
+            if (group->taps_only) {
+                /* One row, one-pixel-wide rectangles: weighted taps read straight from the input row. */
+                int32_t source = y + group->dy0;
+                if (source < 0 || source >= step->rows) continue;
+                const float *row = step->in + (int64_t)source * step->in_pitch;
+                for (int32_t k = 0; k < group->count; k++) {
+                    int32_t r = work->order[group->first + k];
+                    int32_t dx = step->rects[4 * r + 2];
+                    int32_t lo = dx < 0 ? -dx : 0;
+                    int32_t hi = dx > 0 ? cols - dx : cols;
+                    if (hi > lo) add_float_tap(blurred + lo, row + lo + dx, hi - lo, (double)step->weights[r]);
+                }
+                continue;
+            }
             double *column = work->column_sums + (int64_t)g * work->stride + margin;
             if (group->dy1 - group->dy0 <= 2 || (y - row_start) % LENSRL_RESUM_ROWS == 0) {
                 column_sum_fresh(column, step->in, step->in_pitch, step->rows, cols, y, group);

@@ -51,6 +51,11 @@ class BoxKernel:
         The blur ``H x`` (``adjoint=False``) is ``sum_r w_r sum_{dy, dx in rect} x[y + dy, x + dx]``; its adjoint
         ``H^T`` flips the offsets.
 
+        Parameters
+        ----------
+        adjoint : bool, optional
+            The offsets of ``H^T`` instead of ``H``.
+
         Returns
         -------
         (R, 4) ndarray of int32
@@ -70,7 +75,8 @@ class BoxKernel:
 
         Each distinct vertical extent costs its running column sum (its height in reads when at most 2 rows,
         else 2) and a running sum along the row (2) if any of its rectangles is wider than one pixel; each
-        rectangle then costs 1 (one pixel wide) or 2 reads.
+        rectangle then costs 1 (one pixel wide) or 2 reads. An extent one row high whose rectangles are all one
+        pixel wide reads its taps straight from the image: 1 a rectangle, nothing else.
         """
         cost = 0.0
         extents = {}
@@ -78,6 +84,9 @@ class BoxKernel:
             extents.setdefault((int(r0), int(r1)), []).append(int(c1 - c0))
         for (r0, r1), widths in extents.items():
             height = r1 - r0
+            if height == 1 and all(width == 1 for width in widths):
+                cost += len(widths)
+                continue
             cost += height if height <= 2 else 2
             cost += 2 if any(width > 1 for width in widths) else 0
             cost += sum(1 if width == 1 else 2 for width in widths)

@@ -80,10 +80,11 @@ DEFAULT_DISCREPANCY = 0.65
 #: How the blur is evaluated: chosen per problem, FFTs, or running sums over the PSF's rectangles (native).
 ENGINES = ("auto", "fft", "boxes")
 #: Largest running-sum cost (reads per pixel per blur, :meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) for which
-#: ``engine='auto'`` prefers the rectangles to FFTs. Measured on the 2-core development machine at 3248x4872: one
-#: native blur costs about 6 ms per unit of cost on one core against about 45 ms for a 2D FFT round trip
-#: (benchmarks/suite.py, docs/performance.md); the margin keeps the choice on the safe side of noise.
-_BOX_COST_LIMIT = {1: 8.0, 2: 24.0}
+#: ``engine='auto'`` prefers the rectangles to FFTs, for 1D and 2D PSFs. Measured on the 2-core development machine
+#: at 3248x4872 (float32, 2 threads, ms per iteration): the running sums took 33 ms at cost 5, and about 2.3 ms (1D)
+#: or 3.4 ms (2D) more per unit of cost; the FFT path took 61-74 ms (1D, row FFTs) and 252-286 ms (2D). The
+#: break-even lies near cost 25 (1D) and 75 (2D); the limits stay below it.
+_BOX_COST_LIMIT = {1: 20.0, 2: 64.0}
 
 #: Rows per block of the 1D fast path: 16 rows of about 5000 floats keep the block's real and
 #: complex buffers (about 0.6 MB) inside a Zen 4 core's 1 MB L2 cache.
