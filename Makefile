@@ -57,7 +57,7 @@ wheel: venv
 	bash scripts/check-wheel.sh dist/*.whl
 
 bench: install
-	$(PY) benchmarks/bench_richardson_lucy.py
+	$(PY) benchmarks/suite.py
 
 clean:
 	rm -rf build dist $(VENV) $(OUT)

@@ -133,3 +133,15 @@ def test_head_background_keeps_its_level_and_names_its_source():
     assert source.startswith("brick_wall") and "skimage.data.gravel" in source
     np.testing.assert_array_equal(scene.background, head_scene((240, 360), background_level=0.3,
                                                                bar_level=0.9).background)
+
+
+@pytest.mark.parametrize("centre_rc, semi_axes_rc", [((120, 200), (60, 45)), ((5, -3), (10, 20)),
+                                                     ((39.5, 59), (30, 3)), ((-50, 10), (5, 5))])
+def test_ellipse_matte_on_its_bounding_box_equals_the_full_grid_formula(centre_rc, semi_axes_rc):
+    from lensmotion.scenes import _ellipse_matte
+
+    shape = (240, 400)
+    rows, cols = np.indices(shape, dtype=np.float64)
+    radius = np.hypot((rows - centre_rc[0]) / semi_axes_rc[0], (cols - centre_rc[1]) / semi_axes_rc[1])
+    expected = np.clip(0.5 + (1.0 - radius) * min(semi_axes_rc) / 3.0, 0.0, 1.0)
+    np.testing.assert_array_equal(_ellipse_matte(shape, centre_rc, semi_axes_rc), expected)

@@ -283,10 +283,27 @@ def bar_scene(shape=(256, 512), *, bar_width_px=None, bar_height_fraction=0.6, b
 
 
 def _ellipse_matte(shape, centre_rc, semi_axes_rc, edge_px=1.5):
-    rows, cols = np.indices(shape, dtype=np.float64)
+    """Soft elliptical matte: 1 inside, 0 outside, a linear edge ``2 edge_px`` wide (float64, ``shape``).
+
+    Evaluated only on the ellipse's bounding box grown by the edge (outside it the matte is exactly 0), on open
+    grids, so a full-sensor matte costs the head's area, not the frame's.
+    """
+    matte = np.zeros(shape)
+    reach = 1.0 + edge_px / min(semi_axes_rc)
+    box = []
+    for axis in range(2):
+        low = max(0, int(np.floor(centre_rc[axis] - semi_axes_rc[axis] * reach)) - 1)
+        high = min(shape[axis], int(np.ceil(centre_rc[axis] + semi_axes_rc[axis] * reach)) + 2)
+        box.append((low, high))
+    (r0, r1), (c0, c1) = box
+    if r0 >= r1 or c0 >= c1:
+        return matte
+    rows = np.arange(r0, r1, dtype=np.float64)[:, np.newaxis]
+    cols = np.arange(c0, c1, dtype=np.float64)[np.newaxis, :]
     radius = np.hypot((rows - centre_rc[0]) / semi_axes_rc[0], (cols - centre_rc[1]) / semi_axes_rc[1])
     distance_px = (1.0 - radius) * min(semi_axes_rc)
-    return np.clip(0.5 + distance_px / (2.0 * edge_px), 0.0, 1.0)
+    matte[r0:r1, c0:c1] = np.clip(0.5 + distance_px / (2.0 * edge_px), 0.0, 1.0)
+    return matte
 
 
 #: Seed of the built-in brick wall (each brick's albedo and grain crop): the head scene is the same on every call.
