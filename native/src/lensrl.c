@@ -39,7 +39,7 @@ typedef struct {
     int64_t stride;     /* length of one margin-padded row buffer */
     double *column_sums; /* n_groups padded rows: sum over the group's dy of in[y + dy][x] */
     double *prefix;      /* one padded row: running sum of a column-sum row */
-    double *blurred;     /* one row: the blur b */
+    float *blurred;      /* one row: the blur b */
     float *correction;   /* one row: the multiplicative correction of the update */
 } lensrl_work;
 
@@ -92,7 +92,7 @@ static int32_t work_init(lensrl_work *work, int32_t cols, int32_t n_rects, const
     work->stride = (int64_t)cols + 2 * (int64_t)margin + 8;
     work->column_sums = calloc((size_t)(work->stride * work->n_groups), sizeof(double));
     work->prefix = calloc((size_t)work->stride, sizeof(double));
-    work->blurred = calloc((size_t)cols + 8, sizeof(double));
+    work->blurred = calloc((size_t)cols + 8, sizeof(float));
     work->correction = calloc((size_t)cols + 8, sizeof(float));
     if (work->column_sums == NULL || work->prefix == NULL || work->blurred == NULL || work->correction == NULL)
         return LENSRL_NO_MEMORY;
@@ -100,8 +100,12 @@ static int32_t work_init(lensrl_work *work, int32_t cols, int32_t n_rects, const
 }
 
 /* sum += sign * in_row (one image row, float to double). */
-LENSRL_INLINE void add_row(double *restrict sum, const float *restrict row, int32_t cols, double sign) {
-    for (int32_t x = 0; x < cols; x++) sum[x] += sign * (double)row[x];
+LENSRL_INLINE void add_row(double *restrict sum, const float *restrict row, int32_t cols) {
+    for (int32_t x = 0; x < cols; x++) sum[x] += (double)row[x];
+}
+
+LENSRL_INLINE void subtract_row(double *restrict sum, const float *restrict row, int32_t cols) {
+    for (int32_t x = 0; x < cols; x++) sum[x] -= (double)row[x];
 }
 
 /* The column sum of a group at row y from scratch: sum over dy0 <= dy < dy1 of in[y + dy] (rows inside only). */
@@ -115,7 +119,7 @@ LENSRL_INLINE void column_sum_fresh(double *restrict sum, const float *in, int64
     memset(sum, 0, (size_t)cols * sizeof *sum);
     for (int32_t dy = group->dy0; dy < group->dy1; dy++) {
         int32_t source = y + dy;
-        if (source >= 0 && source < rows) add_row(sum, in + (int64_t)source * in_pitch, cols, 1.0);
+        if (source >= 0 && source < rows) add_row(sum, in + (int64_t)source * in_pitch, cols);
     }
 }
 
@@ -147,37 +151,37 @@ LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict r
     for (int32_t i = cols + 1; i <= cols + margin; i++) prefix[i] = prefix[cols];
 }
 
-LENSRL_INLINE void add_box(double *restrict blurred, const double *restrict high, const double *restrict low,
-                           int32_t cols, double weight) {
-    for (int32_t x = 0; x < cols; x++) blurred[x] += weight * (high[x] - low[x]);
+LENSRL_INLINE void add_box(float *restrict blurred, const double *restrict high, const double *restrict low,
+                           int32_t cols, float weight) {
+    for (int32_t x = 0; x < cols; x++) blurred[x] += weight * (float)(high[x] - low[x]);
 }
 
-LENSRL_INLINE void add_float_tap(double *restrict blurred, const float *restrict tap, int32_t count, double weight) {
-    for (int32_t x = 0; x < count; x++) blurred[x] += weight * (double)tap[x];
+LENSRL_INLINE void add_column_tap(float *restrict blurred, const double *restrict tap, int32_t cols, float weight) {
+    for (int32_t x = 0; x < cols; x++) blurred[x] += weight * (float)tap[x];
 }
 
-LENSRL_INLINE void add_tap(double *restrict blurred, const double *restrict tap, int32_t cols, double weight) {
+LENSRL_INLINE void add_tap(float *restrict blurred, const float *restrict tap, int32_t cols, float weight) {
     for (int32_t x = 0; x < cols; x++) blurred[x] += weight * tap[x];
 }
 
 /* Over one row of the data region: sum of (data - b)^2 * inverse_variance (the discrepancy's chi-square). */
-LENSRL_INLINE double chi_square(const double *restrict blurred, const float *restrict data,
+LENSRL_INLINE double chi_square(const float *restrict blurred, const float *restrict data,
                                 const float *restrict inverse_variance, int32_t count) {
     double total = 0.0;
 #pragma omp simd reduction(+ : total)
     for (int32_t x = 0; x < count; x++) {
-        double residual = (double)data[x] - blurred[x];
+        double residual = (double)data[x] - (double)blurred[x];
         total += residual * residual * (double)inverse_variance[x];
     }
     return total;
 }
 
 /* out = data / max(b, eps) on columns [col0, col1), 0 elsewhere (three loops, so that each vectorises). */
-LENSRL_INLINE void write_ratio(float *restrict out, const double *restrict blurred, const float *restrict data,
+LENSRL_INLINE void write_ratio(float *restrict out, const float *restrict blurred, const float *restrict data,
                                int32_t col0, int32_t col1, int32_t cols, float eps) {
     for (int32_t x = 0; x < col0; x++) out[x] = 0.0f;
     for (int32_t x = col0; x < col1; x++) {
-        float b = (float)blurred[x];
+        float b = blurred[x];
         out[x] = data[x] / (b > eps ? b : eps);
     }
     for (int32_t x = col1 > col0 ? col1 : col0; x < cols; x++) out[x] = 0.0f;
@@ -242,7 +246,7 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
                          double *sums) {
     const int32_t cols = step->cols;
     const int32_t margin = work->margin;
-    double *blurred = work->blurred;
+    float *blurred = work->blurred;
     double *prefix = work->prefix + margin;
     double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0;
     for (int32_t y = row_start; y < row_stop; y++) {
@@ -259,7 +263,7 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
                     int32_t dx = step->rects[4 * r + 2];
                     int32_t lo = dx < 0 ? -dx : 0;
                     int32_t hi = dx > 0 ? cols - dx : cols;
-                    if (hi > lo) add_float_tap(blurred + lo, row + lo + dx, hi - lo, (double)step->weights[r]);
+                    if (hi > lo) add_tap(blurred + lo, row + lo + dx, hi - lo, step->weights[r]);
                 }
                 continue;
             }
@@ -270,9 +274,9 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
                 int32_t entering = y + group->dy1 - 1;
                 int32_t leaving = y - 1 + group->dy0;
                 if (entering >= 0 && entering < step->rows)
-                    add_row(column, step->in + (int64_t)entering * step->in_pitch, cols, 1.0);
+                    add_row(column, step->in + (int64_t)entering * step->in_pitch, cols);
                 if (leaving >= 0 && leaving < step->rows)
-                    add_row(column, step->in + (int64_t)leaving * step->in_pitch, cols, -1.0);
+                    subtract_row(column, step->in + (int64_t)leaving * step->in_pitch, cols);
             }
             int32_t need_prefix = 0;
             for (int32_t k = 0; k < group->count; k++) {
@@ -283,9 +287,9 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
             for (int32_t k = 0; k < group->count; k++) {
                 int32_t r = work->order[group->first + k];
                 const int32_t *rect = step->rects + 4 * r;
-                double weight = (double)step->weights[r];
+                float weight = step->weights[r];
                 if (rect[3] - rect[2] == 1) {
-                    add_tap(blurred, column + rect[2], cols, weight);
+                    add_column_tap(blurred, column + rect[2], cols, weight);
                 } else {
                     add_box(blurred, prefix + rect[3], prefix + rect[2], cols, weight);
                 }
@@ -296,7 +300,7 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
         const int inside_rows = y >= step->region[0] && y < step->region[1];
         const int32_t col0 = step->region[2], col1 = step->region[3];
         if (step->mode == LENSRL_BLUR) {
-            for (int32_t x = 0; x < cols; x++) out[x] = (float)blurred[x];
+            memcpy(out, blurred, (size_t)cols * sizeof *out);
         } else if (step->mode == LENSRL_RATIO) {
             write_ratio(out, blurred, step->data + aux, inside_rows ? col0 : cols, inside_rows ? col1 : cols, cols,
                         step->eps);
@@ -308,7 +312,7 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
             const float *factor = step->factor ? step->factor + aux : NULL;
             float *gradient = step->gradient ? step->gradient + aux : NULL;
             float *correction = work->correction;
-            for (int32_t x = 0; x < cols; x++) correction[x] = (float)blurred[x];
+            memcpy(correction, blurred, (size_t)cols * sizeof *correction);
             if (inverse_norm)
                 for (int32_t x = 0; x < cols; x++) correction[x] *= inverse_norm[x];
             if (factor)
