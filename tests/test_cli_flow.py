@@ -163,11 +163,16 @@ def test_a_poor_fit_is_refused_and_never_preferred(pair, capsys, tmp_path):
     assert [row["id"] for row in json.loads(out)["calibrations"]] == [good["stored_id"]]
 
 
-def test_calibrate_db_in_a_missing_folder_is_refused(pair, capsys, tmp_path):
+def test_calibrate_db_in_a_missing_folder_is_refused(pair, capsys, tmp_path, monkeypatch):
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
     status, _, err = run(capsys, "calibrate", "--reference", pair / "ref.tif", "--capture", pair / "cap.tif",
                          "--db", tmp_path / "nodir" / "cal.sqlite")
     assert status == 2 and "folder" in err and "does not exist" in err
     assert not (tmp_path / "nodir").exists(), "like --out and --save, --db never creates folders"
+    kept = list(work.glob("cal.unstored-*.json"))
+    assert len(kept) == 1 and kept[0].name in err, "the fit that could not be stored is kept in the working folder"
 
 
 def test_a_colour_background_captures_like_its_greyscale_twin(pair, capsys, tmp_path):
