@@ -26,15 +26,11 @@ latches: send ``heartbeat`` frames during long programs.
 from __future__ import annotations
 
 import ctypes
-import importlib.resources
-import os
-import sys
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from lensmotion import protocol
+from lensmotion import native_library, protocol
 
 __all__ = [
     "ABI_VERSION",
@@ -178,14 +174,6 @@ class AxisConfig(NamedTuple):
     max_error_ticks: int
 
 
-def _library_names():
-    if sys.platform == "win32":
-        return ("lensfw_host.dll",)
-    if sys.platform == "darwin":
-        return ("liblensfw_host.dylib", "liblensfw_host.so")
-    return ("liblensfw_host.so",)
-
-
 def library_path():
     """Path of the host library: ``$LENSMOTION_FIRMWARE_LIB``, else the copy installed in the package.
 
@@ -194,22 +182,17 @@ def library_path():
     FirmwareUnavailableError
         If the environment variable names a missing file, or no library is installed.
     """
-    override = os.environ.get("LENSMOTION_FIRMWARE_LIB")
-    if override:
-        path = Path(override)
-        if not path.is_file():
-            raise FirmwareUnavailableError(f"LENSMOTION_FIRMWARE_LIB={override!r} is not a file")
-        return path
-    package = importlib.resources.files("lensmotion")
-    for name in _library_names():
-        candidate = package / name
-        if candidate.is_file():
-            return Path(str(candidate))
-    raise FirmwareUnavailableError(
-        "firmware host library not found: install lensmotion with `make install` (builds it with CMake), or "
-        "build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
-        "LENSMOTION_FIRMWARE_LIB=build/firmware-host/firmware/liblensfw_host.so"
-    )
+    try:
+        path = native_library.locate("lensfw_host", "LENSMOTION_FIRMWARE_LIB")
+    except FileNotFoundError as error:
+        raise FirmwareUnavailableError(str(error)) from None
+    if path is None:
+        raise FirmwareUnavailableError(
+            "firmware host library not found: install lensmotion with `make install` (builds it with CMake), or "
+            "build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
+            "LENSMOTION_FIRMWARE_LIB=build/firmware-host/firmware/liblensfw_host.so"
+        )
+    return path
 
 
 _LIBRARY = None

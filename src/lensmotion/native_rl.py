@@ -8,12 +8,11 @@ turns the absence into an error (CI sets it, so a broken build cannot pass as a 
 from __future__ import annotations
 
 import ctypes
-import importlib.resources
 import os
-import sys
-from pathlib import Path
 
 import numpy as np
+
+from lensmotion import native_library
 
 __all__ = ["ABI_VERSION", "NativeUnavailableError", "available", "box_step", "extrapolate", "BLUR", "RATIO", "UPDATE"]
 
@@ -29,23 +28,16 @@ class NativeUnavailableError(RuntimeError):
 
 
 def _library_path():
-    override = os.environ.get("LENSMOTION_RL_LIB")
-    if override:
-        path = Path(override)
-        if not path.is_file():
-            raise NativeUnavailableError(f"LENSMOTION_RL_LIB={override!r} is not a file")
-        return path
-    names = {"win32": ("lensrl.dll",), "darwin": ("liblensrl.dylib", "liblensrl.so")}.get(sys.platform,
-                                                                                          ("liblensrl.so",))
-    package = importlib.resources.files("lensmotion")
-    for name in names:
-        candidate = package / name
-        if candidate.is_file():
-            return Path(str(candidate))
-    raise NativeUnavailableError(
-        "native deblurring library not found: install lensmotion with `make install` (builds it with CMake), or "
-        "build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
-        "LENSMOTION_RL_LIB=build/firmware-host/native/liblensrl.so")
+    try:
+        path = native_library.locate("lensrl", "LENSMOTION_RL_LIB")
+    except FileNotFoundError as error:
+        raise NativeUnavailableError(str(error)) from None
+    if path is None:
+        raise NativeUnavailableError(
+            "native deblurring library not found: install lensmotion with `make install` (builds it with CMake), "
+            "or build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
+            "LENSMOTION_RL_LIB=build/firmware-host/native/liblensrl.so")
+    return path
 
 
 _LIBRARY = None
