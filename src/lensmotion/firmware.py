@@ -182,17 +182,8 @@ def library_path():
     FirmwareUnavailableError
         If the environment variable names a missing file, or no library is installed.
     """
-    try:
-        path = native_library.locate("lensfw_host", "LENSMOTION_FIRMWARE_LIB")
-    except FileNotFoundError as error:
-        raise FirmwareUnavailableError(str(error)) from None
-    if path is None:
-        raise FirmwareUnavailableError(
-            "firmware host library not found: install lensmotion with `make install` (builds it with CMake), or "
-            "build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
-            "LENSMOTION_FIRMWARE_LIB=build/firmware-host/firmware/liblensfw_host.so"
-        )
-    return path
+    return native_library.locate("lensfw_host", "LENSMOTION_FIRMWARE_LIB", "firmware host library",
+                                  FirmwareUnavailableError)
 
 
 _LIBRARY = None

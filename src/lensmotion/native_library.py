@@ -19,7 +19,7 @@ def library_file_names(stem):
     return (f"lib{stem}.so",)
 
 
-def locate(stem, variable):
+def locate(stem, variable, what, error):
     """Path of library ``stem``: ``$variable`` if set, else the copy installed in the ``lensmotion`` package.
 
     Parameters
@@ -28,26 +28,33 @@ def locate(stem, variable):
         Library name without prefix and suffix (``"lensfw_host"``, ``"lensrl"``).
     variable : str
         Environment variable that overrides the search.
+    what : str
+        What the library is, for the messages (``"firmware host library"``).
+    error : type
+        Exception raised when it is not found.
 
     Returns
     -------
-    pathlib.Path or None
-        None when the variable is unset and the package holds no copy.
+    pathlib.Path
 
     Raises
     ------
-    FileNotFoundError
-        If the variable names something that is not a file (the message names the variable).
+    error
+        If the variable names something that is not a file, or the variable is unset and the package holds no
+        copy (the message says how to build it and which variable to set).
     """
     override = os.environ.get(variable)
     if override:
         path = Path(override)
         if not path.is_file():
-            raise FileNotFoundError(f"{variable}={override!r} is not a file")
+            raise error(f"{variable}={override!r} is not a file")
         return path
     package = importlib.resources.files("lensmotion")
     for name in library_file_names(stem):
         candidate = package / name
         if candidate.is_file():
             return Path(str(candidate))
-    return None
+    subdirectory = "firmware" if stem == "lensfw_host" else "native"
+    raise error(f"{what} not found: install lensmotion with `make install` (builds it with CMake), or build it with "
+                f"`cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
+                f"{variable}=build/firmware-host/{subdirectory}/{library_file_names(stem)[0]}")

@@ -28,16 +28,7 @@ class NativeUnavailableError(RuntimeError):
 
 
 def _library_path():
-    try:
-        path = native_library.locate("lensrl", "LENSMOTION_RL_LIB")
-    except FileNotFoundError as error:
-        raise NativeUnavailableError(str(error)) from None
-    if path is None:
-        raise NativeUnavailableError(
-            "native deblurring library not found: install lensmotion with `make install` (builds it with CMake), "
-            "or build it with `cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
-            "LENSMOTION_RL_LIB=build/firmware-host/native/liblensrl.so")
-    return path
+    return native_library.locate("lensrl", "LENSMOTION_RL_LIB", "native deblurring library", NativeUnavailableError)
 
 
 _LIBRARY = None
