@@ -200,3 +200,27 @@ def test_an_approximated_psf_reports_its_error_and_stays_close():
     result = deconvolve(blurred, kernel, num_iter=8, engine="boxes", psf_tolerance=0.01)
     assert 0 < result.parameters["psf_error"] <= 0.01
     assert np.abs(result.image - exact).max() <= 0.05 * exact.max()
+
+
+@needs_native
+@pytest.mark.parametrize("kernel", [1 / np.sqrt(np.arange(1, 30))[np.newaxis], np.arange(1, 10.0).reshape(3, 3)])
+@pytest.mark.parametrize("options", [dict(), dict(accelerate=True, tol=1e-9), dict(boundary="reflect"),
+                                     dict(method="tv", regularization=0.01),
+                                     dict(stop="discrepancy", discrepancy=1e-9)])
+def test_fft_engine_pointwise_steps_native_and_numpy_agree(kernel, options, monkeypatch):
+    from lensmotion.restoration import NoiseModel
+
+    blurred = _blurred_scene(kernel, seed=3) * 1000 + 100
+    options = dict(options)
+    method = options.pop("method", "rl")
+    if "stop" in options:
+        options["noise"] = NoiseModel(2.0, 3.0, 100.0)
+    native = deconvolve(blurred, kernel, method, num_iter=8, engine="fft", **options)
+    monkeypatch.setattr(native_rl, "available", lambda: False)
+    plain = deconvolve(blurred, kernel, method, num_iter=8, engine="fft", **options)
+    np.testing.assert_allclose(native.image, plain.image, rtol=0, atol=2e-5 * plain.image.max())
+    for key in ("discrepancy",):
+        if key in plain.parameters:
+            assert native.parameters[key] == pytest.approx(plain.parameters[key], rel=1e-4)
+    if plain.relative_change is not None:
+        assert native.relative_change == pytest.approx(plain.relative_change, rel=1e-3)

@@ -9,7 +9,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature below changes; the Python binding refuses a library of another version. */
-#define LENSRL_ABI_VERSION 1
+#define LENSRL_ABI_VERSION 2
 
 /* What lensrl_box_step writes once the blurred row b = sum_r w_r * box_r(in) is known. */
 enum lensrl_mode {
@@ -54,6 +54,17 @@ int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *
                         int32_t cols, int32_t row_start, int32_t row_stop,
                         int32_t n_rects, const int32_t *rects, const float *weights, const int32_t *region,
                         float eps, int32_t sums_change, double *sums);
+
+/*
+ * The pointwise part of lensrl_box_step for a blur computed elsewhere (the FFT engine): blurred holds, for the rows
+ * [row_start, row_stop), b (mode LENSRL_RATIO: out becomes the ratio, with the chi-square; out may be blurred itself)
+ * or H^T(ratio) (mode LENSRL_UPDATE: out is the estimate, updated with its sums). Arguments otherwise as there.
+ */
+int32_t lensrl_finish_rows(int32_t mode, const float *blurred, int64_t blurred_pitch, float *out, int64_t out_pitch,
+                           const float *data, const float *inverse_variance, const float *inverse_norm,
+                           int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
+                           int32_t cols, int32_t row_start, int32_t row_stop, const int32_t *region, float eps,
+                           int32_t sums_change, double *sums);
 
 /* Biggs-Andrews extrapolation of count values: x <- max(x + alpha (x - previous), 0), previous <- old x. */
 void lensrl_extrapolate(float *estimate, float *previous, int64_t count, float alpha);

@@ -241,6 +241,43 @@ typedef struct {
     int32_t sums_change;
 } lensrl_step;
 
+/* What a pass writes for row y once its blur b (``blurred``) is known: b itself, the ratio with its chi-square, or the
+ * update with its sums (added to sums[0..4]). */
+LENSRL_INLINE void finish_row(const lensrl_step *step, lensrl_work *work, int32_t y, const float *blurred,
+                              double *sums) {
+    const int32_t cols = step->cols;
+    float *out = step->out + (int64_t)y * step->out_pitch;
+    const int64_t aux = (int64_t)y * step->aux_pitch;
+    const int inside_rows = y >= step->region[0] && y < step->region[1];
+    const int32_t col0 = step->region[2], col1 = step->region[3];
+    if (step->mode == LENSRL_BLUR) {
+        memcpy(out, blurred, (size_t)cols * sizeof *out);
+    } else if (step->mode == LENSRL_RATIO) {
+        if (step->inverse_variance && inside_rows)
+            sums[4] += chi_square(blurred + col0, step->data + aux + col0, step->inverse_variance + aux + col0,
+                                  col1 - col0);
+        write_ratio(out, blurred, step->data + aux, inside_rows ? col0 : cols, inside_rows ? col1 : cols, cols,
+                    step->eps);
+    } else {
+        const float *inverse_norm = step->inverse_norm ? step->inverse_norm + (int64_t)y * step->norm_pitch : NULL;
+        const float *factor = step->factor ? step->factor + aux : NULL;
+        float *gradient = step->gradient ? step->gradient + aux : NULL;
+        float *correction = work->correction;
+        memcpy(correction, blurred, (size_t)cols * sizeof *correction);
+        if (inverse_norm)
+            for (int32_t x = 0; x < cols; x++) correction[x] *= inverse_norm[x];
+        if (factor)
+            for (int32_t x = 0; x < cols; x++) correction[x] *= factor[x];
+        if (gradient) gradient_sums(gradient, out, correction, cols, &sums[0], &sums[1]);
+        if (step->sums_change && inside_rows)
+            change_sums(out + col0, correction + col0, col1 - col0, &sums[2], &sums[3]);
+        for (int32_t x = 0; x < cols; x++) {
+            float updated = out[x] * correction[x];
+            out[x] = updated > 0.0f ? updated : 0.0f;
+        }
+    }
+}
+
 LENSRL_CLONES
 static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row_start, int32_t row_stop,
                          double *sums) {
@@ -248,7 +285,7 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
     const int32_t margin = work->margin;
     float *blurred = work->blurred;
     double *prefix = work->prefix + margin;
-    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0;
+    double sums_local[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
     for (int32_t y = row_start; y < row_stop; y++) {
         memset(blurred, 0, (size_t)cols * sizeof *blurred);
         for (int32_t g = 0; g < work->n_groups; g++) {
@@ -295,41 +332,9 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
                 }
             }
         }
-        float *out = step->out + (int64_t)y * step->out_pitch;
-        const int64_t aux = (int64_t)y * step->aux_pitch;
-        const int inside_rows = y >= step->region[0] && y < step->region[1];
-        const int32_t col0 = step->region[2], col1 = step->region[3];
-        if (step->mode == LENSRL_BLUR) {
-            memcpy(out, blurred, (size_t)cols * sizeof *out);
-        } else if (step->mode == LENSRL_RATIO) {
-            write_ratio(out, blurred, step->data + aux, inside_rows ? col0 : cols, inside_rows ? col1 : cols, cols,
-                        step->eps);
-            if (step->inverse_variance && inside_rows)
-                s4 += chi_square(blurred + col0, step->data + aux + col0, step->inverse_variance + aux + col0,
-                                 col1 - col0);
-        } else {
-            const float *inverse_norm = step->inverse_norm ? step->inverse_norm + (int64_t)y * step->norm_pitch : NULL;
-            const float *factor = step->factor ? step->factor + aux : NULL;
-            float *gradient = step->gradient ? step->gradient + aux : NULL;
-            float *correction = work->correction;
-            memcpy(correction, blurred, (size_t)cols * sizeof *correction);
-            if (inverse_norm)
-                for (int32_t x = 0; x < cols; x++) correction[x] *= inverse_norm[x];
-            if (factor)
-                for (int32_t x = 0; x < cols; x++) correction[x] *= factor[x];
-            if (gradient) gradient_sums(gradient, out, correction, cols, &s0, &s1);
-            if (step->sums_change && inside_rows) change_sums(out + col0, correction + col0, col1 - col0, &s2, &s3);
-            for (int32_t x = 0; x < cols; x++) {
-                float updated = out[x] * correction[x];
-                out[x] = updated > 0.0f ? updated : 0.0f;
-            }
-        }
+        finish_row(step, work, y, blurred, sums_local);
     }
-    sums[0] += s0;
-    sums[1] += s1;
-    sums[2] += s2;
-    sums[3] += s3;
-    sums[4] += s4;
+    for (int k = 0; k < 5; k++) sums[k] += sums_local[k];
 }
 
 int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *out, int64_t out_pitch,
@@ -361,6 +366,48 @@ int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *
         lensrl_step step = {mode, in, in_pitch, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch, factor, gradient, aux_pitch,
                             rows, cols, rects, weights, region, eps, sums_change};
         process_rows(&step, &work, row_start, row_stop, sums);
+    }
+    work_free(&work);
+    return status;
+}
+
+LENSRL_CLONES
+static void finish_rows(const lensrl_step *step, lensrl_work *work, const float *blurred, int64_t blurred_pitch,
+                        int32_t row_start, int32_t row_stop, double *sums) {
+    double sums_local[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
+    for (int32_t y = row_start; y < row_stop; y++) {
+        /* a copy, so that the output may be the blurred plane itself (the ratio is written in place) */
+        memcpy(work->blurred, blurred + (int64_t)y * blurred_pitch, (size_t)step->cols * sizeof *work->blurred);
+        finish_row(step, work, y, work->blurred, sums_local);
+    }
+    for (int k = 0; k < 5; k++) sums[k] += sums_local[k];
+}
+
+int32_t lensrl_finish_rows(int32_t mode, const float *blurred, int64_t blurred_pitch, float *out, int64_t out_pitch,
+                           const float *data, const float *inverse_variance, const float *inverse_norm,
+                           int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
+                           int32_t cols, int32_t row_start, int32_t row_stop, const int32_t *region, float eps,
+                           int32_t sums_change, double *sums) {
+    if (blurred == NULL || out == NULL || region == NULL || sums == NULL) return LENSRL_BAD_ARGUMENT;
+    if (mode < LENSRL_BLUR || mode > LENSRL_UPDATE || rows < 1 || cols < 1) return LENSRL_BAD_ARGUMENT;
+    if (row_start < 0 || row_stop > rows || row_start >= row_stop) return LENSRL_BAD_ARGUMENT;
+    if (blurred_pitch < cols || out_pitch < cols) return LENSRL_BAD_ARGUMENT;
+    if (mode == LENSRL_RATIO && data == NULL) return LENSRL_BAD_ARGUMENT;
+    if (aux_pitch < cols && (data || inverse_variance || factor || gradient)) return LENSRL_BAD_ARGUMENT;
+    if (inverse_norm != NULL && norm_pitch != 0 && norm_pitch < cols) return LENSRL_BAD_ARGUMENT;
+    if (region[0] < 0 || region[1] > rows || region[0] > region[1] || region[2] < 0 || region[3] > cols ||
+        region[2] > region[3])
+        return LENSRL_BAD_ARGUMENT;
+    lensrl_work work;
+    memset(&work, 0, sizeof work);
+    work.blurred = calloc((size_t)cols + 8, sizeof(float));
+    work.correction = calloc((size_t)cols + 8, sizeof(float));
+    int32_t status = LENSRL_NO_MEMORY;
+    if (work.blurred != NULL && work.correction != NULL) {
+        lensrl_step step = {mode, NULL, 0, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch, factor,
+                            gradient, aux_pitch, rows, cols, NULL, NULL, region, eps, sums_change};
+        finish_rows(&step, &work, blurred, blurred_pitch, row_start, row_stop, sums);
+        status = LENSRL_OK;
     }
     work_free(&work);
     return status;

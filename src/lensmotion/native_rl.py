@@ -14,10 +14,11 @@ import numpy as np
 
 from lensmotion import native_library
 
-__all__ = ["ABI_VERSION", "NativeUnavailableError", "available", "box_step", "extrapolate", "BLUR", "RATIO", "UPDATE"]
+__all__ = ["ABI_VERSION", "NativeUnavailableError", "available", "box_step", "finish_rows", "extrapolate", "BLUR",
+           "RATIO", "UPDATE"]
 
 #: The ABI this binding speaks (``LENSRL_ABI_VERSION`` in native/include/lensrl.h).
-ABI_VERSION = 1
+ABI_VERSION = 2
 #: Modes of :func:`box_step` (``enum lensrl_mode``).
 BLUR, RATIO, UPDATE = 0, 1, 2
 _ERRORS = {-1: "bad argument", -2: "out of memory"}
@@ -59,6 +60,9 @@ def _load():
     lib.lensrl_box_step.restype = i32
     lib.lensrl_box_step.argtypes = [i32, p, i64, p, i64, p, p, p, i64, p, p, i64, i32, i32, i32, i32, i32, p, p, p,
                                     ctypes.c_float, i32, p]
+    lib.lensrl_finish_rows.restype = i32
+    lib.lensrl_finish_rows.argtypes = [i32, p, i64, p, i64, p, p, p, i64, p, p, i64, i32, i32, i32, i32, p,
+                                       ctypes.c_float, i32, p]
     lib.lensrl_extrapolate.restype = None
     lib.lensrl_extrapolate.argtypes = [p, p, i64, ctypes.c_float]
     _LIBRARY = lib
@@ -131,9 +135,7 @@ def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inver
     m, n = source.shape
     start, stop = (0, m) if rows is None else rows
     region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
-    sums = np.zeros(5) if sums is None else sums
-    if sums.shape != (5,) or sums.dtype != np.float64:
-        raise TypeError("sums must be a float64 array of 5 entries")
+    sums = _sums(sums)
     aux = next((a for a in (data, inverse_variance, factor, gradient) if a is not None), None)
     norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
     status = lib.lensrl_box_step(
@@ -143,6 +145,48 @@ def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inver
         int(bool(sums_change)), sums.ctypes.data)
     if status != 0:
         raise ValueError(f"native box step refused its arguments: {_ERRORS.get(status, status)}")
+    return sums
+
+
+def _sums(sums):
+    sums = np.zeros(5) if sums is None else sums
+    if sums.shape != (5,) or sums.dtype != np.float64:
+        raise TypeError("sums must be a float64 array of 5 entries")
+    return sums
+
+
+def finish_rows(mode, blurred, out, *, rows=None, data=None, inverse_variance=None, inverse_norm=None, factor=None,
+                gradient=None, region=None, eps=1e-12, sums_change=False, sums=None):
+    """The pointwise part of :func:`box_step` for a blur computed elsewhere (the FFT engine).
+
+    Parameters
+    ----------
+    mode : int
+        :data:`RATIO` (``blurred`` holds ``H x``; ``out``, which may be ``blurred`` itself, gets the ratio) or
+        :data:`UPDATE` (``blurred`` holds ``H^T(ratio)``; ``out`` is the estimate, updated in place).
+    blurred, out : (M, N) float32 ndarray
+    rows, data, inverse_variance, inverse_norm, factor, gradient, region, eps, sums_change, sums
+        As in :func:`box_step`.
+
+    Returns
+    -------
+    (5,) float64 ndarray
+        ``sums``.
+    """
+    lib = _load()
+    m, n = blurred.shape
+    start, stop = (0, m) if rows is None else rows
+    region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
+    sums = _sums(sums)
+    aux = next((a for a in (data, inverse_variance, factor, gradient) if a is not None), None)
+    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
+    status = lib.lensrl_finish_rows(
+        int(mode), _pointer(blurred), _pitch(blurred), _pointer(out), _pitch(out), _pointer(data),
+        _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient),
+        _pitch(aux), m, n, int(start), int(stop), region.ctypes.data, float(eps), int(bool(sums_change)),
+        sums.ctypes.data)
+    if status != 0:
+        raise ValueError(f"native finishing pass refused its arguments: {_ERRORS.get(status, status)}")
     return sums
 
 

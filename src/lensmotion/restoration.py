@@ -276,6 +276,7 @@ class _Problem:
         self.fft = _Fft(self.grid_shape, 1 if self.one_d else workers)
         self.box_kernel = box_kernel
         self.ratio = None
+        self.native_pointwise = box_kernel is None and float_type == np.float32 and native_rl.available()
 
         if box_kernel is None:
             kernel = _kernel_on_grid(psf, self.axes, float_type)
@@ -396,11 +397,59 @@ def _zero_outside(array, region):
         array[tuple(index)] = 0
 
 
+def _run_worker_native(problem, blocks, alpha, want_change, regularized):
+    """:func:`_run_worker` with the FFTs in ducc0 and every pointwise step in one native call per block and step.
+
+    Each block is a set of rows (1D PSF) or one plane (2D PSF); its arrays are viewed as rows for the native
+    kernel, which writes the ratio (with its chi-square) in place of ``H x`` and updates the estimate from
+    ``H^T(ratio)`` with the Biggs-Andrews and change sums (:func:`lensmotion.native_rl.finish_rows`). The ratio is
+    masked to the data for the masked models only; the change sums always cover the data.
+    """
+    sums = np.zeros(5)
+    largest = max(stop - start for start, stop in blocks)
+    real = np.empty((largest,) + problem.grid_shape, dtype=problem.float_type)
+    spectrum = np.empty(problem.fft.spectrum_shape((largest,)), dtype=problem.complex_type)
+
+    def rows_of(array):
+        return None if array is None else array.reshape(-1, array.shape[-1])
+
+    for start, stop in blocks:
+        block = slice(start, stop)
+        count = stop - start
+        x = problem.estimate[block]
+        out = real[:count]
+        if problem.previous is not None:
+            native_rl.extrapolate(x, problem.previous[block], alpha)
+        flat = rows_of(out)
+        if problem.one_d:
+            region = (0, count, problem.data_region[0].start, problem.data_region[0].stop)
+        else:
+            region = (problem.data_region[0].start, problem.data_region[0].stop, problem.data_region[1].start,
+                      problem.data_region[1].stop)
+        problem.fft.forward(x, spectrum[:count])
+        spectrum[:count] *= problem.transfer
+        problem.fft.inverse(spectrum[:count], out)
+        variance = None if problem.inverse_variance is None else problem.inverse_variance[block]
+        native_rl.finish_rows(native_rl.RATIO, flat, flat, data=rows_of(problem.data[block]),
+                              inverse_variance=rows_of(variance), region=region if problem.masked else None,
+                              eps=_DIVISION_EPS, sums=sums)
+        problem.fft.forward(out, spectrum[:count])
+        spectrum[:count] *= problem.transfer_conj
+        problem.fft.inverse(spectrum[:count], out)
+        native_rl.finish_rows(native_rl.UPDATE, flat, rows_of(x), inverse_norm=problem.inverse_norm,
+                              factor=rows_of(None if regularized is None else regularized[block]),
+                              gradient=rows_of(None if problem.gradient is None else problem.gradient[block]),
+                              region=region, sums_change=want_change, sums=sums)
+    return sums
+
+
 def _run_worker(problem, blocks, alpha, want_change, regularized):
     """Apply one (accelerated) Richardson-Lucy step to ``blocks``; return partial sums."""
     sums = np.zeros(5)
     if not blocks:
         return sums
+    if problem.native_pointwise:
+        return _run_worker_native(problem, blocks, alpha, want_change, regularized)
     largest = max(stop - start for start, stop in blocks)
     real = np.empty((largest,) + problem.grid_shape, dtype=problem.float_type)
     spectrum = np.empty(problem.fft.spectrum_shape((largest,)), dtype=problem.complex_type)
