@@ -30,8 +30,12 @@ def test_exact_decomposition_adds_up_to_the_kernel(kernel):
 
 def test_a_box_is_one_rectangle_and_a_cross_a_few():
     assert len(boxes.decompose(np.ones((15, 15))).weights) == 1
-    # the '+': the horizontal arm split around the centre, the centre, and the vertical arm above and below it
-    assert len(boxes.decompose(cross_kernel(6)).weights) == 5
+    # the '+': the horizontal arm split around the centre, one vertical rectangle through the centre (bridging it),
+    # and the centre's excess over the vertical arm
+    decomposition = boxes.decompose(cross_kernel(6))
+    assert len(decomposition.weights) == 4
+    assert sorted(decomposition.weights) == [1.0, 1.0, 1.0, 9.0]
+    assert len({(r0, r1) for r0, r1, _, _ in decomposition.rects}) == 2  # one row group, one column sum
 
 
 @pytest.mark.parametrize("tolerance", [0.005, 0.02, 0.1])

@@ -207,34 +207,53 @@ def _merge_down(row_pieces, relative_spread):
     """Merge pieces with the same column extent on consecutive rows into taller rectangles.
 
     A run of rows merges while every value lies within ``relative_spread`` of the run's mean (exact equality when
-    ``relative_spread`` is 0); the merged rectangle takes the mean.
+    ``relative_spread`` is 0); the merged rectangle takes the mean. A run also bridges a row whose piece of that
+    extent is brighter, when the row after it continues the run (the vertical arms of a '+' through its centre):
+    the rectangle covers that row too, and the row keeps the excess as a rectangle of its own (exact: the two add up
+    to the piece), so one running column sum serves both arms.
     """
-    open_runs = {}
+    runs = {}
     rects, weights = [], []
 
-    def close(extent, run):
-        start_row, values = run
-        rects.append((start_row, start_row + len(values), extent[0], extent[1]))
-        weights.append(values[0] if relative_spread == 0 else float(np.mean(values)))
+    def weight_of(values):
+        return values[0] if relative_spread == 0 else float(np.mean(values))
 
-    for row_index, pieces in enumerate(row_pieces + [[]]):
+    def fits(values, value):
+        if relative_spread == 0:
+            return all(v == value for v in values)
+        mean = float(np.mean(values + [value]))
+        return all(abs(v - mean) <= relative_spread * mean for v in values + [value])
+
+    def close(extent, run):
+        weight = weight_of(run["values"])
+        rects.append((run["start"], run["stop"], extent[0], extent[1]))
+        weights.append(weight)
+        for row, value in run["bridges"]:
+            rects.append((row, row + 1, extent[0], extent[1]))
+            weights.append(value - weight)
+
+    rows = row_pieces + [[]]
+    for row_index, pieces in enumerate(rows):
+        following = {(a, b): v for a, b, v in rows[row_index + 1]} if row_index + 1 < len(rows) else {}
         seen = set()
         for start, stop, value in pieces:
             extent = (start, stop)
             seen.add(extent)
-            run = open_runs.get(extent)
-            if run is not None:
-                values = run[1] + [value]
-                mean = float(np.mean(values))
-                fits = all(v == value for v in run[1]) if relative_spread == 0 else \
-                    all(abs(v - mean) <= relative_spread * mean for v in values)
-                if fits:
-                    run[1].append(value)
+            run = runs.get(extent)
+            if run is not None and run["stop"] == row_index:
+                if fits(run["values"], value):
+                    run["values"].append(value)
+                    run["stop"] += 1
+                    continue
+                after = following.get(extent)
+                if value > weight_of(run["values"]) and after is not None and fits(run["values"], after):
+                    run["bridges"].append((row_index, value))
+                    run["stop"] += 1
                     continue
                 close(extent, run)
-            open_runs[extent] = (row_index, [value])
-        for extent in [e for e in open_runs if e not in seen]:
-            close(extent, open_runs.pop(extent))
+            runs[extent] = {"start": row_index, "stop": row_index + 1, "values": [value], "bridges": []}
+        for extent in [e for e, run in runs.items() if e not in seen]:
+            close(extent, runs.pop(extent))
     return rects, weights
 
 
