@@ -305,3 +305,57 @@ def test_a_model_without_recording_runs_the_same_and_keeps_no_trace():
     assert len(recorded.trace().sensor_positions) == 50
     with pytest.raises(ValueError, match="record=False"):
         unrecorded.trace()
+
+
+def vectorised_substeps(lens, state, old_voltage, new_voltage, constant_force):
+    """The sub-step integration written over both axes at once with numpy: the reference for the scalar loop."""
+    p = lens.params
+    mech = p.mechanics
+    n_sub, dt = lens._n_sub, lens._dt_s
+    kf = p.coil.force_constant_n_per_a
+    x, v, i = state
+    result = np.empty((n_sub + 1, 3, 2))
+    result[0] = state
+    hits = np.zeros(2, dtype=np.int64)
+    voltage = old_voltage
+    for k in range(n_sub):
+        if k == lens._latency_substeps:
+            voltage = new_voltage
+        i = lens._coil_decay * i + (1.0 - lens._coil_decay) * (voltage - kf * v) / p.coil.resistance_ohm
+        force = kf * i - mech.stiffness_n_per_m * x - mech.damping_n_s_per_m * v + constant_force
+        moving = np.abs(v) >= mech.stiction_velocity_m_per_s
+        stuck = ~moving & (np.abs(force) <= lens._breakaway_n)
+        direction = np.where(moving, np.sign(v), np.sign(force))
+        v_new = v + (force - lens.coulomb_friction_n * direction) * (dt / mech.mass_kg)
+        v_new = np.where(stuck | (v_new * direction < 0.0), 0.0, v_new)
+        x = x + v_new * dt
+        blocked = np.abs(x) >= lens._stop_m
+        if blocked.any():
+            x = np.clip(x, -lens._stop_m, lens._stop_m)
+            v_new = np.where(blocked & (v_new * x > 0.0), 0.0, v_new)
+            hits += blocked
+        v = v_new
+        result[k + 1] = np.stack([x, v, i])
+    return result, hits
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_scalar_substeps_equal_the_vectorised_form_to_the_bit(seed):
+    lens = LensModel(rng=seed)
+    rng = np.random.default_rng(100 + seed)
+    stop = lens._stop_m
+    cases = [np.zeros((3, 2)), np.array([[0.999 * stop, -0.5 * stop], [0.02, -0.03], [0.01, 0.0]])]
+    cases += [np.stack([rng.uniform(-stop, stop, 2), rng.normal(0, 0.01, 2) * rng.integers(0, 2, 2),
+                        rng.normal(0, 0.05, 2)]) for _ in range(20)]
+    supply = lens.params.driver.supply_v
+    stop_hits = stuck_substeps = 0
+    for state in cases:
+        old_voltage, new_voltage = rng.uniform(-supply, supply, 2), rng.uniform(-supply, supply, 2)
+        force = rng.normal(0, 0.05, 2)
+        ours, our_hits = lens._tick_substeps(state, old_voltage, new_voltage, force)
+        theirs, their_hits = vectorised_substeps(lens, state, old_voltage, new_voltage, force)
+        np.testing.assert_array_equal(ours, theirs)
+        np.testing.assert_array_equal(our_hits, their_hits)
+        stop_hits += int(our_hits.sum())
+        stuck_substeps += int(np.count_nonzero(ours[1:, 1] == 0))
+    assert stop_hits > 0 and stuck_substeps > 0, "the end stop and stiction branches must both run"

@@ -619,43 +619,54 @@ class LensModel:
         return result
 
     def _tick_substeps(self, state, old_voltage, new_voltage, constant_force):
-        """Sub-step by sub-step integration of one tick (handles sticking, break-away and end stops)."""
+        """Sub-step by sub-step integration of one tick (handles sticking, break-away and end stops).
+
+        Each axis runs as a loop over Python floats: the same IEEE operations in the same order as the vectorised
+        form (``tests/test_lens_model.py`` keeps that form and checks equality to the bit), without the per-call
+        cost of numpy on two-element arrays, which made these ticks the bulk of a HIL run.
+        """
         p = self.params
         mech = p.mechanics
         n_sub, dt = self._n_sub, self._dt_s
-        mass = mech.mass_kg
+        step_per_mass = dt / mech.mass_kg
         kf = p.coil.force_constant_n_per_a
         resistance = p.coil.resistance_ohm
         decay = self._coil_decay
-        friction = self.coulomb_friction_n
-        breakaway = self._breakaway_n
+        gain = 1.0 - decay
+        stiffness, damping = mech.stiffness_n_per_m, mech.damping_n_s_per_m
         v_stick = mech.stiction_velocity_m_per_s
-        stop = self._stop_m
-        x, v, i = state
+        stop = float(self._stop_m)
+        latency = self._latency_substeps
         result = np.empty((n_sub + 1, 3, 2))
         result[0] = state
         hits = np.zeros(2, dtype=np.int64)
-        voltage = old_voltage
-        for k in range(n_sub):
-            if k == self._latency_substeps:
-                voltage = new_voltage
-            i = decay * i + (1.0 - decay) * (voltage - kf * v) / resistance
-            force = kf * i - mech.stiffness_n_per_m * x - mech.damping_n_s_per_m * v + constant_force
-            moving = np.abs(v) >= v_stick
-            stuck = ~moving & (np.abs(force) <= breakaway)
-            direction = np.where(moving, np.sign(v), np.sign(force))
-            v_new = v + (force - friction * direction) * (dt / mass)
-            v_new = np.where(stuck | (v_new * direction < 0.0), 0.0, v_new)
-            x = x + v_new * dt
-            blocked = np.abs(x) >= stop
-            if blocked.any():
-                x = np.clip(x, -stop, stop)
-                v_new = np.where(blocked & (v_new * x > 0.0), 0.0, v_new)
-                hits += blocked
-            v = v_new
-            result[k + 1, 0] = x
-            result[k + 1, 1] = v
-            result[k + 1, 2] = i
+        for axis in range(2):
+            x, v, i = (float(value) for value in state[:, axis])
+            friction = float(self.coulomb_friction_n[axis])
+            breakaway = float(self._breakaway_n[axis])
+            force_constant = float(constant_force[axis])
+            voltage, later_voltage = float(old_voltage[axis]), float(new_voltage[axis])
+            trajectory = []
+            for k in range(n_sub):
+                if k == latency:
+                    voltage = later_voltage
+                i = decay * i + gain * (voltage - kf * v) / resistance
+                force = kf * i - stiffness * x - damping * v + force_constant
+                moving = abs(v) >= v_stick
+                sign_of = v if moving else force
+                direction = (sign_of > 0.0) - (sign_of < 0.0)
+                v_new = v + (force - friction * direction) * step_per_mass
+                if (not moving and abs(force) <= breakaway) or v_new * direction < 0.0:
+                    v_new = 0.0
+                x = x + v_new * dt
+                if abs(x) >= stop:
+                    x = min(max(x, -stop), stop)
+                    if v_new * x > 0.0:
+                        v_new = 0.0
+                    hits[axis] += 1
+                v = v_new
+                trajectory.append((x, v, i))
+            result[1:, :, axis] = trajectory
         return result, hits
 
     def step(self, drive_duty):
