@@ -27,7 +27,7 @@ Cases (``--cases`` picks some):
 for RL, :func:`lensmotion.restoration.richardson_lucy_reference` (float64 ``fftconvolve``) on a 406x609 tile of the
 same case; for ``capture`` the background blur against ``fftconvolve``; for ``calibrate`` |N - 178| / 178; ``hil``
 rows have none. Peak memory is traced with tracemalloc around a separate lensmotion run (numpy registers its
-buffers; ``hil_batch`` reports the largest worker's resident set instead).
+buffers; ``hil_batch`` reports the largest worker's peak resident set, VmHWM, instead).
 
 Usage: ``python benchmarks/suite.py [--size full|small] [--cases rl_1d,capture,...] [--repeat K] [--json]``.
 """
@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
 import sys
 import time
@@ -225,11 +224,26 @@ def hil_case(repeat):
             "note": f"{simulated_s:.3f} s simulated, 500 ms parabola d=1000 N_s=20"}
 
 
+def resident_peak_mb():
+    """This process's peak resident set since it started its program (VmHWM; Linux), MiB, or None."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
 def table1_task(params, seed_sequence):
-    """One Table 1 run (module level, for the process pool): the HIL parabola, its exposure's RMS tracking error."""
-    result = hil_run(TABLE1_EXPOSURE_S, params["displacement"], params["segments"],
-                     int(seed_sequence.generate_state(1)[0]))
-    return float(result.times_s[-1])
+    """One Table 1 run (module level, for the process pool): the HIL parabola; returns the worker's peak memory.
+
+    The worker reads its own VmHWM: the resident-set figure of ``getrusage(RUSAGE_CHILDREN)`` would count the pages
+    of the parent that a spawned worker shares between fork and exec.
+    """
+    hil_run(TABLE1_EXPOSURE_S, params["displacement"], params["segments"], int(seed_sequence.generate_state(1)[0]))
+    return resident_peak_mb()
 
 
 def hil_batch_case(repeat):
@@ -240,15 +254,15 @@ def hil_batch_case(repeat):
     seeds = [task_seed_sequence(0, p) for p in params]
     pool = LocalPool()
     try:
-        ours_s, _ = median_time(lambda: pool.run(table1_task, params, seeds, lambda: None), repeat)
+        ours_s, peaks = median_time(lambda: pool.run(table1_task, params, seeds, lambda: None), repeat)
     finally:
         pool.close()
     sample = params[:: len(params) // 10]
     serial = [median_time(lambda p=p: table1_task(p, task_seed_sequence(0, p)), 1)[0] for p in sample]
     baseline_s = statistics.median(serial) * len(params)
-    children_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    worker_mb = max((peak for peak in peaks if peak is not None), default=float("nan"))
     return {"case": "hil_batch", "lensmotion_s": ours_s, "baseline_s": baseline_s,
-            "baseline": f"{len(params)} x the median serial run ({len(sample)} timed)", "peak_memory_mb": children_mb,
+            "baseline": f"{len(params)} x the median serial run ({len(sample)} timed)", "peak_memory_mb": worker_mb,
             "error": None, "note": f"{len(params)} runs on {pool.workers} worker processes"}
 
 
