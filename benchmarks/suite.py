@@ -254,7 +254,7 @@ def hil_batch_case(repeat):
     seeds = [task_seed_sequence(0, p) for p in params]
     pool = LocalPool()
     try:
-        ours_s, peaks = median_time(lambda: pool.run(table1_task, params, seeds, lambda: None), repeat)
+        ours_s, peaks = median_time(lambda: pool.run(table1_task, params, seeds, lambda index, result: None), repeat)
     finally:
         pool.close()
     sample = params[:: len(params) // 10]

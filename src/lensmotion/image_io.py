@@ -51,7 +51,7 @@ from lensmotion.atomic import atomic_paths
 from lensmotion.paths import input_file
 
 __all__ = ["FORMAT_DTYPES", "RAW_EXTENSIONS", "LUMINANCE_WEIGHTS", "MAX_PIXELS", "ImageInfo", "check_format",
-           "image_info", "is_colour", "read_image", "write_image", "sidecar_path", "read_metadata"]
+           "image_info", "is_colour", "read_image", "read_image_shape", "write_image", "sidecar_path", "read_metadata"]
 
 #: File dtypes each format stores (by lower-case extension); the formats :func:`write_image` writes.
 FORMAT_DTYPES = {
@@ -709,6 +709,42 @@ def read_image(path, *, colour="refuse", raw="refuse", sidecar="read", max_pixel
         raise ValueError(f"sidecar must be 'read' or 'ignore', got {sidecar!r}")
     path, image, _ = _load(path, colour, raw, max_pixels)
     return image, read_metadata(path) if sidecar == "read" else {}
+
+
+def read_image_shape(path):
+    """``(rows, cols)`` of a PNG or TIFF from its header, without reading the pixels (to size work before it runs).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+
+    Returns
+    -------
+    (int, int)
+
+    Raises
+    ------
+    ValueError
+        If the file is not a PNG or TIFF whose header can be read.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".png":
+            from PIL import Image
+
+            with Image.open(path) as image:
+                cols, rows = image.size
+                return rows, cols
+        if suffix in (".tif", ".tiff"):
+            import tifffile
+
+            with tifffile.TiffFile(path) as tiff:
+                shape = tiff.pages[0].shape
+                return (int(shape[0]), int(shape[1])) if len(shape) >= 2 else (1, int(shape[0]))
+    except Exception as error:  # noqa: BLE001 - any header failure means the shape is unknown
+        raise ValueError(f"{path}: cannot read the image header ({type(error).__name__}: {error})") from None
+    raise ValueError(f"{path}: the shape of {suffix or 'extension-less'} files is not read from a header")
 
 
 def image_info(path, *, colour="refuse", raw="refuse", max_pixels=MAX_PIXELS):

@@ -139,7 +139,7 @@ class LocalPool:
         parameter_list : list of dict
         seeds : list of numpy.random.SeedSequence
         on_done : callable
-            Called without arguments after each completed task.
+            Called as ``on_done(index, result)`` as each task completes (in completion order).
 
         Returns
         -------
@@ -154,8 +154,9 @@ class LocalPool:
         results = [None] * len(futures)
         try:
             for future in as_completed(futures):
-                results[index_of[future]] = future.result()
-                on_done()
+                index = index_of[future]
+                results[index] = future.result()
+                on_done(index, results[index])
         except BaseException:
             for future in futures:
                 future.cancel()
@@ -185,8 +186,9 @@ class _DaskRunner:
         results = [None] * len(futures)
         try:
             for future in as_completed(futures):
-                results[index_of[future.key]] = future.result()
-                on_done()
+                index = index_of[future.key]
+                results[index] = future.result()
+                on_done(index, results[index])
         except BaseException:
             self.client.cancel(futures)
             raise
@@ -208,7 +210,7 @@ def _environment(values):
 
 
 def run_tasks(function, parameter_list, *, base_seed=0, runner=None, progress=True, description="tasks",
-              seed_keys=None):
+              seed_keys=None, on_result=None, unit="task"):
     """Run ``function(params, seed_sequence)`` for every parameter dict, on ``runner`` or in this process.
 
     Parameters
@@ -228,6 +230,10 @@ def run_tasks(function, parameter_list, *, base_seed=0, runner=None, progress=Tr
     seed_keys : sequence of str, optional
         Only these parameters enter the seed (default all), so options that do not change the physics
         (e.g. which metrics to record) do not change the random draws.
+    on_result : callable, optional
+        Called as ``on_result(index, result)`` as each task completes (in completion order), e.g. to record it.
+    unit : str, optional
+        Unit of the progress bar's rate (default ``task``).
 
     Returns
     -------
@@ -239,15 +245,20 @@ def run_tasks(function, parameter_list, *, base_seed=0, runner=None, progress=Tr
     parameter_list = list(parameter_list)
     seeds = [task_seed_sequence(base_seed, params if seed_keys is None else {key: params[key] for key in seed_keys})
              for params in parameter_list]
-    bar = tqdm(total=len(parameter_list), desc=description, disable=not progress, leave=False)
+    bar = tqdm(total=len(parameter_list), desc=description, disable=not progress, leave=False, unit=unit)
     try:
+        def done(index, result):
+            bar.update()
+            if on_result is not None:
+                on_result(index, result)
+
         if runner is None:
             results = []
-            for params, seed in zip(parameter_list, seeds):
+            for index, (params, seed) in enumerate(zip(parameter_list, seeds)):
                 results.append(function(params, seed))
-                bar.update()
+                done(index, results[-1])
             return results
-        return runner.run(function, parameter_list, seeds, bar.update)
+        return runner.run(function, parameter_list, seeds, done)
     finally:
         bar.close()
 

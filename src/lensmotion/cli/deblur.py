@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -21,9 +22,23 @@ def register(subparsers):
         "deblur", help="deblur an image with a known PSF (Richardson-Lucy, Wiener or TV-RL)",
         description="Deblur INPUT (PNG/TIFF, monochrome, linear) and write OUTPUT with a JSON sidecar "
                     "recording the parameters and the input's metadata.")
-    parser.add_argument("input", metavar="INPUT", help="blurred image (.png, .tif, .tiff)")
-    parser.add_argument("--out", required=True, metavar="OUTPUT", help="result image (.tif keeps float32; "
-                        ".png needs --dtype uint8/uint16)")
+    parser.add_argument("input", metavar="INPUT", nargs="+",
+                        help="blurred image (.png, .tif, .tiff); with --out-dir any number of files, glob patterns "
+                             "or folders (their .tif/.tiff/.png images)")
+    destination = parser.add_mutually_exclusive_group(required=True)
+    destination.add_argument("--out", metavar="OUTPUT", help="result image of one INPUT (.tif keeps float32; "
+                             ".png needs --dtype uint8/uint16)")
+    destination.add_argument("--out-dir", type=Path, metavar="DIR",
+                             help="batch: one output per input in DIR (same name; .tif for float32), each with its "
+                                  "sidecar, and DIR/manifest.json; inputs whose output is complete and newer are "
+                                  "skipped (docs/batches.md)")
+    parser.add_argument("--force", action="store_true", help="with --out-dir: redo complete outputs too")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="with --out-dir: worker processes (default: all cores, as many as the memory holds)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="with --out-dir: run the items on this Dask scheduler (tcp://host:8786; the dask extra)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="threads of one deconvolution (default all cores; 1 for each item of a batch)")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--psf", metavar="PSF_FILE", help="PSF as .npy, float .tif/.tiff or .json (a kernel list, "
                         "or an object with a 'kernel' list)")
@@ -199,7 +214,8 @@ def _deconvolve(args, image, psf, progress, metadata):
     run = restoration.deconvolve(image, psf, args.method, num_iter=args.iterations, boundary=args.boundary,
                                  accelerate=args.accelerate, tol=args.tol if args.method != "wiener" else None,
                                  balance=args.balance, regularization=args.regularization, progress=progress,
-                                 stop=stop, noise=noise, **({"discrepancy": args.discrepancy} if noise else {}))
+                                 stop=stop, noise=noise, workers=args.threads,
+                                 **({"discrepancy": args.discrepancy} if noise else {}))
     if args.method == "wiener":
         return run.image, {"balance": args.balance}
     details = {"iterations_requested": args.iterations, "iterations": run.iterations,
@@ -212,7 +228,63 @@ def _deconvolve(args, image, psf, progress, metadata):
 
 
 def run(args):
-    """Handler of ``lensmotion deblur``: read, deconvolve, write atomically with a sidecar."""
+    """Handler of ``lensmotion deblur``: read, deconvolve, write atomically with a sidecar (or a batch of them)."""
+    if args.threads is not None and args.threads < 1:
+        raise CliError(f"--threads must be >= 1, got {args.threads}")
+    if args.out_dir is not None:
+        from lensmotion.cli.batch import run_deblur_batch
+
+        return run_deblur_batch(args)
+    for option in ("force", "workers", "scheduler"):
+        if getattr(args, option) not in (None, False):
+            raise CliError(f"--{option} goes with --out-dir (a batch)")
+    if len(args.input) != 1:
+        raise CliError(f"{len(args.input)} inputs need --out-dir DIR (one output each), not --out")
+    args.input = args.input[0]
+    return _run_one(args)
+
+
+def item_args(input_path, output_path, options):
+    """The parsed options of one single-input deblur (a batch item): ``deblur INPUT --out OUTPUT OPTIONS...``."""
+    parser = argparse.ArgumentParser(prog="lensmotion")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["deblur", str(input_path), "--out", str(output_path), *options])
+    args.input = args.input[0]
+    return args
+
+
+def _run_one(args):
+    """One input to one output, reported on stdout."""
+    parameters = deblur_one(args, show_progress=True)
+    if args.json:
+        print(json.dumps({"output": str(Path(args.out).resolve()), **parameters}))
+    else:
+        done = parameters.get("iterations")
+        steps = f", {done} iterations" if done is not None else ""
+        if parameters.get("stop") == "discrepancy":
+            steps += f", stopped by discrepancy {parameters['discrepancy']:.3g}" if done < args.iterations else \
+                f", discrepancy {parameters['discrepancy']:.3g} still above {args.discrepancy:g}"
+        psf = parameters["psf"]
+        print(f"wrote {args.out} ({args.method}{steps}, PSF {psf['source']} {'x'.join(map(str, psf['shape']))}, "
+              f"{parameters['elapsed_s']:.2f} s)")
+    return 0
+
+
+def deblur_one(args, *, show_progress):
+    """Read ``args.input``, deconvolve, write ``args.out`` atomically with its sidecar; return the sidecar's entry.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``deblur`` options with one ``input`` and ``out``.
+    show_progress : bool
+        Draw a tqdm bar on stderr (where it is a terminal).
+
+    Raises
+    ------
+    CliError, ValueError, OSError
+        With a message that names the problem.
+    """
     from tqdm import tqdm
 
     from lensmotion.cli.inputs import read_input_image
@@ -236,7 +308,7 @@ def run(args):
         image = image.astype(np.float32)
     start = time.perf_counter()
     with tqdm(total=args.iterations if args.method != "wiener" else 1, desc="deblur", unit="it",
-              file=sys.stderr, disable=None) as bar:
+              file=sys.stderr, disable=None if show_progress else True) as bar:
         result, details = _deconvolve(args, image, psf, lambda done, total: bar.update(1), input_metadata)
         bar.n = bar.total
         bar.refresh()
@@ -246,14 +318,4 @@ def run(args):
                   "output_dtype": output_dtype, **details}
     metadata = {**input_metadata, "deblur": parameters}
     write_image(args.out, result, metadata=metadata, dtype=output_dtype)
-    if args.json:
-        print(json.dumps({"output": str(Path(args.out).resolve()), **parameters}))
-    else:
-        done = details.get("iterations")
-        steps = f", {done} iterations" if done is not None else ""
-        if details.get("stop") == "discrepancy":
-            steps += f", stopped by discrepancy {details['discrepancy']:.3g}" if done < args.iterations else \
-                f", discrepancy {details['discrepancy']:.3g} still above {args.discrepancy:g}"
-        print(f"wrote {args.out} ({args.method}{steps}, PSF {psf_description['source']} "
-              f"{'x'.join(map(str, psf_description['shape']))}, {elapsed_s:.2f} s)")
-    return 0
+    return parameters

@@ -1,0 +1,290 @@
+"""Batches of captures: many inputs into one output folder, a manifest written as items finish, resumable.
+
+``lensmotion deblur IN... --out-dir DIR`` plans one item per input (:func:`plan`), skips items whose output is
+complete and newer than the input (:func:`is_complete`), runs the rest on local worker processes or a Dask
+scheduler through :mod:`lensmotion.tasks` (each item is the single-input ``deblur`` in the worker, so files,
+sidecars and errors are exactly those of one run), and rewrites ``DIR/manifest.json`` atomically after every item
+(:class:`Manifest`). A failing item is recorded with its message and the others go on.
+"""
+
+from __future__ import annotations
+
+import datetime
+import glob
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["IMAGE_SUFFIXES", "MANIFEST_NAME", "BatchItem", "Manifest", "collect_inputs", "is_complete", "plan",
+           "deblur_item", "worker_count", "available_memory_bytes", "bytes_per_item"]
+
+#: File name suffixes taken from a folder given as input.
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
+#: The manifest's name in the output folder.
+MANIFEST_NAME = "manifest.json"
+#: Image-sized float32 buffers one Richardson-Lucy item holds at its peak (input, padded data, estimate, ratio or
+#: FFT block, 1 / H^T 1, output; docs/deblurring.md measures 2.4-4 of the grid's), with a margin.
+RL_BUFFERS_PER_ITEM = 6
+#: Memory kept free for the rest of the machine when choosing the worker count.
+RESERVED_BYTES = 1 << 30
+
+
+@dataclass(frozen=True)
+class BatchItem:
+    """One input and the output it is written to."""
+
+    input: Path
+    output: Path
+
+
+def collect_inputs(specs):
+    """Expand files, glob patterns and folders into a sorted list of distinct input files.
+
+    Parameters
+    ----------
+    specs : sequence of str or Path
+        Files, patterns (``captures/*.tif``; expanded here, so they may be quoted) or folders (their ``.tif``,
+        ``.tiff`` and ``.png`` files, not recursive).
+
+    Returns
+    -------
+    list of Path
+
+    Raises
+    ------
+    ValueError
+        If a spec matches nothing, or nothing at all is found.
+    """
+    found = []
+    for spec in specs:
+        path = Path(spec)
+        if path.is_dir():
+            matches = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+            if not matches:
+                raise ValueError(f"folder {path} holds no {', '.join(IMAGE_SUFFIXES)} images")
+        elif path.is_file():
+            matches = [path]
+        elif glob.has_magic(str(spec)):
+            matches = sorted(Path(p) for p in glob.glob(str(spec)) if Path(p).is_file())
+            if not matches:
+                raise ValueError(f"no file matches {spec}")
+        else:
+            raise ValueError(f"no such input: {spec}")
+        found.extend(matches)
+    distinct = []
+    seen = set()
+    for path in found:
+        key = path.resolve()
+        if key not in seen:
+            seen.add(key)
+            distinct.append(path)
+    if not distinct:
+        raise ValueError("no inputs")
+    return distinct
+
+
+def plan(inputs, out_dir, dtype):
+    """One :class:`BatchItem` per input: ``out_dir/<input stem><suffix>``.
+
+    The suffix is the input's where the output dtype fits it (PNG holds uint8/uint16 only), else ``.tif``.
+
+    Parameters
+    ----------
+    inputs : sequence of Path
+    out_dir : Path
+    dtype : str
+        Output dtype (``float32``, ``uint16``, ``uint8``).
+
+    Raises
+    ------
+    ValueError
+        If two inputs would be written to the same output, or an output would overwrite its input.
+    """
+    items = []
+    by_output = {}
+    for path in inputs:
+        suffix = path.suffix.lower()
+        if suffix == ".png" and dtype == "float32":
+            suffix = ".tif"
+        output = Path(out_dir) / (path.stem + suffix)
+        if output.resolve() == path.resolve():
+            raise ValueError(f"{path} would be overwritten by its own output; choose another --out-dir")
+        if output in by_output:
+            raise ValueError(f"{by_output[output]} and {path} would both be written to {output}; rename one or "
+                             "deblur them into different folders")
+        by_output[output] = path
+        items.append(BatchItem(path, output))
+    return items
+
+
+def is_complete(item):
+    """Whether ``item.output`` is a finished deblur of ``item.input``: written with its sidecar, and newer.
+
+    Outputs and sidecars are written atomically (sidecar first, then the image), so an output whose sidecar records
+    a ``deblur`` of this very input, and which is not older than the input, is complete.
+    """
+    output, sidecar = item.output, item.output.with_name(item.output.name + ".json")
+    if not (output.is_file() and sidecar.is_file()):
+        return False
+    try:
+        recorded = json.loads(sidecar.read_text()).get("deblur", {}).get("input")
+    except (OSError, ValueError, AttributeError):
+        return False
+    return recorded == str(item.input.resolve()) and output.stat().st_mtime >= item.input.stat().st_mtime
+
+
+def available_memory_bytes():
+    """``MemAvailable`` of /proc/meminfo (bytes), or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def bytes_per_item(shape):
+    """Peak memory of one Richardson-Lucy item of ``shape`` (rows, cols): image-sized float32 buffers."""
+    rows, cols = shape
+    return RL_BUFFERS_PER_ITEM * 4 * rows * cols
+
+
+def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpus=None):
+    """How many worker processes to run, and why.
+
+    Parameters
+    ----------
+    items : int
+        Items to run.
+    largest_shape : (int, int)
+        Shape of the largest input.
+    requested : int, optional
+        ``--workers``; None chooses: all cores, as many as the memory holds, no more than the items.
+    memory_bytes, cpus : int, optional
+        Available memory and cores (default: read from the machine).
+
+    Returns
+    -------
+    (int, str)
+    """
+    cpus = cpus or os.cpu_count() or 1
+    if requested is not None:
+        return requested, f"{requested} asked for"
+    memory = available_memory_bytes() if memory_bytes is None else memory_bytes
+    per_item = bytes_per_item(largest_shape)
+    count = min(cpus, max(1, items))
+    reason = f"{cpus} cores"
+    if memory is not None:
+        fits = max(1, (memory - RESERVED_BYTES) // per_item)
+        if fits < count:
+            count = int(fits)
+            reason = (f"{memory / 2**30:.1f} GiB available holds {fits} items of {per_item / 2**20:.0f} MiB "
+                      f"({largest_shape[0]}x{largest_shape[1]}, {RL_BUFFERS_PER_ITEM} float32 buffers each)")
+    if items <= count and items < cpus:
+        count, reason = max(1, items), f"{items} item{'s' if items != 1 else ''}"
+    return max(1, count), reason
+
+
+class Manifest:
+    """``DIR/manifest.json``: one entry per input, rewritten atomically after every change.
+
+    Format: ``{"version": 1, "command": "deblur", "updated": ISO time, "items": [{"input", "output", "status",
+    "calibration", "iterations", "time_s", "error"}, ...]}`` with ``status`` one of ``done``, ``skipped``
+    (complete before this run), ``failed`` and ``pending``. Entries of earlier runs for inputs not in this one are
+    kept.
+    """
+
+    def __init__(self, path, command):
+        self.path = Path(path)
+        self.command = command
+        self.entries = {}
+        if self.path.is_file():
+            try:
+                previous = json.loads(self.path.read_text())
+                for entry in previous.get("items", []):
+                    self.entries[entry["input"]] = entry
+            except (OSError, ValueError, KeyError, TypeError, AttributeError):
+                self.entries = {}
+
+    def set(self, item, status, **fields):
+        """Record ``item`` with ``status`` and the given fields.
+
+        A ``skipped`` item keeps the calibration, iterations and time of the run that made its output.
+        """
+        key = str(item.input.resolve())
+        entry = {"input": key, "output": str(item.output.resolve()), "status": status, "calibration": None,
+                 "iterations": None, "time_s": None, "error": None}
+        previous = self.entries.get(key)
+        if status == "skipped" and previous is not None and previous.get("status") in ("done", "skipped"):
+            entry.update({name: previous.get(name) for name in ("calibration", "iterations", "time_s")})
+        entry.update(fields)
+        self.entries[key] = entry
+
+    def settle(self, items):
+        """Mark ``pending`` items whose output is complete as ``done``, from their sidecars.
+
+        After an interruption the worker processes finish the items they hold (they ignore Ctrl-C, so that no file
+        is left half-written) while nobody listens for their results; their outputs are then complete.
+        """
+        for item in items:
+            entry = self.entries.get(str(item.input.resolve()))
+            if entry is None or entry["status"] != "pending" or not is_complete(item):
+                continue
+            record = json.loads(item.output.with_name(item.output.name + ".json").read_text())["deblur"]
+            psf = record.get("psf", {})
+            self.set(item, "done", iterations=record.get("iterations"), time_s=record.get("elapsed_s"),
+                     calibration=psf.get("id") if psf.get("source") == "calibration" else None)
+
+    def counts(self):
+        """Entries by status."""
+        totals = {}
+        for entry in self.entries.values():
+            totals[entry["status"]] = totals.get(entry["status"], 0) + 1
+        return totals
+
+    def write(self):
+        """Write the manifest atomically (a temporary file renamed over the old one)."""
+        from lensmotion.atomic import write_text_atomic
+
+        document = {"version": 1, "command": self.command,
+                    "updated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                    "items": sorted(self.entries.values(), key=lambda entry: entry["input"])}
+        write_text_atomic(self.path, json.dumps(document, indent=1) + "\n")
+
+
+def deblur_item(params, seed_sequence):
+    """Run one single-input deblur (module level, for the worker processes or Dask's worker threads).
+
+    Parameters
+    ----------
+    params : dict
+        ``input``, ``output`` and ``options`` (the deblur options as command-line words).
+    seed_sequence : numpy.random.SeedSequence
+        Unused: deblurring draws nothing.
+
+    Returns
+    -------
+    dict
+        ``status`` (``done`` or ``failed``), ``time_s``, and ``iterations``, ``calibration`` and ``psf`` or
+        ``error`` (the one-line message a single run would print).
+    """
+    from lensmotion.cli import CliError
+    from lensmotion.cli import deblur as deblur_command
+
+    start = time.perf_counter()
+    try:
+        args = deblur_command.item_args(params["input"], params["output"], params["options"])
+        report = deblur_command.deblur_one(args, show_progress=False)
+    except (CliError, ValueError, OSError) as error:
+        return {"status": "failed", "time_s": time.perf_counter() - start, "error": str(error)}
+    except Exception as error:  # noqa: BLE001 - any failure of one item is recorded, the batch goes on
+        return {"status": "failed", "time_s": time.perf_counter() - start,
+                "error": f"{type(error).__name__}: {error}"}
+    psf = report.get("psf", {})
+    return {"status": "done", "time_s": time.perf_counter() - start, "iterations": report.get("iterations"),
+            "calibration": psf.get("id") if psf.get("source") == "calibration" else None, "psf": psf,
+            "error": None}
