@@ -19,6 +19,9 @@ Cases (``--cases`` picks some):
   faster than real time).
 - ``hil_batch``: Table 1's 300 runs (5 displacements x 6 segment counts x 10 seeds, 300 ms) on a local process pool
   of all cores; baseline 300 times the median serial run of the same programs.
+- ``batch_deblur``: ``lensmotion deblur FOLDER --out-dir`` over 4 sensor-sized float32 TIFFs (8 at ``--size
+  small``; 1x178 1/sqrt PSF, 10 iterations) with the worker count it chooses; baseline the same batch with
+  ``--workers 1``. The note gives items per second; the peak memory is that of one item, traced in this process.
 - ``calibrate``: fit N and the shift on a 16 Mpixel stationary/moving pair (made by blurring a texture with
   ``sqrt_psf(178)`` shifted by 3 px, with noise); baseline an exhaustive least-squares search over integer N in
   [2, 400] (250 at ``--size small``) at the true shift, on the same rows; lensmotion searches the same N.
@@ -44,7 +47,8 @@ import tracemalloc
 
 import numpy as np
 
-CASES = ("rl_1d", "rl_2d_box", "rl_2d_cross", "rl_time_to_psnr", "capture", "hil", "hil_batch", "calibrate")
+CASES = ("rl_1d", "rl_2d_box", "rl_2d_cross", "rl_time_to_psnr", "capture", "hil", "hil_batch", "calibrate",
+         "batch_deblur")
 SIZES = {"full": (3248, 4872), "small": (406, 609)}
 TILE = SIZES["small"]
 ITERATIONS = 20
@@ -310,6 +314,44 @@ def calibrate_case(shape, repeat):
                     f"(truth {true_shift})"}
 
 
+def batch_deblur_case(shape, repeat):
+    """Items per second of a deblur batch with the chosen workers against one worker; outputs compared."""
+    import tempfile
+    from pathlib import Path
+
+    from lensmotion import batch
+    from lensmotion.cli import main as cli_main
+    from lensmotion.image_io import read_image, write_image
+
+    count = 4 if shape[0] * shape[1] > 10**6 else 8
+    kernel = sqrt_kernel()
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch) / "captures"
+        folder.mkdir()
+        for index in range(count):
+            write_image(folder / f"cap{index}.tif", blurred_texture(shape, kernel, seed=index))
+        options = ["--psf-length", str(PSF_LENGTH_PX), "--iterations", "10"]
+        runs = {}
+        for label, extra in (("one", ["--workers", "1"]), ("all", [])):
+            def run(label=label, extra=extra):
+                out = Path(scratch) / label
+                status = cli_main(["deblur", str(folder), "--out-dir", str(out), "--force", *options, *extra])
+                if status != 0:
+                    raise SystemExit(f"batch_deblur: the {label}-worker batch failed (exit {status})")
+            runs[label] = median_time(run, repeat)[0]
+        error = max(relative_difference(read_image(Path(scratch) / "all" / f"cap{i}.tif")[0],
+                                        read_image(Path(scratch) / "one" / f"cap{i}.tif")[0].astype(np.float64))
+                    for i in range(count))
+        item = {"input": str(folder / "cap0.tif"), "output": str(Path(scratch) / "traced.tif"),
+                "options": options + ["--threads", "1"]}
+        peak = traced_peak_mb(lambda: batch.deblur_item(item, None))
+        workers, why = batch.worker_count(count, shape)
+    return {"case": "batch_deblur", "lensmotion_s": runs["all"], "baseline_s": runs["one"],
+            "baseline": "the same batch on one worker", "peak_memory_mb": peak, "error": error,
+            "note": f"{count} items of {shape[0]}x{shape[1]}: {count / runs['all']:.2f} items/s on {workers} workers "
+                    f"({why}) against {count / runs['one']:.2f} on one"}
+
+
 def run_case(name, shape, repeat):
     if name == "rl_1d":
         return rl_case(name, shape, sqrt_kernel(), repeat)
@@ -325,6 +367,8 @@ def run_case(name, shape, repeat):
         return hil_case(repeat)
     if name == "hil_batch":
         return hil_batch_case(repeat)
+    if name == "batch_deblur":
+        return batch_deblur_case(shape, repeat)
     return calibrate_case(shape, repeat)
 
 
