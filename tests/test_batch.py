@@ -149,6 +149,9 @@ def test_batch_usage_errors_name_the_problem(tmp_path, capsys):
     assert main(["deblur", str(tmp_path / "a"), "--out-dir", str(tmp_path / "no" / "deeper"), "--psf-length",
                  "9"]) == 2
     assert "does not exist" in capsys.readouterr().err
+    assert main(["deblur", str(tmp_path / "a"), "--out-dir", str(tmp_path / "o"), "--psf-length", "9", "--workers",
+                 "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
 
 
 def test_worker_count_follows_cores_memory_and_items():

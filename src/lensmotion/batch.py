@@ -124,6 +124,14 @@ def is_complete(item):
 
     Outputs and sidecars are written atomically (sidecar first, then the image), so an output whose sidecar records
     a ``deblur`` of this very input, and which is not older than the input, is complete.
+
+    Parameters
+    ----------
+    item : BatchItem
+
+    Returns
+    -------
+    bool
     """
     output, sidecar = item.output, item.output.with_name(item.output.name + ".json")
     if not (output.is_file() and sidecar.is_file()):
@@ -210,18 +218,34 @@ class Manifest:
             except (OSError, ValueError, KeyError, TypeError, AttributeError):
                 self.entries = {}
 
-    def set(self, item, status, **fields):
-        """Record ``item`` with ``status`` and the given fields.
+    def set(self, item, status, *, calibration=None, iterations=None, time_s=None, error=None):
+        """Record what happened to one item.
 
+        Parameters
+        ----------
+        item : BatchItem
+        status : {'done', 'skipped', 'failed', 'pending'}
+        calibration : int, optional
+            Id of the stored calibration that gave the PSF.
+        iterations : int, optional
+            Iterations run.
+        time_s : float, optional
+            Wall time of the item (s).
+        error : str, optional
+            The item's one-line error.
+
+        Notes
+        -----
         A ``skipped`` item keeps the calibration, iterations and time of the run that made its output.
         """
+        if status not in ("done", "skipped", "failed", "pending"):
+            raise ValueError(f"unknown item status {status!r}")
         key = str(item.input.resolve())
-        entry = {"input": key, "output": str(item.output.resolve()), "status": status, "calibration": None,
-                 "iterations": None, "time_s": None, "error": None}
+        entry = {"input": key, "output": str(item.output.resolve()), "status": status, "calibration": calibration,
+                 "iterations": iterations, "time_s": time_s, "error": error}
         previous = self.entries.get(key)
         if status == "skipped" and previous is not None and previous.get("status") in ("done", "skipped"):
             entry.update({name: previous.get(name) for name in ("calibration", "iterations", "time_s")})
-        entry.update(fields)
         self.entries[key] = entry
 
     def settle(self, items):
@@ -229,6 +253,10 @@ class Manifest:
 
         After an interruption the worker processes finish the items they hold (they ignore Ctrl-C, so that no file
         is left half-written) while nobody listens for their results; their outputs are then complete.
+
+        Parameters
+        ----------
+        items : sequence of BatchItem
         """
         for item in items:
             entry = self.entries.get(str(item.input.resolve()))

@@ -49,8 +49,10 @@ def run_deblur_batch(args):
     """Plan, skip the complete items, run the rest with a progress bar, keep the manifest; exit = items failed."""
     from lensmotion import batch, tasks
 
-    if args.workers is not None and args.workers < 0:
-        raise CliError(f"--workers must be >= 0, got {args.workers}")
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise CliError("--workers and --scheduler exclude each other: the scheduler's cluster has its own workers")
     if args.out_dir.exists() and not args.out_dir.is_dir():
         raise CliError(f"--out-dir {args.out_dir} is not a folder")
     if args.out_dir.exists() is False and not args.out_dir.parent.is_dir():
