@@ -132,27 +132,30 @@ def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inver
         ``sums``.
     """
     lib = _load()
-    m, n = source.shape
-    start, stop = (0, m) if rows is None else rows
-    region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
-    sums = _sums(sums)
-    aux = next((a for a in (data, inverse_variance, factor, gradient) if a is not None), None)
-    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
+    planes, region, sums = _plane_arguments(source, rows, region, sums, data, inverse_variance, inverse_norm, factor,
+                                            gradient)
     status = lib.lensrl_box_step(
-        int(mode), _pointer(source), _pitch(source), _pointer(out), _pitch(out), _pointer(data),
-        _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient), _pitch(aux), m, n, int(start),
-        int(stop), len(weights), _pointer(offsets, np.int32), _pointer(weights), region.ctypes.data, float(eps),
-        int(bool(sums_change)), sums.ctypes.data)
+        int(mode), _pointer(source), _pitch(source), _pointer(out), _pitch(out), *planes, len(weights),
+        _pointer(offsets, np.int32), _pointer(weights), region.ctypes.data, float(eps), int(bool(sums_change)),
+        sums.ctypes.data)
     if status != 0:
         raise ValueError(f"native box step refused its arguments: {_ERRORS.get(status, status)}")
     return sums
 
 
-def _sums(sums):
+def _plane_arguments(plane, rows, region, sums, data, inverse_variance, inverse_norm, factor, gradient):
+    """The arguments both native passes share, from ``data`` to ``row_stop``, with the region and the sums."""
+    m, n = plane.shape
+    start, stop = (0, m) if rows is None else rows
+    region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
     sums = np.zeros(5) if sums is None else sums
     if sums.shape != (5,) or sums.dtype != np.float64:
         raise TypeError("sums must be a float64 array of 5 entries")
-    return sums
+    aux = next((a for a in (data, inverse_variance, factor, gradient) if a is not None), None)
+    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
+    planes = (_pointer(data), _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor),
+              _pointer(gradient), _pitch(aux), m, n, int(start), int(stop))
+    return planes, region, sums
 
 
 def finish_rows(mode, blurred, out, *, rows=None, data=None, inverse_variance=None, inverse_norm=None, factor=None,
@@ -174,17 +177,11 @@ def finish_rows(mode, blurred, out, *, rows=None, data=None, inverse_variance=No
         ``sums``.
     """
     lib = _load()
-    m, n = blurred.shape
-    start, stop = (0, m) if rows is None else rows
-    region = np.asarray((0, m, 0, n) if region is None else region, dtype=np.int32)
-    sums = _sums(sums)
-    aux = next((a for a in (data, inverse_variance, factor, gradient) if a is not None), None)
-    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
+    planes, region, sums = _plane_arguments(blurred, rows, region, sums, data, inverse_variance, inverse_norm, factor,
+                                            gradient)
     status = lib.lensrl_finish_rows(
-        int(mode), _pointer(blurred), _pitch(blurred), _pointer(out), _pitch(out), _pointer(data),
-        _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient),
-        _pitch(aux), m, n, int(start), int(stop), region.ctypes.data, float(eps), int(bool(sums_change)),
-        sums.ctypes.data)
+        int(mode), _pointer(blurred), _pitch(blurred), _pointer(out), _pitch(out), *planes, region.ctypes.data,
+        float(eps), int(bool(sums_change)), sums.ctypes.data)
     if status != 0:
         raise ValueError(f"native finishing pass refused its arguments: {_ERRORS.get(status, status)}")
     return sums
