@@ -53,3 +53,28 @@ def pytest_collection_modifyitems(config, items):
 def rng():
     """A seeded numpy Generator, so random test data is reproducible."""
     return np.random.default_rng(20110408)
+
+
+@pytest.fixture
+def cli_still_pair(tmp_path):
+    """A maker of ``ref.tif``/``cap.tif`` in ``tmp_path``: the still head scene captured with ``lensmotion capture``.
+
+    ``make(program, shape, *capture_options)`` captures the reference through a hold of the program's exposure and
+    the capture through ``program`` (seed 3), passing ``capture_options`` to the second call; it returns the two
+    paths.
+    """
+    from lensmotion import designers
+    from lensmotion.cli import main
+
+    def make(program, shape, *capture_options):
+        program_path, hold_path = tmp_path / "parabola.json", tmp_path / "hold.json"
+        program.save(program_path)
+        designers.hold(program.exposure_s).save(hold_path)
+        common = ["--scene", "head", "--shape", f"{shape[0]},{shape[1]}", "--seed", "3"]
+        reference, capture = tmp_path / "ref.tif", tmp_path / "cap.tif"
+        assert main(["capture", *common, "--program", str(hold_path), "--out", str(reference)]) == 0
+        assert main(["capture", *common, "--program", str(program_path), "--out", str(capture),
+                     *capture_options]) == 0
+        return reference, capture
+
+    return make

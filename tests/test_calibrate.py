@@ -206,21 +206,14 @@ def test_vertex_shift_of_the_pixel_integrated_kind_is_half_a_pixel_before_its_fi
     assert Calibration.from_dict(fit.to_dict()).vertex_shift_px == fit.vertex_shift_px
 
 
-def test_cli_capture_then_calibrate_stores_in_the_database(tmp_path, capsys):
+def test_cli_capture_then_calibrate_stores_in_the_database(tmp_path, capsys, cli_still_pair):
     import json
 
     from lensmotion.calibration_db import CalibrationDB
     from lensmotion.cli import main
 
     program = designers.parabolic(0.3, 100 / G, 14)
-    program_path = tmp_path / "parabola.json"
-    program.save(program_path)
-    hold_path = tmp_path / "hold.json"
-    designers.hold(0.3).save(hold_path)
-    common = ["--scene", "head", "--shape", "48,1000", "--seed", "3"]
-    assert main(["capture", *common, "--program", str(hold_path), "--out", str(tmp_path / "ref.tif")]) == 0
-    assert main(["capture", *common, "--program", str(program_path), "--out", str(tmp_path / "cap.tif"),
-                 "--json"]) == 0
+    cli_still_pair(program, (48, 1000), "--json")
     captured = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert captured["shape"] == [48, 1000]
     db_path = tmp_path / "cal.sqlite"

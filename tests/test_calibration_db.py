@@ -282,7 +282,7 @@ def test_a_store_waits_for_a_lock_held_briefly(tmp_path):
         assert db.get(stored).n_px == 12
 
 
-def test_cli_calibrate_keeps_the_fit_when_the_database_is_locked(tmp_path, capsys, monkeypatch):
+def test_cli_calibrate_keeps_the_fit_when_the_database_is_locked(tmp_path, capsys, monkeypatch, cli_still_pair):
     """The finished fit is written to a JSON file next to the database (usable as `deblur --psf`)."""
     import json
 
@@ -291,13 +291,7 @@ def test_cli_calibrate_keeps_the_fit_when_the_database_is_locked(tmp_path, capsy
 
     monkeypatch.setattr("lensmotion.calibration_db.DEFAULT_LOCK_TIMEOUT_S", 0.2)
     program = designers.parabolic(0.3, 60 / units.DEFAULT_PX_PER_POSITION, 14)
-    program_path = tmp_path / "parabola.json"
-    program.save(program_path)
-    hold_path = tmp_path / "hold.json"
-    designers.hold(0.3).save(hold_path)
-    common = ["--scene", "head", "--shape", "32,400", "--seed", "3"]
-    assert main(["capture", *common, "--program", str(hold_path), "--out", str(tmp_path / "ref.tif")]) == 0
-    assert main(["capture", *common, "--program", str(program_path), "--out", str(tmp_path / "cap.tif")]) == 0
+    cli_still_pair(program, (32, 400))
     capsys.readouterr()
     path = _stored_once(tmp_path)
     with _locked(path, 3.0):

@@ -337,24 +337,35 @@ static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row
     for (int k = 0; k < 5; k++) sums[k] += sums_local[k];
 }
 
+/* The checks both passes share: mode, plane, rows, output pitch, data region and the auxiliary planes. */
+static int32_t check_step(const lensrl_step *step, int32_t row_start, int32_t row_stop) {
+    const int32_t rows = step->rows, cols = step->cols;
+    const int32_t *region = step->region;
+    if (step->out == NULL || region == NULL) return LENSRL_BAD_ARGUMENT;
+    if (step->mode < LENSRL_BLUR || step->mode > LENSRL_UPDATE || rows < 1 || cols < 1) return LENSRL_BAD_ARGUMENT;
+    if (row_start < 0 || row_stop > rows || row_start >= row_stop || step->out_pitch < cols) return LENSRL_BAD_ARGUMENT;
+    if (region[0] < 0 || region[1] > rows || region[0] > region[1] || region[2] < 0 || region[3] > cols ||
+        region[2] > region[3])
+        return LENSRL_BAD_ARGUMENT;
+    if (step->mode == LENSRL_RATIO && step->data == NULL) return LENSRL_BAD_ARGUMENT;
+    if (step->mode != LENSRL_BLUR && step->aux_pitch < cols &&
+        (step->data || step->inverse_variance || step->factor || step->gradient))
+        return LENSRL_BAD_ARGUMENT;
+    if (step->inverse_norm != NULL && step->norm_pitch != 0 && step->norm_pitch < cols) return LENSRL_BAD_ARGUMENT;
+    return LENSRL_OK;
+}
+
 int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *out, int64_t out_pitch,
                         const float *data, const float *inverse_variance, const float *inverse_norm,
                         int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
                         int32_t cols, int32_t row_start, int32_t row_stop,
                         int32_t n_rects, const int32_t *rects, const float *weights, const int32_t *region,
                         float eps, int32_t sums_change, double *sums) {
-    if (in == NULL || out == NULL || rects == NULL || weights == NULL || region == NULL || sums == NULL)
+    lensrl_step step = {mode, in, in_pitch, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch,
+                        factor, gradient, aux_pitch, rows, cols, rects, weights, region, eps, sums_change};
+    if (check_step(&step, row_start, row_stop) != LENSRL_OK) return LENSRL_BAD_ARGUMENT;
+    if (in == NULL || rects == NULL || weights == NULL || sums == NULL || cols < 4 || n_rects < 1 || in_pitch < cols)
         return LENSRL_BAD_ARGUMENT;
-    if (mode < LENSRL_BLUR || mode > LENSRL_UPDATE || rows < 1 || cols < 4 || n_rects < 1) return LENSRL_BAD_ARGUMENT;
-    if (row_start < 0 || row_stop > rows || row_start >= row_stop) return LENSRL_BAD_ARGUMENT;
-    if (in_pitch < cols || out_pitch < cols) return LENSRL_BAD_ARGUMENT;
-    if (region[0] < 0 || region[1] > rows || region[0] > region[1] || region[2] < 0 || region[3] > cols ||
-        region[2] > region[3])
-        return LENSRL_BAD_ARGUMENT;
-    if (mode == LENSRL_RATIO && data == NULL) return LENSRL_BAD_ARGUMENT;
-    if (mode != LENSRL_BLUR && aux_pitch < cols && (data || inverse_variance || factor || gradient))
-        return LENSRL_BAD_ARGUMENT;
-    if (inverse_norm != NULL && norm_pitch != 0 && norm_pitch < cols) return LENSRL_BAD_ARGUMENT;
     for (int32_t r = 0; r < n_rects; r++) {
         const int32_t *rect = rects + 4 * r;
         if (rect[1] <= rect[0] || rect[3] <= rect[2]) return LENSRL_BAD_ARGUMENT;
@@ -362,11 +373,7 @@ int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *
     }
     lensrl_work work;
     int32_t status = work_init(&work, cols, n_rects, rects);
-    if (status == LENSRL_OK) {
-        lensrl_step step = {mode, in, in_pitch, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch, factor, gradient, aux_pitch,
-                            rows, cols, rects, weights, region, eps, sums_change};
-        process_rows(&step, &work, row_start, row_stop, sums);
-    }
+    if (status == LENSRL_OK) process_rows(&step, &work, row_start, row_stop, sums);
     work_free(&work);
     return status;
 }
@@ -388,24 +395,16 @@ int32_t lensrl_finish_rows(int32_t mode, const float *blurred, int64_t blurred_p
                            int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
                            int32_t cols, int32_t row_start, int32_t row_stop, const int32_t *region, float eps,
                            int32_t sums_change, double *sums) {
-    if (blurred == NULL || out == NULL || region == NULL || sums == NULL) return LENSRL_BAD_ARGUMENT;
-    if (mode < LENSRL_BLUR || mode > LENSRL_UPDATE || rows < 1 || cols < 1) return LENSRL_BAD_ARGUMENT;
-    if (row_start < 0 || row_stop > rows || row_start >= row_stop) return LENSRL_BAD_ARGUMENT;
-    if (blurred_pitch < cols || out_pitch < cols) return LENSRL_BAD_ARGUMENT;
-    if (mode == LENSRL_RATIO && data == NULL) return LENSRL_BAD_ARGUMENT;
-    if (aux_pitch < cols && (data || inverse_variance || factor || gradient)) return LENSRL_BAD_ARGUMENT;
-    if (inverse_norm != NULL && norm_pitch != 0 && norm_pitch < cols) return LENSRL_BAD_ARGUMENT;
-    if (region[0] < 0 || region[1] > rows || region[0] > region[1] || region[2] < 0 || region[3] > cols ||
-        region[2] > region[3])
-        return LENSRL_BAD_ARGUMENT;
+    lensrl_step step = {mode, NULL, 0, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch, factor,
+                        gradient, aux_pitch, rows, cols, NULL, NULL, region, eps, sums_change};
+    if (check_step(&step, row_start, row_stop) != LENSRL_OK) return LENSRL_BAD_ARGUMENT;
+    if (blurred == NULL || sums == NULL || blurred_pitch < cols) return LENSRL_BAD_ARGUMENT;
     lensrl_work work;
     memset(&work, 0, sizeof work);
     work.blurred = calloc((size_t)cols + 8, sizeof(float));
     work.correction = calloc((size_t)cols + 8, sizeof(float));
     int32_t status = LENSRL_NO_MEMORY;
     if (work.blurred != NULL && work.correction != NULL) {
-        lensrl_step step = {mode, NULL, 0, out, out_pitch, data, inverse_variance, inverse_norm, norm_pitch, factor,
-                            gradient, aux_pitch, rows, cols, NULL, NULL, region, eps, sums_change};
         finish_rows(&step, &work, blurred, blurred_pitch, row_start, row_stop, sums);
         status = LENSRL_OK;
     }

@@ -265,7 +265,7 @@ class Manifest:
             record = json.loads(item.output.with_name(item.output.name + ".json").read_text())["deblur"]
             psf = record.get("psf", {})
             self.set(item, "done", iterations=record.get("iterations"), time_s=record.get("elapsed_s"),
-                     calibration=psf.get("id") if psf.get("source") == "calibration" else None)
+                     calibration=_calibration_id(psf))
 
     def counts(self):
         """Entries by status."""
@@ -282,6 +282,11 @@ class Manifest:
                     "updated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                     "items": sorted(self.entries.values(), key=lambda entry: entry["input"])}
         write_text_atomic(self.path, json.dumps(document, indent=1) + "\n")
+
+
+def _calibration_id(psf):
+    """The stored calibration's id in a deblur sidecar's ``psf`` entry, or None for another PSF source."""
+    return psf.get("id") if psf.get("source") == "calibration" else None
 
 
 def deblur_item(params, seed_sequence):
@@ -314,5 +319,5 @@ def deblur_item(params, seed_sequence):
                 "error": f"{type(error).__name__}: {error}"}
     psf = report.get("psf", {})
     return {"status": "done", "time_s": time.perf_counter() - start, "iterations": report.get("iterations"),
-            "calibration": psf.get("id") if psf.get("source") == "calibration" else None, "psf": psf,
+            "calibration": _calibration_id(psf), "psf": psf,
             "error": None}

@@ -40,10 +40,7 @@ class BoxKernel:
 
     def to_array(self):
         """The kernel the rectangles add up to, shape ``self.shape`` (float64)."""
-        kernel = np.zeros(self.shape)
-        for (r0, r1, c0, c1), weight in zip(self.rects, self.weights):
-            kernel[r0:r1, c0:c1] += weight
-        return kernel
+        return _sum_of_rectangles(self.rects, self.weights, self.shape)
 
     def offsets(self, adjoint=False):
         """The rectangles as ``(dy0, dy1, dx0, dx1)`` pixel offsets of the blur centred as ``mode='same'``.
@@ -91,6 +88,14 @@ class BoxKernel:
             cost += 2 if any(width > 1 for width in widths) else 0
             cost += sum(1 if width == 1 else 2 for width in widths)
         return cost
+
+
+def _sum_of_rectangles(rects, weights, shape):
+    """``sum_r weights[r] * 1[rect r]`` on a float64 array of ``shape``."""
+    kernel = np.zeros(shape)
+    for (r0, r1, c0, c1), weight in zip(rects, weights):
+        kernel[r0:r1, c0:c1] += weight
+    return kernel
 
 
 def _row_pieces(values, budget):
@@ -180,12 +185,12 @@ def decompose(kernel, *, tolerance=0.0):
         row_pieces = [_nonzero_row_pieces(row, share * tolerance) for row in kernel]
         for spread in spreads:
             rects, weights = _merge_down(row_pieces, spread)
-            boxes = BoxKernel(np.asarray(rects, dtype=np.int32).reshape(-1, 4),
-                              np.asarray(weights, dtype=np.float64), kernel.shape, 0.0)
-            error = float(np.abs(boxes.to_array() - kernel).sum()) / mass
+            rects = np.asarray(rects, dtype=np.int32).reshape(-1, 4)
+            weights = np.asarray(weights, dtype=np.float64)
+            error = float(np.abs(_sum_of_rectangles(rects, weights, kernel.shape) - kernel).sum()) / mass
             if error > tolerance + 1e-12:
                 continue
-            candidate = BoxKernel(boxes.rects, boxes.weights, kernel.shape, error)
+            candidate = BoxKernel(rects, weights, kernel.shape, error)
             if best is None or candidate.cost_per_pixel() < best.cost_per_pixel():
                 best = candidate
     if best is None:

@@ -349,6 +349,24 @@ class _Problem:
         self.fft.inverse(spectrum, out)
         return out
 
+    def native_region(self, rows):
+        """The data region ``(row0, row1, col0, col1)`` of a plane as the native kernel sees it.
+
+        Parameters
+        ----------
+        rows : int
+            Rows of the plane handed to the kernel: for a 1D PSF, stacked image rows, all observed (for a 2D PSF a
+            plane is one grid plane and its data rows are fixed).
+
+        Returns
+        -------
+        tuple of int
+        """
+        if self.one_d:
+            return (0, rows, self.data_region[0].start, self.data_region[0].stop)
+        return (self.data_region[0].start, self.data_region[0].stop, self.data_region[1].start,
+                self.data_region[1].stop)
+
     def enable_acceleration(self):
         self.previous = self.estimate.copy()
         self.gradient = np.zeros_like(self.estimate)
@@ -421,11 +439,7 @@ def _run_worker_native(problem, blocks, alpha, want_change, regularized):
         if problem.previous is not None:
             native_rl.extrapolate(x, problem.previous[block], alpha)
         flat = rows_of(out)
-        if problem.one_d:
-            region = (0, count, problem.data_region[0].start, problem.data_region[0].stop)
-        else:
-            region = (problem.data_region[0].start, problem.data_region[0].stop, problem.data_region[1].start,
-                      problem.data_region[1].stop)
+        region = problem.native_region(count)
         problem.fft.forward(x, spectrum[:count])
         spectrum[:count] *= problem.transfer
         problem.fft.inverse(spectrum[:count], out)
@@ -578,11 +592,7 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
     previous, gradient = _as_planes(problem, problem.previous), _as_planes(problem, problem.gradient)
     factor = _as_planes(problem, regularized)
     variance = _as_planes(problem, problem.inverse_variance)
-    if problem.one_d:
-        region = (0, estimate.shape[1], problem.data_region[0].start, problem.data_region[0].stop)
-    else:
-        region = (problem.data_region[0].start, problem.data_region[0].stop, problem.data_region[1].start,
-                  problem.data_region[1].stop)
+    region = problem.native_region(estimate.shape[1])
     bands = _box_bands(problem)
 
     def run(task):
@@ -693,9 +703,27 @@ class NoiseModel:
             raise ValueError(f"sensor metadata lacks a noise field: {error}") from error
 
     def variance(self, values):
-        """Variance (DN^2) of pixels whose value is ``values`` (DN), same shape, float64."""
-        signal = np.maximum(np.asarray(values, dtype=np.float64) - self.offset_dn, 0)
-        return signal / self.gain_e_per_dn + self.read_noise_dn ** 2 + (self.prnu_sigma * signal) ** 2 + 1 / 12
+        """Variance (DN^2) of pixels whose value is ``values`` (DN), same shape, float64.
+
+        The CCD model's own formula (:func:`lensmotion.sensor.flat_field_dn_variance`) at the pixel's signal, with
+        the dark charge counted in the signal (``values - offset_dn`` holds both).
+
+        Parameters
+        ----------
+        values : array_like
+            Pixel values (DN).
+
+        Returns
+        -------
+        ndarray of float64
+        """
+        from lensmotion.sensor import SensorParams, flat_field_dn_variance
+
+        signal_e = np.maximum(np.asarray(values, dtype=np.float64) - self.offset_dn, 0) * self.gain_e_per_dn
+        sensor = SensorParams(gain_e_per_dn=self.gain_e_per_dn, bias_dn=self.offset_dn,
+                              read_noise_e=self.read_noise_dn * self.gain_e_per_dn, prnu_sigma=self.prnu_sigma,
+                              dark_current_e_per_s=0.0)
+        return flat_field_dn_variance(signal_e, 0.0, sensor)
 
     def inverse_variance(self, values):
         """``1 / variance(values)`` in the dtype of ``values`` (float32 for float32), 0 where saturated."""

@@ -6,28 +6,8 @@ import sys
 
 from lensmotion.cli import CliError
 
-#: deblur options passed on to every item, as (attribute, flag); flags without a value are booleans.
-_VALUE_OPTIONS = (("psf", "--psf"), ("psf_length", "--psf-length"), ("calibration", "--calibration"),
-                  ("db", "--db"), ("key_from", "--key-from"), ("axis", "--axis"), ("method", "--method"),
-                  ("iterations", "--iterations"), ("boundary", "--boundary"), ("tol", "--tol"), ("stop", "--stop"),
-                  ("discrepancy", "--discrepancy"), ("balance", "--balance"), ("regularization", "--regularization"),
-                  ("dtype", "--dtype"), ("raw", "--raw"), ("threads", "--threads"))
-_FLAG_OPTIONS = (("accelerate", "--accelerate"),)
 #: Exit statuses above this mean a signal to shells; the count of failed items is capped below it.
 _MAX_FAILURE_STATUS = 125
-
-
-def item_options(args):
-    """The command-line words that make each item's single-input deblur use this batch's options."""
-    words = []
-    for attribute, flag in _VALUE_OPTIONS:
-        value = getattr(args, attribute, None)
-        if value is not None:
-            words += [flag, str(value)]
-    for attribute, flag in _FLAG_OPTIONS:
-        if getattr(args, attribute, False):
-            words.append(flag)
-    return words
 
 
 def _largest_shape(inputs):
@@ -48,6 +28,7 @@ def _largest_shape(inputs):
 def run_deblur_batch(args):
     """Plan, skip the complete items, run the rest with a progress bar, keep the manifest; exit = items failed."""
     from lensmotion import batch, tasks
+    from lensmotion.cli.deblur import item_options
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be >= 1, got {args.workers}")
@@ -55,7 +36,7 @@ def run_deblur_batch(args):
         raise CliError("--workers and --scheduler exclude each other: the scheduler's cluster has its own workers")
     if args.out_dir.exists() and not args.out_dir.is_dir():
         raise CliError(f"--out-dir {args.out_dir} is not a folder")
-    if args.out_dir.exists() is False and not args.out_dir.parent.is_dir():
+    if not args.out_dir.exists() and not args.out_dir.parent.is_dir():
         raise CliError(f"--out-dir {args.out_dir}: the folder {args.out_dir.parent} does not exist")
     try:
         inputs = batch.collect_inputs(args.input)

@@ -176,29 +176,26 @@ def resolve_psf(args, input_metadata=None):
 
 
 def stopping_rule(args, metadata):
-    """``(stop, noise model or None, why)`` for ``--stop`` and the input's metadata (its capture's sensor)."""
-    from lensmotion.restoration import NoiseModel
+    """``(stop, noise model or None, discrepancy target, why)`` for ``--stop`` and the input's capture sidecar."""
+    from lensmotion.restoration import DEFAULT_DISCREPANCY, NoiseModel
 
+    target = DEFAULT_DISCREPANCY if args.discrepancy is None else args.discrepancy
     sensor = metadata.get("sensor") if isinstance(metadata, dict) else None
     noisy_capture = isinstance(sensor, dict) and metadata.get("noise", True) is not False
     if args.method == "wiener" or args.stop == "iterations":
-        return "iterations", None, "asked for" if args.stop == "iterations" else "wiener is not iterative"
+        return "iterations", None, target, "asked for" if args.stop == "iterations" else "wiener is not iterative"
     if not noisy_capture:
         if args.stop == "discrepancy":
             raise CliError("--stop discrepancy needs the sensor's noise model, and the input has none: it comes from "
                            "the sidecar of a lensmotion capture with noise (sensor gain, read noise and bias)")
-        return "iterations", None, "the input's sidecar has no sensor noise model"
-    if args.discrepancy is None:
-        from lensmotion.restoration import DEFAULT_DISCREPANCY
-
-        args.discrepancy = DEFAULT_DISCREPANCY
-    if not (args.discrepancy > 0):
-        raise CliError(f"--discrepancy must be positive, got {args.discrepancy}")
+        return "iterations", None, target, "the input's sidecar has no sensor noise model"
+    if not (target > 0):
+        raise CliError(f"--discrepancy must be positive, got {target}")
     try:
         noise = NoiseModel.from_sensor(sensor)
     except ValueError as error:
         raise CliError(f"the input's sidecar has a bad sensor noise model: {error}") from None
-    return "discrepancy", noise, "the input's sidecar has the sensor's noise model"
+    return "discrepancy", noise, target, "the input's sidecar has the sensor's noise model"
 
 
 def _deconvolve(args, image, psf, progress, metadata):
@@ -210,19 +207,18 @@ def _deconvolve(args, image, psf, progress, metadata):
         raise CliError("--accelerate goes with --method rl")
     if args.method == "wiener" and args.stop == "discrepancy":
         raise CliError("--stop discrepancy goes with --method rl or tv")
-    stop, noise, why = stopping_rule(args, metadata)
+    stop, noise, target, why = stopping_rule(args, metadata)
     run = restoration.deconvolve(image, psf, args.method, num_iter=args.iterations, boundary=args.boundary,
                                  accelerate=args.accelerate, tol=args.tol if args.method != "wiener" else None,
                                  balance=args.balance, regularization=args.regularization, progress=progress,
-                                 stop=stop, noise=noise, workers=args.threads,
-                                 **({"discrepancy": args.discrepancy} if noise else {}))
+                                 stop=stop, noise=noise, discrepancy=target, workers=args.threads)
     if args.method == "wiener":
         return run.image, {"balance": args.balance}
     details = {"iterations_requested": args.iterations, "iterations": run.iterations,
                "relative_change": run.relative_change, "stop": stop, "stop_reason": why,
                "engine": run.parameters["engine"], "engine_reason": run.parameters["engine_reason"]}
     if stop == "discrepancy":
-        details.update({"discrepancy_target": args.discrepancy, "discrepancy": run.parameters["discrepancy"]})
+        details.update({"discrepancy_target": target, "discrepancy": run.parameters["discrepancy"]})
     details.update({"accelerate": args.accelerate} if args.method == "rl" else {"regularization": args.regularization})
     return run.image, details
 
@@ -244,11 +240,36 @@ def run(args):
     return _run_one(args)
 
 
+#: Options that describe a batch (where items come from and go, how they run), not what one item does.
+_BATCH_OPTIONS = frozenset({"input", "out", "out_dir", "force", "workers", "scheduler", "json"})
+
+
+def _standalone_parser():
+    """A ``lensmotion`` parser with only ``deblur``: ``(top-level parser, deblur sub-parser)``."""
+    parser = argparse.ArgumentParser(prog="lensmotion")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    register(subparsers)
+    return parser, subparsers.choices["deblur"]
+
+
+def item_options(args):
+    """The command-line words that give one item of a batch the batch's deblur options (all but the batch's own)."""
+    words = []
+    for action in _standalone_parser()[1]._actions:
+        if not action.option_strings or action.dest in _BATCH_OPTIONS:
+            continue
+        value = getattr(args, action.dest, None)
+        flag = action.option_strings[-1]
+        if action.nargs == 0:
+            words += [flag] if value and value != action.default else []
+        elif value is not None:
+            words += [flag, str(value)]
+    return words
+
+
 def item_args(input_path, output_path, options):
     """The parsed options of one single-input deblur (a batch item): ``deblur INPUT --out OUTPUT OPTIONS...``."""
-    parser = argparse.ArgumentParser(prog="lensmotion")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["deblur", str(input_path), "--out", str(output_path), *options])
+    args = _standalone_parser()[0].parse_args(["deblur", str(input_path), "--out", str(output_path), *options])
     args.input = args.input[0]
     return args
 
@@ -263,7 +284,7 @@ def _run_one(args):
         steps = f", {done} iterations" if done is not None else ""
         if parameters.get("stop") == "discrepancy":
             steps += f", stopped by discrepancy {parameters['discrepancy']:.3g}" if done < args.iterations else \
-                f", discrepancy {parameters['discrepancy']:.3g} still above {args.discrepancy:g}"
+                f", discrepancy {parameters['discrepancy']:.3g} still above {parameters['discrepancy_target']:g}"
         psf = parameters["psf"]
         print(f"wrote {args.out} ({args.method}{steps}, PSF {psf['source']} {'x'.join(map(str, psf['shape']))}, "
               f"{parameters['elapsed_s']:.2f} s)")
