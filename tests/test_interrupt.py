@@ -14,6 +14,17 @@ from lensmotion.cli import main
 from lensmotion.cli.sweep import example_config
 
 
+def _slow_sweep_config():
+    """The example sweep through the firmware in the loop, repeated so that it runs well past the interrupt.
+
+    The example alone took 4.5 s on 2 workers once the lens model's sub-step tick got faster, so a Ctrl-C at 4 s
+    could land while it was writing its results.
+    """
+    config = example_config().replace('path = "ideal"', 'path = "hil"')
+    assert "repeats = 1\n" in config
+    return config.replace("repeats = 1\n", "repeats = 6\n")
+
+
 def _interrupt_after(argv, seconds, cwd):
     """Run ``lensmotion ARGV`` in its own process group and press Ctrl-C (SIGINT to the group) after ``seconds``."""
     process = subprocess.Popen([sys.executable, "-m", "lensmotion", *map(str, argv)], cwd=cwd, text=True,
@@ -27,7 +38,7 @@ def _interrupt_after(argv, seconds, cwd):
 
 @pytest.mark.parametrize("workers", [0, 2])
 def test_ctrl_c_during_a_sweep_leaves_nothing(tmp_path, workers):
-    (tmp_path / "sweep.toml").write_text(example_config().replace('path = "ideal"', 'path = "hil"'))
+    (tmp_path / "sweep.toml").write_text(_slow_sweep_config())
     status, _, err = _interrupt_after(["sweep", "sweep.toml", "--out", "sweep-out", "--workers", workers], 4.0,
                                       tmp_path)
     assert status == 130
@@ -37,7 +48,7 @@ def test_ctrl_c_during_a_sweep_leaves_nothing(tmp_path, workers):
 
 
 def test_an_interrupted_run_keeps_the_previous_output_folder_as_it_was(tmp_path):
-    (tmp_path / "sweep.toml").write_text(example_config().replace('path = "ideal"', 'path = "hil"'))
+    (tmp_path / "sweep.toml").write_text(_slow_sweep_config())
     previous = tmp_path / "sweep-out"
     previous.mkdir()
     (previous / "exposure_vs_speed.csv").write_text("the previous run\n")
