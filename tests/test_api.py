@@ -94,7 +94,9 @@ def _refusal_calls():
     """One call per function of :func:`_keyword_functions`, each with the keyword ``bogus_option``."""
     import numpy as np
 
-    from lensmotion import calibrate, camera, capture, designers, protocol, scenes
+    from pathlib import Path
+
+    from lensmotion import batch, calibrate, camera, capture, designers, protocol, scenes
     from lensmotion.link import Link
 
     image = np.random.default_rng(0).random((32, 64))
@@ -109,6 +111,8 @@ def _refusal_calls():
         "lensmotion.link.Link.request": lambda: Link(object()).request("heartbeat", bogus_option=1),
         "lensmotion.link.Link.submit": lambda: Link(object()).submit("heartbeat", bogus_option=1),
         "lensmotion.camera.open_camera": lambda: camera.open_camera("aravis", bogus_option=1),
+        "lensmotion.batch.Manifest.set": lambda: batch.Manifest(Path("/nonexistent/manifest.json"), "deblur").set(
+            batch.BatchItem(Path("in.tif"), Path("out.tif")), "done", bogus_option=1),
     }
     try:
         from lensmotion import firmware, hil

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["IMAGE_SUFFIXES", "MANIFEST_NAME", "BatchItem", "Manifest", "collect_inputs", "is_complete", "plan",
+__all__ = ["IMAGE_SUFFIXES", "MANIFEST_NAME", "DEBLUR_FIELDS", "STATUSES", "BatchItem", "Manifest", "collect_inputs", "is_complete", "plan",
            "deblur_item", "worker_count", "available_memory_bytes", "bytes_per_item"]
 
 #: File name suffixes taken from a folder given as input.
@@ -37,6 +37,10 @@ class BatchItem:
 
     input: Path
     output: Path
+
+    def identity(self):
+        """The manifest's identity fields of this item: the absolute input and output paths."""
+        return {"input": str(self.input.resolve()), "output": str(self.output.resolve())}
 
 
 def collect_inputs(specs):
@@ -155,13 +159,14 @@ def available_memory_bytes():
     return None
 
 
-def bytes_per_item(shape):
-    """Peak memory of one Richardson-Lucy item of ``shape`` (rows, cols): image-sized float32 buffers."""
+def bytes_per_item(shape, buffers_per_item=RL_BUFFERS_PER_ITEM):
+    """Peak memory of one item of ``shape`` (rows, cols) that holds ``buffers_per_item`` float32 images (bytes)."""
     rows, cols = shape
-    return RL_BUFFERS_PER_ITEM * 4 * rows * cols
+    return buffers_per_item * 4 * rows * cols
 
 
-def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpus=None):
+def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpus=None,
+                 buffers_per_item=RL_BUFFERS_PER_ITEM):
     """How many worker processes to run, and why.
 
     Parameters
@@ -174,6 +179,8 @@ def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpu
         ``--workers``; None chooses: all cores, as many as the memory holds, no more than the items.
     memory_bytes, cpus : int, optional
         Available memory and cores (default: read from the machine).
+    buffers_per_item : int, optional
+        Image-sized float32 buffers one item holds at its peak (default :data:`RL_BUFFERS_PER_ITEM`, a deblur).
 
     Returns
     -------
@@ -183,7 +190,7 @@ def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpu
     if requested is not None:
         return requested, f"{requested} asked for"
     memory = available_memory_bytes() if memory_bytes is None else memory_bytes
-    per_item = bytes_per_item(largest_shape)
+    per_item = bytes_per_item(largest_shape, buffers_per_item)
     count = min(cpus, max(1, items))
     reason = f"{cpus} cores"
     if memory is not None:
@@ -191,62 +198,84 @@ def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpu
         if fits < count:
             count = int(fits)
             reason = (f"{memory / 2**30:.1f} GiB available holds {fits} items of {per_item / 2**20:.0f} MiB "
-                      f"({largest_shape[0]}x{largest_shape[1]}, {RL_BUFFERS_PER_ITEM} float32 buffers each)")
+                      f"({largest_shape[0]}x{largest_shape[1]}, {buffers_per_item} float32 buffers each)")
     if items <= count and items < cpus:
         count, reason = max(1, items), f"{items} item{'s' if items != 1 else ''}"
     return max(1, count), reason
 
 
-class Manifest:
-    """``DIR/manifest.json``: one entry per input, rewritten atomically after every change.
+#: The result fields of a deblur manifest's entries.
+DEBLUR_FIELDS = ("calibration", "iterations", "time_s", "error")
+#: Statuses of manifest entries.
+STATUSES = ("done", "skipped", "failed", "pending")
 
-    Format: ``{"version": 1, "command": "deblur", "updated": ISO time, "items": [{"input", "output", "status",
-    "calibration", "iterations", "time_s", "error"}, ...]}`` with ``status`` one of ``done``, ``skipped``
-    (complete before this run), ``failed`` and ``pending``. Entries of earlier runs for inputs not in this one are
-    kept.
+
+class Manifest:
+    """A batch's record, ``manifest.json``: one entry per item, rewritten atomically after every change.
+
+    Format: ``{"version": 1, "command": ..., "updated": ISO time, "items": [entry, ...]}``. An entry holds the
+    item's identity (a deblur's ``input`` and ``output``; a calibration's ``reference`` and ``capture``), its
+    ``status`` (``done``, ``skipped``: complete before this run, ``failed``, ``pending``: not reached) and the
+    command's result fields (``error`` among them). Entries of earlier runs for items not in this one are kept.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The manifest file (read when it exists; a damaged one is started afresh).
+    command : str
+        The batch's command (``deblur``, ``calibrate``).
+    key_field : str, optional
+        The identity field that tells entries apart (default ``input``).
+    fields : sequence of str, optional
+        The result fields of an entry (default :data:`DEBLUR_FIELDS`).
     """
 
-    def __init__(self, path, command):
+    def __init__(self, path, command, *, key_field="input", fields=DEBLUR_FIELDS):
         self.path = Path(path)
         self.command = command
+        self.key_field = key_field
+        self.fields = tuple(fields)
         self.entries = {}
         if self.path.is_file():
             try:
                 previous = json.loads(self.path.read_text())
                 for entry in previous.get("items", []):
-                    self.entries[entry["input"]] = entry
+                    self.entries[entry[key_field]] = entry
             except (OSError, ValueError, KeyError, TypeError, AttributeError):
                 self.entries = {}
 
-    def set(self, item, status, *, calibration=None, iterations=None, time_s=None, error=None):
+    def entry(self, item):
+        """The entry of ``item``, or None."""
+        return self.entries.get(item.identity()[self.key_field])
+
+    def set(self, item, status, **values):
         """Record what happened to one item.
 
         Parameters
         ----------
-        item : BatchItem
+        item : BatchItem or lensmotion.pairs.PairItem
+            Anything with ``identity()``.
         status : {'done', 'skipped', 'failed', 'pending'}
-        calibration : int, optional
-            Id of the stored calibration that gave the PSF.
-        iterations : int, optional
-            Iterations run.
-        time_s : float, optional
-            Wall time of the item (s).
-        error : str, optional
-            The item's one-line error.
+        **values
+            The item's result fields (of :attr:`fields`; for a deblur ``calibration``, ``iterations``, ``time_s``,
+            ``error``); those left out are null.
 
         Notes
         -----
-        A ``skipped`` item keeps the calibration, iterations and time of the run that made its output.
+        A ``skipped`` item keeps the fields the run that completed it recorded, where not given here.
         """
-        if status not in ("done", "skipped", "failed", "pending"):
+        if status not in STATUSES:
             raise ValueError(f"unknown item status {status!r}")
-        key = str(item.input.resolve())
-        entry = {"input": key, "output": str(item.output.resolve()), "status": status, "calibration": calibration,
-                 "iterations": iterations, "time_s": time_s, "error": error}
-        previous = self.entries.get(key)
+        unknown = sorted(set(values) - set(self.fields))
+        if unknown:
+            raise ValueError(f"unknown manifest field{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; an "
+                             f"entry holds {', '.join(self.fields)}")
+        identity = item.identity()
+        entry = {**identity, "status": status, **{name: values.get(name) for name in self.fields}}
+        previous = self.entries.get(identity[self.key_field])
         if status == "skipped" and previous is not None and previous.get("status") in ("done", "skipped"):
-            entry.update({name: previous.get(name) for name in ("calibration", "iterations", "time_s")})
-        self.entries[key] = entry
+            entry.update({name: previous.get(name) for name in self.fields if values.get(name) is None})
+        self.entries[identity[self.key_field]] = entry
 
     def settle(self, items):
         """Mark ``pending`` items whose output is complete as ``done``, from their sidecars.
@@ -259,7 +288,7 @@ class Manifest:
         items : sequence of BatchItem
         """
         for item in items:
-            entry = self.entries.get(str(item.input.resolve()))
+            entry = self.entry(item)
             if entry is None or entry["status"] != "pending" or not is_complete(item):
                 continue
             record = json.loads(item.output.with_name(item.output.name + ".json").read_text())["deblur"]
@@ -267,20 +296,13 @@ class Manifest:
             self.set(item, "done", iterations=record.get("iterations"), time_s=record.get("elapsed_s"),
                      calibration=_calibration_id(psf))
 
-    def counts(self):
-        """Entries by status."""
-        totals = {}
-        for entry in self.entries.values():
-            totals[entry["status"]] = totals.get(entry["status"], 0) + 1
-        return totals
-
     def write(self):
         """Write the manifest atomically (a temporary file renamed over the old one)."""
         from lensmotion.atomic import write_text_atomic
 
         document = {"version": 1, "command": self.command,
                     "updated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                    "items": sorted(self.entries.values(), key=lambda entry: entry["input"])}
+                    "items": sorted(self.entries.values(), key=lambda entry: entry[self.key_field])}
         write_text_atomic(self.path, json.dumps(document, indent=1) + "\n")
 
 

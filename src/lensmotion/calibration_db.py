@@ -459,6 +459,47 @@ class CalibrationDB:
         records = self.matching(key, method=method)
         return records[0] if records else None
 
+    def from_sources(self, sha256_by_role, *, method, axis):
+        """Ids of the calibrations fitted from exactly these input files, with this method along this axis.
+
+        A batch uses it to skip pairs that are calibrated already (:mod:`lensmotion.pairs`). Only the ids, the
+        method and the recorded sources are read, so a damaged kernel elsewhere does not stop the look-up.
+
+        Parameters
+        ----------
+        sha256_by_role : dict
+            ``{"reference": hex digest, "capture": hex digest}`` (:func:`file_sha256` of each file).
+        method : {'sqrt', 'nonparametric'}
+        axis : {'x', 'y'}
+
+        Returns
+        -------
+        list of int
+            Matching ids, oldest first (empty when the database does not exist yet).
+        """
+        if self._connection is None and not self.path.exists():
+            return []
+        if self._connection is None:
+            self._open(write=False)
+        if self._empty and not self._writable:
+            return []
+        try:
+            rows = self._connection.execute(
+                "SELECT id, sources_json, metadata_json FROM calibrations WHERE method = ? ORDER BY id",
+                (method,)).fetchall()
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
+            raise self._failure(error, "cannot read calibrations; is the file corrupt?") from None
+        found = []
+        for row_id, sources_json, metadata_json in rows:
+            try:
+                sources, metadata = json.loads(sources_json), json.loads(metadata_json)
+                recorded = {role: sources[role]["sha256"] for role in sha256_by_role}
+            except (TypeError, ValueError, KeyError):
+                continue
+            if recorded == dict(sha256_by_role) and isinstance(metadata, dict) and metadata.get("axis") == axis:
+                found.append(int(row_id))
+        return found
+
     def get(self, calibration_id):
         """The calibration with row id ``calibration_id``, or None."""
         rows = self._query("SELECT * FROM calibrations WHERE id = ?", (int(calibration_id),))

@@ -1,7 +1,8 @@
-"""``lensmotion deblur IN... --out-dir DIR``: a batch of deblurs with a manifest, resumable, local or on Dask."""
+"""Batches on the command line: ``deblur IN... --out-dir DIR`` and ``calibrate --pairs LIST``, with a manifest."""
 
 from __future__ import annotations
 
+import json
 import sys
 
 from lensmotion.cli import CliError
@@ -25,15 +26,51 @@ def _largest_shape(inputs):
     return largest
 
 
+def _check_runner_options(args):
+    """Refuse ``--workers`` below 1, and ``--workers`` with ``--scheduler``."""
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise CliError("--workers and --scheduler exclude each other: the scheduler's cluster has its own workers")
+
+
+def _where(args, todo_count, image_paths, buffers_per_item):
+    """``(workers, words)``: the local pool's size and why, or the scheduler."""
+    from lensmotion import batch
+
+    if args.scheduler is not None:
+        return None, f"Dask scheduler {args.scheduler}"
+    workers, why = batch.worker_count(todo_count, _largest_shape(image_paths), args.workers,
+                                      buffers_per_item=buffers_per_item)
+    return workers, f"{workers} worker process{'es' if workers != 1 else ''} ({why})"
+
+
+def _run(args, workers, function, params, command, unit, record):
+    """Run ``function`` over ``params`` on the chosen runner with a progress bar, ``record`` taking each result."""
+    from lensmotion import tasks
+
+    with tasks.open_runner(args.scheduler, None if args.scheduler else (0 if workers == 1 else workers)) as runner:
+        tasks.run_tasks(function, params, runner=runner, progress=sys.stderr.isatty(), description=command,
+                        on_result=record, unit=unit)
+
+
+def _finish(command, manifest, items, describe):
+    """Print the totals and each failure's message; return the exit status (items failed, capped)."""
+    statuses = [manifest.entry(item)["status"] for item in items]
+    failures = [(item, manifest.entry(item)) for item in items if manifest.entry(item)["status"] == "failed"]
+    print(f"{command}: {statuses.count('done')} done, {statuses.count('skipped')} skipped, {len(failures)} failed "
+          f"(manifest {manifest.path})", file=sys.stderr)
+    for item, entry in failures:
+        print(f"{command}: {describe(item)}: {entry['error']}", file=sys.stderr)
+    return min(len(failures), _MAX_FAILURE_STATUS)
+
+
 def run_deblur_batch(args):
     """Plan, skip the complete items, run the rest with a progress bar, keep the manifest; exit = items failed."""
     from lensmotion import batch, tasks
     from lensmotion.cli.deblur import item_options
 
-    if args.workers is not None and args.workers < 1:
-        raise CliError(f"--workers must be >= 1, got {args.workers}")
-    if args.workers is not None and args.scheduler is not None:
-        raise CliError("--workers and --scheduler exclude each other: the scheduler's cluster has its own workers")
+    _check_runner_options(args)
     if args.out_dir.exists() and not args.out_dir.is_dir():
         raise CliError(f"--out-dir {args.out_dir} is not a folder")
     if not args.out_dir.exists() and not args.out_dir.parent.is_dir():
@@ -57,37 +94,107 @@ def run_deblur_batch(args):
         args.threads = 1
     options = item_options(args)
     params = [{"input": str(item.input), "output": str(item.output), "options": options} for item in todo]
-    if args.scheduler is None:
-        workers, why = batch.worker_count(len(todo), _largest_shape([item.input for item in todo]), args.workers)
-        where = f"{workers} worker process{'es' if workers != 1 else ''} ({why})"
-    else:
-        workers, where = None, f"Dask scheduler {args.scheduler}"
+    workers, where = _where(args, len(todo), [item.input for item in todo], batch.RL_BUFFERS_PER_ITEM)
     print(f"deblur: {len(items)} inputs, {len(items) - len(todo)} complete and skipped, {len(todo)} to do on "
           f"{where}; manifest {manifest.path}", file=sys.stderr)
 
     def record(index, result):
-        item = todo[index]
-        fields = {key: result.get(key) for key in ("calibration", "iterations", "time_s", "error")}
-        manifest.set(item, result["status"], **fields)
+        fields = {key: result.get(key) for key in batch.DEBLUR_FIELDS}
+        manifest.set(todo[index], result["status"], **fields)
         manifest.write()
 
     if todo:
         try:
-            with tasks.open_runner(args.scheduler, None if args.scheduler else (0 if workers == 1 else workers)) \
-                    as runner:
-                tasks.run_tasks(batch.deblur_item, params, runner=runner, progress=sys.stderr.isatty(),
-                                description="deblur", on_result=record, unit="image")
+            _run(args, workers, batch.deblur_item, params, "deblur", "image", record)
         except tasks.SchedulerUnreachableError as error:
             raise CliError(str(error)) from None
         finally:
             manifest.settle(todo)
             manifest.write()
-    counts = manifest.counts()
-    failed = sum(1 for item in items if manifest.entries[str(item.input.resolve())]["status"] == "failed")
-    print(f"deblur: {counts.get('done', 0)} done, {counts.get('skipped', 0)} skipped, {failed} failed "
-          f"(manifest {manifest.path})", file=sys.stderr)
+    return _finish("deblur", manifest, items, lambda item: item.input)
+
+
+#: The result fields of a calibration manifest's entries.
+CALIBRATE_FIELDS = ("calibration", "n_px", "shift_px", "r_squared", "problems", "warnings", "time_s", "error")
+#: Image-sized buffers one calibration holds at its peak (both images in float64, their FFTs and the fit's work).
+CALIBRATE_BUFFERS_PER_ITEM = 12
+
+
+def _pair_record(manifest, item, result, args):
+    """Store a worker's fit (this process is the database's one writer) and record the item in the manifest."""
+    from lensmotion.cli.calibrate import POOR_FIT_ADVICE, store_fit
+    from lensmotion.pairs import stored_figures
+
+    status = result["status"]
+    if status == "skipped":
+        manifest.set(item, "skipped", calibration=result["calibration"], **result["figures"])
+        return
+    if status == "failed":
+        manifest.set(item, "failed", time_s=result["time_s"], error=result["error"])
+        return
+    fit = result["fit"]
+    figures = {**stored_figures(fit.result), "warnings": list(fit.warnings), "time_s": result["time_s"]}
+    if fit.problems and not args.accept_poor_fit:
+        manifest.set(item, "failed", **figures,
+                     error=f"poor fit ({'; '.join(fit.problems)}); nothing stored: {POOR_FIT_ADVICE}")
+        return
+    calibration = None
+    if not args.no_store:
+        try:
+            calibration, _ = store_fit(args.db, fit)
+        except CliError as error:
+            manifest.set(item, "failed", **figures, error=str(error))
+            return
+    manifest.set(item, "done", calibration=calibration, **figures)
+
+
+def run_calibrate_batch(args):
+    """``calibrate --pairs LIST``: fit every pair on workers, store the fits here, keep the manifest.
+
+    Returns
+    -------
+    int
+        The number of pairs that failed (a poor fit without ``--accept-poor-fit`` among them), at most 125.
+    """
+    from lensmotion import pairs, tasks
+    from lensmotion.batch import Manifest
+    from lensmotion.cli.calibrate import parse_n_range
+
+    _check_runner_options(args)
+    if args.key_from is not None and not args.key_from.is_file():
+        raise CliError(f"--key-from {args.key_from}: no such file")
+    try:
+        items = pairs.collect_pairs(args.pairs)
+    except pairs.PairListError as error:
+        raise CliError(str(error)) from None
+    manifest_path = args.manifest or pairs.default_manifest_path(args.pairs)
+    if not manifest_path.parent.is_dir():
+        raise CliError(f"--manifest {manifest_path}: the folder {manifest_path.parent} does not exist")
+    n_range = parse_n_range(args.n_range)
+    manifest = Manifest(manifest_path, "calibrate", key_field="capture", fields=CALIBRATE_FIELDS)
     for item in items:
-        entry = manifest.entries[str(item.input.resolve())]
-        if entry["status"] == "failed":
-            print(f"deblur: {item.input}: {entry['error']}", file=sys.stderr)
-    return min(failed, _MAX_FAILURE_STATUS)
+        manifest.set(item, "pending")
+    manifest.write()
+    db_path = None if args.db is None else str(args.db)
+    params = [{"reference": str(item.reference), "capture": str(item.capture), "axis": item.axis or args.axis,
+               "method": args.method, "n_range": n_range, "max_shift_px": args.max_shift_px,
+               "key_from": str(item.key_from or args.key_from) if (item.key_from or args.key_from) else None,
+               "raw": args.raw, "store": not args.no_store, "db": db_path, "force": args.force}
+              for item in items]
+    workers, where = _where(args, len(items), [item.capture for item in items], CALIBRATE_BUFFERS_PER_ITEM)
+    print(f"calibrate: {len(items)} pairs from {args.pairs} on {where}; manifest {manifest.path}", file=sys.stderr)
+
+    def record(index, result):
+        _pair_record(manifest, items[index], result, args)
+        manifest.write()
+
+    try:
+        _run(args, workers, pairs.calibrate_item, params, "calibrate", "pair", record)
+    except tasks.SchedulerUnreachableError as error:
+        raise CliError(str(error)) from None
+    finally:
+        manifest.write()
+    if args.json:
+        print(json.dumps({"manifest": str(manifest.path),
+                          "items": [manifest.entry(item) for item in items]}))
+    return _finish("calibrate", manifest, items, lambda item: f"{item.capture} ({item.where})")

@@ -13,7 +13,8 @@ import numpy as np
 from lensmotion.cli import CliError
 from lensmotion.cli.inputs import add_raw_option
 
-__all__ = ["register", "key_for", "moving_layers", "check_sidecar", "report_created_db"]
+__all__ = ["register", "key_for", "moving_layers", "check_sidecar", "report_created_db", "parse_n_range", "PairFit",
+           "fit_pair", "store_fit", "fit_summary", "POOR_FIT_ADVICE"]
 
 
 def register(subparsers):
@@ -30,8 +31,22 @@ def register(subparsers):
                "(sqrt only, null otherwise), centroid_shift_px the kernel's centroid (both methods). shift_px "
                "(in --json and the database) is the fitted model's placement: the vertex for sqrt, the "
                "centroid for nonparametric.")
-    parser.add_argument("--reference", type=Path, required=True, help="stationary-lens image (PNG/TIFF)")
-    parser.add_argument("--capture", type=Path, required=True, help="image of the same scene with lens motion")
+    parser.add_argument("--reference", type=Path, help="stationary-lens image (PNG/TIFF)")
+    parser.add_argument("--capture", type=Path, help="image of the same scene with lens motion")
+    batch = parser.add_argument_group("batch of pairs (docs/batches.md)")
+    batch.add_argument("--pairs", type=Path, metavar="LIST",
+                       help="calibrate many pairs: a CSV with the columns reference,capture (optional axis, "
+                            "key_from; paths relative to the CSV) or a folder of NAME_reference.EXT / "
+                            "NAME_capture.EXT files; the other options apply to every pair")
+    batch.add_argument("--manifest", type=Path, metavar="FILE",
+                       help="with --pairs: the batch's record (default LIST.manifest.json beside a CSV, or "
+                            "calibrate-manifest.json in the folder)")
+    batch.add_argument("--force", action="store_true",
+                       help="with --pairs: refit pairs the database already holds a calibration of")
+    batch.add_argument("--workers", type=int, metavar="N",
+                       help="with --pairs: worker processes (default: all cores, as many as the memory holds)")
+    batch.add_argument("--scheduler", metavar="ADDRESS",
+                       help="with --pairs: fit on this Dask scheduler (tcp://host:8786; the dask extra)")
     parser.add_argument("--axis", choices=("x", "y"), default="x", help="motion axis (default x)")
     parser.add_argument("--method", choices=("sqrt", "nonparametric"), default="sqrt",
                         help="1/sqrt(i) model or free non-negative kernel (default sqrt)")
@@ -301,66 +316,222 @@ def key_for(key_from, capture_metadata):
     return CalibrationKey.from_program(program, optics), program
 
 
-def run(args):
-    """Handler of ``lensmotion calibrate``."""
-    from lensmotion.calibrate import calibrate, fit_problems
-    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, file_sha256, keep_unstored_fit
+def parse_n_range(text):
+    """``--n-range MIN,MAX`` as ``(MIN, MAX)``, or None for no text.
 
-    reference, reference_metadata = _read(args.reference, "reference", args.raw)
-    captured, capture_metadata = _read(args.capture, "capture", args.raw)
+    Parameters
+    ----------
+    text : str or None
+        The option's value.
+
+    Returns
+    -------
+    (int, int) or None
+
+    Raises
+    ------
+    CliError
+        If ``text`` is not two integers separated by a comma.
+    """
+    if not text:
+        return None
+    try:
+        low, high = (int(v) for v in text.split(","))
+    except ValueError:
+        raise CliError(f"--n-range must be MIN,MAX (two integers), got {text!r}") from None
+    return low, high
+
+
+@dataclasses.dataclass
+class PairFit:
+    """One pair's calibration, before it is stored.
+
+    Attributes
+    ----------
+    result : lensmotion.calibrate.Calibration
+        The fit.
+    problems : list of str
+        :func:`~lensmotion.calibrate.fit_problems` (empty for a good fit).
+    warnings : list of str
+        What looks wrong with the pair (swapped, moving scene layers), one sentence each.
+    key : CalibrationKey or None
+        The database key (None when neither ``key_from`` nor the capture's sidecar gives a program, or when the
+        fit is not for storing).
+    program : dict or None
+        The motion program the key was made from.
+    sources : dict
+        ``{"reference": {"path", "sha256"}, "capture": {...}}`` (empty when the fit is not for storing).
+    """
+
+    result: object
+    problems: list
+    warnings: list
+    key: object
+    program: object
+    sources: dict
+
+
+def fit_pair(reference_path, capture_path, *, axis="x", method="sqrt", n_range=None, max_shift_px=None,
+             key_from=None, raw="refuse", for_storing=True):
+    """Read a stationary-lens reference and a motion capture, and fit the PSF between them.
+
+    Parameters
+    ----------
+    reference_path, capture_path : pathlib.Path
+        The image files (with optional lensmotion sidecars).
+    axis : {'x', 'y'}, optional
+        Motion axis.
+    method : {'sqrt', 'nonparametric'}, optional
+        1/sqrt(i) model or a free non-negative kernel.
+    n_range : (int, int), optional
+        Range of N searched (default 2 to a quarter of the width).
+    max_shift_px : int, optional
+        Largest global shift searched (px).
+    key_from : pathlib.Path, optional
+        Motion program file for the key (default the capture's sidecar).
+    raw : {'refuse', 'mosaic', 'green'}, optional
+        How colour raw files are read.
+    for_storing : bool, optional
+        Also work out the database key and the inputs' SHA-256 (not needed with ``--no-store``).
+
+    Returns
+    -------
+    PairFit
+
+    Raises
+    ------
+    CliError
+        For unreadable or mismatched images, malformed sidecars or program files, or a fit that cannot be made.
+    """
+    from lensmotion.calibrate import CalibrationError, calibrate, fit_problems
+    from lensmotion.calibration_db import file_sha256
+
+    reference, reference_metadata = _read(reference_path, "reference", raw)
+    captured, capture_metadata = _read(capture_path, "capture", raw)
     if reference.shape != captured.shape:
-        raise CliError(f"{args.reference} is {reference.shape[0]}x{reference.shape[1]} but {args.capture} is "
+        raise CliError(f"{reference_path} is {reference.shape[0]}x{reference.shape[1]} but {capture_path} is "
                        f"{captured.shape[0]}x{captured.shape[1]}; they must match")
     options = {}
-    if args.n_range:
-        try:
-            low, high = (int(v) for v in args.n_range.split(","))
-        except ValueError:
-            raise CliError(f"--n-range must be MIN,MAX (two integers), got {args.n_range!r}") from None
-        options["n_range"] = (low, high)
-    if args.max_shift_px is not None:
-        options["max_shift_px"] = args.max_shift_px
+    if n_range is not None:
+        options["n_range"] = tuple(n_range)
+    if max_shift_px is not None:
+        options["max_shift_px"] = max_shift_px
+    warnings = []
     if _lens_moves(reference_metadata) and _lens_moves(capture_metadata) is False:
-        print(f"lensmotion calibrate: warning: the pair looks swapped: {args.reference}'s sidecar records lens motion "
-              f"and {args.capture}'s a stationary lens; --reference is the stationary-lens image", file=sys.stderr)
-    for path, metadata in ((args.reference, reference_metadata), (args.capture, capture_metadata)):
+        warnings.append(f"the pair looks swapped: {reference_path}'s sidecar records lens motion and "
+                        f"{capture_path}'s a stationary lens; --reference is the stationary-lens image")
+    for path, metadata in ((reference_path, reference_metadata), (capture_path, capture_metadata)):
         moving = moving_layers(metadata)
         if moving:
-            print(f"lensmotion calibrate: warning: {path} shows moving layers ({', '.join(moving)}); calibrate from a "
-                  "still scene (lensmotion capture --static)", file=sys.stderr)
-    result = calibrate(reference, captured, method=args.method, axis=args.axis, **options)
-    problems = fit_problems(result)
+            warnings.append(f"{path} shows moving layers ({', '.join(moving)}); calibrate from a still scene "
+                            "(lensmotion capture --static)")
+    try:
+        result = calibrate(reference, captured, method=method, axis=axis, **options)
+    except CalibrationError as error:
+        raise CliError(f"cannot calibrate {reference_path} against {capture_path}: {error}") from None
+    key = program = None
+    sources = {}
+    if for_storing:
+        key, program_object = key_for(key_from, capture_metadata)
+        program = program_object.to_dict() if program_object is not None else None
+        sources = {name: {"path": str(Path(path).resolve()), "sha256": file_sha256(path)}
+                   for name, path in (("reference", reference_path), ("capture", capture_path))}
+    return PairFit(result, fit_problems(result), warnings, key, program, sources)
+
+
+def store_fit(db_path, fit):
+    """Store a :class:`PairFit` in the calibration database.
+
+    Parameters
+    ----------
+    db_path : pathlib.Path or None
+        The database (None for the default one).
+    fit : PairFit
+        A fit made ``for_storing``.
+
+    Returns
+    -------
+    (int, str)
+        The stored calibration's id and the database's path.
+
+    Raises
+    ------
+    CliError
+        When the fit has no key, or the database refuses it (the fit is then kept in a file the message names).
+    """
+    from lensmotion.calibration_db import CalibrationDB, CalibrationDBError, keep_unstored_fit
+
+    if fit.key is None:
+        raise CliError("no key to store the calibration under: pass --key-from PROGRAM.json, a capture with a "
+                       "lensmotion sidecar, or --no-store")
+    try:
+        with CalibrationDB(db_path) as db:
+            stored_id = db.store(fit.result, fit.key, sources=fit.sources, program=fit.program)
+            report_created_db(db)
+            return stored_id, str(db.path)
+    except CalibrationDBError as error:
+        kept = keep_unstored_fit(db_path, fit.result, fit.key, sources=fit.sources, program=fit.program, error=error)
+        raise CliError(f"{error}; the fit was not stored but kept in {kept} (`lensmotion deblur --psf {kept}` "
+                       "uses its kernel)") from None
+
+
+def fit_summary(fit):
+    """The JSON-ready figures of a :class:`PairFit`, as ``calibrate --json`` prints them (``stored_id`` None).
+
+    Parameters
+    ----------
+    fit : PairFit
+
+    Returns
+    -------
+    dict
+    """
+    result = fit.result
     vertex = result.vertex_shift_px
-    summary = {"method": result.method, "axis": result.axis, "n_px": result.n_px, "shift_px": list(result.shift_px),
-               "vertex_shift_px": list(vertex) if vertex is not None else None,
-               "centroid_shift_px": list(result.centroid_shift_px),
-               "gain": result.gain, "offset": result.offset, "rms_residual": result.rms_residual,
-               "relative_residual": result.relative_residual, "r_squared": result.r_squared, "problems": problems,
-               "stored_id": None}
+    return {"method": result.method, "axis": result.axis, "n_px": result.n_px, "shift_px": list(result.shift_px),
+            "vertex_shift_px": list(vertex) if vertex is not None else None,
+            "centroid_shift_px": list(result.centroid_shift_px),
+            "gain": result.gain, "offset": result.offset, "rms_residual": result.rms_residual,
+            "relative_residual": result.relative_residual, "r_squared": result.r_squared,
+            "problems": list(fit.problems), "stored_id": None}
+
+
+#: What ``--accept-poor-fit`` is for, said when a poor fit is refused.
+POOR_FIT_ADVICE = ("the pair may be swapped (--reference is the stationary-lens image) or not show the same still "
+                   "scene, or the motion is not along --axis; pass --accept-poor-fit to store it anyway")
+
+
+def run(args):
+    """Handler of ``lensmotion calibrate``: one pair, or a batch of them with ``--pairs``."""
+    if args.pairs is not None:
+        if args.reference is not None or args.capture is not None:
+            raise CliError("--pairs takes the pairs from its list; leave out --reference and --capture")
+        from lensmotion.cli.batch import run_calibrate_batch
+
+        return run_calibrate_batch(args)
+    for option in ("manifest", "force", "workers", "scheduler"):
+        if getattr(args, option) not in (None, False):
+            raise CliError(f"--{option} goes with --pairs (a batch)")
+    if args.reference is None or args.capture is None:
+        raise CliError("give the pair as --reference STILL --capture MOVING, or many pairs with --pairs LIST")
+    fit = fit_pair(args.reference, args.capture, axis=args.axis, method=args.method,
+                   n_range=parse_n_range(args.n_range), max_shift_px=args.max_shift_px, key_from=args.key_from,
+                   raw=args.raw, for_storing=not args.no_store)
+    for warning in fit.warnings:
+        print(f"lensmotion calibrate: warning: {warning}", file=sys.stderr)
+    result, problems = fit.result, fit.problems
+    summary = fit_summary(fit)
     refused = bool(problems) and not args.accept_poor_fit
     if problems and not refused:
         print(f"lensmotion calibrate: warning: poor fit ({'; '.join(problems)}), stored because of "
               "--accept-poor-fit", file=sys.stderr)
     if not args.no_store and not refused:
-        key, program = key_for(args.key_from, capture_metadata)
-        if key is None:
-            raise CliError("no key to store the calibration under: pass --key-from PROGRAM.json, a capture with a "
-                           "lensmotion sidecar, or --no-store")
-        sources = {name: {"path": str(path.resolve()), "sha256": file_sha256(path)}
-                   for name, path in (("reference", args.reference), ("capture", args.capture))}
-        try:
-            with CalibrationDB(args.db) as db:
-                summary["stored_id"] = db.store(result, key, sources=sources, program=program)
-                summary["db"] = str(db.path)
-                report_created_db(db)
-        except CalibrationDBError as error:
-            kept = keep_unstored_fit(args.db, result, key, sources=sources, program=program, error=error)
-            raise CliError(f"{error}; the fit was not stored but kept in {kept} (`lensmotion deblur --psf {kept}` "
-                           "uses its kernel)") from None
+        summary["stored_id"], summary["db"] = store_fit(args.db, fit)
     if args.json:
         print(json.dumps(summary))
     else:
         size = f"N = {result.n_px}" if result.n_px is not None else "kernel"
+        vertex = result.vertex_shift_px
         shifts = [] if vertex is None else [f"vertex shift ({vertex[0]:.2f}, {vertex[1]:.2f}) px"]
         centroid = result.centroid_shift_px
         shifts.append(f"centroid shift ({centroid[0]:.2f}, {centroid[1]:.2f}) px")
@@ -370,8 +541,7 @@ def run(args):
         if summary["stored_id"] is not None:
             print(f"stored as calibration {summary['stored_id']} in {summary['db']}")
     if refused:
-        print(f"lensmotion calibrate: error: poor fit ({'; '.join(problems)}); nothing stored. The pair may be "
-              "swapped (--reference is the stationary-lens image) or not show the same still scene, or the motion "
-              "is not along --axis; pass --accept-poor-fit to store it anyway", file=sys.stderr)
+        print(f"lensmotion calibrate: error: poor fit ({'; '.join(problems)}); nothing stored. "
+              f"{POOR_FIT_ADVICE[0].upper()}{POOR_FIT_ADVICE[1:]}", file=sys.stderr)
         return 1
     return 0
