@@ -22,6 +22,10 @@ Cases (``--cases`` picks some):
 - ``batch_deblur``: ``lensmotion deblur FOLDER --out-dir`` over 4 sensor-sized float32 TIFFs (8 at ``--size
   small``; 1x178 1/sqrt PSF, 10 iterations) with the worker count it chooses; baseline the same batch with
   ``--workers 1``. The note gives items per second; the peak memory is that of one item, traced in this process.
+- ``batch_calibrate``: ``lensmotion calibrate --pairs LIST.csv`` over 4 sensor-sized float32 pairs (8 at ``--size
+  small``; one shared reference, captures blurred with ``sqrt_psf(178)``) with the worker count it chooses, each
+  run into a new database; baseline the same batch with ``--workers 1``. The note gives pairs per second; the
+  error is the largest |N - 178| / 178; the peak memory is that of one pair's worker item, traced in this process.
 - ``calibrate``: fit N and the shift on a 16 Mpixel stationary/moving pair (made by blurring a texture with
   ``sqrt_psf(178)`` shifted by 3 px, with noise); baseline an exhaustive least-squares search over integer N in
   [2, 400] (250 at ``--size small``) at the true shift, on the same rows; lensmotion searches the same N.
@@ -48,7 +52,7 @@ import tracemalloc
 import numpy as np
 
 CASES = ("rl_1d", "rl_2d_box", "rl_2d_cross", "rl_time_to_psnr", "capture", "hil", "hil_batch", "calibrate",
-         "batch_deblur")
+         "batch_deblur", "batch_calibrate")
 SIZES = {"full": (3248, 4872), "small": (406, 609)}
 TILE = SIZES["small"]
 ITERATIONS = 20
@@ -352,6 +356,60 @@ def batch_deblur_case(shape, repeat):
                     f"({why}) against {count / runs['one']:.2f} on one"}
 
 
+def batch_calibrate_case(shape, repeat):
+    """Pairs per second of a calibration batch with the chosen workers against one worker; fits compared."""
+    import tempfile
+
+    import scipy.signal
+    from pathlib import Path
+
+    from lensmotion import batch, designers, pairs
+    from lensmotion.calibration_db import CalibrationDB
+    from lensmotion.cli import main as cli_main
+    from lensmotion.cli.batch import CALIBRATE_BUFFERS_PER_ITEM
+    from lensmotion.image_io import write_image
+
+    count = 4 if shape[0] * shape[1] > 10**6 else 8
+    n_max = 400 if shape[1] >= 2000 else 250
+    kernel = sqrt_kernel()
+    program = designers.parabolic(0.3, 1000, 6).to_dict()
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch)
+        reference = texture(shape, seed=4)
+        write_image(folder / "still.tif", reference)
+        blurred = scipy.signal.fftconvolve(reference, kernel.astype(np.float32), axes=1)[:, :shape[1]]
+        rows = ["reference,capture"]
+        for index in range(count):
+            noise = np.random.default_rng(index).normal(0, 0.002, shape).astype(np.float32)
+            write_image(folder / f"cap{index}.tif", blurred + noise, metadata={"program": program})
+            rows.append(f"still.tif,cap{index}.tif")
+        (folder / "pairs.csv").write_text("\n".join(rows) + "\n")
+        runs, fits = {}, {}
+        for label, extra in (("one", ["--workers", "1"]), ("all", [])):
+            def run(label=label, extra=extra):
+                db_path = folder / f"{label}.sqlite"
+                db_path.unlink(missing_ok=True)
+                status = cli_main(["calibrate", "--pairs", str(folder / "pairs.csv"), "--db", str(db_path),
+                                   "--manifest", str(folder / f"{label}.json"), "--n-range", f"2,{n_max}", *extra])
+                if status != 0:
+                    raise SystemExit(f"batch_calibrate: the {label}-worker batch failed (exit {status})")
+                with CalibrationDB(db_path) as db:
+                    return sorted((row["n_px"], tuple(row["shift_px"])) for row in db.list())
+            runs[label], fits[label] = median_time(run, repeat)
+        if fits["one"] != fits["all"]:
+            raise SystemExit("batch_calibrate: one worker and all workers fitted differently")
+        item = {"reference": str(folder / "still.tif"), "capture": str(folder / "cap0.tif"), "axis": "x",
+                "method": "sqrt", "n_range": (2, n_max), "max_shift_px": None, "key_from": None, "raw": "refuse",
+                "store": False, "db": None, "force": True}
+        peak = traced_peak_mb(lambda: pairs.calibrate_item(item, None))
+        workers, why = batch.worker_count(count, shape, buffers_per_item=CALIBRATE_BUFFERS_PER_ITEM)
+    error = max(abs(n_px - PSF_LENGTH_PX) / PSF_LENGTH_PX for n_px, _ in fits["all"])
+    return {"case": "batch_calibrate", "lensmotion_s": runs["all"], "baseline_s": runs["one"],
+            "baseline": "the same batch on one worker", "peak_memory_mb": peak, "error": error,
+            "note": f"{count} pairs of {shape[0]}x{shape[1]}: {count / runs['all']:.2f} pairs/s on {workers} workers "
+                    f"({why}) against {count / runs['one']:.2f} on one; N {sorted({n for n, _ in fits['all']})}"}
+
+
 def run_case(name, shape, repeat):
     if name == "rl_1d":
         return rl_case(name, shape, sqrt_kernel(), repeat)
@@ -369,6 +427,8 @@ def run_case(name, shape, repeat):
         return hil_batch_case(repeat)
     if name == "batch_deblur":
         return batch_deblur_case(shape, repeat)
+    if name == "batch_calibrate":
+        return batch_calibrate_case(shape, repeat)
     return calibrate_case(shape, repeat)
 
 

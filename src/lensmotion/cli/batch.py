@@ -116,8 +116,9 @@ def run_deblur_batch(args):
 
 #: The result fields of a calibration manifest's entries.
 CALIBRATE_FIELDS = ("calibration", "n_px", "shift_px", "r_squared", "problems", "warnings", "time_s", "error")
-#: Image-sized buffers one calibration holds at its peak (both images in float64, their FFTs and the fit's work).
-CALIBRATE_BUFFERS_PER_ITEM = 12
+#: Image-sized float32 buffers one 1D calibration holds at its peak: 5.6 traced for 3248 x 4872 (both images, their
+#: row FFTs and the fit; benchmarks/suite.py batch_calibrate), with a margin.
+CALIBRATE_BUFFERS_PER_ITEM = 8
 
 
 def _pair_record(manifest, item, result, args):
