@@ -237,6 +237,7 @@ def calibrate_item(params, seed_sequence):
 
     start = time.perf_counter()
     reference, capture = Path(params["reference"]), Path(params["capture"])
+    hashes = None
     try:
         if params["store"] and not params["force"]:
             hashes = {"reference": file_sha256(reference), "capture": file_sha256(capture)}
@@ -249,7 +250,7 @@ def calibrate_item(params, seed_sequence):
         fit = calibrate_command.fit_pair(
             reference, capture, axis=params["axis"], method=params["method"], n_range=params["n_range"],
             max_shift_px=params["max_shift_px"], key_from=None if params["key_from"] is None else Path(params["key_from"]),
-            raw=params["raw"], for_storing=params["store"])
+            raw=params["raw"], for_storing=params["store"], sha256_by_role=hashes)
     except FileNotFoundError as error:
         return {"status": "failed", "time_s": time.perf_counter() - start,
                 "error": f"{error.filename}: no such file"}

@@ -372,7 +372,7 @@ class PairFit:
 
 
 def fit_pair(reference_path, capture_path, *, axis="x", method="sqrt", n_range=None, max_shift_px=None,
-             key_from=None, raw="refuse", for_storing=True):
+             key_from=None, raw="refuse", for_storing=True, sha256_by_role=None):
     """Read a stationary-lens reference and a motion capture, and fit the PSF between them.
 
     Parameters
@@ -393,6 +393,8 @@ def fit_pair(reference_path, capture_path, *, axis="x", method="sqrt", n_range=N
         How colour raw files are read.
     for_storing : bool, optional
         Also work out the database key and the inputs' SHA-256 (not needed with ``--no-store``).
+    sha256_by_role : dict, optional
+        ``{"reference": digest, "capture": digest}`` where the caller hashed the files already.
 
     Returns
     -------
@@ -434,7 +436,8 @@ def fit_pair(reference_path, capture_path, *, axis="x", method="sqrt", n_range=N
     if for_storing:
         key, program_object = key_for(key_from, capture_metadata)
         program = program_object.to_dict() if program_object is not None else None
-        sources = {name: {"path": str(Path(path).resolve()), "sha256": file_sha256(path)}
+        digests = sha256_by_role or {}
+        sources = {name: {"path": str(Path(path).resolve()), "sha256": digests.get(name) or file_sha256(path)}
                    for name, path in (("reference", reference_path), ("capture", capture_path))}
     return PairFit(result, fit_problems(result), warnings, key, program, sources)
 
