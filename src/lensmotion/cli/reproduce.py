@@ -18,7 +18,7 @@ def _handle(args):
     from lensmotion.atomic import staged_folder
     from lensmotion.reproduce.base import Context
     from lensmotion.reproduce.registry import resolve_names, run_experiments
-    from lensmotion.reproduce.report import write_report
+    from lensmotion.reproduce.report import basis_counts, write_report
     from lensmotion.tasks import open_runner
 
     names = resolve_names(args.experiments)
@@ -50,7 +50,8 @@ def _handle(args):
                           "experiments": {r.name: {"comparisons": len(r.comparisons),
                                                    "agree": sum(c.agrees for c in r.comparisons),
                                                    "elapsed_s": r.elapsed_s, "error": r.error} for r in results},
-                          "failed": failed,
+                          "failed": failed, "by_basis": {basis: {"agree": agree, "compared": total}
+                                                         for basis, (agree, total) in basis_counts(results).items()},
                           "disagreements": [{"experiment": e, "quantity": q} for e, q in disagreements]}))
     else:
         for result in results:
@@ -60,6 +61,8 @@ def _handle(args):
                 print("         " + result.error.splitlines()[0])
         for experiment, quantity in disagreements:
             print(f"disagrees: {experiment}: {quantity}")
+        print("agreeing by basis: " + ", ".join(f"{basis.replace('_', ' ')} {agree} of {total}"
+                                                for basis, (agree, total) in basis_counts(results).items()))
         print(f"report: {paths['html']}  {paths['markdown']}  {paths['results']}")
     if failed:
         return 1

@@ -11,8 +11,13 @@ import numpy as np
 
 from lensmotion import units
 
-__all__ = ["Comparison", "FigureRef", "Table", "ExperimentResult", "Context", "relative_agreement",
+__all__ = ["BASES", "Comparison", "FigureRef", "Table", "ExperimentResult", "Context", "relative_agreement",
            "json_number"]
+
+#: What an agreement rests on. ``prediction``: nothing in the model was set from the compared number;
+#: ``calibrated``: a model parameter (named) was set from it, so agreement is partly by fitting;
+#: ``by_construction``: true of the model whatever its parameters (a check of the code, not of the physics).
+BASES = ("prediction", "calibrated", "by_construction")
 
 
 def json_number(value):
@@ -45,6 +50,12 @@ class Comparison:
         The agreement criterion, stated in words (e.g. ``"within 10%"``).
     agrees : bool
         Whether the criterion holds.
+    basis : {'prediction', 'calibrated', 'by_construction'}
+        What the agreement rests on (:data:`BASES`).
+    why : str
+        One line saying why the row has that basis.
+    parameter : str or None
+        For ``calibrated``: the model parameter that was set from the compared number (None otherwise).
     """
 
     experiment: str
@@ -53,18 +64,42 @@ class Comparison:
     lensmotion: object
     tolerance: str
     agrees: bool
+    basis: str
+    why: str
+    parameter: object = None
+
+    def __post_init__(self):
+        if self.basis not in BASES:
+            raise ValueError(f"{self.experiment}: {self.quantity!r}: basis must be one of {', '.join(BASES)}, got "
+                             f"{self.basis!r}")
+        if not (isinstance(self.why, str) and self.why.strip()):
+            raise ValueError(f"{self.experiment}: {self.quantity!r}: a comparison says why it has its basis")
+        if (self.basis == "calibrated") != bool(self.parameter):
+            raise ValueError(f"{self.experiment}: {self.quantity!r}: a calibrated row names the parameter set from "
+                             "it, and only a calibrated row does")
 
     def to_dict(self):
-        """The results.json entry: ``{experiment, quantity, paper, lensmotion, tolerance, agrees}``."""
+        """The results.json entry: ``{experiment, quantity, paper, lensmotion, tolerance, agrees, basis, why,
+        parameter}``."""
         return {"experiment": self.experiment, "quantity": self.quantity, "paper": json_number(self.paper),
                 "lensmotion": json_number(self.lensmotion), "tolerance": self.tolerance,
-                "agrees": bool(self.agrees)}
+                "agrees": bool(self.agrees), "basis": self.basis, "why": self.why, "parameter": self.parameter}
 
 
-def relative_agreement(experiment, quantity, paper, value, relative_tolerance):
-    """A :class:`Comparison` that agrees when ``|value - paper| <= relative_tolerance * |paper|``."""
+def relative_agreement(experiment, quantity, paper, value, relative_tolerance, *, basis, why, parameter=None):
+    """A :class:`Comparison` that agrees when ``|value - paper| <= relative_tolerance * |paper|``.
+
+    Parameters
+    ----------
+    experiment, quantity : str
+    paper, value : float
+    relative_tolerance : float
+    basis, why, parameter
+        As :class:`Comparison`.
+    """
     agrees = bool(abs(float(value) - float(paper)) <= relative_tolerance * abs(float(paper)))
-    return Comparison(experiment, quantity, float(paper), float(value), f"within {relative_tolerance:.0%}", agrees)
+    return Comparison(experiment, quantity, float(paper), float(value), f"within {relative_tolerance:.0%}", agrees,
+                      basis, why, parameter)
 
 
 @dataclass(frozen=True)
@@ -133,15 +168,19 @@ class ExperimentResult:
     elapsed_s: float = 0.0
     error: str = None
 
-    def compare(self, quantity, paper, value, tolerance, agrees):
-        """Append a :class:`Comparison` for this experiment and return it."""
-        comparison = Comparison(self.name, quantity, paper, value, tolerance, bool(agrees))
+    def compare(self, quantity, paper, value, tolerance, agrees, *, basis, why, parameter=None):
+        """Append a :class:`Comparison` for this experiment and return it.
+
+        ``basis``, ``why`` and ``parameter`` say what the agreement rests on (see :class:`Comparison`).
+        """
+        comparison = Comparison(self.name, quantity, paper, value, tolerance, bool(agrees), basis, why, parameter)
         self.comparisons.append(comparison)
         return comparison
 
-    def compare_relative(self, quantity, paper, value, relative_tolerance):
+    def compare_relative(self, quantity, paper, value, relative_tolerance, *, basis, why, parameter=None):
         """Append a relative-tolerance :class:`Comparison` (see :func:`relative_agreement`)."""
-        comparison = relative_agreement(self.name, quantity, paper, value, relative_tolerance)
+        comparison = relative_agreement(self.name, quantity, paper, value, relative_tolerance, basis=basis, why=why,
+                                        parameter=parameter)
         self.comparisons.append(comparison)
         return comparison
 

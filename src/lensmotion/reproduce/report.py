@@ -12,7 +12,7 @@ from pathlib import Path
 from lensmotion.atomic import write_text_atomic
 from lensmotion.reproduce.base import json_number
 
-__all__ = ["format_value", "results_json", "render_markdown", "render_html", "write_report"]
+__all__ = ["format_value", "results_json", "basis_counts", "render_markdown", "render_html", "write_report"]
 
 _PAPER = ('S. McCloskey, K. Muldoon, S. Venkatesha, "Motion Invariance and Custom Blur from Lens Motion", '
           "ICCP 2011")
@@ -34,7 +34,8 @@ def format_value(value):
 
 
 def results_json(results):
-    """The results.json content: a list of ``{experiment, quantity, paper, lensmotion, tolerance, agrees}``."""
+    """The results.json content: a list of ``{experiment, quantity, paper, lensmotion, tolerance, agrees, basis,
+    why, parameter}`` (see :class:`~lensmotion.reproduce.base.Comparison`)."""
     return [comparison.to_dict() for result in results for comparison in result.comparisons]
 
 
@@ -48,18 +49,53 @@ def _md_table(headers, rows):
     return "\n".join(lines)
 
 
-def _comparison_rows(result):
-    return [(c.quantity, c.paper, c.lensmotion, c.tolerance, "yes" if c.agrees else "**no**")
-            for c in result.comparisons]
+_COMPARISON_HEADERS = ("quantity", "paper", "lensmotion", "tolerance", "agrees?", "basis", "why")
+
+
+def _basis_cell(comparison):
+    """``prediction``, ``calibrated: PARAMETER`` or ``by construction``."""
+    if comparison.basis == "calibrated":
+        return f"calibrated: {comparison.parameter}"
+    return comparison.basis.replace("_", " ")
+
+
+def _comparison_rows(result, *, markdown=True):
+    return [(c.quantity, c.paper, c.lensmotion, c.tolerance, ("yes" if c.agrees else "**no**") if markdown
+             else c.agrees, _basis_cell(c), c.why) for c in result.comparisons]
+
+
+def basis_counts(results):
+    """``{basis: (agreeing, compared)}`` over every comparison of ``results``, in :data:`BASES` order.
+
+    Parameters
+    ----------
+    results : sequence of ExperimentResult
+
+    Returns
+    -------
+    dict
+    """
+    from lensmotion.reproduce.base import BASES
+
+    comparisons = [c for r in results for c in r.comparisons]
+    return {basis: (sum(c.agrees for c in comparisons if c.basis == basis),
+                    sum(c.basis == basis for c in comparisons)) for basis in BASES}
 
 
 def _run_facts(results, run_info):
     agreed = sum(c.agrees for r in results for c in r.comparisons)
     total = sum(len(r.comparisons) for r in results)
+    counts = basis_counts(results)
     facts = [("mode", "quick (reduced sizes and repetitions)" if run_info.get("quick") else "full"),
              ("seed", run_info.get("seed")), ("optics", run_info.get("optics")),
              ("tasks ran on", run_info.get("runner")), ("lensmotion version", run_info.get("version")),
-             ("written", run_info.get("written")), ("compared quantities agreeing", f"{agreed} of {total}")]
+             ("written", run_info.get("written")), ("compared quantities agreeing", f"{agreed} of {total}"),
+             ("predictions agreeing (nothing in the model was set from these numbers)",
+              "{} of {}".format(*counts["prediction"])),
+             ("calibrated rows agreeing (a named parameter was set from the number)",
+              "{} of {}".format(*counts["calibrated"])),
+             ("rows true by construction agreeing (checks of the code, not of the physics)",
+              "{} of {}".format(*counts["by_construction"]))]
     return facts
 
 
@@ -81,8 +117,7 @@ def render_markdown(results, run_info):
         for paragraph in result.summary:
             lines += [paragraph, ""]
         if result.comparisons:
-            lines.append(_md_table(("quantity", "paper", "lensmotion", "tolerance", "agrees?"),
-                                   _comparison_rows(result)))
+            lines.append(_md_table(_COMPARISON_HEADERS, _comparison_rows(result)))
             lines.append("")
         for table in result.tables:
             lines += [f"**{table.title}**", "", _md_table(table.headers, table.rows), ""]
@@ -145,8 +180,7 @@ def render_html(results, run_info):
             continue
         parts += [f"<p>{_inline_html(paragraph)}</p>" for paragraph in result.summary]
         if result.comparisons:
-            rows = [(c.quantity, c.paper, c.lensmotion, c.tolerance, c.agrees) for c in result.comparisons]
-            parts.append(_html_table(("quantity", "paper", "lensmotion", "tolerance", "agrees?"), rows,
+            parts.append(_html_table(_COMPARISON_HEADERS, _comparison_rows(result, markdown=False),
                                      agree_column=4))
         for table in result.tables:
             parts += [f"<p><strong>{html.escape(table.title)}</strong></p>", _html_table(table.headers, table.rows)]
