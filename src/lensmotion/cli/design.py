@@ -16,12 +16,12 @@ from lensmotion.paths import input_file
 __all__ = ["register", "add_optics_arguments", "optics_from_args", "add_limit_arguments", "limits_from_args"]
 
 
-def add_optics_arguments(parser):
-    """Add the lens-to-image geometry options shared by several sub-commands."""
+def add_optics_arguments(parser, defaults=None):
+    """Add the lens-to-image geometry options shared by several sub-commands (defaults: ``units.Optics()``)."""
     group = parser.add_argument_group("optics")
-    defaults = units.Optics()
+    defaults = defaults or units.Optics()
     group.add_argument("--px-per-position", type=float, default=defaults.px_per_position,
-                       help="image shift per lens position g, with sign (px/position, default %(default)s)")
+                       help="image shift per lens position g, with sign (px/position, default %(default).4g)")
     group.add_argument("--focal-length-mm", type=float, default=defaults.focal_length_mm,
                        help="focal length (mm, default %(default)s)")
     group.add_argument("--subject-distance-m", type=float, default=defaults.subject_distance_m,

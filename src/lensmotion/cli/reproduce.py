@@ -95,5 +95,7 @@ def register(subparsers):
                              "are reported, and some disagree by design: see docs/reproduction.md)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (summary and files) on stdout")
     add_runner_arguments(parser)
-    add_optics_arguments(parser)
+    from lensmotion.reproduce.common import reproduction_optics
+
+    add_optics_arguments(parser, reproduction_optics())
     parser.set_defaults(handler=_handle)

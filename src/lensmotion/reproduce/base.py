@@ -202,8 +202,9 @@ class Context:
         Run the reduced version (fewer repetitions, smaller images).
     seed : int
         Base seed; every random draw derives from it and the task's parameters (see :mod:`lensmotion.tasks`).
-    optics : Optics
-        Lens-to-image geometry.
+    optics : Optics, optional
+        Lens-to-image geometry (default :func:`~lensmotion.reproduce.common.reproduction_optics`: g from the
+        paper's one calibration pair).
     runner : optional
         Task runner from :func:`lensmotion.tasks.open_runner` (local pool or Dask); None runs tasks here.
     progress : bool
@@ -213,12 +214,16 @@ class Context:
     out_dir: Path
     quick: bool = False
     seed: int = 0
-    optics: units.Optics = field(default_factory=units.Optics)
+    optics: units.Optics = None
     runner: object = None
     progress: bool = True
 
     def __post_init__(self):
+        from lensmotion.reproduce.common import reproduction_optics
+
         self.out_dir = Path(self.out_dir)
+        if self.optics is None:
+            self.optics = reproduction_optics()
 
     def save_figure(self, figure, filename, caption):
         """Write a matplotlib figure as PNG into the report folder (atomically) and return its :class:`FigureRef`."""

@@ -6,7 +6,67 @@ import numpy as np
 
 from lensmotion.tasks import task_seed_sequence
 
-__all__ = ["derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x"]
+__all__ = ["PAPER_CALIBRATION_PAIR", "G_FROM_ONE_PAIR", "PAPER_MEAN_G", "reproduction_optics", "n_row_basis",
+           "derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x"]
+
+#: The paper's one calibration pair with a stated N (Fig. 6): (d in positions, best-fit N in px).
+PAPER_CALIBRATION_PAIR = (250, 44)
+#: The image shift per lens position a user derives from that one pair, N / d (px/position): the reproduction's g.
+G_FROM_ONE_PAIR = PAPER_CALIBRATION_PAIR[1] / PAPER_CALIBRATION_PAIR[0]
+#: The mean of the paper's N / d over all its figures (``units.DEFAULT_PX_PER_POSITION``, the library's default).
+PAPER_MEAN_G = 0.178
+
+
+def reproduction_optics(**overrides):
+    """The optics the reproduction runs with: ``units.Optics`` with g from the paper's one calibration pair.
+
+    Parameters
+    ----------
+    **overrides
+        Other :class:`~lensmotion.units.Optics` fields (focal_length_mm, subject_distance_m, ...).
+
+    Returns
+    -------
+    lensmotion.units.Optics
+    """
+    from lensmotion.units import Optics
+
+    return Optics(**{"px_per_position": G_FROM_ONE_PAIR, **overrides})
+
+
+def n_row_basis(context, *, calibration_pair=False):
+    """The basis of a row comparing a best-fit N with the paper's, for the run's g.
+
+    With g from Fig. 6's pair alone (the default), that pair's N row is the calibration and every other N row a
+    prediction; with g = 0.178 (the mean of the paper's N / d over all figures) every N row is calibrated; with
+    another g (given on the command line) none is.
+
+    Parameters
+    ----------
+    context : Context
+        Supplies the optics.
+    calibration_pair : bool, optional
+        The row compares Fig. 6's pair (d = 250, N = 44).
+
+    Returns
+    -------
+    dict
+        ``basis``, ``why`` and ``parameter``, for :meth:`ExperimentResult.compare`.
+    """
+    import math
+
+    g = abs(context.optics.px_per_position)
+    d, n_px = PAPER_CALIBRATION_PAIR
+    if math.isclose(g, G_FROM_ONE_PAIR):
+        if calibration_pair:
+            return {"basis": "calibrated", "parameter": "px_per_position (g)",
+                    "why": f"g = {n_px}/{d} px/position was set from this very pair, as a user calibrates"}
+        return {"basis": "prediction", "parameter": None,
+                "why": f"g was set from Fig. 6's pair alone ({n_px} px at d = {d}), not from this N"}
+    if math.isclose(g, PAPER_MEAN_G):
+        return {"basis": "calibrated", "parameter": "px_per_position (g)",
+                "why": "g = 0.178 is the mean of the paper's N / d over all its figures, this one included"}
+    return {"basis": "prediction", "parameter": None, "why": f"g = {g:g} px/position was given on the command line"}
 
 
 def derived_seed(context, **params):

@@ -17,7 +17,7 @@ from lensmotion.calibrate import fit_sqrt_psf
 from lensmotion.capture import capture
 from lensmotion.psf import sqrt_psf
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import best_shift_x, derived_seed, dn_to_radiance, lens_path, show_image
+from lensmotion.reproduce.common import best_shift_x, derived_seed, dn_to_radiance, lens_path, n_row_basis, show_image
 from lensmotion.reproduce.fig6 import bar_pair
 from lensmotion.restoration import richardson_lucy
 from lensmotion.scenes import head_scene
@@ -59,10 +59,13 @@ def run(context):
         rows.append((name, shift, error, ssim))
     result.compare("SSIM to the reference: deblurred vs motion capture", "deblurred quality good",
                    f"{scores['deblurred'][1]:.3f} vs {scores['motion capture'][1]:.3f}", "deblurred higher",
-                   scores["deblurred"][1] > scores["motion capture"][1])
+                   scores["deblurred"][1] > scores["motion capture"][1], basis="prediction",
+                   why="the deblurring's outcome on a separate HIL run; nothing was tuned to it")
     result.compare("SSIM of the deblurred image to the reference", "reconstructed image quality is good",
-                   scores["deblurred"][1], "> 0.8", scores["deblurred"][1] > 0.8)
-    result.compare_relative("N of the PSF used (calibrated on the Fig. 6 bar pair, px)", 44, calibration.n_px, 0.10)
+                   scores["deblurred"][1], "> 0.8", scores["deblurred"][1] > 0.8, basis="prediction",
+                   why="the deblurring's outcome; the 0.8 bar is ours, the paper gives no number")
+    result.compare_relative("N of the PSF used (calibrated on the Fig. 6 bar pair, px)", 44, calibration.n_px, 0.10,
+                            **n_row_basis(context, calibration_pair=True))
     result.tables.append(Table("Quality against the stationary-lens reference (aligned by the best integer shift)",
                                ("image", "shift (px)", "RMS error (radiance)", "SSIM"), tuple(rows)))
     result.summary += [

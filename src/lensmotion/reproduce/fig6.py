@@ -15,7 +15,7 @@ from lensmotion import designers
 from lensmotion.calibrate import fit_sqrt_psf
 from lensmotion.capture import capture
 from lensmotion.reproduce.base import ExperimentResult
-from lensmotion.reproduce.common import derived_seed, dn_to_radiance, lens_path, synthetic_blur
+from lensmotion.reproduce.common import derived_seed, dn_to_radiance, lens_path, n_row_basis, synthetic_blur
 from lensmotion.scenes import bar_scene
 
 TITLE = "Fig. 6: bar scan-line, stationary vs parabolic (d = 250, N_s = 14) vs the best-fit 1/sqrt blur"
@@ -55,11 +55,13 @@ def run(context):
     contrast = float(np.ptp(lines["parabolic"][feature]))
     relative = float(np.sqrt(np.mean(difference**2)) / contrast)
     result.compare_relative(f"best-fit N at d={_DISPLACEMENT:g}, N_s={_N_SEGMENTS} (px), calibrated from the image pair",
-                            _PAPER_N, calibration.n_px, 0.10)
+                            _PAPER_N, calibration.n_px, 0.10, **n_row_basis(context, calibration_pair=True))
     result.compare("RMS(parabolic - synthetic scan-line) / bar contrast", "good agreement", relative, "< 0.03",
-                   relative < 0.03)
+                   relative < 0.03, basis="prediction",
+                   why="how well eq. 2 fits the simulated lens's blur; nothing was fitted to the paper's scan-lines")
     result.compare("R^2 of the calibration fit (whole image)", "good agreement", calibration.r_squared, "> 0.99",
-                   calibration.r_squared > 0.99)
+                   calibration.r_squared > 0.99, basis="prediction",
+                   why="the fit's quality on the simulated pair; nothing was set from it")
     result.summary += [
         f"A bright bar on a dark background is captured through a stationary lens and through the parabola with "
         f"d = {_DISPLACEMENT:g}, N_s = {_N_SEGMENTS}, T = {_EXPOSURE_S * 1e3:g} ms, both with the simulated lens "

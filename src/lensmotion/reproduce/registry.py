@@ -20,6 +20,8 @@ EXPERIMENTS = {
     "fig7": ("fig7", "moving head at 0.3 m/s, T=300/400/500 ms, d=1000, N_s=20: invariance holds, then fails"),
     "fig8": ("fig8", "MTFs for d=500/1000/1500 (N=91/176/267), deblurred stationary object, noise amplification"),
     "table1": ("table1", "motion repeatability against d and N_s (10 HIL captures each), image and position RMSE"),
+    "holdout": ("holdout", "held-out calibration: the noise model from d = 500 and 2500 predicts Table 1's rest; "
+                           "g from one pair predicts the other N"),
     "fig9": ("fig9", "cross-screen emulation with a '+' path vs an optical cross-screen filter"),
 }
 

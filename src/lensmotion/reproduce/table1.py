@@ -286,16 +286,24 @@ def run(context):
     position_slope = _slope(d_values, [f["position_rmse_positions"] for f in column])
     paper_slope = _slope(list(_PAPER_D), list(_PAPER_D.values()))
     result.compare(f"slope of image-domain RMSE with d (N_s = {_D_COLUMN_NS}; DN per position)",
-                   f"positive ({paper_slope:.3g} per position, paper units)", image_slope, "> 0", image_slope > 0)
+                   f"positive ({paper_slope:.3g} per position, paper units)", image_slope, "> 0", image_slope > 0,
+                   basis="prediction", why="no parameter was set from the image-domain figures")
     relative_slope = _slope(d_values, [f["relative_image_rmse"] for f in column])
     result.compare(f"slope of image-domain RMSE / blurred bar contrast with d (N_s = {_D_COLUMN_NS}; per position)",
-                   "positive", relative_slope, "> 0", relative_slope > 0)
+                   "positive", relative_slope, "> 0", relative_slope > 0, basis="prediction",
+                   why="no parameter was set from the image-domain figures")
     result.compare(f"slope of position-domain RMSE (PSD positions) with d (N_s = {_D_COLUMN_NS}; positions of RMSE per position of d)",
-                   paper_slope, position_slope, "> 0", position_slope > 0)
+                   paper_slope, position_slope, "> 0", position_slope > 0, basis="calibrated",
+                   parameter="noise_sigma_lsb and timing_jitter_sigma_s",
+                   why="the jitter was fitted to this column's growth with d (the holdout experiment fits it to two "
+                       "values)")
     for d, f in zip(d_values, column):
         result.compare(f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS} (PSD positions about the mean reading; "
                        "paper's RMSE read as positions)", _PAPER_D[d], f["position_rmse_positions"], "within 10%",
-                       abs(f["position_rmse_positions"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d])
+                       abs(f["position_rmse_positions"] - _PAPER_D[d]) <= 0.1 * _PAPER_D[d], basis="calibrated",
+                       parameter="noise_sigma_lsb and timing_jitter_sigma_s",
+                       why="the lens model's noise and jitter were fitted to all five values of this column; the "
+                           "holdout experiment predicts three of them")
     ns_tables, exact_changes, position_changes = [], [], []
     ns_scene, ns_references = references[_NS_COLUMN_D]
     commanded_ns = {n: _commanded_misfit(ns_references, ns_scene, _NS_COLUMN_D, g, "pixel_integrated",
@@ -318,18 +326,20 @@ def run(context):
         for index, unit in ((2, "image"), (3, "position")):
             change = _relative_change(ns_values, [row[index] for row in rows])
             result.compare(f"{unit}-domain RMSE change over the N_s range ({label}, d = {_NS_COLUMN_D}), relative "
-                           "to its mean", "no consistent effect of N_s", change, "< 0.15", change < 0.15)
+                           "to its mean", "no consistent effect of N_s", change, "< 0.15", change < 0.15,
+                           basis="prediction", why="no number of the N_s column entered any fit")
         exact_changes.append((label, _relative_change(ns_values, [row[5] for row in rows])))
         position_changes.append(_relative_change(ns_values, [row[3] for row in rows]))
     exact_slope = _slope(d_values, [row[2] for row in exact_rows])
     result.compare(f"additional, not in the paper: slope of image-domain RMSE with d, pixel-integrated model "
                    f"(N_s = {_D_COLUMN_NS}; DN per position)", "positive (the paper's trend of its own metric)",
-                   exact_slope, "> 0", exact_slope > 0)
+                   exact_slope, "> 0", exact_slope > 0, basis="prediction",
+                   why="no parameter was set from the image-domain figures")
     for label, change in exact_changes:
         result.compare(f"additional, not in the paper: image-domain RMSE change over the N_s range, "
                        f"pixel-integrated model ({label}, d = {_NS_COLUMN_D}), relative to its mean",
                        "no consistent effect of N_s (the paper's finding for its own metric)", change, "< 0.15",
-                       change < 0.15)
+                       change < 0.15, basis="prediction", why="no number of the N_s column entered any fit")
     result.tables.append(Table(
         f"Image domain against d (N_s = {_D_COLUMN_NS}; scan lines, DN)",
         ("d", "paper RMSE", "RMSE (noisy captures)", "RMSE (noise-free captures)", "mean profile vs model",
