@@ -101,3 +101,33 @@ def test_holdout_quick_run_labels_fits_and_predictions(tmp_path):
     g_row = next(c for c in result.comparisons if "N = g d" in c.quantity)
     assert g_row.lensmotion == pytest.approx(abs(88 / 91 - 1)), "fig8's d = 500: g d = 88 against the paper's 91"
     assert all(value > 0.5 for value in (c.lensmotion for c in result.comparisons if "RMSE" in c.quantity))
+
+
+def test_the_mount_resonance_rings_after_a_velocity_step_as_its_closed_form():
+    import numpy as np
+
+    from lensmotion.reproduce import mechanisms
+
+    rate_hz, step_s, speed = 20_000.0, 0.01, 4000.0
+    times_s = np.arange(0.0, 0.05, 1.0 / rate_hz)
+    positions = 2048.0 + speed * np.clip(times_s - step_s, 0.0, None)
+    gain, omega, zeta = 0.3, 2 * np.pi * mechanisms.RESONANCE_HZ, mechanisms.RESONANCE_DAMPING
+    ringing = mechanisms.resonance_response(times_s, positions, gain)
+    after = times_s - step_s
+    damped = omega * np.sqrt(1 - zeta ** 2)
+    expected = np.where(after > 0, -gain * speed / damped * np.exp(-zeta * omega * after) * np.sin(damped * after), 0)
+    assert np.max(np.abs(ringing - expected)) < 0.02 * np.max(np.abs(expected))
+    still = mechanisms.resonance_response(times_s, np.full_like(times_s, 2048.0), gain)
+    assert np.all(still == 0), "a still element excites nothing"
+    doubled = mechanisms.resonance_response(times_s, 2048.0 + 2 * (positions - 2048.0), gain)
+    np.testing.assert_allclose(doubled, 2 * ringing, atol=1e-9, err_msg="the ringing is proportional to the step")
+
+
+def test_mechanism_variants_change_only_their_own_parameters():
+    from lensmotion.lens_model import LensParams
+    from lensmotion.reproduce import mechanisms
+
+    assert mechanisms.lens_variant("default") == LensParams()
+    varied = mechanisms.lens_variant("psd_nonlinearity_3x")
+    assert varied.psd.distortion_fraction == 0.03
+    assert varied.mechanics == LensParams().mechanics and varied.coil == LensParams().coil

@@ -22,6 +22,8 @@ EXPERIMENTS = {
     "table1": ("table1", "motion repeatability against d and N_s (10 HIL captures each), image and position RMSE"),
     "holdout": ("holdout", "held-out calibration: the noise model from d = 500 and 2500 predicts Table 1's rest; "
                            "g from one pair predicts the other N"),
+    "mechanisms": ("mechanisms", "Table 1's image-domain trend against d: friction, PSD and force non-linearity, "
+                                 "a mount resonance, coil heating"),
     "fig9": ("fig9", "cross-screen emulation with a '+' path vs an optical cross-screen filter"),
 }
 
