@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from lensmotion import repeatability
 from lensmotion.lens_model import PsdParams
 from lensmotion.reproduce import holdout
 from lensmotion.reproduce.base import BASES, Comparison, Context, ExperimentResult
@@ -64,24 +65,24 @@ def test_g_from_one_pair_makes_the_other_n_rows_predictions():
 
 def test_the_noise_model_through_two_values_reproduces_them_and_the_defaults_come_from_all_five():
     two = {d: _PAPER_D[d] for d in holdout.FIT_D}
-    noise_lsb, jitter_s = holdout.fit_noise_model(two)
+    noise_lsb, jitter_s = repeatability.fit_noise_model(two, 0.3)
     for d, rmse in two.items():
-        assert holdout.predicted_rmse_positions(d, noise_lsb, jitter_s) == pytest.approx(rmse, rel=1e-12)
-    all_noise_lsb, all_jitter_s = holdout.fit_noise_model(dict(_PAPER_D))
+        assert repeatability.predicted_rmse_positions(d, noise_lsb, jitter_s, 0.3) == pytest.approx(rmse, rel=1e-12)
+    all_noise_lsb, all_jitter_s = repeatability.fit_noise_model(dict(_PAPER_D), 0.3)
     defaults = PsdParams()
     assert all_noise_lsb == pytest.approx(defaults.noise_sigma_lsb, abs=0.005)
     assert all_jitter_s == pytest.approx(defaults.timing_jitter_sigma_s, abs=0.5e-6)
     assert noise_lsb != pytest.approx(all_noise_lsb, abs=1e-3), "the held-out fit differs from the full one"
-    assert holdout.rms_speed_positions_per_s(1000, 0.3) == pytest.approx(4000 / (0.3 * 3 ** 0.5))
+    assert repeatability.rms_speed_positions_per_s(1000, 0.3) == pytest.approx(4000 / (0.3 * 3 ** 0.5))
 
 
 def test_the_noise_fit_refuses_what_it_cannot_fit():
     with pytest.raises(ValueError, match="two or more"):
-        holdout.fit_noise_model({500: 0.9})
+        repeatability.fit_noise_model({500: 0.9}, 0.3)
     with pytest.raises(ValueError, match="negative"):
-        holdout.fit_noise_model({500: 1.2, 2500: 0.9})  # falls with d: negative jitter variance
+        repeatability.fit_noise_model({500: 1.2, 2500: 0.9}, 0.3)  # falls with d: negative jitter variance
     with pytest.raises(ValueError, match="negative"):
-        holdout.fit_noise_model({500: 0.3, 2500: 0.31})  # below the lens model's floor
+        repeatability.fit_noise_model({500: 0.3, 2500: 0.31}, 0.3)  # below the lens model's floor
 
 
 def test_holdout_quick_run_labels_fits_and_predictions(tmp_path):

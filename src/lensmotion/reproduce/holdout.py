@@ -17,10 +17,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 
 from lensmotion import designers, hil
 from lensmotion.lens_model import LensParams
+from lensmotion.repeatability import FLOOR_POSITIONS2, LOOP_GAIN, TEN_CAPTURE_FACTOR, fit_noise_model, \
+    predicted_rmse_positions
 from lensmotion.reproduce.base import ExperimentResult, Table
 from lensmotion.reproduce.common import G_FROM_ONE_PAIR, PAPER_CALIBRATION_PAIR
 from lensmotion.reproduce.table1 import (_D_COLUMN_NS, _EXPOSURE_S, _NS_COLUMN_D, _PAPER_D, _PAPER_NS,
@@ -30,83 +31,8 @@ TITLE = "Held-out calibration: the noise model from two of Table 1's values, g f
 
 #: The d values the held-out noise model is fitted to; the other three are predicted.
 FIT_D = (500, 2500)
-#: RMSE^2 = floor + gain (sigma_n^2 + (v_rms sigma_j)^2): the floor (positions^2: quantisation, the friction draw,
-#: the loop's limit cycle) and the closed loop's gain on reading errors, both measured on the lens model itself
-#: with ``hil.repeatability(source="sensor")`` (docs/lens-model.md), not fitted to the paper.
-FLOOR_POSITIONS2 = 0.265
-LOOP_GAIN = 1.97
-#: The paper's 10 captures give a plain RMS about their mean, sqrt(9/10) of the process's standard deviation.
-_SAMPLE_FACTOR = math.sqrt(9.0 / 10.0)
 #: The paper's N for other figures than the calibration pair: (figure, d, N).
 PAPER_N_ELSEWHERE = (("fig7", 1000, 178), ("fig8", 500, 91), ("fig8", 1000, 176), ("fig8", 1500, 267))
-
-
-def rms_speed_positions_per_s(displacement_positions, exposure_s=_EXPOSURE_S):
-    """RMS speed of the ideal parabola of displacement d over exposure T: 4 d / (T sqrt 3) (positions/s).
-
-    Parameters
-    ----------
-    displacement_positions : float
-    exposure_s : float, optional
-
-    Returns
-    -------
-    float
-    """
-    return 4.0 * displacement_positions / (exposure_s * math.sqrt(3.0))
-
-
-def fit_noise_model(rmse_by_d, exposure_s=_EXPOSURE_S):
-    """Sensor noise and timing jitter that make the closed form pass through the given RMSEs.
-
-    Parameters
-    ----------
-    rmse_by_d : dict
-        ``{d: RMSE}`` of the paper (positions, plain RMS of 10 captures about their mean), two or more d values;
-        with more than two the fit is least squares in RMSE^2 against d^2.
-    exposure_s : float, optional
-
-    Returns
-    -------
-    (float, float)
-        ``(noise_sigma_lsb, timing_jitter_sigma_s)``.
-
-    Raises
-    ------
-    ValueError
-        With fewer than two d values, or where the RMSEs imply a negative variance (below the model's floor, or
-        falling with d).
-    """
-    if len(rmse_by_d) < 2:
-        raise ValueError(f"the noise model needs RMSEs at two or more d values, got {len(rmse_by_d)}")
-    d = np.asarray(sorted(rmse_by_d), dtype=float)
-    target = (np.asarray([rmse_by_d[key] for key in sorted(rmse_by_d)], dtype=float) / _SAMPLE_FACTOR) ** 2
-    slope, intercept = np.polyfit(d ** 2, target, 1)
-    noise_variance = (intercept - FLOOR_POSITIONS2) / LOOP_GAIN
-    jitter_variance = slope / (LOOP_GAIN * rms_speed_positions_per_s(1.0, exposure_s) ** 2)
-    if noise_variance < 0 or jitter_variance < 0:
-        raise ValueError(f"RMSEs {rmse_by_d} imply a negative noise ({noise_variance:.3g} LSB^2) or jitter "
-                         f"({jitter_variance:.3g} s^2) variance for this lens model")
-    return math.sqrt(noise_variance), math.sqrt(jitter_variance)
-
-
-def predicted_rmse_positions(displacement_positions, noise_sigma_lsb, timing_jitter_sigma_s, exposure_s=_EXPOSURE_S):
-    """The closed form's RMSE (positions, as 10 captures read it) at d for the given noise model.
-
-    Parameters
-    ----------
-    displacement_positions : float
-    noise_sigma_lsb : float
-    timing_jitter_sigma_s : float
-    exposure_s : float, optional
-
-    Returns
-    -------
-    float
-    """
-    speed = rms_speed_positions_per_s(displacement_positions, exposure_s)
-    variance = FLOOR_POSITIONS2 + LOOP_GAIN * (noise_sigma_lsb ** 2 + (speed * timing_jitter_sigma_s) ** 2)
-    return math.sqrt(variance) * _SAMPLE_FACTOR
 
 
 def position_task(params, seed_sequence):
@@ -142,14 +68,14 @@ def _simulated_rmse(context, cells, noise_sigma_lsb, timing_jitter_sigma_s, repe
     for task, output in zip(tasks, outputs):
         runs.setdefault((int(task["displacement_positions"]), task["n_segments"]), []).append(output)
     # The plain RMS about the mean of k runs reads sqrt((k - 1) / k) of the spread; scale it to the paper's 10.
-    to_ten_captures = math.sqrt(_SAMPLE_FACTOR ** 2 * repeats / (repeats - 1))
+    to_ten_captures = math.sqrt(TEN_CAPTURE_FACTOR ** 2 * repeats / (repeats - 1))
     return {cell: _rms_about_mean(series) * to_ten_captures for cell, series in runs.items()}
 
 
 def _noise_rows(result, context):
     """Fit on FIT_D, simulate the column and the N_s column, compare; return the tables' rows."""
-    noise_lsb, jitter_s = fit_noise_model({d: _PAPER_D[d] for d in FIT_D})
-    all_noise_lsb, all_jitter_s = fit_noise_model(dict(_PAPER_D))
+    noise_lsb, jitter_s = fit_noise_model({d: _PAPER_D[d] for d in FIT_D}, _EXPOSURE_S)
+    all_noise_lsb, all_jitter_s = fit_noise_model(dict(_PAPER_D), _EXPOSURE_S)
     if context.quick:
         d_values, ns_values, repeats = (500, 1500, 2500), (12, 20, 28), 3
     else:
@@ -159,7 +85,7 @@ def _noise_rows(result, context):
     d_rows = []
     for d in d_values:
         value = simulated[(d, _D_COLUMN_NS)]
-        closed = predicted_rmse_positions(d, noise_lsb, jitter_s)
+        closed = predicted_rmse_positions(d, noise_lsb, jitter_s, _EXPOSURE_S)
         fitted = d in FIT_D
         d_rows.append((d, _PAPER_D[d], value, closed, "fit" if fitted else "predicted"))
         quantity = (f"position-domain RMSE at d={d}, N_s={_D_COLUMN_NS}, lens simulated with the noise model fitted "
