@@ -111,6 +111,8 @@ def _refusal_calls():
         "lensmotion.link.Link.request": lambda: Link(object()).request("heartbeat", bogus_option=1),
         "lensmotion.link.Link.submit": lambda: Link(object()).submit("heartbeat", bogus_option=1),
         "lensmotion.camera.open_camera": lambda: camera.open_camera("aravis", bogus_option=1),
+        "lensmotion.reproduce.common.reproduction_optics": lambda: __import__(
+            "lensmotion.reproduce.common", fromlist=["reproduction_optics"]).reproduction_optics(bogus_option=1),
         "lensmotion.batch.Manifest.set": lambda: batch.Manifest(Path("/nonexistent/manifest.json"), "deblur").set(
             batch.BatchItem(Path("in.tif"), Path("out.tif")), "done", bogus_option=1),
     }

@@ -171,14 +171,49 @@ class ExperimentResult:
     def compare(self, quantity, paper, value, tolerance, agrees, *, basis, why, parameter=None):
         """Append a :class:`Comparison` for this experiment and return it.
 
-        ``basis``, ``why`` and ``parameter`` say what the agreement rests on (see :class:`Comparison`).
+        Parameters
+        ----------
+        quantity : str
+            What is compared, with its unit.
+        paper : float, str or None
+            The paper's value or claim.
+        value : float, str or bool
+            What this reproduction obtained.
+        tolerance : str
+            The agreement criterion in words.
+        agrees : bool
+            Whether the criterion holds.
+        basis : {'prediction', 'calibrated', 'by_construction'}
+            What the agreement rests on (:data:`BASES`).
+        why : str
+            One line saying why.
+        parameter : str, optional
+            The parameter set from the compared number (calibrated rows only).
+
+        Returns
+        -------
+        Comparison
         """
         comparison = Comparison(self.name, quantity, paper, value, tolerance, bool(agrees), basis, why, parameter)
         self.comparisons.append(comparison)
         return comparison
 
     def compare_relative(self, quantity, paper, value, relative_tolerance, *, basis, why, parameter=None):
-        """Append a relative-tolerance :class:`Comparison` (see :func:`relative_agreement`)."""
+        """Append a relative-tolerance :class:`Comparison` (see :func:`relative_agreement`).
+
+        Parameters
+        ----------
+        quantity : str
+        paper, value : float
+        relative_tolerance : float
+            Agreement when ``|value - paper| <= relative_tolerance |paper|``.
+        basis, why, parameter
+            As :meth:`compare`.
+
+        Returns
+        -------
+        Comparison
+        """
         comparison = relative_agreement(self.name, quantity, paper, value, relative_tolerance, basis=basis, why=why,
                                         parameter=parameter)
         self.comparisons.append(comparison)

@@ -35,7 +35,16 @@ def format_value(value):
 
 def results_json(results):
     """The results.json content: a list of ``{experiment, quantity, paper, lensmotion, tolerance, agrees, basis,
-    why, parameter}`` (see :class:`~lensmotion.reproduce.base.Comparison`)."""
+    why, parameter}`` (see :class:`~lensmotion.reproduce.base.Comparison`).
+
+    Parameters
+    ----------
+    results : sequence of ExperimentResult
+
+    Returns
+    -------
+    list of dict
+    """
     return [comparison.to_dict() for result in results for comparison in result.comparisons]
 
 
