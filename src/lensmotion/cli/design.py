@@ -34,6 +34,32 @@ def optics_from_args(args):
                         subject_distance_m=args.subject_distance_m)
 
 
+def planner_defaults():
+    """The planner's default margin and segment candidates (imported lazily, for the help texts)."""
+    from lensmotion import planner
+
+    return planner.DEFAULT_MARGIN, planner.DEFAULT_SEGMENT_CANDIDATES
+
+
+def _parse_speed_range(text):
+    """``V`` or ``LOW,HIGH`` (m/s) as the largest magnitude."""
+    try:
+        values = [float(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a speed V or a range LOW,HIGH in m/s, got {text!r}") from None
+    if len(values) not in (1, 2) or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected a speed V or a range LOW,HIGH in m/s, got {text!r}")
+    return max(abs(value) for value in values)
+
+
+def _parse_counts(text):
+    """``N,N,...`` as a tuple of ints."""
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected segment counts N,N,... (integers), got {text!r}") from None
+
+
 def _parse_pair(text):
     try:
         x_text, y_text = text.split(",")
@@ -111,6 +137,26 @@ def register(subparsers):
     parabolic.add_argument("--centre", dest="centre_positions", metavar="X,Y", type=_parse_pair, default=(2048.0, 2048.0),
                            help="X,Y centre of the path (positions, default 2048,2048)")
     _common(parabolic)
+
+    invariant = designer_parsers.add_parser(
+        "invariant", help="plan the parabola that covers a range of object speeds",
+        description="Choose the displacement d and segment count N_s of the motion-invariant parabola so that "
+                    "objects up to the given speed (either direction) share one PSF at this exposure: for each N_s "
+                    "the smallest d whose v_max (eq. 3, tick-snapped) exceeds the speed by --margin, inside the "
+                    "safe window and the actuator's limits; the one with the shortest blur N is chosen. Prints N, "
+                    "v_max, the MTF floor and the noise gain deblurring needs, and the predicted repeatability; "
+                    "refuses, saying what would work, when no program covers the speed.")
+    invariant.add_argument("--velocity-range-m-per-s", dest="velocity_range_m_per_s", metavar="V|LOW,HIGH",
+                           required=True, type=_parse_speed_range,
+                           help="fastest object speed to cover (m/s at --subject-distance-m), or LOW,HIGH: the "
+                                "range is symmetric, so the larger magnitude counts")
+    invariant.add_argument("--margin", type=float, default=planner_defaults()[0],
+                           help="required excess of v_max over that speed (fraction, default %(default)s)")
+    invariant.add_argument("--segments", dest="segment_candidates", metavar="N,N,...", type=_parse_counts,
+                           default=planner_defaults()[1],
+                           help="segment counts N_s to try (default 8,12,...,32)")
+    invariant.add_argument("--axis", choices=("x", "y"), default="x", help="motion axis (default %(default)s)")
+    _common(invariant)
 
     linear = designer_parsers.add_parser(
         "linear", help="constant velocity from START to END",
@@ -216,9 +262,20 @@ def _read_points(path):
     return array
 
 
+def plan_from_args(args):
+    """The :class:`~lensmotion.planner.InvariantPlan` that ``design invariant``'s arguments ask for."""
+    from lensmotion.planner import plan_invariant
+
+    return plan_invariant(args.velocity_range_m_per_s, args.exposure_s, optics=optics_from_args(args),
+                          margin=args.margin, segment_candidates=args.segment_candidates,
+                          limits=limits_from_args(args), axis=args.axis, settle_s=args.settle_s)
+
+
 def build_program(args):
     """Build the program that the parsed ``design`` arguments describe (checked against their actuator limits)."""
     limits = limits_from_args(args)
+    if args.designer == "invariant":
+        return plan_from_args(args).program
     if args.designer == "parabolic":
         return designers.parabolic(args.exposure_s, args.displacement_positions, args.n_segments, axis=args.axis,
                                    direction=args.direction, centre_positions=args.centre_positions,
@@ -281,6 +338,39 @@ def format_summary(summary, program):
     return format_rows(rows)
 
 
+def format_plan(plan):
+    """Human-readable table of an :class:`~lensmotion.planner.InvariantPlan`: the choice, then every N_s tried."""
+    chosen = plan.chosen
+    rows = [("covers", f"objects up to {plan.velocity_m_per_s:g} m/s either way = {plan.velocity_px_per_s:.0f} px/s "
+                       f"in the image, at T = {plan.exposure_s * 1e3:g} ms"),
+            ("chosen", f"d = {chosen.displacement_positions:g} positions, N_s = {chosen.n_segments}"),
+            ("blur N", f"{chosen.n_px:.1f} px"),
+            ("v_max", f"{chosen.v_max_px_per_s:.0f} px/s = {plan.v_max_m_per_s:.3g} m/s (the fastest object is "
+                      f"{plan.speed_fraction:.2f} of it; margin asked {plan.margin:.0%})"),
+            ("MTF floor", f"{chosen.mtf_floor:.3g} over {plan_band()} cycles/px"),
+            ("noise gain", f"{chosen.noise_gain:.3g} (rms 1/MTF over the same band: what deblurring amplifies)"),
+            ("repeatability", f"{chosen.repeatability_positions:.3g} positions rms run to run (PSD readings, "
+                              "closed form)")]
+    lines = [format_rows(rows), "", "N_s   d      N (px)  v_max (px/s)  MTF floor  noise gain  note"]
+    for candidate in plan.candidates:
+        if candidate.problem is not None:
+            lines.append(f"{candidate.n_segments:<5} -      -       -             -          -           "
+                         f"{candidate.problem}")
+            continue
+        mark = "chosen" if candidate is chosen else ""
+        lines.append(f"{candidate.n_segments:<5} {candidate.displacement_positions:<6g} {candidate.n_px:<7.1f} "
+                     f"{candidate.v_max_px_per_s:<13.0f} {candidate.mtf_floor:<10.3g} {candidate.noise_gain:<11.3g} "
+                     f"{mark}")
+    return "\n".join(lines)
+
+
+def plan_band():
+    """The planner's MTF band as ``LOW-HIGH`` text."""
+    from lensmotion.planner import MTF_BAND_CYCLES_PER_PX
+
+    return f"{MTF_BAND_CYCLES_PER_PX[0]:g}-{MTF_BAND_CYCLES_PER_PX[1]:g}"
+
+
 def run(args):
     """Handle ``lensmotion design``."""
     if args.plot:
@@ -288,7 +378,8 @@ def run(args):
 
         check_figure_path(args.plot)
     optics = optics_from_args(args)
-    program = build_program(args)
+    plan = plan_from_args(args) if args.designer == "invariant" else None
+    program = plan.program if plan is not None else build_program(args)
     summary = summarize_program(program, optics=optics)
     scaled = program.design.get("scaled_to_limits")
     if scaled:
@@ -304,10 +395,15 @@ def run(args):
     if args.json:
         data = summary.to_dict()
         data["scaled_to_limits"] = scaled
+        if plan is not None:
+            data["plan"] = {key: value for key, value in plan.to_dict().items() if key != "program"}
         if args.commands:
             data["commands"] = [str(message) for message in program.to_messages()]
         print(json.dumps(data))
         return 0
+    if plan is not None:
+        print(format_plan(plan))
+        print()
     print(format_summary(summary, program))
     if args.commands:
         print("\nfirmware commands:")
