@@ -168,6 +168,10 @@ class DesignSummary:
         Image axis of the analysis.
     optics : dict
         The optics used.
+    invariant_region : dict
+        The 2D region of object image velocities covered in every frequency direction
+        (:func:`lensmotion.invariance2d.invariant_region`, ``to_dict``): polygon vertices (px/s) and the largest
+        speed covered in every direction (px/s and m/s; 0 for a path along one axis, whose region is the 1D range).
     program : MotionProgram or None
         The program summarised (for :meth:`plot`; not part of :meth:`to_dict`).
     """
@@ -183,6 +187,7 @@ class DesignSummary:
     invariant_velocity_range_m_per_s: tuple
     axis: str
     optics: dict
+    invariant_region: dict = None
     program: object = field(default=None, compare=False, repr=False)
 
     def to_dict(self):
@@ -232,6 +237,7 @@ def summarize_program(program, *, optics=None, axis=None):
     DesignSummary
     """
     from lensmotion.designers import eq3_v_max_positions_per_s
+    from lensmotion.invariance2d import invariant_region
 
     optics = optics or units.Optics()
     start, end = program.exposure_start_s, program.exposure_start_s + program.exposure_s
@@ -265,5 +271,6 @@ def summarize_program(program, *, optics=None, axis=None):
         invariant_velocity_range_m_per_s=range_m_per_s,
         axis=axis,
         optics=optics.to_dict(),
+        invariant_region=invariant_region(program, optics=optics).to_dict(optics),
         program=program,
     )

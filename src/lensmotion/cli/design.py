@@ -329,7 +329,11 @@ def format_summary(summary, program):
         ("PSF length N", f"{summary.psf_length_px:.1f} px (g = {optics['px_per_position']:g} px/position)"),
     ]
     if summary.invariant_velocity_range_px_per_s is None:
-        rows.append(("invariance range", "n/a (the path moves along both axes: a 2D PSF)"))
+        region = summary.invariant_region
+        rows.append(("invariance region",
+                     f"every direction up to {region['inscribed_speed_px_per_s']:.1f} px/s = "
+                     f"{region['inscribed_speed_m_per_s']:.3f} m/s (the convex hull of the path's "
+                     f"{len(region['vertices_px_per_s'])} image velocities; a 2D PSF)"))
     else:
         low, high = summary.invariant_velocity_range_px_per_s
         low_m, high_m = summary.invariant_velocity_range_m_per_s
