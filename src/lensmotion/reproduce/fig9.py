@@ -23,6 +23,12 @@ All of these are engineering estimates (the filter's datasheet gives none of the
 :func:`cross_filter_kernel`. Both captures go through the same CCD model. The mid-tone comparison uses the text
 region: Michelson contrast (99th and 1st percentiles) and mean squared gradient, each relative to a plain
 stationary-lens capture.
+
+Because the contrast verdict rests on these guesses, a sensitivity sweep (:func:`sweep_design`,
+:func:`sweep_point`) recomputes it with the scatter fraction against the streak length at 0.5x, 1x and 2x and the
+fall-off exponent and the halo width each at 0.5x and 2x, the streak fraction re-matched at every point. The
+image through the filter is assembled from its parts (:func:`filter_components`: sharp core, streaks by two 1D
+convolutions, halo), which equals the image through :func:`cross_filter_kernel` and keeps the sweep cheap.
 """
 
 from __future__ import annotations
@@ -90,6 +96,31 @@ def matched_streak_fraction(arm_px, emulation_fraction=_FRACTION, *, length_px=_
     return float(emulation_fraction) / near
 
 
+def halo_kernel(length_px, scatter_width_px=_SCATTER_WIDTH_PX):
+    """The filter's scatter halo alone: (1 + (r / w)^2)^(-3/2), cut at r = length_px, summing to 1.
+
+    Parameters
+    ----------
+    length_px : int
+        Cut radius (px); the kernel is ``2 length_px + 1`` square with the origin in its centre.
+    scatter_width_px : float, optional
+        Halo width w (px), > 0.
+
+    Returns
+    -------
+    ndarray, shape (2 length_px + 1, 2 length_px + 1)
+    """
+    if not scatter_width_px > 0:
+        raise ValueError(f"scatter_width_px must be > 0, got {scatter_width_px}")
+    length = int(length_px)
+    size = 2 * length + 1
+    rows, cols = np.indices((size, size)) - length
+    radius = np.hypot(rows, cols)
+    halo = (1.0 + (radius / float(scatter_width_px)) ** 2) ** -1.5
+    halo[radius > length] = 0.0
+    return halo / halo.sum()
+
+
 def cross_filter_kernel(streak_fraction, *, length_px=_STREAK_LENGTH_PX, falloff_exponent=_FALLOFF_EXPONENT,
                         scatter_fraction=_SCATTER_FRACTION, scatter_width_px=_SCATTER_WIDTH_PX):
     """PSF of the optical cross-screen filter: a sharp core, four r^-beta streaks and a broad scatter halo.
@@ -115,16 +146,9 @@ def cross_filter_kernel(streak_fraction, *, length_px=_STREAK_LENGTH_PX, falloff
     if not (streak_fraction >= 0 and scatter_fraction >= 0 and streak_fraction + scatter_fraction < 1):
         raise ValueError(f"streak_fraction and scatter_fraction must be >= 0 with a sum below 1, got "
                          f"{streak_fraction}, {scatter_fraction}")
-    if not scatter_width_px > 0:
-        raise ValueError(f"scatter_width_px must be > 0, got {scatter_width_px}")
     length = int(length_px)
     arm = 0.25 * streak_fraction * streak_profile(length, falloff_exponent)
-    size = 2 * length + 1
-    rows, cols = np.indices((size, size)) - length
-    radius = np.hypot(rows, cols)
-    halo = (1.0 + (radius / float(scatter_width_px)) ** 2) ** -1.5
-    halo[radius > length] = 0.0
-    kernel = scatter_fraction * halo / halo.sum()
+    kernel = scatter_fraction * halo_kernel(length, scatter_width_px)
     kernel[length, length + 1:] += arm
     kernel[length, :length] += arm[::-1]
     kernel[length + 1:, length] += arm
@@ -161,8 +185,149 @@ def _mid_tone(image, box):
     return float((high - low) / (high + low)), float(np.mean(gx**2 + gy**2))
 
 
+#: The filter model's guessed constants (the filter's datasheet gives none of them), by keyword of
+#: :func:`sweep_point`, with their defaults.
+GUESSED_CONSTANTS = {"falloff_exponent": _FALLOFF_EXPONENT, "length_px": _STREAK_LENGTH_PX,
+                     "scatter_fraction": _SCATTER_FRACTION, "scatter_width_px": _SCATTER_WIDTH_PX}
+
+
+def filter_components(image, *, length_px=_STREAK_LENGTH_PX, falloff_exponent=_FALLOFF_EXPONENT,
+                      scatter_width_px=_SCATTER_WIDTH_PX, cache=None, workers=2):
+    """The image through the filter's streaks alone and through its halo alone, each carrying all the light.
+
+    The filter PSF of :func:`cross_filter_kernel` is ``(1 - s - h) delta + s streaks + h halo``, so the image
+    through it is ``(1 - s - h) image + s streaks_image + h halo_image`` (mirrored at the frame edges as
+    :func:`lensmotion.capture.apply_psf`). The streaks are two 1D convolutions (along rows and along columns),
+    which makes a sweep over the constants cheap; the halo is a 2D one.
+
+    Parameters
+    ----------
+    image : ndarray, shape (rows, cols)
+        Scene radiance.
+    length_px : int, optional
+        Streak length and halo cut (px).
+    falloff_exponent : float, optional
+        Streak density ~ r^-beta.
+    scatter_width_px : float, optional
+        Halo width (px).
+    cache : dict, optional
+        Blurred images by their constants, filled and reused across calls on the same ``image``.
+    workers : int, optional
+        FFT threads.
+
+    Returns
+    -------
+    streaks_image, halo_image : ndarray, shape (rows, cols)
+    """
+    cache = {} if cache is None else cache
+    length = int(length_px)
+    streak_key = ("streaks", length, float(falloff_exponent))
+    if streak_key not in cache:
+        arm = 0.5 * streak_profile(length, falloff_exponent)
+        line = np.concatenate([arm[::-1], [0.0], arm])
+        across = apply_psf(image, PathPSF(line[None, :], (0.0, float(length))), workers=workers)
+        down = apply_psf(image, PathPSF(line[:, None], (float(length), 0.0)), workers=workers)
+        cache[streak_key] = 0.5 * (across + down)
+    halo_key = ("halo", length, float(scatter_width_px))
+    if halo_key not in cache:
+        cache[halo_key] = apply_psf(image, PathPSF(halo_kernel(length, scatter_width_px), (float(length),) * 2),
+                                    workers=workers)
+    return cache[streak_key], cache[halo_key]
+
+
+def sweep_point(scene, text_box, lens_measures, arm_px, *, optics, seed, length_px=_STREAK_LENGTH_PX,
+                falloff_exponent=_FALLOFF_EXPONENT, scatter_fraction=_SCATTER_FRACTION,
+                scatter_width_px=_SCATTER_WIDTH_PX, cache=None, workers=2):
+    """The scene through the optical filter model with these constants, and the contrast verdict against the lens.
+
+    The filter's streak fraction is matched to the emulation at every point (:func:`matched_streak_fraction`),
+    the filtered scene is captured through a stationary lens and the CCD model, and the text region's mid-tone
+    measures are set against the lens-motion capture's.
+
+    Parameters
+    ----------
+    scene : Scene
+        The night scene (its background is filtered).
+    text_box : tuple of slice
+        The text region.
+    lens_measures : tuple of float
+        ``(Michelson contrast, gradient energy)`` of the lens-motion capture's text region.
+    arm_px : int
+        The emulation's arm length (px), to which the streaks are matched.
+    optics : Optics
+        Lens-to-image geometry of the capture.
+    seed : int
+        Seed of the sensor noise (the same at every point of a sweep, so the points differ only in the filter).
+    length_px, falloff_exponent, scatter_fraction, scatter_width_px : optional
+        The filter model's guessed constants (:func:`cross_filter_kernel`).
+    cache : dict, optional
+        Shared by the points of a sweep (:func:`filter_components`).
+    workers : int, optional
+        FFT threads.
+
+    Returns
+    -------
+    dict
+        ``streak_fraction``, ``core`` (share of the light left sharp), ``contrast`` and ``energy`` (the filter
+        capture's text region), ``contrast_ratio`` and ``energy_ratio`` (lens motion / filter), ``holds``
+        (``contrast_ratio > 1``: the paper's verdict) and ``image`` (the filter capture, radiance).
+    """
+    streak_fraction = matched_streak_fraction(arm_px, length_px=length_px, falloff_exponent=falloff_exponent)
+    core = 1.0 - streak_fraction - float(scatter_fraction)
+    if not (scatter_fraction >= 0 and core > 0):
+        raise ValueError(f"the matched streaks ({streak_fraction:.3g}) and the scatter ({scatter_fraction}) leave "
+                         "no light in the sharp core")
+    streaks, halo = filter_components(scene.background, length_px=length_px, falloff_exponent=falloff_exponent,
+                                      scatter_width_px=scatter_width_px, cache=cache, workers=workers)
+    filtered = core * scene.background + streak_fraction * streaks + float(scatter_fraction) * halo
+    filter_settings = {"streak_fraction": streak_fraction, "falloff_exponent": float(falloff_exponent),
+                       "streak_length_px": int(length_px), "scatter_fraction": float(scatter_fraction),
+                       "scatter_width_px": float(scatter_width_px), "matched_arm_px": int(arm_px)}
+    filtered_scene = Scene(np.maximum(filtered, 0.0), (), "night+cross-filter",
+                           dict(scene.metadata, cross_filter=filter_settings))
+    hold_path = lens_path(designers.hold(_EXPOSURE_S), "ideal", None)
+    image = dn_to_radiance(capture(filtered_scene, hold_path, optics=optics, workers=workers, rng=seed))
+    contrast, energy = _mid_tone(image, text_box)
+    lens_contrast, lens_energy = lens_measures
+    return {"streak_fraction": streak_fraction, "core": core, "contrast": contrast, "energy": energy,
+            "contrast_ratio": lens_contrast / contrast, "energy_ratio": lens_energy / energy,
+            "holds": bool(lens_contrast > contrast), "image": image, "settings": filter_settings}
+
+
+def sweep_design(quick=False):
+    """The points of the sensitivity sweep over the guessed constants, as multiples of their defaults.
+
+    A 3 x 3 grid of the scatter fraction and the streak length (0.5x, 1x, 2x; the quick run leaves out the
+    2x length, the costliest halo) and the streak fall-off exponent and the halo width each alone at 0.5x and 2x.
+
+    Parameters
+    ----------
+    quick : bool, optional
+        The reduced design.
+
+    Returns
+    -------
+    list of dict
+        Keyword arguments of :func:`sweep_point` (a subset of :data:`GUESSED_CONSTANTS`; the others stay at
+        their defaults), the all-defaults point first.
+    """
+    lengths = (1.0, 0.5) if quick else (1.0, 0.5, 2.0)
+    points = [{"length_px": int(round(length * _STREAK_LENGTH_PX)), "scatter_fraction": scatter * _SCATTER_FRACTION}
+              for length in lengths for scatter in (1.0, 0.5, 2.0)]
+    for name in ("falloff_exponent", "scatter_width_px"):
+        points += [{name: factor * GUESSED_CONSTANTS[name]} for factor in (0.5, 2.0)]
+    return points
+
+
+def _point_label(point):
+    changed = [f"{name} {point[name] / default:g}x" for name, default in GUESSED_CONSTANTS.items()
+               if name in point and point[name] != default]
+    return ", ".join(changed) if changed else "defaults"
+
+
 def run(context):
-    """Capture the night scene three ways and compare mid-tone contrast in the text region."""
+    """Capture the night scene three ways, compare mid-tone contrast in the text region, and sweep the filter's
+    guessed constants."""
     result = ExperimentResult("fig9", TITLE)
     optics = context.optics
     shape = (240, 480) if context.quick else (812, 1218)
@@ -172,45 +337,65 @@ def run(context):
     path = lens_path(program, "hil", derived_seed(context, experiment="fig9", what="lens"))
     hold_path = lens_path(designers.hold(_EXPOSURE_S), "ideal", None)
     arm_px = max(1, int(round(abs(float(optics.positions_to_px(_ARM_POSITIONS))))))
-    streak_fraction = matched_streak_fraction(arm_px)
-    kernel = cross_filter_kernel(streak_fraction)
-    filter_psf = PathPSF(kernel, (float(_STREAK_LENGTH_PX), float(_STREAK_LENGTH_PX)))
-    filter_settings = {"streak_fraction": streak_fraction, "falloff_exponent": _FALLOFF_EXPONENT,
-                       "streak_length_px": _STREAK_LENGTH_PX, "scatter_fraction": _SCATTER_FRACTION,
-                       "scatter_width_px": _SCATTER_WIDTH_PX, "matched_arm_px": arm_px}
-    filtered = Scene(apply_psf(scene.background, filter_psf, workers=2), (), "night+cross-filter",
-                     dict(scene.metadata, cross_filter=filter_settings))
     images = {
         "stationary lens": dn_to_radiance(capture(scene, hold_path, optics=optics, workers=2,
                                                   rng=derived_seed(context, experiment="fig9", what="plain"))),
         "lens motion '+'": dn_to_radiance(capture(scene, path, optics=optics, workers=2,
                                                   rng=derived_seed(context, experiment="fig9", what="lens-capture"))),
-        "optical filter": dn_to_radiance(capture(filtered, hold_path, optics=optics, workers=2,
-                                                 rng=derived_seed(context, experiment="fig9", what="filter"))),
     }
+    lens_measures = _mid_tone(images["lens motion '+'"], box)
+    filter_seed = derived_seed(context, experiment="fig9", what="filter")
+    cache = {}
+    sweep = [(point, sweep_point(scene, box, lens_measures, arm_px, optics=optics, seed=filter_seed, cache=cache,
+                                 **point))
+             for point in sweep_design(context.quick)]
+    baseline = sweep[0][1]
+    images["optical filter"] = baseline["image"]
+    streak_fraction = baseline["streak_fraction"]
+    filter_settings = baseline["settings"]
+    kernel = cross_filter_kernel(streak_fraction)
+    filter_origin_rc = (float(_STREAK_LENGTH_PX), float(_STREAK_LENGTH_PX))
     measures = {name: _mid_tone(image, box) for name, image in images.items()}
     plain_contrast, plain_energy = measures["stationary lens"]
     rows = [(name, contrast, contrast / plain_contrast, energy / plain_energy)
             for name, (contrast, energy) in measures.items()]
     lens_contrast, lens_energy = measures["lens motion '+'"]
     filter_contrast, filter_energy = measures["optical filter"]
+    guesses_why = ("no model parameter was set from the text contrast; it rests on the filter's guessed constants "
+                   "(see the sweep)")
     result.compare("Michelson contrast of the text region, lens motion / optical filter",
                    "lens motion sharper (higher mid-tone contrast)", lens_contrast / filter_contrast, "> 1",
-                   lens_contrast > filter_contrast)
+                   lens_contrast > filter_contrast, basis="prediction", why=guesses_why)
     result.compare("gradient energy of the text region, lens motion / optical filter",
-                   "lens motion sharper", lens_energy / filter_energy, "> 1", lens_energy > filter_energy)
+                   "lens motion sharper", lens_energy / filter_energy, "> 1", lens_energy > filter_energy,
+                   basis="prediction", why=guesses_why.replace("text contrast", "gradient energy"))
+    held = sum(1 for _, outcome in sweep if outcome["holds"])
+    result.compare("contrast verdict across the sweep of the filter's guessed constants: points where the text "
+                   "region's Michelson contrast ratio, lens motion / optical filter, is > 1",
+                   "lens motion sharper (higher mid-tone contrast)",
+                   f"{held} of {len(sweep)}", f"all {len(sweep)} points", held == len(sweep), basis="prediction",
+                   why="the swept constants are guesses, none of them set from the contrast; the streak fraction "
+                       "is re-matched to the emulation at every point")
     lens_psf = path_psf(path.times_s, path.positions, optics=optics)
     centre = tuple(int(round(v)) for v in lens_psf.origin_rc)
     core = float(lens_psf.kernel[max(0, centre[0] - 1):centre[0] + 2, max(0, centre[1] - 1):centre[1] + 2].sum())
     peak = float(lens_psf.kernel.max())
     result.compare("share of the light within 1 px of the rest point (simulated '+' path)", 1 - _FRACTION, core,
-                   "within 0.03", abs(core - (1 - _FRACTION)) <= 0.03)
+                   "within 0.03", abs(core - (1 - _FRACTION)) <= 0.03, basis="calibrated", parameter="fraction",
+                   why="the '+' program is told to spend the paper's 10% of the exposure on the arms, so the ideal "
+                       "path gives 90% exactly; only the firmware loop's ringing and rest jitter move it")
     lens_arms = _arm_light(lens_psf.kernel, lens_psf.origin_rc, arm_px)
-    filter_arms = _arm_light(kernel, filter_psf.origin_rc, arm_px)
+    filter_arms = _arm_light(kernel, filter_origin_rc, arm_px)
+    ideal_path = lens_path(program, "ideal", None)
+    ideal_psf = path_psf(ideal_path.times_s, ideal_path.positions, optics=optics)
+    ideal_ratio = _arm_light(ideal_psf.kernel, ideal_psf.origin_rc, arm_px) / filter_arms
     result.compare("streaks next to a highlight: light on the arms at 3 px .. arm length, lens motion / filter",
                    "similar streaks under the same illumination", lens_arms / filter_arms, "0.5 .. 1.5 (same order)",
-                   0.5 <= lens_arms / filter_arms <= 1.5)
-    filter_core = 1.0 - streak_fraction - _SCATTER_FRACTION
+                   0.5 <= lens_arms / filter_arms <= 1.5, basis="calibrated", parameter="streak_fraction",
+                   why="the filter's streak fraction is set so that its light at r = 1 .. arm length equals the "
+                       "emulation's; at the r >= 3 px measured here its 1/r streak holds less (ideal '+' path: "
+                       f"{ideal_ratio:.2f}), the simulated path's rounded arms move the ratio from there")
+    filter_core = baseline["core"]
     far_light = streak_fraction - _FRACTION + _SCATTER_FRACTION
     highlight = np.array(scene.metadata["lamps_rc"][0])
     result.tables.append(Table("Text-region mid-tone measures (relative to the stationary-lens capture)",
@@ -220,6 +405,18 @@ def run(context):
                                ("capture", "sharp core", "arms up to the emulation's length", "beyond: streaks and halo"),
                                (("lens motion '+' (ideal path)", 1 - _FRACTION, _FRACTION, 0.0),
                                 ("optical filter model", filter_core, _FRACTION, far_light))))
+    result.tables.append(Table(
+        "Sensitivity of the verdict to the filter model's guessed constants (streak fraction re-matched at each point)",
+        ("changed constants", "fall-off beta", "streak length (px)", "scatter fraction", "halo width (px)",
+         "matched streak fraction", "filter sharp core", "text contrast, lens / filter",
+         "gradient energy, lens / filter", "contrast verdict (> 1) holds"),
+        tuple((_point_label(point), outcome["settings"]["falloff_exponent"], outcome["settings"]["streak_length_px"],
+               outcome["settings"]["scatter_fraction"], outcome["settings"]["scatter_width_px"],
+               outcome["streak_fraction"], outcome["core"], outcome["contrast_ratio"], outcome["energy_ratio"],
+               "yes" if outcome["holds"] else "no")
+              for point, outcome in sweep)))
+    ratios = np.array([outcome["contrast_ratio"] for _, outcome in sweep])
+    weakest_point, weakest = min(sweep, key=lambda item: item[1]["contrast_ratio"])
     sharper = lens_contrast > filter_contrast and lens_energy > filter_energy
     result.summary += [
         f"Exposure T = {_EXPOSURE_S * 1e3:g} ms (the paper gives neither T nor the arm length); arms of "
@@ -236,6 +433,26 @@ def run(context):
         f"carries on beyond the arm, so the filter puts {streak_fraction:.1%} of every point's light into its "
         f"streaks and {filter_core:.1%} stays in the sharp core, against {1 - _FRACTION:.0%} for the lens motion; "
         f"the other {far_light:.1%} lands tens to hundreds of pixels away as a veil over mid-tones.",
+        f"Guessed constants: the filter's datasheet gives none of the four constants of this model, the streak "
+        f"fall-off exponent beta = {_FALLOFF_EXPONENT:g}, the streak length {_STREAK_LENGTH_PX} px, the scatter "
+        f"fraction {_SCATTER_FRACTION:g} and the halo width {_SCATTER_WIDTH_PX:g} px; they are engineering "
+        "estimates. The streak fraction is not a fifth guess: it follows from them and the match above. The "
+        f"sweep (table) recomputes the contrast verdict at {len(sweep)} points: the scatter fraction against the "
+        "streak length at 0.5x, 1x and 2x"
+        + (" (1x and 0.5x length only in the quick run)" if context.quick else "")
+        + ", and the fall-off exponent and the halo width each at 0.5x and 2x, the streak fraction re-matched at "
+        f"each point and the same sensor-noise draw throughout. The verdict holds at {held} of {len(sweep)} points"
+        + (f" (it fails at: {'; '.join(_point_label(point) for point, outcome in sweep if not outcome['holds'])})"
+           if held < len(sweep) else "")
+        + f"; the lens / filter contrast ratio runs from {ratios.min():.3f} ({_point_label(weakest_point)}) to "
+        f"{ratios.max():.3f}. A steeper fall-off or shorter streaks need less streak light for the same near-arm "
+        "match and so leave more of the filter's light sharp, which narrows the margin; more scatter widens it. "
+        + ("The contrast win therefore holds for this filter model at its default guesses but not across them: "
+           "where the verdict fails, the modelled filter keeps "
+           + ", ".join(f"{outcome['core']:.1%}" for _, outcome in sweep if not outcome["holds"])
+           + f" of the light sharp, against {core:.1%} within 1 px of the rest point for the simulated lens path."
+           if held < len(sweep) else
+           "The contrast win survives every point of the sweep, though by a margin of a few percent."),
         ("Outcome: the lens-motion capture has the higher text contrast and gradient energy, the paper's "
          "observation; the physical reason in this model is that the filter must spend more light on its long "
          "streaks and scatter to give the same near-highlight streaks, and that light veils the text, whereas the "
@@ -247,7 +464,8 @@ def run(context):
     ]
     result.settings = {"exposure_s": _EXPOSURE_S, "arm_length_positions": _ARM_POSITIONS, "fraction": _FRACTION,
                        "filter": filter_settings, "shape": list(shape), "path": "hil",
-                       "text_box_rc": [[box[0].start, box[0].stop], [box[1].start, box[1].stop]]}
+                       "text_box_rc": [[box[0].start, box[0].stop], [box[1].start, box[1].stop]],
+                       "sweep": [dict(outcome["settings"], holds=outcome["holds"]) for _, outcome in sweep]}
     _figure(context, result, images, box, highlight, arm_px)
     return result
 
