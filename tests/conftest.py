@@ -78,3 +78,31 @@ def cli_still_pair(tmp_path):
         return reference, capture
 
     return make
+
+
+@pytest.fixture(scope="session")
+def hil_available():
+    """Skip the tests that need the firmware-in-the-loop simulation when its library cannot run."""
+    from lensmotion import firmware
+
+    try:
+        firmware.load_library()
+    except firmware.FirmwareUnavailableError as error:
+        pytest.skip(f"firmware host library unavailable: {error}")
+
+
+@pytest.fixture(scope="session")
+def quick(tmp_path_factory, hil_available):
+    """``quick(name)``: the experiment's quick-mode result (seed 11), run once per test session and shared."""
+    from lensmotion.reproduce import Context, run_experiment
+
+    out = tmp_path_factory.mktemp("reproduce")
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = run_experiment(name, Context(out, quick=True, seed=11, progress=False))
+            assert cache[name].error is None, cache[name].error
+        return cache[name]
+
+    return get

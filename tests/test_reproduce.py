@@ -12,35 +12,12 @@ import pytest
 from lensmotion import designers, psf, units
 from lensmotion.reproduce import Context, ExperimentResult, FigureRef, Table, resolve_names, run_experiment, write_report
 from lensmotion.calibrate import fit_sqrt_length
+from lensmotion.reproduce.registry import EXPERIMENTS
 from lensmotion.reproduce.report import render_html
 
-KEYS = {"experiment", "quantity", "paper", "lensmotion", "tolerance", "agrees"}
+KEYS = {"experiment", "quantity", "paper", "lensmotion", "tolerance", "agrees", "basis", "why", "parameter"}
 
 
-@pytest.fixture(scope="module")
-def hil_available():
-    """Skip the experiments that need the firmware-in-the-loop simulation when its library cannot run."""
-    from lensmotion import firmware
-
-    try:
-        firmware.load_library()
-    except firmware.FirmwareUnavailableError as error:
-        pytest.skip(f"firmware host library unavailable: {error}")
-
-
-@pytest.fixture(scope="module")
-def quick(tmp_path_factory, hil_available):
-    """Run an experiment in quick mode (in-process) once per module and cache its result."""
-    out = tmp_path_factory.mktemp("reproduce")
-    cache = {}
-
-    def get(name):
-        if name not in cache:
-            cache[name] = run_experiment(name, Context(out, quick=True, seed=11, progress=False))
-            assert cache[name].error is None, cache[name].error
-        return cache[name]
-
-    return get
 
 
 def _by_quantity(result, text):
@@ -65,7 +42,7 @@ def test_fit_recovers_exact_model_and_path_length():
 
 
 def test_resolve_names():
-    assert resolve_names(["all"])[0] == "eq3" and len(resolve_names([])) == 8
+    assert resolve_names(["all"])[0] == "eq3" and len(resolve_names([])) == len(EXPERIMENTS) == 10
     assert resolve_names(["fig9", "eq3", "fig9"]) == ["eq3", "fig9"]
     with pytest.raises(ValueError, match="unknown experiment.*fig99"):
         resolve_names(["fig99"])
@@ -73,8 +50,8 @@ def test_resolve_names():
 
 def test_report_schema_and_escaping(tmp_path):
     result = ExperimentResult("demo", "A <title> & more")
-    result.compare("length N (px)", 44, 45.0, "within 10%", True)
-    result.compare("claim", "holds", np.float64(np.nan), "-", False)
+    result.compare("length N (px)", 44, 45.0, "within 10%", True, basis="calibrated", parameter="g", why="set from it")
+    result.compare("claim", "holds", np.float64(np.nan), "-", False, basis="prediction", why="held out")
     result.tables.append(Table("t", ("a", "b"), ((1, 2.5),)))
     result.figures.append(FigureRef("x.png", "caption with `code`"))
     failed = ExperimentResult("broken", "broken one", error="RuntimeError: boom")
@@ -86,7 +63,7 @@ def test_report_schema_and_escaping(tmp_path):
     html = paths["html"].read_text()
     assert "A &lt;title&gt; &amp; more" in html and "<code>code</code>" in html and "boom" in html
     markdown = paths["markdown"].read_text()
-    assert "| length N (px) | 44 | 45 | within 10% | yes |" in markdown
+    assert "| length N (px) | 44 | 45 | within 10% | yes | calibrated: g | set from it |" in markdown
     assert "![caption with `code`](x.png)" in markdown
     assert render_html([result], {}).count("<table>") == 3
 
@@ -259,3 +236,16 @@ def test_fig9_streaks_and_mid_tones(quick):
     # scatter (core 77% vs the lens's 90%): the veil lowers the text's contrast and gradients (paper, section 6).
     assert _by_quantity(result, "Michelson contrast")[0].lensmotion > 1.0
     assert _by_quantity(result, "gradient energy")[0].lensmotion > 1.05
+
+
+def test_every_row_of_every_experiment_says_what_its_agreement_rests_on(quick):
+    from lensmotion.reproduce.base import BASES
+
+    for name in EXPERIMENTS:
+        result = quick(name)
+        assert result.error is None, f"{name}: {result.error}"
+        assert result.comparisons, f"{name} compares nothing"
+        for comparison in result.comparisons:
+            row = comparison.to_dict()
+            assert row["basis"] in BASES and row["why"].strip(), (name, row["quantity"])
+            assert (row["basis"] == "calibrated") == bool(row["parameter"]), (name, row["quantity"])

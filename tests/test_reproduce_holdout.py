@@ -11,7 +11,6 @@ from lensmotion.lens_model import PsdParams
 from lensmotion.reproduce import holdout
 from lensmotion.reproduce.base import BASES, Comparison, Context, ExperimentResult
 from lensmotion.reproduce.common import G_FROM_ONE_PAIR, n_row_basis
-from lensmotion.reproduce.registry import run_experiment
 from lensmotion.reproduce.report import basis_counts, render_markdown, write_report
 from lensmotion.reproduce.table1 import _PAPER_D
 from lensmotion.units import Optics
@@ -85,15 +84,8 @@ def test_the_noise_fit_refuses_what_it_cannot_fit():
         repeatability.fit_noise_model({500: 0.3, 2500: 0.31}, 0.3)  # below the lens model's floor
 
 
-def test_holdout_quick_run_labels_fits_and_predictions(tmp_path):
-    from lensmotion import firmware
-
-    try:
-        firmware.load_library()
-    except firmware.FirmwareUnavailableError as error:
-        pytest.skip(f"firmware host library unavailable: {error}")
-    result = run_experiment("holdout", Context(tmp_path, quick=True, seed=11, progress=False))
-    assert result.error is None, result.error
+def test_holdout_quick_run_labels_fits_and_predictions(quick):
+    result = quick("holdout")
     assert {c.basis for c in result.comparisons} <= set(BASES)
     fitted = [c for c in result.comparisons if c.basis == "calibrated"]
     assert len(fitted) == 2 and all("d=500," in c.quantity or "d=2500," in c.quantity for c in fitted)
