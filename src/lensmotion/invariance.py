@@ -100,12 +100,9 @@ def invariant_velocity_range_px_per_s(program, *, optics=None, axis="x"):
     tuple of float
         ``(low, high)`` in px/s; ``(0.0, 0.0)`` for a lens at rest.
     """
-    optics = optics or units.Optics()
-    index = 0 if axis == "x" else 1
-    times = program.waypoint_times_s
-    start, end = program.exposure_start_s, program.exposure_start_s + program.exposure_s
-    overlaps = (times[1:] > start) & (times[:-1] < end)
-    image_velocities = optics.positions_to_px(program.segment_velocities_positions_per_s()[overlaps, index])
+    from lensmotion.invariance2d import path_image_velocities_px_per_s
+
+    image_velocities = path_image_velocities_px_per_s(program, optics=optics)[:, 0 if axis == "x" else 1]
     return float(-image_velocities.max()) + 0.0, float(-image_velocities.min()) + 0.0
 
 
