@@ -1,4 +1,5 @@
-"""Designers: pure functions that build motion programs (parabolic, linear, hold, cross, star, circle, polyline, from_kernel).
+"""Designers: pure functions that build motion programs (parabolic, linear, hold, cross, star, circle, polyline, from_kernel,
+orthogonal_pair).
 
 Every designer returns a :class:`~lensmotion.program.MotionProgram` whose first segment holds the start
 point for ``settle_s`` (the pre-roll that lets the controller settle after the jump to the start, theory
@@ -29,6 +30,7 @@ __all__ = [
     "shape_kernel",
     "SHAPE_KERNELS",
     "eq3_v_max_positions_per_s",
+    "orthogonal_pair",
 ]
 
 #: Default pre-roll hold at the start point before the exposure (s).
@@ -567,3 +569,74 @@ def _kernel_tour(kernel, exposure_s, optics, n_points, centre_positions, settle_
               "centre_positions": list(map(float, centre_positions)), "settle_s": settle_s}
     return _build("from_kernel", design, times_s, points, settle_s, exposure_s, limits)
 
+
+
+def orthogonal_pair(exposure_s, speed_px_per_s, n_segments, *, optics=None, centre_positions=_CENTRE,
+                    settle_s=DEFAULT_SETTLE_S, limits=None):
+    """Cho et al.'s orthogonal parabolic pair: an x parabola, then a y parabola, each lasting half the exposure.
+
+    Two exposures of the same scene, each a :func:`parabolic` program of ``exposure_s / 2`` (Cho et al.'s split:
+    the pair gathers the light of one exposure of ``exposure_s``). A frequency direction is covered when one
+    exposure's relative motion, projected onto it, comes to rest; for every direction to be covered for every
+    object speed up to S, each sweep must reach S' = sqrt(2) S (theory reference 1.4). The displacement d is
+    set so that the slower of each program's two end segments (tick-snapped, exact) moves the image at
+    ``sqrt(2) * speed_px_per_s``; both programs share d, N_s and timing. Each program's ``design["pair"]``
+    records the pair it belongs to.
+
+    Parameters
+    ----------
+    exposure_s : float
+        Total exposure time T of the pair (s), an even number of 1 ms ticks: each program lasts T / 2.
+    speed_px_per_s : float
+        Object image speed S the pair must cover in every direction (px/s), > 0.
+    n_segments : int
+        Constant-velocity segments N_s of each parabola, >= 2.
+    optics : units.Optics, optional
+        Converts image speed to lens speed (default ``Optics()``, g = 0.178 px/position; its sign is ignored).
+    centre_positions : tuple of float, optional
+        ``(x, y)`` centre of each path's extent (default the lens centre).
+    settle_s : float, optional
+        Pre-roll hold at each program's start point (s).
+    limits : ActuatorLimits, optional
+        Actuator limits to check (default ``ActuatorLimits()``).
+
+    Returns
+    -------
+    tuple of MotionProgram
+        ``(program_x, program_y)``: the x sweep, taken first, then the y sweep.
+    """
+    optics = optics or units.Optics()
+    _check_positive(exposure_s, "exposure_s")
+    _check_positive(speed_px_per_s, "speed_px_per_s")
+    if not (isinstance(n_segments, (int, np.integer)) and n_segments >= 2):
+        raise ProgramError(f"n_segments must be an integer >= 2, got {n_segments!r}")
+    if not units.is_tick_aligned(exposure_s):
+        raise ProgramError(f"exposure_s = {exposure_s:g} s is not a whole number of {units.TICK_S * 1e3:g} ms ticks")
+    total_ticks = units.seconds_to_ticks(exposure_s)
+    if total_ticks % 2:
+        raise ProgramError(f"exposure_s = {exposure_s:g} s is {total_ticks} ticks, an odd number: each of the two "
+                           "exposures lasts half of it, which must be whole ticks")
+    half_s = units.ticks_to_seconds(total_ticks // 2)
+    sweep_px_per_s = math.sqrt(2.0) * float(speed_px_per_s)
+    sweep_positions_per_s = sweep_px_per_s / abs(optics.px_per_position)
+    # The positions are linear in d for fixed (tick-snapped) times: measure the end speeds per unit d, then scale.
+    unit = parabolic(half_s, 1.0, n_segments, settle_s=settle_s, centre_positions=centre_positions)
+    times = unit.waypoint_times_s
+    in_exposure = (times[1:] > unit.exposure_start_s) & (times[:-1] < unit.exposure_start_s + unit.exposure_s)
+    end_speeds = np.abs(unit.segment_velocities_positions_per_s()[in_exposure][[0, -1], 0])
+    displacement_positions = sweep_positions_per_s / float(end_speeds.min())
+    window = units.SAFE_MAX_POSITION - units.SAFE_MIN_POSITION
+    if displacement_positions > window:
+        raise ProgramError(f"sweeps of sqrt(2) x {float(speed_px_per_s):g} = {sweep_px_per_s:.4g} px/s in "
+                           f"{half_s * 1e3:g} ms each need d = {displacement_positions:.0f} positions, more than the "
+                           f"{window}-position safe window: lower the speed or shorten the exposure")
+    pair = []
+    for index, axis in enumerate(("x", "y")):
+        program = parabolic(half_s, displacement_positions, n_segments, axis=axis, centre_positions=centre_positions,
+                            settle_s=settle_s, limits=limits)
+        program.design["pair"] = {
+            "designer": "orthogonal_pair", "frame": index, "axis": axis, "total_exposure_s": float(exposure_s),
+            "speed_px_per_s": float(speed_px_per_s), "sweep_speed_px_per_s": sweep_px_per_s,
+            "px_per_position": optics.px_per_position}
+        pair.append(program)
+    return tuple(pair)

@@ -158,6 +158,35 @@ def register(subparsers):
     invariant.add_argument("--axis", choices=("x", "y"), default="x", help="motion axis (default %(default)s)")
     _common(invariant)
 
+    orthogonal = designer_parsers.add_parser(
+        "orthogonal", help="Cho et al.'s orthogonal parabolic pair: two exposures, x then y",
+        description="Two programs for two exposures of the same scene (Cho et al. 2010): a parabola along x, then one "
+                    "along y, each lasting half of --exposure-s, each sweeping sqrt(2) S so that the pair covers "
+                    "objects moving up to S in every direction. Prints both programs' figures and the pair's 2D "
+                    "invariance range; --save PREFIX writes PREFIX_x.json and PREFIX_y.json, one `lensmotion shoot` "
+                    "each.")
+    speed = orthogonal.add_mutually_exclusive_group(required=True)
+    speed.add_argument("--speed-px-per-s", dest="speed_px_per_s", metavar="S", type=float,
+                       help="object image speed to cover in every direction (px/s)")
+    speed.add_argument("--speed-m-per-s", dest="speed_m_per_s", metavar="V", type=float,
+                       help="object speed to cover in every direction (m/s at --subject-distance-m)")
+    orthogonal.add_argument("--segments", dest="n_segments", metavar="N_S", type=int, default=20,
+                            help="constant-velocity segments of each parabola (default %(default)s)")
+    orthogonal.add_argument("--centre", dest="centre_positions", metavar="X,Y", type=_parse_pair,
+                            default=(2048.0, 2048.0), help="X,Y centre of each path (positions, default 2048,2048)")
+    orthogonal.add_argument("--exposure-s", type=float, default=0.3,
+                            help="total exposure T of the pair (s, default %(default)s): each frame lasts T/2")
+    orthogonal.add_argument("--settle-s", type=float, default=designers.DEFAULT_SETTLE_S,
+                            help="pre-roll hold at each program's start point (s, default %(default)s)")
+    for option in ("--json", "--commands"):
+        orthogonal.add_argument(option, **_OPTION_SPECS[option])
+    orthogonal.add_argument("--plot", metavar="FILE.png",
+                            help="draw each program's path, PSFs and MTFs to FILE_x.png and FILE_y.png")
+    orthogonal.add_argument("--save", metavar="PREFIX",
+                            help="write the program files PREFIX_x.json (first exposure) and PREFIX_y.json")
+    add_optics_arguments(orthogonal)
+    add_limit_arguments(orthogonal)
+
     linear = designer_parsers.add_parser(
         "linear", help="constant velocity from START to END",
         description="The lens moves at constant velocity from --start to --end during the exposure (a linear "
@@ -375,8 +404,92 @@ def plan_band():
     return f"{MTF_BAND_CYCLES_PER_PX[0]:g}-{MTF_BAND_CYCLES_PER_PX[1]:g}"
 
 
+def _pair_paths(text, suffix):
+    """``PREFIX_x`` and ``PREFIX_y`` with ``suffix`` (a trailing ``suffix`` on PREFIX is dropped first)."""
+    from pathlib import Path
+
+    path = Path(text)
+    stem = path.with_suffix("") if path.suffix.lower() == suffix else path
+    return tuple(stem.with_name(f"{stem.name}_{axis}{suffix}") for axis in ("x", "y"))
+
+
+def format_pair(summaries, programs, invariance, speed_px_per_s):
+    """Human-readable tables of the orthogonal pair: each frame's figures, then the pair's 2D range."""
+    optics = summaries[0].optics
+    lines = []
+    for label, summary, program in zip(("x frame (first exposure)", "y frame (second exposure)"), summaries,
+                                       programs):
+        lines += [label, format_summary(summary, program), ""]
+    sweep = programs[0].design["pair"]["sweep_speed_px_per_s"]
+    rows = [("pair exposure", f"{sum(p.exposure_s for p in programs) * 1e3:.0f} ms in two halves of "
+                              f"{programs[0].exposure_s * 1e3:.0f} ms (the second starts after the first ends)"),
+            ("asked", f"every direction up to S = {speed_px_per_s:.1f} px/s = "
+                      f"{units.Optics(**optics).px_per_s_to_object_velocity(speed_px_per_s):.3f} m/s; each sweep "
+                      f"reaches sqrt(2) S = {sweep:.1f} px/s"),
+            ("pair invariance range", f"every direction up to {invariance.speed_px_per_s:.1f} px/s = "
+                                      f"{invariance.speed_m_per_s:.3f} m/s at f = {optics['focal_length_mm']:g} mm, "
+                                      f"Z = {optics['subject_distance_m']:g} m (worst direction "
+                                      f"{invariance.worst_velocity_direction_deg:g} deg; one frame alone: "
+                                      f"{max(invariance.single_frame_speeds_px_per_s):.1f} px/s)")]
+    lines.append(format_rows(rows))
+    return "\n".join(lines)
+
+
+def _run_orthogonal(args):
+    """Handle ``lensmotion design orthogonal``: two programs, their figures and the pair's range."""
+    from lensmotion.multiframe import joint_invariant_speed
+
+    optics = optics_from_args(args)
+    plots = _pair_paths(args.plot, ".png") if args.plot else ()
+    if plots:
+        from lensmotion.plots import check_figure_path
+
+        for path in plots:
+            check_figure_path(path)
+    if args.speed_m_per_s is not None:
+        speed_px_per_s = abs(float(optics.object_velocity_to_px_per_s(args.speed_m_per_s)))
+    else:
+        speed_px_per_s = args.speed_px_per_s
+    programs = designers.orthogonal_pair(args.exposure_s, speed_px_per_s, args.n_segments, optics=optics,
+                                         centre_positions=args.centre_positions, settle_s=args.settle_s,
+                                         limits=limits_from_args(args))
+    summaries = [summarize_program(program, optics=optics) for program in programs]
+    invariance = joint_invariant_speed(list(programs), optics=optics)
+    saved = _pair_paths(args.save, ".json") if args.save else ()
+    for path, program in zip(saved, programs):
+        program.save(path)
+    if plots:
+        from lensmotion.plots import design_figure, save_figure
+
+        for path, program in zip(plots, programs):
+            save_figure(design_figure(program, optics=optics), path)
+    if args.json:
+        data = {"designer": "orthogonal", "exposure_s": sum(program.exposure_s for program in programs),
+                "speed_px_per_s": speed_px_per_s,
+                "speed_m_per_s": float(optics.px_per_s_to_object_velocity(speed_px_per_s)),
+                "sweep_speed_px_per_s": programs[0].design["pair"]["sweep_speed_px_per_s"],
+                "frames": [summary.to_dict() for summary in summaries],
+                "pair_invariance": invariance.to_dict(), "saved": [str(path) for path in saved]}
+        if args.commands:
+            data["commands"] = [[str(message) for message in program.to_messages()] for program in programs]
+        print(json.dumps(data))
+        return 0
+    print(format_pair(summaries, programs, invariance, speed_px_per_s))
+    if args.commands:
+        for axis, program in zip("xy", programs):
+            print(f"\nfirmware commands, {axis} frame:")
+            print(program.format_commands())
+    if saved:
+        print(f"\nprograms written to {saved[0]} and {saved[1]}")
+    if plots:
+        print(f"plots written to {plots[0]} and {plots[1]}")
+    return 0
+
+
 def run(args):
     """Handle ``lensmotion design``."""
+    if args.designer == "orthogonal":
+        return _run_orthogonal(args)
     if args.plot:
         from lensmotion.plots import check_figure_path
 
