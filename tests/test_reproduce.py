@@ -42,7 +42,7 @@ def test_fit_recovers_exact_model_and_path_length():
 
 
 def test_resolve_names():
-    assert resolve_names(["all"])[0] == "eq3" and len(resolve_names([])) == len(EXPERIMENTS) == 10
+    assert resolve_names(["all"])[0] == "eq3" and len(resolve_names([])) == len(EXPERIMENTS) == 12
     assert resolve_names(["fig9", "eq3", "fig9"]) == ["eq3", "fig9"]
     with pytest.raises(ValueError, match="unknown experiment.*fig99"):
         resolve_names(["fig99"])

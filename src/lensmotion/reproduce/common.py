@@ -7,7 +7,8 @@ import numpy as np
 from lensmotion.tasks import task_seed_sequence
 
 __all__ = ["PAPER_CALIBRATION_PAIR", "G_FROM_ONE_PAIR", "PAPER_MEAN_G", "reproduction_optics", "n_row_basis",
-           "derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x"]
+           "derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x",
+           "best_shift_error"]
 
 #: The paper's one calibration pair with a stated N (Fig. 6): (d in positions, best-fit N in px).
 PAPER_CALIBRATION_PAIR = (250, 44)
@@ -172,3 +173,35 @@ def best_shift_x(estimate, reference, core, max_shift_px):
         if error < best[0]:
             best = (error, shift)
     return best
+
+
+def best_shift_error(estimate, reference, box, max_shift_px):
+    """RMS error of ``estimate`` against ``reference`` over a box, at the integer 2D shift that minimises it.
+
+    Parameters
+    ----------
+    estimate, reference : ndarray, shape (rows, cols)
+    box : (int, int, int, int)
+        ``(top, bottom, left, right)`` of the compared region of ``reference``.
+    max_shift_px : int
+        Largest |shift| searched along each axis (shifts that leave the frame are skipped).
+
+    Returns
+    -------
+    rms : float
+    shift_rc : (int, int)
+        ``estimate[top + dr:bottom + dr, left + dc:right + dc]`` matches the reference's box.
+    """
+    import scipy.signal
+
+    top, bottom, left, right = box
+    patch = np.asarray(reference[top:bottom, left:right], dtype=np.float64)
+    low_r, high_r = max(0, top - max_shift_px), min(estimate.shape[0], bottom + max_shift_px)
+    low_c, high_c = max(0, left - max_shift_px), min(estimate.shape[1], right + max_shift_px)
+    window = np.asarray(estimate[low_r:high_r, low_c:high_c], dtype=np.float64)
+    ones = np.ones_like(patch)
+    energy = scipy.signal.fftconvolve(window ** 2, ones, mode="valid")
+    cross = scipy.signal.fftconvolve(window, patch[::-1, ::-1], mode="valid")
+    ssd = np.maximum(energy - 2 * cross + float((patch ** 2).sum()), 0.0)
+    row, col = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
+    return float(np.sqrt(ssd[row, col] / patch.size)), (int(low_r + row - top), int(low_c + col - left))

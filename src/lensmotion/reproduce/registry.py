@@ -25,6 +25,10 @@ EXPERIMENTS = {
     "mechanisms": ("mechanisms", "Table 1's image-domain trend against d: friction, PSD and force non-linearity, "
                                  "a mount resonance, coil heating"),
     "fig9": ("fig9", "cross-screen emulation with a '+' path vs an optical cross-screen filter"),
+    "cho2010": ("cho2010", "Cho et al.'s orthogonal parabolic pair: the 2^-1.5 bound (T10); a scene moving in four "
+                           "directions deblurred jointly, beside one parabola"),
+    "beyond": ("beyond", "parabola, orthogonal pair, circle, coded and box exposures at equal exposure and light: MTF "
+                         "minimum, noise gain, deblurred PSNR over object velocities"),
 }
 
 
