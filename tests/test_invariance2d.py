@@ -100,3 +100,23 @@ def test_design_circle_reports_a_region_instead_of_nothing(capsys):
     assert main(["design", "circle", "--exposure-s", "0.3", "--radius", "400"]) == 0
     out = capsys.readouterr().out
     assert "n/a" not in out and "every direction up to" in out
+
+
+def test_coverage_and_distance_maps_are_drawn_as_images(tmp_path):
+    from lensmotion import coded, plots
+    from lensmotion.multiframe import joint_invariant_speed
+
+    circle = designers.circle(0.3, 300.0, n_vertices=60)
+    axis = np.linspace(-600, 600, 9)
+    grid = invariance2d.psf_distance_map(circle, axis[::4], axis[::4], optics=OPTICS)
+    figure = plots.coverage_figure(circle, axis[::4], axis[::4], optics=OPTICS, distance_grid=grid)
+    assert len(figure.axes) == 4 and figure.axes[0].images and figure.axes[1].images  # two images, two colour bars
+    plots.save_figure(figure, tmp_path / "coverage.png")
+    assert (tmp_path / "coverage.png").stat().st_size > 1000
+    region_figure = invariance2d.invariant_region(circle, optics=OPTICS).plot()
+    assert region_figure.axes[0].get_xlabel() == "object velocity x (px/s)"
+    pair = designers.orthogonal_pair(0.3, 300.0, 20, optics=OPTICS)
+    joint = joint_invariant_speed(pair, optics=OPTICS)
+    joint.plot(pair, optics=OPTICS, path=tmp_path / "pair.png")
+    coded.CodedExposure.raskar(0.3).plot(tmp_path / "code.png")
+    assert (tmp_path / "pair.png").stat().st_size > 1000 and (tmp_path / "code.png").stat().st_size > 1000

@@ -224,6 +224,25 @@ class CodedExposure:
         stops = np.flatnonzero(edges == -1)
         return np.stack([starts, stops], axis=1) * self.chop_s
 
+    def plot(self, path=None):
+        """The chops over time and the code's spectrum against the all-open box (:func:`lensmotion.plots.coded_figure`).
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            PNG, SVG or PDF file to save to.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from lensmotion import plots
+
+        figure = plots.coded_figure(self)
+        if path is not None:
+            plots.save_figure(figure, path)
+        return figure
+
     def to_dict(self):
         """JSON-ready description: the code as a '0'/'1' string, the exposure and the derived timings."""
         return {"code": "".join(str(c) for c in self.code), "exposure_s": self.exposure_s,

@@ -109,6 +109,35 @@ class InvariantRegion:
         crosses = edges[:, 0] * relative[..., 1] - edges[:, 1] * relative[..., 0]
         return np.all(crosses >= -1e-9 * np.abs(edges).max(), axis=-1)
 
+    def plot(self, ax=None):
+        """Draw the region's polygon (or segment) in the velocity plane, with its inscribed circle.
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw (default a new figure).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from matplotlib.figure import Figure
+
+        if ax is None:
+            ax = Figure(figsize=(5, 5), layout="constrained").add_subplot()
+        vertices = self.vertices_px_per_s
+        closed = np.vstack([vertices, vertices[:1]])
+        ax.fill(closed[:, 0], closed[:, 1], alpha=0.25, label="covered in every direction")
+        ax.plot(closed[:, 0], closed[:, 1], "-")
+        angles = np.linspace(0.0, 2.0 * np.pi, 181)
+        radius = self.inscribed_speed_px_per_s
+        ax.plot(radius * np.cos(angles), radius * np.sin(angles), "--", label=f"|v| <= {radius:.1f} px/s")
+        ax.set_aspect("equal")
+        ax.set_xlabel("object velocity x (px/s)")
+        ax.set_ylabel("object velocity y (px/s)")
+        ax.legend(fontsize=8)
+        return ax.figure
+
     def to_dict(self, optics=None):
         """JSON-ready form, with the inscribed speed also in m/s at the optics' subject distance."""
         optics = optics or units.Optics()

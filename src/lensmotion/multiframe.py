@@ -209,6 +209,32 @@ class JointInvariance:
     worst_velocity_direction_deg: float
     single_frame_speeds_px_per_s: tuple
 
+    def plot(self, programs, *, optics=None, path=None):
+        """The programs' stationary-phase coverage over the velocity plane (:func:`lensmotion.plots.coverage_figure`).
+
+        Parameters
+        ----------
+        programs : sequence of MotionProgram
+            The exposures this range was computed from.
+        optics : units.Optics, optional
+        path : str or os.PathLike, optional
+            PNG, SVG or PDF file to save to.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from lensmotion import plots
+
+        reach = 1.6 * max(self.speed_px_per_s, *self.single_frame_speeds_px_per_s, 1.0)
+        axis = np.linspace(-reach, reach, 121)
+        figure = plots.coverage_figure(list(programs), axis, axis, optics=optics)
+        angles = np.linspace(0.0, 2.0 * np.pi, 181)
+        figure.axes[0].plot(self.speed_px_per_s * np.cos(angles), self.speed_px_per_s * np.sin(angles), "r--", lw=1)
+        if path is not None:
+            plots.save_figure(figure, path)
+        return figure
+
     def to_dict(self):
         """JSON-ready dict of the attributes."""
         return {"speed_px_per_s": self.speed_px_per_s, "speed_m_per_s": self.speed_m_per_s,

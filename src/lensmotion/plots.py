@@ -11,7 +11,8 @@ from lensmotion import units
 from lensmotion.atomic import atomic_path
 
 __all__ = ["FIGURE_SUFFIXES", "check_figure_path", "design_figure", "save_figure", "display_image", "scanline_figure",
-           "psf_figure", "image_grid_figure", "mtf_figure", "hil_figure", "telemetry_figure"]
+           "psf_figure", "image_grid_figure", "mtf_figure", "hil_figure", "telemetry_figure", "coverage_figure",
+           "coded_figure"]
 
 
 #: Figure file formats, by suffix.
@@ -351,4 +352,90 @@ def telemetry_figure(telemetry, *, title=""):
     for ax in axes:
         ax.legend(loc="upper right", fontsize="small")
         ax.grid(True, lw=0.3)
+    return figure
+
+
+def coverage_figure(programs, velocities_x_px_per_s, velocities_y_px_per_s, *, optics=None, distance_grid=None):
+    """Which 2D object velocities a set of exposures covers: the share of covered frequency directions as an image.
+
+    Parameters
+    ----------
+    programs : MotionProgram or sequence of MotionProgram
+        One exposure or several of the same scene.
+    velocities_x_px_per_s, velocities_y_px_per_s : array_like, shape (nx,), (ny,)
+        The velocity grid's axes (px/s).
+    optics : units.Optics, optional
+    distance_grid : ndarray, shape (ny, nx), optional
+        :func:`lensmotion.invariance2d.psf_distance_map` of one program over the same grid, drawn beside it.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    from lensmotion.invariance2d import invariant_region, stationary_coverage
+
+    if not isinstance(programs, (list, tuple)):
+        programs = [programs]
+    vx, vy = np.asarray(velocities_x_px_per_s, float), np.asarray(velocities_y_px_per_s, float)
+    grid = np.stack(np.meshgrid(vx, vy), axis=-1)
+    coverage = stationary_coverage(programs, grid, optics=optics)
+    panels = 1 if distance_grid is None else 2
+    figure = Figure(figsize=(5.5 * panels, 4.6), layout="constrained")
+    axes = figure.subplots(1, panels, squeeze=False)[0]
+    extent = (vx[0], vx[-1], vy[0], vy[-1])
+    shown = axes[0].imshow(coverage, origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis", aspect="equal")
+    figure.colorbar(shown, ax=axes[0], label="share of frequency directions covered")
+    for program in programs:
+        vertices = invariant_region(program, optics=optics).vertices_px_per_s
+        closed = np.vstack([vertices, vertices[:1]])
+        axes[0].plot(closed[:, 0], closed[:, 1], "w-", lw=1)
+    axes[0].set_title("stationary-phase coverage (white: each exposure's region)")
+    if distance_grid is not None:
+        shown = axes[1].imshow(distance_grid, origin="lower", extent=extent, vmin=0, vmax=2, cmap="magma",
+                               aspect="equal")
+        figure.colorbar(shown, ax=axes[1], label="L1 distance to the static PSF")
+        axes[1].set_title("PSF distance from the static PSF")
+    for ax in axes:
+        ax.set_xlabel("object velocity x (px/s)")
+        ax.set_ylabel("object velocity y (px/s)")
+    return figure
+
+
+def coded_figure(coded_exposure, *, n_frequencies=4096):
+    """A coded exposure's chops over time and its code's spectrum against the all-open box of the same chops.
+
+    Parameters
+    ----------
+    coded_exposure : lensmotion.coded.CodedExposure
+    n_frequencies : int, optional
+        DFT length (zero padding).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    from lensmotion.coded import code_dft_magnitude
+
+    code = np.asarray(coded_exposure.code, dtype=float)
+    figure = Figure(figsize=(11, 3.6), layout="constrained")
+    left, right = figure.subplots(1, 2)
+    times_ms = np.arange(code.size + 1) * coded_exposure.chop_s * 1e3
+    left.stairs(code, times_ms, fill=True)
+    left.set_xlabel("time in the exposure (ms)")
+    left.set_ylabel("shutter open")
+    left.set_title(f"{code.size} chops, {int(code.sum())} open")
+    frequencies = np.arange(n_frequencies // 2 + 1) / n_frequencies
+    right.semilogy(frequencies, code_dft_magnitude(code, n_frequencies)[: frequencies.size] / code.sum(),
+                   label="code")
+    right.semilogy(frequencies, np.maximum(code_dft_magnitude(np.ones_like(code), n_frequencies)[: frequencies.size]
+                                           / code.size, 1e-6), label="box, all open")
+    right.set_xlabel("frequency (cycles per chop)")
+    right.set_ylabel("|DFT| / DC")
+    right.set_ylim(1e-4, 1.5)
+    right.legend(fontsize=8)
+    right.set_title("the code has no zeros")
     return figure
