@@ -13,7 +13,7 @@ import threading
 
 #: Sub-command modules under lensmotion.cli; each defines ``register(subparsers)``.
 _COMMAND_MODULES = ("demo", "design", "deblur", "simulate", "sweep", "reproduce", "emulate", "device", "shoot", "capture",
-                    "calibrate")
+                    "calibrate", "deblur_joint")
 
 
 class CliError(Exception):
