@@ -11,7 +11,7 @@ for Cho et al.'s orthogonal pair each frame covers the directions its own axis p
 
 Besides that geometric region, :func:`psf_distance_map` gives the shift-minimised L1 distance of each velocity's
 2D PSF from the static one over a grid, and :func:`power_spectrum_ratio` the PSF's power at chosen frequencies
-against the 1D bound ``1 / (2 S T |f|)``.
+against the 1D bound ``1 / (2 S T |f|)`` (integrated exactly over the path's segments).
 """
 
 from __future__ import annotations
@@ -254,13 +254,13 @@ def psf_distance_map(program, velocities_x_px_per_s, velocities_y_px_per_s, *, o
     return grid
 
 
-def power_spectrum_ratio(program, velocity_px_per_s, frequencies_cycles_per_px, *, speed_px_per_s, optics=None,
-                         rate_hz=200_000):
+def power_spectrum_ratio(program, velocity_px_per_s, frequencies_cycles_per_px, *, speed_px_per_s, optics=None):
     """|H_v(f)|^2 of one exposure's PSF, times the 1D bound's inverse 2 S T |f|, at chosen frequencies.
 
-    Computed from the sampled path directly (no kernel binning): ``H_v(f) = mean_t exp(-2 pi i f . d(t))`` with
-    ``d(t) = g x(t) + v t`` px. The bound is Levin et al.'s for objects moving up to ``speed_px_per_s`` over the
-    exposure T.
+    ``H_v(f) = (1 / T) int exp(-2 pi i f . d(t)) dt`` with ``d(t) = g x(t) + v t`` px, integrated exactly over the
+    commanded path's constant-velocity segments (no kernel binning; it is
+    :func:`lensmotion.multiframe.joint_power_spectrum_ratio` of one frame). The bound is Levin et al.'s for objects
+    moving up to ``speed_px_per_s`` over the exposure T.
 
     Parameters
     ----------
@@ -272,18 +272,12 @@ def power_spectrum_ratio(program, velocity_px_per_s, frequencies_cycles_per_px, 
     speed_px_per_s : float
         S of the bound.
     optics : units.Optics, optional
-    rate_hz : float, optional
-        Path sampling rate.
 
     Returns
     -------
     ndarray, shape (m,)
     """
-    optics = optics or units.Optics()
-    times_s, positions = program.exposure_path(rate_hz=rate_hz)
-    displacement = (np.asarray(optics.positions_to_px(positions - positions[0]))
-                    + np.outer(times_s - times_s[0], np.asarray(velocity_px_per_s, dtype=float)))
-    frequencies = np.atleast_2d(np.asarray(frequencies_cycles_per_px, dtype=float))
-    phases = np.exp(-2j * np.pi * displacement @ frequencies.T)
-    power = np.abs(phases.mean(axis=0)) ** 2
-    return power * 2.0 * speed_px_per_s * program.exposure_s * np.linalg.norm(frequencies, axis=1)
+    from lensmotion.multiframe import joint_power_spectrum_ratio
+
+    return joint_power_spectrum_ratio(program, velocity_px_per_s, frequencies_cycles_per_px,
+                                      speed_px_per_s=speed_px_per_s, optics=optics)

@@ -342,7 +342,7 @@ def joint_power_spectrum_ratio(exposures, velocity_px_per_s, frequencies_cycles_
     kernel is ``w_k H_k`` with ``H_k(f) = (1 / T_k) int exp(-2 pi i f . d_k(t)) dt``, ``d_k(t) = g x_k(t) + v t``.
     The ratio is ``sum_k w_k^2 |H_k(f)|^2 * 2 S T |f|``: 1 at Levin et al.'s bound for one exposure of length T
     covering speeds up to S. The frames' start times only add a phase to each ``H_k``, so they do not enter. For
-    one program it is :func:`lensmotion.invariance2d.power_spectrum_ratio` without the sampling.
+    one program it is :func:`lensmotion.invariance2d.power_spectrum_ratio`.
 
     Parameters
     ----------
