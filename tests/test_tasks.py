@@ -89,3 +89,22 @@ def test_bad_worker_counts_are_refused(workers):
     with pytest.raises(ValueError, match="workers must be a whole number >= 0"):
         with open_runner(workers=workers):
             pass
+
+
+def test_deferred_interrupts_hold_ctrl_c_until_the_step_is_done():
+    import os
+    import signal as signals
+
+    from lensmotion.tasks import deferred_interrupts
+
+    steps = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupts():
+            os.kill(os.getpid(), signals.SIGINT)
+            steps.append("stored")
+            steps.append("recorded")
+    assert steps == ["stored", "recorded"], "the interrupt waited for the whole step"
+    assert signals.getsignal(signals.SIGINT) is signals.default_int_handler, "the handler is restored"
+    with deferred_interrupts():
+        steps.append("quiet")
+    assert steps[-1] == "quiet"

@@ -18,7 +18,7 @@ import signal
 
 import numpy as np
 
-__all__ = ["task_seed_sequence", "run_tasks", "open_runner", "LocalPool", "SchedulerUnreachableError",
+__all__ = ["task_seed_sequence", "run_tasks", "open_runner", "LocalPool", "SchedulerUnreachableError", "deferred_interrupts",
            "CONNECT_TIMEOUT_S"]
 
 #: How long :func:`open_runner` waits for a Dask scheduler before it gives up (s).
@@ -86,6 +86,38 @@ def _ignore_interrupts():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+@contextlib.contextmanager
+def deferred_interrupts():
+    """Hold Ctrl-C and SIGTERM until the block ends, then act on them as usual (for a step that must not be cut).
+
+    A batch stores a result and records it in its manifest in one step: an interrupt between the two would leave
+    the record behind the store. In the main thread the signals' handlers are swapped for ones that only note
+    the signal; at the end the previous handlers are restored and the first noted signal is handled by its own
+    handler (raising ``KeyboardInterrupt``, or the CLI's ``Terminated``). Elsewhere (no handlers can be set) the
+    block runs as it is.
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    names = [name for name in ("SIGINT", "SIGTERM") if hasattr(signal, name)]
+    previous = {getattr(signal, name): signal.signal(getattr(signal, name), lambda signum, frame: pending.append(signum))
+                for name in names}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if pending:
+            handler = previous[pending[0]]
+            if callable(handler):
+                handler(pending[0], None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(pending[0])
 
 
 @contextlib.contextmanager

@@ -100,8 +100,9 @@ def run_deblur_batch(args):
 
     def record(index, result):
         fields = {key: result.get(key) for key in batch.DEBLUR_FIELDS}
-        manifest.set(todo[index], result["status"], **fields)
-        manifest.write()
+        with tasks.deferred_interrupts():
+            manifest.set(todo[index], result["status"], **fields)
+            manifest.write()
 
     if todo:
         try:
@@ -186,8 +187,9 @@ def run_calibrate_batch(args):
     print(f"calibrate: {len(items)} pairs from {args.pairs} on {where}; manifest {manifest.path}", file=sys.stderr)
 
     def record(index, result):
-        _pair_record(manifest, items[index], result, args)
-        manifest.write()
+        with tasks.deferred_interrupts():  # a fit stored is a fit recorded
+            _pair_record(manifest, items[index], result, args)
+            manifest.write()
 
     try:
         _run(args, workers, pairs.calibrate_item, params, "calibrate", "pair", record)
