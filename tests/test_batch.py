@@ -170,3 +170,16 @@ def test_outputs_keep_their_names_and_png_becomes_tif_for_floats(tmp_path):
     assert [item.output.name for item in items] == ["a.tif", "b.tif"]
     items = batch.plan([tmp_path / "a.png"], tmp_path / "out", "uint16")
     assert items[0].output.name == "a.png"
+
+
+def test_a_second_batch_into_a_busy_folder_is_refused_naming_the_holder(tmp_path, capsys):
+    inputs = make_captures(tmp_path / "in", 2)
+    out = tmp_path / "out"
+    out.mkdir()
+    options = ["--out-dir", str(out), "--psf-length", "9", "--iterations", "2", "--workers", "1"]
+    with batch.exclusive_batch(out / batch.MANIFEST_NAME):
+        assert main(["deblur", *map(str, inputs), *options]) == 2
+        err = capsys.readouterr().err
+        assert "is in use by another batch (pid" in err and str(os.getpid()) in err
+        assert not (out / batch.MANIFEST_NAME).exists() and not (out / inputs[0].name).exists()
+    assert main(["deblur", *map(str, inputs), *options]) == 0, "free again once the first batch is done"

@@ -246,3 +246,13 @@ def test_no_store_fits_every_pair_and_json_prints_the_entries(tmp_path, capsys):
     assert [entry["n_px"] for entry in document["items"]] == LENGTHS[:2]
     assert all(entry["calibration"] is None and entry["status"] == "done" for entry in document["items"])
     assert not (tmp_path / "cal.sqlite").exists()
+
+
+def test_a_second_calibration_batch_on_a_busy_manifest_is_refused(tmp_path, capsys):
+    from lensmotion import batch
+
+    listing = make_pairs(tmp_path / "s", LENGTHS[:1])
+    with batch.exclusive_batch(listing.with_name("pairs.manifest.json")):
+        assert main(["calibrate", "--pairs", str(listing), "--db", str(tmp_path / "cal.sqlite")]) == 2
+        assert "in use by another batch" in capsys.readouterr().err
+    assert not (tmp_path / "cal.sqlite").exists()

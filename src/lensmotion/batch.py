@@ -9,6 +9,7 @@ sidecars and errors are exactly those of one run), and rewrites ``DIR/manifest.j
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import glob
 import json
@@ -17,7 +18,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["IMAGE_SUFFIXES", "MANIFEST_NAME", "DEBLUR_FIELDS", "STATUSES", "BatchItem", "Manifest", "collect_inputs", "is_complete", "plan",
+__all__ = ["IMAGE_SUFFIXES", "MANIFEST_NAME", "DEBLUR_FIELDS", "STATUSES", "BatchItem", "Manifest", "BatchBusyError",
+           "exclusive_batch", "collect_inputs", "is_complete", "plan",
            "deblur_item", "worker_count", "available_memory_bytes", "bytes_per_item"]
 
 #: File name suffixes taken from a folder given as input.
@@ -208,6 +210,45 @@ def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpu
 DEBLUR_FIELDS = ("calibration", "iterations", "time_s", "error")
 #: Statuses of manifest entries.
 STATUSES = ("done", "skipped", "failed", "pending")
+
+
+class BatchBusyError(RuntimeError):
+    """Another batch holds the manifest: two batches must not write one manifest (or one output folder) at once."""
+
+
+@contextlib.contextmanager
+def exclusive_batch(manifest_path):
+    """Hold an exclusive lock on ``<manifest>.lock`` while a batch runs (released when the process ends, too).
+
+    Parameters
+    ----------
+    manifest_path : pathlib.Path
+        The batch's manifest; its folder must exist.
+
+    Raises
+    ------
+    BatchBusyError
+        When another process holds the lock, naming it (its pid, where it wrote one).
+    """
+    import fcntl
+
+    lock_path = Path(manifest_path).with_name(Path(manifest_path).name + ".lock")
+    handle = open(lock_path, "a+")
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise BatchBusyError(f"{manifest_path} is in use by another batch ({holder}); wait for it to finish, or "
+                                 "write this batch elsewhere") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()}")
+        handle.flush()
+        yield
+    finally:
+        handle.close()
 
 
 class Manifest:

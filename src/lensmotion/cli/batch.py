@@ -67,8 +67,7 @@ def _finish(command, manifest, items, describe):
 
 def run_deblur_batch(args):
     """Plan, skip the complete items, run the rest with a progress bar, keep the manifest; exit = items failed."""
-    from lensmotion import batch, tasks
-    from lensmotion.cli.deblur import item_options
+    from lensmotion import batch
 
     _check_runner_options(args)
     if args.out_dir.exists() and not args.out_dir.is_dir():
@@ -81,6 +80,18 @@ def run_deblur_batch(args):
     except ValueError as error:
         raise CliError(str(error)) from None
     args.out_dir.mkdir(exist_ok=True)
+    try:
+        with batch.exclusive_batch(args.out_dir / batch.MANIFEST_NAME):
+            return _deblur_batch(args, items)
+    except batch.BatchBusyError as error:
+        raise CliError(str(error)) from None
+
+
+def _deblur_batch(args, items):
+    """The deblur batch proper, with the folder's lock held."""
+    from lensmotion import batch, tasks
+    from lensmotion.cli.deblur import item_options
+
     manifest = batch.Manifest(args.out_dir / batch.MANIFEST_NAME, "deblur")
     todo = []
     for item in items:
@@ -158,8 +169,8 @@ def run_calibrate_batch(args):
     int
         The number of pairs that failed (a poor fit without ``--accept-poor-fit`` among them), at most 125.
     """
-    from lensmotion import pairs, tasks
-    from lensmotion.batch import Manifest
+    from lensmotion import pairs
+    from lensmotion.batch import BatchBusyError, exclusive_batch
     from lensmotion.cli.calibrate import parse_n_range
 
     _check_runner_options(args)
@@ -173,6 +184,18 @@ def run_calibrate_batch(args):
     if not manifest_path.parent.is_dir():
         raise CliError(f"--manifest {manifest_path}: the folder {manifest_path.parent} does not exist")
     n_range = parse_n_range(args.n_range)
+    try:
+        with exclusive_batch(manifest_path):
+            return _calibrate_batch(args, items, manifest_path, n_range)
+    except BatchBusyError as error:
+        raise CliError(str(error)) from None
+
+
+def _calibrate_batch(args, items, manifest_path, n_range):
+    """The calibration batch proper, with the manifest's lock held."""
+    from lensmotion import pairs, tasks
+    from lensmotion.batch import Manifest
+
     manifest = Manifest(manifest_path, "calibrate", key_field="capture", fields=CALIBRATE_FIELDS)
     for item in items:
         manifest.set(item, "pending")
