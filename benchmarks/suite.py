@@ -366,7 +366,6 @@ def batch_calibrate_case(shape, repeat):
     from lensmotion import batch, designers, pairs
     from lensmotion.calibration_db import CalibrationDB
     from lensmotion.cli import main as cli_main
-    from lensmotion.cli.batch import CALIBRATE_BUFFERS_PER_ITEM
     from lensmotion.image_io import write_image
 
     count = 4 if shape[0] * shape[1] > 10**6 else 8
@@ -402,7 +401,7 @@ def batch_calibrate_case(shape, repeat):
                 "method": "sqrt", "n_range": (2, n_max), "max_shift_px": None, "key_from": None, "raw": "refuse",
                 "store": False, "db": None, "force": True}
         peak = traced_peak_mb(lambda: pairs.calibrate_item(item, None))
-        workers, why = batch.worker_count(count, shape, buffers_per_item=CALIBRATE_BUFFERS_PER_ITEM)
+        workers, why = batch.worker_count(count, shape, buffers_per_item=pairs.BUFFERS_PER_ITEM)
     error = max(abs(n_px - PSF_LENGTH_PX) / PSF_LENGTH_PX for n_px, _ in fits["all"])
     return {"case": "batch_calibrate", "lensmotion_s": runs["all"], "baseline_s": runs["one"],
             "baseline": "the same batch on one worker", "peak_memory_mb": peak, "error": error,

@@ -106,3 +106,36 @@ def quick(tmp_path_factory, hil_available):
         return cache[name]
 
     return get
+
+
+@pytest.fixture()
+def interrupt_halfway():
+    """``interrupt(command, done_count, total)``: start a batch in its own session, send Ctrl-C once
+    ``done_count()`` (items done so far, read from its manifest) reaches 4, and return ``(returncode, stderr)``.
+
+    Asserts that the batch was still running with some, not all, of its ``total`` items done when interrupted.
+    """
+    import json
+    import signal
+    import subprocess
+    import time
+
+    def interrupt(command, done_count, total):
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   start_new_session=True)
+        deadline = time.monotonic() + 120
+        done = 0
+        while time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.1)
+            try:
+                done = done_count()
+            except (OSError, ValueError, json.JSONDecodeError):
+                continue
+            if done >= 4:
+                break
+        assert process.poll() is None and 4 <= done < total, "the batch must still be running with some items done"
+        os.killpg(process.pid, signal.SIGINT)
+        _, err = process.communicate(timeout=120)
+        return process.returncode, err
+
+    return interrupt

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -65,27 +63,14 @@ def test_forty_captures_on_a_local_pool_and_on_a_dask_scheduler_agree_byte_for_b
                for entry in document["items"])
 
 
-def test_ctrl_c_halfway_keeps_finished_items_and_a_rerun_does_only_the_rest(tmp_path):
+def test_ctrl_c_halfway_keeps_finished_items_and_a_rerun_does_only_the_rest(tmp_path, interrupt_halfway):
     make_captures(tmp_path / "in", ITEMS, shape=(96, 192))
     out = tmp_path / "out"
     command = [sys.executable, "-m", "lensmotion", "deblur", str(tmp_path / "in"), "--out-dir", str(out),
                "--psf-length", "9", "--iterations", "400", "--workers", "2"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
-    deadline = time.monotonic() + 120
-    done = 0
-    while time.monotonic() < deadline and process.poll() is None:
-        time.sleep(0.2)
-        try:
-            done = sum(entry["status"] == "done" for entry in manifest_of(out)["items"])
-        except (OSError, ValueError):
-            continue
-        if done >= 4:
-            break
-    assert process.poll() is None and 4 <= done < ITEMS, "the batch must still be running with some items done"
-    os.killpg(process.pid, signal.SIGINT)
-    _, err = process.communicate(timeout=120)
-    assert process.returncode == 130, err
+    returncode, err = interrupt_halfway(
+        command, lambda: sum(entry["status"] == "done" for entry in manifest_of(out)["items"]), ITEMS)
+    assert returncode == 130, err
     first = manifest_of(out)["items"]
     finished = {entry["output"] for entry in first if entry["status"] == "done"}
     assert len(finished) >= 4 and {entry["status"] for entry in first} == {"done", "pending"}

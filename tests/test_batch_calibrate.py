@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sqlite3
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -117,29 +115,17 @@ def test_a_second_run_skips_stored_pairs_and_force_refits_them(tmp_path, capsys)
         assert len(db.list()) == 9
 
 
-def test_ctrl_c_halfway_keeps_stored_fits_and_a_rerun_fits_only_the_rest(tmp_path):
+def test_ctrl_c_halfway_keeps_stored_fits_and_a_rerun_fits_only_the_rest(tmp_path, interrupt_halfway):
     lengths = [20 + (index % 10) * 4 for index in range(40)]
     listing = make_pairs(tmp_path / "big", lengths, shape=(200, 1600))
     db_path = tmp_path / "cal.sqlite"
     manifest = listing.with_name("pairs.manifest.json")
     command = [sys.executable, "-m", "lensmotion", "calibrate", "--pairs", str(listing), "--db", str(db_path),
                "--workers", "2", "--method", "nonparametric", "--n-range", "2,200"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
-    deadline = time.monotonic() + 120
-    done = 0
-    while time.monotonic() < deadline and process.poll() is None:
-        time.sleep(0.1)
-        try:
-            done = sum(entry["status"] == "done" for entry in manifest_entries(manifest).values())
-        except (OSError, ValueError):
-            continue
-        if done >= 4:
-            break
-    assert process.poll() is None and 4 <= done < len(lengths), "the batch must still be running with some done"
-    os.killpg(process.pid, signal.SIGINT)
-    _, err = process.communicate(timeout=120)
-    assert process.returncode == 130, err
+    returncode, err = interrupt_halfway(
+        command, lambda: sum(entry["status"] == "done" for entry in manifest_entries(manifest).values()),
+        len(lengths))
+    assert returncode == 130, err
     first = manifest_entries(manifest)
     finished = {name for name, entry in first.items() if entry["status"] == "done"}
     assert {entry["status"] for entry in first.values()} == {"done", "pending"}

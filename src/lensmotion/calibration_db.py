@@ -479,16 +479,8 @@ class CalibrationDB:
         """
         if self._connection is None and not self.path.exists():
             return []
-        if self._connection is None:
-            self._open(write=False)
-        if self._empty and not self._writable:
-            return []
-        try:
-            rows = self._connection.execute(
-                "SELECT id, sources_json, metadata_json FROM calibrations WHERE method = ? ORDER BY id",
-                (method,)).fetchall()
-        except (sqlite3.DatabaseError, UnicodeDecodeError) as error:
-            raise self._failure(error, "cannot read calibrations; is the file corrupt?") from None
+        rows = self._query("SELECT id, sources_json, metadata_json FROM calibrations WHERE method = ? ORDER BY id",
+                           (method,))
         found = []
         for row_id, sources_json, metadata_json in rows:
             try:

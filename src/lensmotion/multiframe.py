@@ -32,7 +32,7 @@ from lensmotion.psf import PathPSF
 from lensmotion.restoration import fft_length
 from lensmotion.seeding import recordable_seed, resolve_seed
 
-__all__ = ["SequenceCapture", "capture_sequence", "JointInvariance", "joint_invariant_speed",
+__all__ = ["SequenceCapture", "capture_sequence", "still_psfs", "JointInvariance", "joint_invariant_speed",
            "joint_power_spectrum_ratio", "joint_transfer_power", "multiframe_richardson_lucy", "multiframe_wiener",
            "RL_BOUNDARIES", "WIENER_BOUNDARIES"]
 
@@ -259,6 +259,24 @@ def _covered_speeds(lens_velocities, n_directions):
     with np.errstate(divide="ignore"):
         bound = np.where(cosine > 0, -low[None, :] / cosine, np.where(cosine < 0, high[None, :] / -cosine, np.inf))
     return np.where(holds_zero[None, :], bound, 0.0)
+
+
+def still_psfs(programs, *, optics=None):
+    """Each exposure's PSF for a still object (its program's kernel, global shift included): what the frames of
+    a sequence are deblurred with when nothing is known of the motion.
+
+    Parameters
+    ----------
+    programs : sequence of MotionProgram
+    optics : units.Optics, optional
+
+    Returns
+    -------
+    list of PathPSF
+    """
+    from lensmotion.psf import program_psf
+
+    return [program_psf(program, optics=optics) for program in programs]
 
 
 def joint_invariant_speed(programs, *, optics=None, n_directions=720):

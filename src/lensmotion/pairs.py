@@ -13,9 +13,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["CSV_COLUMNS", "REQUIRED_COLUMNS", "FOLDER_ROLES", "PairItem", "PairListError", "read_pairs_csv",
-           "find_pairs_in_folder", "collect_pairs", "default_manifest_path", "calibrate_item",
-           "stored_figures"]
+__all__ = ["CSV_COLUMNS", "REQUIRED_COLUMNS", "FOLDER_ROLES", "FOLDER_MANIFEST_NAME", "BUFFERS_PER_ITEM", "PairItem",
+           "PairListError", "read_pairs_csv", "find_pairs_in_folder", "collect_pairs", "default_manifest_path",
+           "calibrate_item", "stored_figures"]
 
 #: Columns a pairs CSV may have; ``reference`` and ``capture`` are required.
 CSV_COLUMNS = ("reference", "capture", "axis", "key_from")
@@ -25,6 +25,9 @@ FOLDER_ROLES = ("reference", "capture")
 _FOLDER_SUFFIXES = (".tif", ".tiff", ".png")
 #: Manifest name inside a folder of pairs.
 FOLDER_MANIFEST_NAME = "calibrate-manifest.json"
+#: Image-sized float32 buffers one 1D calibration holds at its peak: 5.6 traced for 3248 x 4872 (both images, their
+#: row FFTs and the fit; benchmarks/suite.py batch_calibrate), with a margin; for the worker count.
+BUFFERS_PER_ITEM = 8
 
 
 class PairListError(ValueError):

@@ -193,46 +193,62 @@ def largest_displacement_positions(centre_position=units.CENTRE_POSITION):
     return int(2 * min(units.SAFE_MAX_POSITION - centre_position, centre_position - units.SAFE_MIN_POSITION))
 
 
-def _covering_d(velocity_px_per_s, exposure_s, n_segments, g, margin):
-    """The smallest whole d of eq. 3 whose v_max exceeds the speed by the margin (before tick snapping)."""
-    return math.ceil(velocity_px_per_s * (1.0 + margin) * exposure_s / (4.0 * g * (1.0 - 1.0 / n_segments)))
+@dataclass(frozen=True)
+class _Request:
+    """What every candidate is planned for: the speed, the optics, the margin, the limits and the program's form."""
+
+    velocity_m_per_s: float
+    velocity_px_per_s: float
+    optics: units.Optics
+    margin: float
+    limits: ActuatorLimits
+    axis: str
+    settle_s: float
+
+    @property
+    def covered_px_per_s(self):
+        """The image speed v_max must reach: the fastest object's, with the margin."""
+        return self.velocity_px_per_s * (1.0 + self.margin)
 
 
-def _candidate(velocity_px_per_s, exposure_s, n_segments, optics, margin, limits, axis, noise, settle_s):
-    """The smallest program of ``n_segments`` that covers the speed, or the reason there is none."""
+def _candidate(request, exposure_s, n_segments):
+    """The smallest program of ``n_segments`` that covers the request, or the reason there is none."""
+    from lensmotion.lens_model import PsdParams
     from lensmotion.repeatability import predicted_rmse_positions
 
-    g = abs(optics.px_per_position)
+    g = abs(request.optics.px_per_position)
     window = largest_displacement_positions()
-    d = _covering_d(velocity_px_per_s, exposure_s, n_segments, g, margin)
+    d = math.ceil(request.covered_px_per_s * exposure_s / (4.0 * g * (1.0 - 1.0 / n_segments)))  # eq. 3, unsnapped
     while d <= window:
         try:
-            program = designers.parabolic(exposure_s, float(d), n_segments, axis=axis, limits=limits,
-                                          settle_s=settle_s)
+            program = designers.parabolic(exposure_s, float(d), n_segments, axis=request.axis, limits=request.limits,
+                                          settle_s=request.settle_s)
         except ProgramError as error:
             return Candidate(n_segments, problem=str(error)), None
-        low, high = invariant_velocity_range_px_per_s(program, optics=optics, axis=axis)
+        low, high = invariant_velocity_range_px_per_s(program, optics=request.optics, axis=request.axis)
         bound = min(-low, high)
-        if bound >= velocity_px_per_s * (1.0 + margin):
+        if bound >= request.covered_px_per_s:
             floor, gain = mtf_figures(max(1, round(g * d)))
-            repeatability = predicted_rmse_positions(d, *noise, exposure_s)
+            psd = PsdParams()
+            repeatability = predicted_rmse_positions(d, psd.noise_sigma_lsb, psd.timing_jitter_sigma_s, exposure_s)
             return Candidate(n_segments, float(d), g * d, bound, floor, gain, repeatability), program
         d += 1
     return Candidate(n_segments, problem=f"needs d > {window} positions, the most a parabola about the centre "
                                          "can span inside the safe window"), None
 
 
-def _refusal(velocity_m_per_s, velocity_px_per_s, exposure_s, optics, margin, limits, n_segments, candidates,
-             axis, noise, settle_s):
+def _refusal(request, exposure_s, n_segments, candidates):
     """Why no candidate covers the speed, the fastest speed that can be covered, and what would cover it."""
+    optics, limits, margin = request.optics, request.limits, request.margin
     g = abs(optics.px_per_position)
     window = largest_displacement_positions()
     window_speed = 4.0 * window / exposure_s * (1.0 - 1.0 / n_segments)
     reach_positions_per_s = min(window_speed, limits.max_speed_positions_per_s)
     reach_m_per_s = float(optics.px_per_s_to_object_velocity(g * reach_positions_per_s / (1.0 + margin)))
-    needed_positions_per_s = velocity_px_per_s * (1.0 + margin) / g
-    head = (f"no parabola covers {velocity_m_per_s:g} m/s ({velocity_px_per_s:.0f} px/s) at T = {exposure_s:g} s: "
-            f"with N_s = {n_segments} and the {margin:.0%} margin the lens can cover about {reach_m_per_s:.3g} m/s")
+    needed_positions_per_s = request.covered_px_per_s / g
+    head = (f"no parabola covers {request.velocity_m_per_s:g} m/s ({request.velocity_px_per_s:.0f} px/s) at "
+            f"T = {exposure_s:g} s: with N_s = {n_segments} and the {margin:.0%} margin the lens can cover about "
+            f"{reach_m_per_s:.3g} m/s")
     if limits.max_speed_positions_per_s < needed_positions_per_s:
         advice = (f"it would have to move at {needed_positions_per_s:.0f} positions/s, beyond the actuator's speed "
                   f"limit of {limits.max_speed_positions_per_s:g}, whatever the exposure; capture from farther away "
@@ -240,8 +256,7 @@ def _refusal(velocity_m_per_s, velocity_px_per_s, exposure_s, optics, margin, li
                   "lens allows it")
         return f"{head}: {advice}"
     longest_ms = math.floor(4.0 * window * (1.0 - 1.0 / n_segments) / needed_positions_per_s * 1e3)
-    while longest_ms > 1 and _candidate(velocity_px_per_s, longest_ms / 1e3, n_segments, optics, margin, limits,
-                                        axis, noise, settle_s)[1] is None:
+    while longest_ms > 1 and _candidate(request, longest_ms / 1e3, n_segments)[1] is None:
         longest_ms -= 1
     if longest_ms < exposure_s * 1e3:
         advice = (f"a parabola about the centre spans at most {window} positions inside the safe window, too little "
@@ -289,8 +304,6 @@ def plan_invariant(velocity_m_per_s, exposure_s, *, optics=None, margin=DEFAULT_
     ValueError
         For a non-positive speed, exposure or margin.
     """
-    from lensmotion.lens_model import PsdParams
-
     optics = optics or units.Optics()
     limits = limits or ActuatorLimits()
     for name, value in (("velocity_m_per_s", velocity_m_per_s), ("exposure_s", exposure_s)):
@@ -301,16 +314,13 @@ def plan_invariant(velocity_m_per_s, exposure_s, *, optics=None, margin=DEFAULT_
     candidates_n = sorted({int(n) for n in segment_candidates})
     if not candidates_n or candidates_n[0] < 2:
         raise ValueError(f"segment_candidates must be integers >= 2, got {segment_candidates!r}")
-    velocity_px_per_s = float(optics.object_velocity_to_px_per_s(velocity_m_per_s))
-    psd = PsdParams()
-    noise = (psd.noise_sigma_lsb, psd.timing_jitter_sigma_s)
-    results = [_candidate(velocity_px_per_s, exposure_s, n, optics, margin, limits, axis, noise, settle_s)
-               for n in candidates_n]
+    request = _Request(float(velocity_m_per_s), float(optics.object_velocity_to_px_per_s(velocity_m_per_s)), optics,
+                       float(margin), limits, axis, settle_s)
+    results = [_candidate(request, exposure_s, n) for n in candidates_n]
     feasible = [(candidate, program) for candidate, program in results if program is not None]
     candidates = tuple(candidate for candidate, _ in results)
     if not feasible:
-        raise PlanningError(_refusal(velocity_m_per_s, velocity_px_per_s, exposure_s, optics, margin, limits,
-                                     candidates_n[-1], candidates, axis, noise, settle_s))
+        raise PlanningError(_refusal(request, exposure_s, candidates_n[-1], candidates))
     chosen, program = min(feasible, key=lambda pair: (pair[0].n_px, pair[0].n_segments))
-    return InvariantPlan(program, float(velocity_m_per_s), velocity_px_per_s, float(exposure_s), float(margin),
-                         chosen, candidates, optics)
+    return InvariantPlan(program, request.velocity_m_per_s, request.velocity_px_per_s, float(exposure_s),
+                         request.margin, chosen, candidates, optics)

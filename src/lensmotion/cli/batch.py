@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 
@@ -54,10 +55,23 @@ def _run(args, workers, function, params, command, unit, record):
                         on_result=record, unit=unit)
 
 
+@contextlib.contextmanager
+def _holding(manifest_path):
+    """The batch's lock on its manifest (:func:`lensmotion.batch.exclusive_batch`), refused as a CLI error."""
+    from lensmotion.batch import BatchBusyError, exclusive_batch
+
+    try:
+        with exclusive_batch(manifest_path):
+            yield
+    except BatchBusyError as error:
+        raise CliError(str(error)) from None
+
+
 def _finish(command, manifest, items, describe):
     """Print the totals and each failure's message; return the exit status (items failed, capped)."""
-    statuses = [manifest.entry(item)["status"] for item in items]
-    failures = [(item, manifest.entry(item)) for item in items if manifest.entry(item)["status"] == "failed"]
+    entries = [manifest.entry(item) for item in items]
+    statuses = [entry["status"] for entry in entries]
+    failures = [(item, entry) for item, entry in zip(items, entries) if entry["status"] == "failed"]
     print(f"{command}: {statuses.count('done')} done, {statuses.count('skipped')} skipped, {len(failures)} failed "
           f"(manifest {manifest.path})", file=sys.stderr)
     for item, entry in failures:
@@ -80,11 +94,8 @@ def run_deblur_batch(args):
     except ValueError as error:
         raise CliError(str(error)) from None
     args.out_dir.mkdir(exist_ok=True)
-    try:
-        with batch.exclusive_batch(args.out_dir / batch.MANIFEST_NAME):
-            return _deblur_batch(args, items)
-    except batch.BatchBusyError as error:
-        raise CliError(str(error)) from None
+    with _holding(args.out_dir / batch.MANIFEST_NAME):
+        return _deblur_batch(args, items)
 
 
 def _deblur_batch(args, items):
@@ -128,9 +139,6 @@ def _deblur_batch(args, items):
 
 #: The result fields of a calibration manifest's entries.
 CALIBRATE_FIELDS = ("calibration", "n_px", "shift_px", "r_squared", "problems", "warnings", "time_s", "error")
-#: Image-sized float32 buffers one 1D calibration holds at its peak: 5.6 traced for 3248 x 4872 (both images, their
-#: row FFTs and the fit; benchmarks/suite.py batch_calibrate), with a margin.
-CALIBRATE_BUFFERS_PER_ITEM = 8
 
 
 def _pair_record(manifest, item, result, args):
@@ -170,7 +178,6 @@ def run_calibrate_batch(args):
         The number of pairs that failed (a poor fit without ``--accept-poor-fit`` among them), at most 125.
     """
     from lensmotion import pairs
-    from lensmotion.batch import BatchBusyError, exclusive_batch
     from lensmotion.cli.calibrate import parse_n_range
 
     _check_runner_options(args)
@@ -184,11 +191,8 @@ def run_calibrate_batch(args):
     if not manifest_path.parent.is_dir():
         raise CliError(f"--manifest {manifest_path}: the folder {manifest_path.parent} does not exist")
     n_range = parse_n_range(args.n_range)
-    try:
-        with exclusive_batch(manifest_path):
-            return _calibrate_batch(args, items, manifest_path, n_range)
-    except BatchBusyError as error:
-        raise CliError(str(error)) from None
+    with _holding(manifest_path):
+        return _calibrate_batch(args, items, manifest_path, n_range)
 
 
 def _calibrate_batch(args, items, manifest_path, n_range):
@@ -201,12 +205,14 @@ def _calibrate_batch(args, items, manifest_path, n_range):
         manifest.set(item, "pending")
     manifest.write()
     db_path = None if args.db is None else str(args.db)
-    params = [{"reference": str(item.reference), "capture": str(item.capture), "axis": item.axis or args.axis,
-               "method": args.method, "n_range": n_range, "max_shift_px": args.max_shift_px,
-               "key_from": str(item.key_from or args.key_from) if (item.key_from or args.key_from) else None,
-               "raw": args.raw, "store": not args.no_store, "db": db_path, "force": args.force}
-              for item in items]
-    workers, where = _where(args, len(items), [item.capture for item in items], CALIBRATE_BUFFERS_PER_ITEM)
+    params = []
+    for item in items:
+        key_from = item.key_from or args.key_from
+        params.append({"reference": str(item.reference), "capture": str(item.capture), "axis": item.axis or args.axis,
+                       "method": args.method, "n_range": n_range, "max_shift_px": args.max_shift_px,
+                       "key_from": None if key_from is None else str(key_from), "raw": args.raw,
+                       "store": not args.no_store, "db": db_path, "force": args.force})
+    workers, where = _where(args, len(items), [item.capture for item in items], pairs.BUFFERS_PER_ITEM)
     print(f"calibrate: {len(items)} pairs from {args.pairs} on {where}; manifest {manifest.path}", file=sys.stderr)
 
     def record(index, result):

@@ -11,7 +11,7 @@ import numpy as np
 
 from lensmotion.cli import CliError
 
-__all__ = ["register", "frame_psf"]
+__all__ = ["register"]
 
 
 def register(subparsers):
@@ -41,23 +41,6 @@ def register(subparsers):
     parser.set_defaults(handler=run)
 
 
-def frame_psf(program, optics):
-    """The PSF a frame is deblurred with: its program's kernel for a still object (with its global shift).
-
-    Parameters
-    ----------
-    program : MotionProgram
-    optics : units.Optics
-
-    Returns
-    -------
-    lensmotion.psf.PathPSF
-    """
-    from lensmotion.psf import program_psf
-
-    return program_psf(program, optics=optics)
-
-
 def _frame_program(path, metadata, program_path):
     """``(MotionProgram, Optics)`` of one frame: from ``program_path`` or its sidecar; optics from the sidecar."""
     from lensmotion import units
@@ -79,7 +62,7 @@ def run(args):
     from lensmotion.cli.calibrate import check_sidecar
     from lensmotion.cli.inputs import read_input_image
     from lensmotion.image_io import check_format, write_image
-    from lensmotion.multiframe import multiframe_richardson_lucy, multiframe_wiener
+    from lensmotion.multiframe import multiframe_richardson_lucy, multiframe_wiener, still_psfs
 
     if args.programs is not None and len(args.programs) != len(args.frames):
         raise CliError(f"--programs gives {len(args.programs)} programs for {len(args.frames)} frames; give one per "
@@ -99,7 +82,7 @@ def run(args):
             raise CliError(f"{path} is {image.shape[0]}x{image.shape[1]} but {args.frames[0]} is "
                            f"{images[0].shape[0]}x{images[0].shape[1]}; the frames must match")
         program, optics = _frame_program(path, metadata, args.programs[index] if args.programs else None)
-        psf = frame_psf(program, optics)
+        psf = still_psfs([program], optics=optics)[0]
         images.append(np.asarray(image, dtype=np.float64))
         psfs.append(psf)
         sources.append({"frame": str(path.resolve()), "program": program.name, "exposure_s": program.exposure_s,

@@ -165,24 +165,17 @@ def _texture(shape, seed):
     return 0.1 + 0.8 * image
 
 
-def _capture(name, design, scene, optics, seed, noise=True):
+def _capture(name, design, scene, optics, seed):
     """The frames (radiance), true kernels and light shares of one exposure of ``scene``."""
     from lensmotion.multiframe import capture_sequence
 
     if name == "coded":
-        shot = coded.capture_coded(scene, design, optics=optics, rng=seed, noise=noise, workers=1)
+        shot = coded.capture_coded(scene, design, optics=optics, rng=seed, workers=1)
         return [shot.to_radiance(clip_negative=True).astype(np.float64)], [shot.kernels["object"]], \
             [design.open_fraction]
-    sequence = capture_sequence(scene, design, optics=optics, rng=seed, noise=noise, workers=1)
+    sequence = capture_sequence(scene, design, optics=optics, rng=seed, workers=1)
     total_s = sum(program.exposure_s for program in design)
     return sequence.radiance(), list(sequence.kernels("object")), [p.exposure_s / total_s for p in design]
-
-
-def _static_kernels(design, optics):
-    """The PSFs the invariant designs are deblurred with: each frame's kernel for a still object."""
-    from lensmotion.psf import program_psf
-
-    return [program_psf(program, optics=optics) for program in design]
 
 
 def comparison_task(params, seed_sequence):
@@ -200,7 +193,7 @@ def comparison_task(params, seed_sequence):
     dict
         ``mtf_minimum``, ``noise_gain``, ``psnr_db``, ``blurred_psnr_db`` and ``kernel_extent_px``.
     """
-    from lensmotion.multiframe import multiframe_wiener
+    from lensmotion.multiframe import multiframe_wiener, still_psfs
     from lensmotion.reproduce.common import best_shift_error
     from lensmotion.scenes import Layer, Scene
 
@@ -213,7 +206,7 @@ def comparison_task(params, seed_sequence):
     scene = Scene(np.zeros(shape), (Layer(sharp, np.ones(shape), velocity, "object"),), "texture")
     frames, kernels, lights = _capture(name, design, scene, optics, noise_seed)
     minimum, gain = effective_figures(kernels, lights, ring_frequencies())
-    used = kernels if name in ("box", "coded") else _static_kernels(design, optics)
+    used = kernels if name in ("box", "coded") else still_psfs(design, optics=optics)
     # The kernels span the object's travel too; beyond them from the frame's edges the scene is known.
     extent_r = max(k.kernel.shape[0] for k in kernels + used)
     extent_c = max(k.kernel.shape[1] for k in kernels + used)
