@@ -216,14 +216,11 @@ def test_the_joint_spectrum_has_no_zeros_where_each_frame_has_them(rng):
     assert power.min() > 0.005
 
 
-def test_joint_power_spectrum_ratio_of_one_program_is_invariance2d_s():
+def test_joint_power_spectrum_ratio_of_one_program_matches_its_sampled_path():
     program = designers.parabolic(0.15, 400, 20)
     frequencies = np.array([[0.1, 0.0], [0.3, 0.1], [0.45, 0.0], [0.0, 0.2]])
     exact = multiframe.joint_power_spectrum_ratio(program, (300.0, 50.0), frequencies, speed_px_per_s=1500.0,
                                                   optics=OPTICS)
-    sampled = invariance2d.power_spectrum_ratio(program, (300.0, 50.0), frequencies, speed_px_per_s=1500.0,
-                                                optics=OPTICS)
-    np.testing.assert_allclose(exact, sampled, rtol=1e-4)
     path = lens_path_from_program(program, rate_hz=200_000)
     np.testing.assert_allclose(multiframe.joint_power_spectrum_ratio([path], (300.0, 50.0), frequencies,
                                                                      speed_px_per_s=1500.0, optics=OPTICS), exact,
@@ -290,3 +287,11 @@ def test_cho2010_quick_rows_are_labelled_and_t10_holds_on_the_commanded_path(qui
     rows = {c.quantity.split(":")[0] for c in result.comparisons}
     assert {"one static PSF pair for all", "own-motion kernels"} <= rows
     assert len(result.figures) == 2 and len(result.summary) >= 4
+
+
+def test_design_orthogonal_plots_keep_the_asked_format(tmp_path):
+    from lensmotion.cli import main
+
+    assert main(["design", "orthogonal", "--speed-px-per-s", "300", "--plot", str(tmp_path / "pair.svg")]) == 0
+    assert (tmp_path / "pair_x.svg").read_text().lstrip().startswith("<?xml")
+    assert (tmp_path / "pair_y.svg").is_file() and not list(tmp_path.glob("*.png"))

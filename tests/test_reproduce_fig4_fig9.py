@@ -82,8 +82,7 @@ def test_ringing_measures_tell_start_ringing_from_a_steady_wobble():
     # The detection threshold comes from the noise series alone: twice its median peak-to-peak.
     assert ringing["threshold_px"] == pytest.approx(2 * ringing["noise_pp_px"])
     assert 2.5 * 0.02 < ringing["noise_pp_px"] < 5 * 0.02
-    # Without ringing, the same steady wobble shows no start effect: no sign-test pass, ratio near 1; and the
-    # wobble (0.1 px peak-to-peak, above the noise threshold) passes the detection threshold everywhere.
+    # Without ringing, the same steady wobble shows no start effect: no sign-test pass, ratio near 1.
     steady = fig4.ringing_measures(times_s, _synthetic_residual(times_s, boundaries_s, rng, 0.0), noise,
                                    boundaries_s, fig4._EXPOSURE_S)
     assert steady["starts_above_mid"] < steady["sign_test_count"]

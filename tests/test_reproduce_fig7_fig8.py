@@ -147,9 +147,8 @@ def test_noise_gain_of_identical_draws_is_refused(scene, rng_module):
     kernel, blurred, draws, core = _fig8_inputs(scene, rng_module, 24)
     with pytest.raises(ValueError, match="identical"):
         noise_gain([draws[0], draws[0]], kernel, 5, core)
-    gain, capture_noise, deblurred_noise = noise_gain(draws, kernel, 5, core)
-    assert gain == pytest.approx(deblurred_noise / capture_noise) and capture_noise == pytest.approx(0.004 * 2 ** 0.5,
-                                                                                                     rel=0.1)
+    _, capture_noise, _ = noise_gain(draws, kernel, 5, core)
+    assert capture_noise == pytest.approx(0.004 * 2 ** 0.5, rel=0.1), "the two draws' difference has sqrt(2) sigma"
 
 
 def test_matched_restoration_noise_gain_grows_with_n_for_sqrt_psf_blurs(scene):

@@ -588,13 +588,10 @@ def deconvolution_noise_gain(kernel, band=(0.0, 0.5), *, regularization=0.0, n_f
 def _kernel_and_origin(kernel):
     """A 2D kernel on the pixel grid and its integer origin (row, col), the origin inside the kernel."""
     if isinstance(kernel, PathPSF):
-        if kernel.bin_px != 1.0:
-            raise ValueError(f"deblurring needs a kernel on the pixel grid, this one has {kernel.bin_px} px bins")
-        origin = np.asarray(kernel.origin_rc, dtype=float)
-        if not np.all(np.abs(origin - np.rint(origin)) < 1e-9):
-            raise ValueError(f"kernel origin {tuple(origin)} is not on the pixel grid; resample the kernel first")
+        from lensmotion.capture import _integer_origin
+
         taps = np.asarray(kernel.kernel, dtype=float)
-        origin = [int(v) for v in np.rint(origin)]
+        origin = list(_integer_origin(kernel))
     else:
         taps = np.asarray(kernel, dtype=float)
         if taps.ndim == 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -406,8 +407,6 @@ def plan_band():
 
 def _pair_paths(text, suffix):
     """``PREFIX_x`` and ``PREFIX_y`` with ``suffix`` (a trailing ``suffix`` on PREFIX is dropped first)."""
-    from pathlib import Path
-
     path = Path(text)
     stem = path.with_suffix("") if path.suffix.lower() == suffix else path
     return tuple(stem.with_name(f"{stem.name}_{axis}{suffix}") for axis in ("x", "y"))
@@ -440,7 +439,7 @@ def _run_orthogonal(args):
     from lensmotion.multiframe import joint_invariant_speed
 
     optics = optics_from_args(args)
-    plots = _pair_paths(args.plot, ".png") if args.plot else ()
+    plots = _pair_paths(args.plot, Path(args.plot).suffix.lower() or ".png") if args.plot else ()
     if plots:
         from lensmotion.plots import check_figure_path
 

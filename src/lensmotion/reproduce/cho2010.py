@@ -54,7 +54,8 @@ from lensmotion.invariance2d import stationary_coverage
 from lensmotion.multiframe import capture_sequence, joint_invariant_speed, joint_power_spectrum_ratio, \
     multiframe_richardson_lucy
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import best_shift_error, derived_seed, lens_path, show_image
+from lensmotion.reproduce.common import best_shift_error, derived_seed, dn_to_radiance, lens_path, sharp_image, \
+    show_image
 from lensmotion.reproduce.fig7 import _QUALITY_GOOD_MAX
 from lensmotion.scenes import Layer, Scene, brick_wall
 
@@ -202,17 +203,13 @@ def information_gain_db(pair, single, velocity_px_per_s, speed_px_per_s, optics,
 def _texture(index, size_px):
     """A square grey texture from scikit-image's sample photographs (linear radiance, mean 0.45, at most 1)."""
     from skimage import data
-    from skimage.color import rgb2gray
-    from skimage.transform import resize
+
+    from lensmotion.scenes import _grey, _resize, _srgb_to_linear
 
     crops = ((data.camera, (40, 240, 160, 360)), (data.astronaut, (20, 220, 140, 340)),
              (data.chelsea, (40, 240, 120, 320)), (data.coffee, (60, 330, 150, 420)))
     loader, (top, bottom, left, right) = crops[index % len(crops)]
-    image = np.asarray(loader()[top:bottom, left:right], dtype=np.float64) / 255.0
-    if image.ndim == 3:
-        image = rgb2gray(image)
-    linear = np.where(image <= 0.04045, image / 12.92, ((image + 0.055) / 1.055) ** 2.4)
-    patch = resize(linear, (size_px, size_px), order=1, mode="reflect", anti_aliasing=True)
+    patch = _resize(_srgb_to_linear(_grey(loader()[top:bottom, left:right])), (size_px, size_px))
     return np.minimum(patch * (0.45 / patch.mean()), 1.0)
 
 
@@ -278,9 +275,9 @@ def _t10(context, result):
     settings = _SCENE_SETTINGS[context.quick]
     speed = float(optics.object_velocity_to_px_per_s(_T10_SPEED_M_PER_S))
     velocities = np.linspace(-speed, speed, settings["t10_velocities"])
-    curves, worst, spread, tracking, rows = {}, {}, {}, {}, []
+    curves, worst, spread, tracking, rows, pairs = {}, {}, {}, {}, [], {}
     for n_segments in (_T10_FINE_SEGMENTS, _PAPER_SEGMENTS):
-        pair = designers.orthogonal_pair(_T10_EXPOSURE_S, speed, n_segments, optics=optics)
+        pair = pairs[n_segments] = designers.orthogonal_pair(_T10_EXPOSURE_S, speed, n_segments, optics=optics)
         hil_paths = [lens_path(program, "hil", derived_seed(context, experiment="cho2010", what="t10",
                                                             n_segments=n_segments, frame=index))
                      for index, program in enumerate(pair)]
@@ -316,7 +313,7 @@ def _t10(context, result):
                    basis="prediction",
                    why="the lens model and PID gains were not set from this; lag and ringing change the local "
                        "acceleration at the stationary point")
-    fine_pair = designers.orthogonal_pair(_T10_EXPOSURE_S, speed, fine, optics=optics)
+    fine_pair = pairs[fine]
     radii = np.linspace(_T10_BAND_CYCLES_PER_PX[0], _T10_BAND_CYCLES_PER_PX[1], settings["t10_frequencies"])
     diagonal = np.array([1.0, 1.0]) / math.sqrt(2.0)
     diagonal_rows = []
@@ -359,8 +356,7 @@ def _deblur(context, result):
     object_speed = _SPEED_FRACTION * speed
     moving, objects = four_direction_scene(cell_px, object_px, object_speed, exposure_s)
     still, _ = four_direction_scene(cell_px, object_px, object_speed, exposure_s, still=True)
-    reference = capture(still, lens_path(designers.hold(exposure_s), "ideal", None), optics=optics, noise=False,
-                        rng=0, workers=2).irradiance.astype(np.float64)
+    reference = sharp_image(still, exposure_s, optics)
     peak = float(reference.max())
 
     def seed(**what):
@@ -373,8 +369,7 @@ def _deblur(context, result):
     single_still = capture(still, lens_path(single, "ideal", None), optics=optics,
                            rng=seed(what="single", scene="still"), workers=2)
     frames_moving, frames_still = pair_moving.radiance(), pair_still.radiance()
-    single_frame_moving = single_moving.to_radiance(clip_negative=True).astype(np.float64)
-    single_frame_still = single_still.to_radiance(clip_negative=True).astype(np.float64)
+    single_frame_moving, single_frame_still = dn_to_radiance(single_moving), dn_to_radiance(single_still)
     static_pair = pair_moving.kernels()
     static_single = single_moving.kernels["background"]
     estimates = {
@@ -567,10 +562,12 @@ def run(context):
         f"{t10['spread'][(fine, 'HIL')][1]:.2f}, the commanded path's over {t10['spread'][(fine, 'commanded')][0]:.2f}-"
         f"{t10['spread'][(fine, 'commanded')][1]:.2f}. With the paper's N_s = "
         f"{paper} per half it is "
-        f"{t10['worst'][(paper, 'commanded')]:.3f} (commanded) and {t10['worst'][(paper, 'HIL')]:.3f} (HIL): the "
-        "segments' deltas and gaps make the ratio swing with the object's speed. At 45 degrees a still object gets "
+        f"{t10['worst'][(paper, 'commanded')]:.3f} (commanded) and {t10['worst'][(paper, 'HIL')]:.3f} (HIL), and "
+        f"over {_INTERIOR_SPEED_FRACTION:g} S <= |v| <= S the commanded ratio ranges over "
+        f"{t10['spread'][(paper, 'commanded')][0]:.2f}-{t10['spread'][(paper, 'commanded')][1]:.2f}: the segments' "
+        "deltas and gaps make it swing with the object's speed. At 45 degrees a still object gets "
         f"{t10['diagonal'][0][2]:.3f} of the bound, and an object moving along f at S "
-        f"{t10['diagonal'][-1][2]:.3f} (the edge of both frames' ranges, theory about 0.24), "
+        f"{t10['diagonal'][-1][2]:.3f} (the edge of both frames' ranges), "
         + ("below" if t10["diagonal"][-1][2] < t10["worst"][(fine, "commanded")] else "not below")
         + " the axis-aligned worst case.",
         f"Four directions (T = {deblur['exposure_s'] * 1e3:g} ms, S = {deblur['speed']:.0f} px/s, objects at "

@@ -7,6 +7,7 @@ import numpy as np
 from lensmotion.tasks import task_seed_sequence
 
 __all__ = ["PAPER_CALIBRATION_PAIR", "G_FROM_ONE_PAIR", "PAPER_MEAN_G", "reproduction_optics", "n_row_basis",
+           "z_row_basis", "sharp_image",
            "derived_seed", "lens_path", "dn_to_radiance", "show_image", "synthetic_blur", "best_shift_x",
            "best_shift_error"]
 
@@ -68,6 +69,58 @@ def n_row_basis(context, *, calibration_pair=False):
         return {"basis": "calibrated", "parameter": "px_per_position (g)",
                 "why": "g = 0.178 is the mean of the paper's N / d over all its figures, this one included"}
     return {"basis": "prediction", "parameter": None, "why": f"g = {g:g} px/position was given on the command line"}
+
+
+def z_row_basis(context):
+    """The basis of a row whose outcome the subject distance was chosen for (Fig. 7's yes/yes/no, eq. 3's range).
+
+    The default optics' Z (with its f) was chosen so that the 0.3 m/s head lies between v_max(500 ms) and
+    v_max(400 ms); with those optics such rows are calibrated, with optics given on the command line predictions.
+
+    Parameters
+    ----------
+    context : Context
+        Supplies the optics.
+
+    Returns
+    -------
+    dict
+        ``basis``, ``why`` and ``parameter``, for :meth:`ExperimentResult.compare`.
+    """
+    import math
+
+    from lensmotion.units import Optics
+
+    optics, chosen = context.optics, Optics()
+    if (math.isclose(optics.subject_distance_m, chosen.subject_distance_m)
+            and math.isclose(optics.focal_length_mm, chosen.focal_length_mm)):
+        return {"basis": "calibrated", "parameter": "subject_distance_m (Z)",
+                "why": f"Z = {chosen.subject_distance_m:g} m (f = {chosen.focal_length_mm:g} mm) was chosen to put the "
+                       "0.3 m/s head between v_max(500 ms) and v_max(400 ms): invariant, invariant, not at 300/400/500 ms"}
+    return {"basis": "prediction", "parameter": None,
+            "why": f"f = {optics.focal_length_mm:g} mm and Z = {optics.subject_distance_m:g} m were given on the "
+                   "command line, not chosen from this outcome"}
+
+
+def sharp_image(scene, exposure_s, optics):
+    """The noiseless image of ``scene`` through a still lens over ``exposure_s``: the reference deblurring aims at.
+
+    Parameters
+    ----------
+    scene : lensmotion.scenes.Scene
+    exposure_s : float
+    optics : units.Optics
+
+    Returns
+    -------
+    ndarray of float64
+        Radiance (the capture's irradiance, before the sensor).
+    """
+    from lensmotion import designers
+    from lensmotion.capture import capture
+
+    return capture(scene, lens_path(designers.hold(exposure_s), "ideal", None), optics=optics, noise=False,
+                   workers=2, rng=0).irradiance.astype(np.float64)
 
 
 def derived_seed(context, **params):

@@ -7,7 +7,7 @@ import numpy as np
 from lensmotion import designers
 from lensmotion.invariance import invariant_velocity_range_px_per_s
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import derived_seed, lens_path
+from lensmotion.reproduce.common import derived_seed, lens_path, z_row_basis
 
 TITLE = "Eq. 3: v_max against exposure time and segment count; the invariant range of object velocities"
 
@@ -148,8 +148,7 @@ def run(context):
         window_rows.append((exposure_s * 1e3, low, high, float(optics.px_per_s_to_object_velocity(high)), inside))
         result.compare(f"0.3 m/s subject ({head_px_per_s:.0f} px/s) inside the invariant range at "
                        f"T={exposure_s * 1e3:g} ms, d=1000, N_s=20", paper_inside, inside, "same yes/no",
-                       inside == paper_inside, basis="calibrated", parameter="subject_distance_m (Z)",
-                       why="the paper states neither f nor Z; Z = 5.6 m was chosen so that this gives yes/yes/no")
+                       inside == paper_inside, **z_row_basis(context))
     result.tables.append(Table("Invariant range of image velocities (d = 1000, N_s = 20)",
                                ("T (ms)", "low (px/s)", "high (px/s)", "high (m/s)", "0.3 m/s inside"),
                                tuple(window_rows)))

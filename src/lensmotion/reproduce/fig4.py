@@ -9,8 +9,8 @@ Ringing is quantified as the peak-to-peak trajectory residual (simulated minus i
 each segment start, and set against two references measured the same way:
 
 - **Noise.** The same peak-to-peak of the centroid noise alone (from two sensor-noise realisations of the same
-  capture) in equally long windows; twice its median is the detection threshold (pure noise exceeds it in
-  well under 1% of windows, whereas it exceeds 3x the per-sample noise in most of them).
+  capture) in equally long windows; twice its median is the detection threshold (a threshold from the noise's
+  own window statistics, not from its per-sample spread, which a window of a dozen samples easily exceeds).
 - **Mid-segment windows.** Equally long windows tiling the middle third of each segment, away from its start.
   The window is a third of a parabolic segment rounded down to whole ms (12 ms for N_s = 8, T = 300 ms), about
   the longest for which a start window and a mid-segment window do not overlap. Ringing *at segment starts*
@@ -320,6 +320,7 @@ def run(context):
                                                                     parabolic["mid_px"]))))
     linear = traces["linear"]["ringing"]
     specific = parabolic["starts_above_mid"] >= parabolic["sign_test_count"]
+    mid_above = int(np.count_nonzero(parabolic["mid_windows_px"] > parabolic["threshold_px"]))
     result.summary += [
         f"An LED moves horizontally at {_LED_VELOCITY_PX_PER_S:g} px/s while the lens moves vertically over "
         f"T = {_EXPOSURE_S * 1e3:g} ms: (a) at constant velocity over {_DISPLACEMENT:g} positions, (b) along the "
@@ -332,9 +333,7 @@ def run(context):
         "after each segment start and, as the reference, in equally long windows tiling the middle third of each "
         "segment, where a start's ringing has died away. The detection threshold is "
         f"{_DETECTION_FACTOR:g}x the median peak-to-peak that the centroid noise alone (two sensor-noise draws of "
-        f"the same capture) gives in such windows: {parabolic['threshold_px']:.3g} px for the parabola (3x the "
-        "per-sample noise would be no threshold: noise alone spans more than that in most windows of a dozen "
-        "samples).",
+        f"the same capture) gives in such windows: {parabolic['threshold_px']:.3g} px for the parabola.",
         f"Outcome: the start windows of the parabola span {np.median(parabolic['start_px']):.3g} px (median), its "
         f"mid-segment windows {np.median(parabolic['mid_windows_px']):.3g} px, a ratio of "
         f"{parabolic['start_over_mid']:.2f}; {parabolic['starts_above_mid']} of {parabolic['start_px'].size} starts "
@@ -343,12 +342,14 @@ def run(context):
            if specific else
            f"(fewer than the {parabolic['sign_test_count']} a sign test needs): in this model the ringing is not "
            "concentrated at segment starts. ")
-        + "But the simulated lens never settles fully: the mid-segment windows carry a steady wobble (visible in the "
-        "true - ideal lens path of the figure) that passes the detection threshold "
-        f"in {int(np.count_nonzero(parabolic['mid_windows_px'] > parabolic['threshold_px']))} of "
-        f"{parabolic['mid_windows_px'].size} windows, so the detection rows alone do not single out segment "
-        "starts. The starts are about "
-        f"{parabolic['start_over_mid']:.1f}x the background, not an order of magnitude above it. For the linear "
+        + (f"But the simulated lens never settles fully: the mid-segment windows carry a steady wobble (visible in "
+           "the true - ideal lens path of the figure) that passes the detection threshold "
+           f"in {mid_above} of {parabolic['mid_windows_px'].size} windows, so the detection rows alone do not single "
+           "out segment starts. " if mid_above else
+           "No mid-segment window passes the detection threshold. ")
+        + f"The starts are about {parabolic['start_over_mid']:.1f}x the background"
+        + (", not an order of magnitude above it. " if parabolic["start_over_mid"] < 10 else ". ")
+        + "For the linear "
         f"motion the one start window spans {linear['start_px'][0]:.3g} px against a mid-segment median of "
         f"{np.median(linear['mid_windows_px']):.3g} px (ratio {linear['start_over_mid']:.2f}); one window is too "
         "few for a test, so that row checks detection only.",

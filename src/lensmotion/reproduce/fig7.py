@@ -38,7 +38,8 @@ from lensmotion.psf import path_psf
 from lensmotion.invariance import invariance_distance
 from lensmotion.psf import sqrt_psf
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import derived_seed, dn_to_radiance, lens_path, n_row_basis, show_image
+from lensmotion.reproduce.common import derived_seed, dn_to_radiance, lens_path, n_row_basis, sharp_image, show_image, \
+    z_row_basis
 from lensmotion.calibrate import fit_sqrt_length
 from lensmotion.restoration import richardson_lucy
 from lensmotion.scenes import head_scene
@@ -62,9 +63,6 @@ _QUALITY_FAILS_MIN = 1.5
 #: The head's interior: the matte's ellipse shrunk to this fraction of its half-extents (the paper sets the
 #: artifacts near the occluding contour apart from the reconstructed image quality).
 _INTERIOR_FRACTION = 0.75
-#: The optics for which Z was chosen to give the paper's outcome (theory reference 3.9 item 3).
-_CHOSEN_FOCAL_LENGTH_MM = 200.0
-_CHOSEN_SUBJECT_DISTANCE_M = 5.6
 
 
 @dataclass(frozen=True)
@@ -296,18 +294,6 @@ def _ideal_size_ratios(path, optics, v_max_px, static_n_px, step):
                               for r in margins])
 
 
-def _verdict_basis(optics):
-    """Basis of the invariance verdict rows: calibrated where Z is the value chosen to give the paper's outcome."""
-    if (np.isclose(optics.subject_distance_m, _CHOSEN_SUBJECT_DISTANCE_M)
-            and np.isclose(optics.focal_length_mm, _CHOSEN_FOCAL_LENGTH_MM)):
-        return {"basis": "calibrated", "parameter": "subject_distance_m (Z)",
-                "why": f"Z = {_CHOSEN_SUBJECT_DISTANCE_M:g} m (f = {_CHOSEN_FOCAL_LENGTH_MM:g} mm) was chosen to put "
-                       "the head between v_max(500 ms) and v_max(400 ms): invariant, invariant, not at 300/400/500 ms"}
-    return {"basis": "prediction", "parameter": None,
-            "why": f"f = {optics.focal_length_mm:g} mm and Z = {optics.subject_distance_m:g} m were given on the "
-                   "command line, not chosen from this outcome"}
-
-
 def _verdict(value, good, fails):
     """'good', 'fails' or 'neither' for a ratio against the two thresholds."""
     return "good" if value <= good else ("fails" if value >= fails else "neither")
@@ -331,14 +317,12 @@ def run(context):
     profiles = {}
     threshold = edge_peak_ratio(static_n_px, _N_SEGMENTS)
     static_scene = head_scene(rows_cols, velocity_px_per_s=(0.0, 0.0), head_centre_rc=head_centre_rc)
-    reference = capture(static_scene, lens_path(designers.hold(min(_EXPOSURES_S)), "ideal", None), optics=optics,
-                        noise=False, workers=2, rng=derived_seed(context, experiment="fig7", what="reference")
-                        ).irradiance.astype(np.float64)
+    reference = sharp_image(static_scene, min(_EXPOSURES_S), optics)
     interior = head_interior(static_scene.layers[0].alpha)
     shifts_px = range(-(lead_px + 20), travel_px + lead_px + 21)
     same_size = (f"about the same: within {_SAME_SIZE_TOLERANCE:.0%} ({1 - _SAME_SIZE_TOLERANCE:g}-"
                  f"{1 + _SAME_SIZE_TOLERANCE:g})")
-    z_text = ("Z fixed r = v/v_max from the invariance verdicts" if _verdict_basis(optics)["basis"] == "calibrated"
+    z_text = ("Z fixed r = v/v_max from the invariance verdicts" if z_row_basis(context)["basis"] == "calibrated"
               else "f and Z, given on the command line, fix r = v/v_max")
     for exposure_s in _EXPOSURES_S:
         t_ms = f"T={exposure_s * 1e3:g} ms"
@@ -381,7 +365,7 @@ def run(context):
                        f"{_PEAK_WINDOW_PX}-px window peak of the head's kernel / the static kernel's)", paper_invariant,
                        peak_ratio, f"invariant iff ratio >= {threshold:.3f} (its value at |v| = v_max); ideal path "
                        f"{ideal_ratio:.3f}",
-                       invariant == paper_invariant, **_verdict_basis(optics))
+                       invariant == paper_invariant, **z_row_basis(context))
         result.compare_relative(f"static PSF length N at {t_ms} (px)", _PAPER_STATIC_N, static_fit.length_px, 0.10,
                                 **n_row_basis(context))
         if paper_invariant:
@@ -415,7 +399,7 @@ def run(context):
                                 f"{_PEAK_WINDOW_PX}-px peak ratio, ideal path", f"{_PEAK_WINDOW_PX}-px peak ratio, HIL",
                                 "1-px peak ratio, HIL", "L1 to static", "invariant", "RMSE static head deblurred",
                                 "RMSE moving head deblurred", "error ratio moving / static"), tuple(table_rows)))
-    _summary(context, result, optics, velocity_px_per_s, static_n_px, threshold, table_rows)
+    _summary(context, result, optics, velocity_px_per_s, static_n_px, threshold, table_rows, head_cols)
     result.settings = {"exposures_s": list(_EXPOSURES_S), "displacement_positions": _DISPLACEMENT,
                        "n_segments": _N_SEGMENTS, "speed_m_per_s": _SPEED_M_PER_S, "shape": list(rows_cols),
                        "path": "hil", "optics": optics.to_dict(), "iterations": _ITERATIONS,
@@ -425,7 +409,7 @@ def run(context):
     return result
 
 
-def _summary(context, result, optics, velocity_px_per_s, static_n_px, threshold, table_rows):
+def _summary(context, result, optics, velocity_px_per_s, static_n_px, threshold, table_rows, head_cols):
     """The report's paragraphs, with the measured numbers and, where the rows disagree, why."""
     by_t = {row[0]: row for row in table_rows}
     r_400, size_400, ramp_400 = by_t[400.0][3], by_t[400.0][6], by_t[400.0][8]
@@ -443,10 +427,16 @@ def _summary(context, result, optics, velocity_px_per_s, static_n_px, threshold,
     expected = ["good" if _PAPER_INVARIANT[row[0] / 1e3] else "fails" for row in table_rows]
     quality_text = (f"Deblurring quality (the figure's right column): error ratios moving / static {ratios} at "
                     f"300/400/500 ms (r = {margins}), judged good at most {_QUALITY_GOOD_MAX:g} and failed at least "
-                    f"{_QUALITY_FAILS_MIN:g}, criteria set from the physics, not fitted to these numbers: an exactly "
-                    "invariant kernel restores the moving head as well as the static one (ratio 1). ")
+                    f"{_QUALITY_FAILS_MIN:g}, criteria set from the physics: an exactly invariant kernel restores the "
+                    "moving head as well as the static one (ratio 1). ")
+    inside_wrong = any(verdict != want and want == "good" for verdict, want in zip(verdicts, expected))
     if verdicts == expected:
         quality_text += "The model agrees with the paper at all three exposures."
+    elif not inside_wrong:
+        wrong = [f"{row[0]:g} ms ({verdict})" for row, verdict, want in zip(table_rows, verdicts, expected)
+                 if verdict != want]
+        quality_text += (f"The model disagrees at {', '.join(wrong)}, beyond the range, where the paper sees the "
+                         "reconstruction fail.")
     else:
         wrong = [f"{row[0]:g} ms ({verdict})" for row, verdict, want in zip(table_rows, verdicts, expected)
                  if verdict != want]
@@ -462,8 +452,8 @@ def _summary(context, result, optics, velocity_px_per_s, static_n_px, threshold,
                          f"{'/'.join(f'{row[0]:g}' for row in table_rows if _PAPER_INVARIANT[row[0] / 1e3])} ms, "
                          "and the moving head is restored measurably worse than a static one.")
     if context.quick:
-        quality_text += (" Quick mode's head is smaller than the PSF and its static error larger, which dilutes the "
-                         "ratios; the full run is the one to judge.")
+        quality_text += (f" Quick mode's head ({head_cols} px wide) against the static PSF's {static_n_px:.0f} px "
+                         "dilutes the ratios; the full run is the one to judge.")
     v_max_ratio = by_t[500.0][1] / v_max_400
     size_text = (f"PSF size (the paper's evidence for its verdicts): best-fit N of the head's kernel over the static N "
                  f"is {sizes} at 300/400/500 ms, against the paper's 'about the same' at 300 and 400 ms (within "

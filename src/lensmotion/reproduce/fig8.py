@@ -22,7 +22,8 @@ from lensmotion import designers
 from lensmotion.capture import capture
 from lensmotion.psf import mtf, path_psf, sqrt_psf
 from lensmotion.reproduce.base import ExperimentResult, Table
-from lensmotion.reproduce.common import best_shift_x, derived_seed, dn_to_radiance, lens_path, n_row_basis, show_image
+from lensmotion.reproduce.common import best_shift_x, derived_seed, dn_to_radiance, lens_path, n_row_basis, sharp_image, \
+    show_image
 from lensmotion.calibrate import fit_sqrt_length
 from lensmotion.restoration import richardson_lucy
 from lensmotion.scenes import head_scene
@@ -67,7 +68,8 @@ def restoration_rmse(noiseless, reference, psf, iterations, core, max_shift_px):
     return best_shift_x(_deblur(noiseless, psf, iterations), reference, core, max_shift_px)[0]
 
 
-def iterations_to_target(noiseless, reference, psf, target_rmse, core, max_shift_px, max_iterations=_MAX_ITERATIONS):
+def iterations_to_target(noiseless, reference, psf, target_rmse, core, max_shift_px, max_iterations=_MAX_ITERATIONS,
+                         *, cache=None):
     """The fewest RL iterations after which a noise-free capture is restored to ``target_rmse``.
 
     The error of RL on noise-free data falls with the iterations; the count is found by doubling and then
@@ -82,6 +84,9 @@ def iterations_to_target(noiseless, reference, psf, target_rmse, core, max_shift
         The common restoration target (RMS error, units of ``reference``).
     max_iterations : int, optional
         Most iterations tried (default 400).
+    cache : dict, optional
+        ``{iterations: rmse}`` of this capture already computed (read and filled), so that searches of the same
+        capture for several targets run each count once.
 
     Returns
     -------
@@ -97,7 +102,7 @@ def iterations_to_target(noiseless, reference, psf, target_rmse, core, max_shift
     if not target_rmse > 0:
         raise ValueError(f"target_rmse must be positive, got {target_rmse!r}")
     max_iterations = int(max_iterations)
-    cache = {}
+    cache = {} if cache is None else cache
 
     def error(iterations):
         if iterations not in cache:
@@ -158,18 +163,30 @@ def noise_gain(draws, psf, iterations, core):
     return deblurred_noise / capture_noise, capture_noise, deblurred_noise
 
 
-def _target(inputs, sharp):
-    """The noise-free RMS error one d reaches after the fixed iteration count: a matched-restoration target."""
+def _target(inputs, sharp, errors):
+    """The noise-free RMS error one d reaches after the fixed iteration count: a matched-restoration target.
+
+    ``errors`` is that d's ``{iterations: rmse}`` memo (shared with :func:`iterations_to_target`).
+    """
     _, noiseless, deblur_psf, core, max_shift_px = inputs
-    return restoration_rmse(noiseless, sharp, deblur_psf, _ITERATIONS, core, max_shift_px)
+    if _ITERATIONS not in errors:
+        errors[_ITERATIONS] = restoration_rmse(noiseless, sharp, deblur_psf, _ITERATIONS, core, max_shift_px)
+    return errors[_ITERATIONS]
 
 
-def _matched(matched_inputs, sharp, target_rmse):
-    """Per d: (iterations to the target, noise-free RMSE there, reached, noise gain of the two draws there)."""
+def _matched(matched_inputs, sharp, target_rmse, errors, gains):
+    """Per d: (iterations to the target, noise-free RMSE there, reached, noise gain of the two draws there).
+
+    ``errors[d]`` and ``gains[d]`` memoise each d's noise-free errors and noise gains by iteration count, so a
+    count already run (the fixed one, or one the other target's search tried) is not run again.
+    """
     matched = []
-    for captures, noiseless, deblur_psf, core, max_shift_px in matched_inputs.values():
-        iterations, rmse, reached = iterations_to_target(noiseless, sharp, deblur_psf, target_rmse, core, max_shift_px)
-        matched.append((iterations, rmse, reached, noise_gain(captures, deblur_psf, iterations, core)[0]))
+    for d, (captures, noiseless, deblur_psf, core, max_shift_px) in matched_inputs.items():
+        iterations, rmse, reached = iterations_to_target(noiseless, sharp, deblur_psf, target_rmse, core, max_shift_px,
+                                                         cache=errors[d])
+        if iterations not in gains[d]:
+            gains[d][iterations] = noise_gain(captures, deblur_psf, iterations, core)[0]
+        matched.append((iterations, rmse, reached, gains[d][iterations]))
     return matched
 
 
@@ -182,8 +199,7 @@ def run(context):
     hold_path = lens_path(designers.hold(_EXPOSURE_S), "ideal", None)
     reference = dn_to_radiance(capture(scene, hold_path, optics=optics,
                                        rng=derived_seed(context, experiment="fig8", what="reference"), workers=2))
-    sharp = capture(scene, hold_path, optics=optics, noise=False, workers=2,
-                    rng=derived_seed(context, experiment="fig8", what="sharp")).irradiance.astype(np.float64)
+    sharp = sharp_image(scene, _EXPOSURE_S, optics)
     rows = []
     curves = {}
     deblurred_images = {}
@@ -218,14 +234,16 @@ def run(context):
         matched_inputs[d] = (captures, noiseless, deblur_psf, core, max_shift_px)
         rows.append([d, paper_n, fit.length_px, float(np.mean(modulation[band])), float(np.mean(path_modulation[band])),
                      required, capture_noise, deblurred_noise, gain, error])
+    errors = {d: {} for d in _PAPER_N}
+    gains = {row[0]: {_ITERATIONS: row[8]} for row in rows}
     longest = max(_PAPER_N)
-    target_rmse = _target(matched_inputs[longest], sharp)
-    matched = _matched(matched_inputs, sharp, target_rmse)
+    target_rmse = _target(matched_inputs[longest], sharp, errors[longest])
+    matched = _matched(matched_inputs, sharp, target_rmse, errors, gains)
     for row, (iterations, rmse, _, matched_gain) in zip(rows, matched):
         row.extend([iterations, rmse, matched_gain])
     middle = sorted(_PAPER_N)[1]
-    strict_rmse = _target(matched_inputs[middle], sharp)
-    strict = _matched(matched_inputs, sharp, strict_rmse)
+    strict_rmse = _target(matched_inputs[middle], sharp, errors[middle])
+    strict = _matched(matched_inputs, sharp, strict_rmse, errors, gains)
     required_gains = [row[5] for row in rows]
     errors = [row[9] for row in rows]
     contrasts = [row[3] for row in rows]

@@ -417,6 +417,9 @@ def run(context):
               for point, outcome in sweep)))
     ratios = np.array([outcome["contrast_ratio"] for _, outcome in sweep])
     weakest_point, weakest = min(sweep, key=lambda item: item[1]["contrast_ratio"])
+    baseline_outcome = next(outcome for point, outcome in sweep if _point_label(point) == "defaults")
+    baseline_ratio, baseline_holds = baseline_outcome["contrast_ratio"], baseline_outcome["holds"]
+    strongest_point, strongest = max(sweep, key=lambda item: abs(item[1]["contrast_ratio"] - baseline_ratio))
     sharper = lens_contrast > filter_contrast and lens_energy > filter_energy
     result.summary += [
         f"Exposure T = {_EXPOSURE_S * 1e3:g} ms (the paper gives neither T nor the arm length); arms of "
@@ -445,14 +448,17 @@ def run(context):
         + (f" (it fails at: {'; '.join(_point_label(point) for point, outcome in sweep if not outcome['holds'])})"
            if held < len(sweep) else "")
         + f"; the lens / filter contrast ratio runs from {ratios.min():.3f} ({_point_label(weakest_point)}) to "
-        f"{ratios.max():.3f}. A steeper fall-off or shorter streaks need less streak light for the same near-arm "
-        "match and so leave more of the filter's light sharp, which narrows the margin; more scatter widens it. "
-        + ("The contrast win therefore holds for this filter model at its default guesses but not across them: "
-           "where the verdict fails, the modelled filter keeps "
+        f"{ratios.max():.3f}; the point that moves it furthest from the defaults is "
+        f"{_point_label(strongest_point)} ({strongest['contrast_ratio']:.3f} against {baseline_ratio:.3f} at the "
+        "defaults). "
+        + (("The contrast win therefore holds for this filter model at its default guesses but not across them: "
+            if baseline_holds else "The contrast win does not hold even at the default guesses: ")
+           + "where the verdict fails, the modelled filter keeps "
            + ", ".join(f"{outcome['core']:.1%}" for _, outcome in sweep if not outcome["holds"])
            + f" of the light sharp, against {core:.1%} within 1 px of the rest point for the simulated lens path."
            if held < len(sweep) else
-           "The contrast win survives every point of the sweep, though by a margin of a few percent."),
+           f"The contrast win survives every point of the sweep, by {weakest['contrast_ratio'] - 1:.1%} at its "
+           f"weakest ({_point_label(weakest_point)})."),
         ("Outcome: the lens-motion capture has the higher text contrast and gradient energy, the paper's "
          "observation; the physical reason in this model is that the filter must spend more light on its long "
          "streaks and scatter to give the same near-highlight streaks, and that light veils the text, whereas the "
