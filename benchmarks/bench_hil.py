@@ -1,8 +1,9 @@
 """Benchmark of the hardware-in-the-loop simulation: wall time per simulated second, beside physics-only baselines.
 
-Runs a parabolic program (T = 500 ms by default) with the compiled firmware in the loop, then replays the drive
-that run produced open loop through the lens model alone (the physics without the firmware and protocol), once
-with the batched whole-tick integration and once forced through the sub-step loop (the naive per-sub-step
+Runs a parabolic program (T = 500 ms by default) with the compiled firmware in the loop, on the native lens model
+(the firmware's and the lens's ticks in one C loop) and on the Python one, then replays the drive that run produced
+open loop through the lens model alone (the physics without the firmware and protocol): in C, in Python with the
+batched whole-tick integration, and in Python forced through the sub-step loop (the naive per-sub-step
 integration). Prints a table, or one JSON object with ``--json``.
 
 Usage: ``python benchmarks/bench_hil.py [--exposure-s 0.5] [--displacement 1000] [--segments 20] [--repeats 3]
@@ -32,8 +33,8 @@ def _best_of(repeats, function):
     return best, value
 
 
-def _replay(drive, substeps_only):
-    lens = LensModel(LensParams(), rng=1)
+def _replay(drive, engine, substeps_only=False):
+    lens = LensModel(LensParams(), rng=1, engine=engine)
     if substeps_only:
         lens._tick_batched = lambda *args: None
     lens.reset()
@@ -54,14 +55,19 @@ def main(argv=None):
 
     program = designers.parabolic(args.exposure_s, args.displacement, args.segments)
     hil_s, result = _best_of(args.repeats, lambda: simulate_program(program, rng=1))
+    python_hil_s, _ = _best_of(args.repeats, lambda: simulate_program(program, lens=LensParams(), rng=1,
+                                                                      lens_engine="python"))
     drive = result.drive_duty
     simulated_s = len(drive) * 1e-3
-    physics_s, substep_ticks = _best_of(args.repeats, lambda: _replay(drive, substeps_only=False))
-    naive_s, _ = _best_of(args.repeats, lambda: _replay(drive, substeps_only=True))
+    native_physics_s, _ = _best_of(args.repeats, lambda: _replay(drive, "native"))
+    physics_s, substep_ticks = _best_of(args.repeats, lambda: _replay(drive, "python"))
+    naive_s, _ = _best_of(args.repeats, lambda: _replay(drive, "python", substeps_only=True))
     rows = {
-        "hil (firmware + protocol + lens model)": hil_s,
-        "baseline: lens model alone, drive replayed": physics_s,
-        "baseline: lens model alone, naive per-sub-step loop": naive_s,
+        "hil (firmware + protocol + native lens model)": hil_s,
+        "baseline: hil on the Python lens model": python_hil_s,
+        "lens model alone, native, drive replayed tick by tick": native_physics_s,
+        "baseline: lens model alone, Python, drive replayed": physics_s,
+        "baseline: lens model alone, Python, naive per-sub-step loop": naive_s,
     }
     report = {
         "program": f"parabolic T={args.exposure_s:g} s d={args.displacement:g} N_s={args.segments}",

@@ -1,4 +1,4 @@
-# lensrl: the native Richardson-Lucy kernels for rectangle-sum PSFs (src/lensmotion/native_rl.py binds them).
+# lensrl: the native Richardson-Lucy kernels (src/lensmotion/native_rl.py binds them); lenssim: the lens model's tick.
 cmake_minimum_required(VERSION 3.20)
 project(lensrl C)
 
@@ -23,4 +23,24 @@ if(CMAKE_SYSTEM_NAME STREQUAL "Linux")
 endif()
 if(SKBUILD)
   install(TARGETS lensrl LIBRARY DESTINATION lensmotion RUNTIME DESTINATION lensmotion)
+endif()
+
+# lenssim: the lens model's tick and the firmware-in-the-loop tick loop (src/lensmotion/native_lens.py binds it). No
+# FMA contraction and no -ffast-math: it computes the Python sub-step loop's operations in the same order.
+add_library(lenssim SHARED src/lenssim.c)
+target_include_directories(lenssim PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+set_target_properties(lenssim PROPERTIES C_VISIBILITY_PRESET default)
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(lenssim PRIVATE -O2 -ffp-contract=off -Wall -Wextra -Wpedantic -Wconversion -Wshadow
+                         -Werror)
+endif()
+find_library(LENSSIM_MATH m)
+if(LENSSIM_MATH)
+  target_link_libraries(lenssim PRIVATE ${LENSSIM_MATH})
+endif()
+if(CMAKE_SYSTEM_NAME STREQUAL "Linux")
+  target_link_options(lenssim PRIVATE -Wl,--no-undefined)
+endif()
+if(SKBUILD)
+  install(TARGETS lenssim LIBRARY DESTINATION lensmotion RUNTIME DESTINATION lensmotion)
 endif()

@@ -260,8 +260,8 @@ def test_same_seed_repeats_and_different_seeds_vary():
 def test_batched_ticks_equal_substep_integration():
     reference = np.full((200, 2), 1600.0)
     reference[40:] = np.linspace(1600, 2500, 160)[:, None]
-    batched = LensModel(rng=4)
-    stepped = LensModel(rng=4)
+    batched = LensModel(rng=4, engine="python")
+    stepped = LensModel(rng=4, engine="python")
     stepped._tick_batched = lambda *args: None
     first = float_pid(batched, reference, 200)
     second = float_pid(stepped, reference, 200)

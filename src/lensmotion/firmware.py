@@ -364,6 +364,16 @@ class Firmware:
             tx_pending_bytes=s[15],
         )
 
+    def native_entry_points(self):
+        """``(handle, tick address, tx address)``: this instance for native code that ticks it (``lensmotion.native_lens``).
+
+        Returns
+        -------
+        tuple of int
+        """
+        return (self._checked().value, ctypes.cast(self._lib.lensfw_host_tick, ctypes.c_void_p).value,
+                ctypes.cast(self._lib.lensfw_host_tx, ctypes.c_void_p).value)
+
     def set_trigger_input(self, level):
         """Set the level of the controller's trigger input (the camera's hot shoe) from the next tick on.
 

@@ -65,6 +65,8 @@ class HilSession:
     start_positions : tuple of float, optional
         Where the element rests when the simulation starts (default the centre, where the idle firmware
         holds it).
+    lens_engine : {'auto', 'native', 'python'}, optional
+        The lens model's engine (default the C tick where it loads; see :class:`lensmotion.lens_model.LensModel`).
 
     Notes
     -----
@@ -74,8 +76,8 @@ class HilSession:
     :attr:`replies`.
     """
 
-    def __init__(self, lens=None, rng=None, firmware=None, start_positions=None):
-        self.rig = Rig(lens, rng, firmware, start_positions)
+    def __init__(self, lens=None, rng=None, firmware=None, start_positions=None, *, lens_engine="auto"):
+        self.rig = Rig(lens, rng, firmware, start_positions, lens_engine=lens_engine)
         self._encoder = protocol.Encoder()
         self._decoder = protocol.FrameDecoder()
         self._pending = bytearray()
@@ -211,15 +213,23 @@ class HilSession:
         self.rig.schedule_trigger_input(time_s, level)
 
     # ------------------------------------------------------------------ time
-    def run_ticks(self, n_ticks, *, until=None, heartbeat_ticks=100):
+    def run_ticks(self, n_ticks, *, until=None, until_reply=None, heartbeat_ticks=100):
         """Advance the firmware and the lens by ``n_ticks`` control ticks.
+
+        Ticks between two events of the host (a heartbeat due, a streamed move to send, a reply to read, a
+        trigger input change) run as one :meth:`lensmotion.rig.Rig.run`, in C with the native lens model; the
+        states are those of tick-by-tick stepping.
 
         Parameters
         ----------
         n_ticks : int
             Maximum number of ticks to run.
         until : callable, optional
-            ``until(session) -> bool``, checked after each tick; stop early when it returns True.
+            ``until(session) -> bool``, checked after each tick; stop early when it returns True (the ticks then
+            run one at a time).
+        until_reply : callable, optional
+            ``until_reply(frame) -> bool``, checked on each non-telemetry frame from the firmware that arrives in
+            these ticks; stop after the tick that brought one for which it returns True.
         heartbeat_ticks : int, optional
             Send a ``heartbeat`` this often so the firmware's link watchdog stays quiet (0: never).
 
@@ -229,27 +239,39 @@ class HilSession:
             Ticks actually run.
         """
         rig = self.rig
-        for done in range(int(n_ticks)):
+        n_ticks = int(n_ticks)
+        done = 0
+        while done < n_ticks:
             if heartbeat_ticks and rig.tick % heartbeat_ticks == 0 and rig.tick > 0:
                 self.send("heartbeat")
             self._feed()
-            tick = rig.tick
-            sent = rig.step(bytes(self._pending))
+            chunk = 1 if until is not None else n_ticks - done
+            if heartbeat_ticks:
+                chunk = min(chunk, heartbeat_ticks - rig.tick % heartbeat_ticks)
+            first_tick = rig.tick
+            ticks, sent, sent_ends, drive, trigger = rig.run(chunk, bytes(self._pending), stop_on_reply=True)
             self._pending.clear()
-            drive = rig.output.drive_duty
-            self.drive.append((int(drive[0]), int(drive[1])))
-            self.trigger.append(bool(rig.output.trigger))
+            self.drive.extend(map(tuple, drive.tolist()))
+            self.trigger.extend(trigger.tolist())
             if self._firmware_tick_base is None:
-                self._firmware_tick_base = int(rig.firmware.status().tick)
-            self._collect(sent, tick)
+                self._firmware_tick_base = int(rig.firmware.status().tick) - (ticks - 1)
+            first_reply = len(self.replies)
+            self._collect(sent, first_tick, sent_ends)
+            done += ticks
             if until is not None and until(self):
-                return done + 1
-        return int(n_ticks)
+                return done
+            if until_reply is not None and any(until_reply(frame) for _, frame in self.replies[first_reply:]):
+                return done
+        return n_ticks
 
-    def _collect(self, data, tick):
+    def _collect(self, data, first_tick, tick_ends):
+        """Decode what the firmware sent over ticks from ``first_tick`` on; ``tick_ends[j]``: bytes up to tick j."""
         if not data:
             return
-        for event in self._decoder.feed(data):
+        ends = []
+        events = self._decoder.feed(data, ends)
+        ticks = first_tick + np.searchsorted(tick_ends, ends, side="left").clip(0, len(tick_ends) - 1)
+        for event, tick in zip(events, ticks.tolist()):
             if isinstance(event, protocol.FrameError):
                 self.frame_errors.append((tick, event))
                 continue
@@ -636,9 +658,9 @@ def _checked_axis_config(axis_config):
     return checked
 
 
-def _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, heartbeat_ticks):
+def _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, heartbeat_ticks, lens_engine):
     """A session with telemetry on and the axis configuration sent, after ``idle_s`` of holding at the centre."""
-    session = HilSession(lens=lens, rng=seed, firmware=firmware)
+    session = HilSession(lens=lens, rng=seed, firmware=firmware, lens_engine=lens_engine)
     if telemetry:
         session.send("telemetry_enable", enable=1, decimation_ticks=1)
     config_seqs = []
@@ -666,8 +688,9 @@ def _refusals(session, first_sent):
     return refusals
 
 
-def _program_finished(session):
-    return bool(session.replies_named("program_done")) or bool(session.faults())
+def _ends_program(frame):
+    """Whether a reply ends a program run: its ``program_done``, or a fault."""
+    return frame.name == "program_done" or (frame.name == "fault_report" and bool(frame["fault"]))
 
 
 def _completed(session):
@@ -689,6 +712,7 @@ def simulate_stored_program(
     tail_s=0.05,
     axis_config=None,
     telemetry=True,
+    lens_engine="auto",
 ):
     """Store a program in the simulated controller and run it from its trigger input, as a hot shoe would.
 
@@ -702,7 +726,7 @@ def simulate_stored_program(
     ----------
     program : lensmotion.program.MotionProgram
         A move must end on its exposure start (the designers' programs do).
-    lens, rng, firmware, idle_s, tail_s, axis_config, telemetry
+    lens, rng, firmware, idle_s, tail_s, axis_config, telemetry, lens_engine
         As for :func:`simulate_program`.
     edge_after_s : float, optional
         Wait at the start before the edge (s, default 0.05).
@@ -733,7 +757,7 @@ def simulate_stored_program(
     from lensmotion import store
 
     seed = resolve_seed(rng)
-    session = _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, 0)
+    session = _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, 0, lens_engine)
     idle_level = input_edge != "rising"
     session.schedule_trigger_input(session.tick * units.TICK_S, idle_level)
     messages = program.to_messages()
@@ -759,7 +783,7 @@ def simulate_stored_program(
     # The stored run: from the tick after the exposure start to the program's end.
     run_ticks = protocol.moves_duration_ticks(messages) - preamble_ticks
     session.run_ticks(units.seconds_to_ticks(edge_after_s, strict=False) + units.seconds_to_ticks(input_delay_s)
-                      + run_ticks + 50, until=_program_finished, heartbeat_ticks=0)
+                      + run_ticks + 50, until_reply=_ends_program, heartbeat_ticks=0)
     session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=0)
     completed = _completed(session)
     trigger = np.array(session.trigger, dtype=bool)
@@ -783,6 +807,7 @@ def simulate_program(
     axis_config=None,
     telemetry=True,
     heartbeat_ticks=100,
+    lens_engine="auto",
 ):
     """Run a motion program on the compiled firmware against the lens model.
 
@@ -812,6 +837,10 @@ def simulate_program(
         Enable the 1 kHz telemetry stream (default True).
     heartbeat_ticks : int, optional
         Host heartbeat period for the firmware's link watchdog (default 100 ticks; 0 disables).
+    lens_engine : {'auto', 'native', 'python'}, optional
+        The lens model's engine: ``'auto'`` (default) the C tick, with the firmware's and the lens's ticks in one C
+        loop, where the native library loads; ``'python'`` the numpy model (the same draws, trajectories equal to
+        rounding; see :class:`lensmotion.lens_model.LensModel`).
 
     Returns
     -------
@@ -826,7 +855,8 @@ def simulate_program(
         the parameter).
     """
     seed = resolve_seed(rng)
-    session = _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, heartbeat_ticks)
+    session = _configured_session(lens, seed, firmware, telemetry, axis_config, idle_s, heartbeat_ticks,
+                                  lens_engine)
     messages = program.to_messages()
     protocol.check_program(messages)
     first_sent = len(session.sent)
@@ -835,7 +865,7 @@ def simulate_program(
     load_tick = session.tick
     program_ticks = protocol.moves_duration_ticks(messages)
 
-    session.run_ticks(program_ticks + 50, until=_program_finished, heartbeat_ticks=heartbeat_ticks)
+    session.run_ticks(program_ticks + 50, until_reply=_ends_program, heartbeat_ticks=heartbeat_ticks)
     session.run_ticks(max(1, units.seconds_to_ticks(tail_s, strict=False)), heartbeat_ticks=heartbeat_ticks)
     return _build_result(session, program, load_tick, trigger_delay_ticks, _refusals(session, first_sent),
                          _completed(session), seed)

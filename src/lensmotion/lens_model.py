@@ -25,10 +25,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from lensmotion import units
+from lensmotion import native_lens, units
 
 __all__ = [
     "AXES",
+    "ENGINES",
     "MechanicsParams",
     "CoilParams",
     "DriverParams",
@@ -40,6 +41,9 @@ __all__ = [
 
 #: Axis names in array order: index 0 is X (image columns), index 1 is Y (image rows).
 AXES = ("x", "y")
+
+#: How :class:`LensModel` integrates: the C tick where the native library loads, else Python ("auto"); either one.
+ENGINES = ("auto", "native", "python")
 
 #: Standard gravity (m/s^2).
 STANDARD_GRAVITY_M_PER_S2 = 9.80665
@@ -374,6 +378,12 @@ class LensModel:
     record : bool, optional
         Keep the sub-step trajectory and per-tick records for :meth:`trace` (default True; about 1.3 KB a
         tick). A long-running user such as the real-time emulator passes False.
+    engine : {'auto', 'native', 'python'}, optional
+        ``'native'``: every tick in C (native/src/lenssim.c, the sub-step loop of :meth:`_tick_substeps` with the
+        same operations in the same order; the PSD filter as a recursion); ``'python'``: the numpy model (batched
+        whole ticks where no friction regime changes, else the sub-step loop); ``'auto'`` (default) the C tick where
+        the library loads. Both draw the same random numbers in the same order; their trajectories agree to
+        rounding (``tests/test_native_lens.py``).
 
     Notes
     -----
@@ -389,11 +399,17 @@ class LensModel:
     >>> counts = lens.step(np.array([0, 200]))
     """
 
-    def __init__(self, params=None, rng=None, *, record=True):
+    def __init__(self, params=None, rng=None, *, record=True, engine="auto"):
         self.params = LensParams() if params is None else params
         self.record = bool(record)
         if not isinstance(self.params, LensParams):
             raise TypeError("params must be a LensParams")
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+        if engine == "native" and not native_lens.available():
+            raise native_lens.NativeLensUnavailableError(native_lens.load_error())
+        #: The engine in use: ``'native'`` or ``'python'``.
+        self.engine = "native" if engine == "native" or (engine == "auto" and native_lens.available()) else "python"
         self._rng = np.random.default_rng(rng)
         p = self.params
         self._n_sub = int(p.substeps_per_tick)
@@ -409,8 +425,37 @@ class LensModel:
             self._lowpass_gain = 1.0 - math.exp(-2.0 * math.pi * p.psd.lowpass_corner_hz * self._dt_s)
         self._centre = float(units.CENTRE_POSITION)
         self.substep_ticks = 0
+        # The state lives in one array that the native tick updates in place; the names are views into it.
+        self._state = np.zeros(native_lens.STATE_SIZE)
+        self._x_m, self._v_m_per_s, self._i_a, self._psd, self._voltage_v, self.coulomb_friction_n, \
+            self._breakaway_n = (self._state[k:k + 2] for k in range(0, native_lens.STATE_SIZE, 2))
+        self._end_stop_hits = np.zeros(2, dtype=np.int64)
+        self._draws_per_tick = 3 if p.psd.timing_jitter_sigma_s > 0 else 2
+        self._constants = self._native_constants()
+        self._unrecorded_buffers = None
         self._build_recurrence()
         self.reset()
+
+    def _native_constants(self):
+        """The constants of the native tick (``native_lens.PARAMETERS``), from this model's parameters."""
+        p = self.params
+        values = {
+            "substeps": self._n_sub, "latency_substeps": self._latency_substeps, "substep_s": self._dt_s,
+            "coil_decay": self._coil_decay, "step_per_mass": self._dt_s / p.mechanics.mass_kg,
+            "stiffness_n_per_m": p.mechanics.stiffness_n_per_m, "damping_n_s_per_m": p.mechanics.damping_n_s_per_m,
+            "force_constant_n_per_a": p.coil.force_constant_n_per_a, "resistance_ohm": p.coil.resistance_ohm,
+            "bell_fraction": p.coil.force_constant_bell_fraction,
+            "stiction_velocity_m_per_s": p.mechanics.stiction_velocity_m_per_s, "stop_m": self._stop_m,
+            "m_per_position": self._m_per_count, "centre_position": self._centre,
+            "lowpass_gain": self._lowpass_gain, "distortion_fraction": p.psd.distortion_fraction,
+            "distortion_reference_positions": p.psd.distortion_reference_positions,
+            "crosstalk_fraction": p.psd.crosstalk_fraction, "noise_sigma_lsb": p.psd.noise_sigma_lsb,
+            "timing_jitter_sigma_s": p.psd.timing_jitter_sigma_s, "tick_s": units.TICK_S,
+            "supply_v": p.driver.supply_v, "full_scale_duty": float(p.driver.full_scale_duty),
+            "pwm_steps": float(p.driver.pwm_steps), "max_count": float(p.psd.max_count),
+            "gravity_x_n": self._gravity_n[0], "gravity_y_n": self._gravity_n[1],
+        }
+        return np.array([values[name] for name in native_lens.PARAMETERS], dtype=np.float64)
 
     # ------------------------------------------------------------------ state
     def reset(self, measured_positions=(units.CENTRE_POSITION, units.CENTRE_POSITION), velocity_m_per_s=(0.0, 0.0)):
@@ -442,20 +487,20 @@ class LensModel:
                 f"{self._centre - stop:g}..{self._centre + stop:g} counts"
             )
         mech = self.params.mechanics
-        self.coulomb_friction_n = np.clip(
+        self.coulomb_friction_n[:] = np.clip(
             self._rng.normal(mech.coulomb_friction_mean_n, mech.coulomb_friction_sigma_n, size=2), 0.0, None
         )
-        self._breakaway_n = mech.stiction_ratio * self.coulomb_friction_n
-        self._x_m = offset * self._m_per_count
-        self._v_m_per_s = velocity.copy()
-        self._i_a = np.zeros(2)
-        self._psd = self._distort(offset)
-        self._voltage_v = np.zeros(2)
+        self._breakaway_n[:] = mech.stiction_ratio * self.coulomb_friction_n
+        self._x_m[:] = offset * self._m_per_count
+        self._v_m_per_s[:] = velocity
+        self._i_a[:] = 0.0
+        self._psd[:] = self._distort(offset)
+        self._voltage_v[:] = 0.0
         self._time_s = 0.0
         self._tick = 0
-        self._end_stop_hits = np.zeros(2, dtype=np.int64)
+        self._end_stop_hits[:] = 0
         self._rec_state = [np.stack([self._x_m, self._v_m_per_s, self._i_a])[None]]
-        self._rec_tick = []
+        self._rec_ticks = []
         self.substep_ticks = 0
         buffer = np.empty((self._n_sub + 1, 2))
         buffer[:] = self._psd
@@ -685,10 +730,13 @@ class LensModel:
 
         Notes
         -----
-        Ticks in which neither axis changes between sliding and sticking, reverses or reaches an end stop are
-        evaluated in one batch from the precomputed sub-step recurrence (exactly the same arithmetic as the
-        sub-step loop, in matrix form); the others run sub-step by sub-step.
+        The native engine runs the sub-step loop in C. In the Python engine, ticks in which neither axis changes
+        between sliding and sticking, reverses or reaches an end stop are evaluated in one batch from the
+        precomputed sub-step recurrence (the same arithmetic as the sub-step loop, in matrix form); the others run
+        sub-step by sub-step.
         """
+        if self.engine == "native":
+            return self._step_native(drive_duty)
         p = self.params
         applied, saturated = self.applied_duty(drive_duty)
         new_voltage = p.driver.supply_v * applied / p.driver.full_scale_duty
@@ -704,13 +752,13 @@ class LensModel:
             trajectory, hits = self._tick_substeps(state, self._voltage_v, new_voltage, constant_force)
             self._end_stop_hits += hits
             self.substep_ticks += 1
-        self._x_m, self._v_m_per_s, self._i_a = trajectory[-1]
-        self._voltage_v = new_voltage
+        self._x_m[:], self._v_m_per_s[:], self._i_a[:] = trajectory[-1]
+        self._voltage_v[:] = new_voltage
         offsets = trajectory[1:, 0] / self._m_per_count
         psd_buffer = np.empty((self._n_sub + 1, 2))
         psd_buffer[0] = self._psd
         psd_buffer[1:] = self._lowpass_carry[:, None] * self._psd + self._lowpass_weights @ self._distort(offsets)
-        self._psd = psd_buffer[-1]
+        self._psd[:] = psd_buffer[-1]
         self._time_s += units.TICK_S
         self._tick += 1
         sensor = p.psd
@@ -722,8 +770,119 @@ class LensModel:
         counts = self._sample(psd_buffer, jitter_s)
         if self.record:
             self._rec_state.append(trajectory[1:])
-            self._rec_tick.append((np.array(drive_duty, dtype=np.int64), applied, counts, jitter_s, saturated))
+            self._rec_ticks.append((np.array(drive_duty, dtype=np.int64).reshape(1, 2), applied[None],
+                                    counts[None], np.array([jitter_s]), saturated[None]))
         return counts
+
+    def _integral_duty(self, drive_duty):
+        """The requested duty as int32 (2,), checked as :meth:`applied_duty` checks it and rounded as it rounds."""
+        duty = np.asarray(drive_duty, dtype=float)
+        if duty.shape != (2,):
+            raise ValueError(f"drive_duty must have shape (2,), got {duty.shape}")
+        if not np.all(np.isfinite(duty)):
+            raise ValueError("drive_duty must be finite")
+        # Anything beyond 4x full scale saturates alike; the bound keeps the value inside int32.
+        bound = 4.0 * float(self.params.driver.full_scale_duty)
+        return np.clip(np.rint(duty), -bound, bound).astype(np.int32)
+
+    def _new_records(self, n_ticks, with_firmware=False):
+        """Buffers for ``n_ticks`` ticks of native records and the ``Records`` structure pointing at them."""
+        arrays = {"sensor": np.empty((n_ticks, 2), dtype=np.int32)}
+        if self.record:
+            arrays.update(trajectory=np.empty((n_ticks * self._n_sub, 3, 2)),
+                          applied_duty=np.empty((n_ticks, 2)), saturated=np.empty((n_ticks, 2), dtype=np.uint8),
+                          jitter_s=np.empty(n_ticks))
+        if with_firmware:
+            arrays.update(drive=np.empty((n_ticks, 2), dtype=np.int32), trigger=np.empty(n_ticks, dtype=np.uint8),
+                          tx_end=np.empty(n_ticks, dtype=np.int64))
+        records = native_lens.Records(**{name: array.ctypes.data for name, array in arrays.items()})
+        return arrays, records
+
+    def _keep_records(self, arrays, drive, ticks):
+        """Append the first ``ticks`` ticks of native records to the trace; advance the clock."""
+        for _ in range(ticks):
+            self._time_s += units.TICK_S  # summed tick by tick, as step() sums it
+        self._tick += ticks
+        if not self.record:
+            return
+        self._rec_state.append(arrays["trajectory"][:ticks * self._n_sub])
+        self._rec_ticks.append((drive[:ticks].astype(np.int64), arrays["applied_duty"][:ticks],
+                                arrays["sensor"][:ticks].astype(np.int64), arrays["jitter_s"][:ticks],
+                                arrays["saturated"][:ticks].astype(bool)))
+
+    def _step_native(self, drive_duty):
+        duty = self._integral_duty(drive_duty).reshape(1, 2)
+        normals = self._rng.standard_normal(self._draws_per_tick)
+        if self.record:
+            arrays, records = self._new_records(1)
+        else:  # nothing is kept: one set of buffers serves every tick
+            if self._unrecorded_buffers is None:
+                self._unrecorded_buffers = self._new_records(1)
+            arrays, records = self._unrecorded_buffers
+        native_lens.lens_ticks(self._constants, self._state, self._end_stop_hits, duty, normals, records)
+        self._keep_records(arrays, duty, 1)
+        return arrays["sensor"][0].astype(np.int64)
+
+    def run_with_firmware(self, firmware, n_ticks, sensor_positions, *, stop_id=-1):
+        """Run up to ``n_ticks`` ticks of a host firmware and this lens in C, as one loop (native engine only).
+
+        Each tick is the firmware's tick on the sensor readings, then this model's tick on the drive it output,
+        then the firmware's transmission read, as :meth:`lensmotion.rig.Rig.step` does it tick by tick.
+
+        Parameters
+        ----------
+        firmware : lensmotion.firmware.Firmware
+            The controller (bytes for it delivered beforehand).
+        n_ticks : int
+            Most ticks to run (>= 1).
+        sensor_positions : array_like of int, shape (2,)
+            ADC readings the first firmware tick gets.
+        stop_id : int, optional
+            Stop after the first tick that transmitted anything but whole frames with this message id (the
+            telemetry id: stop on any reply); -1 (default) never stops early.
+
+        Returns
+        -------
+        ticks : int
+            Ticks run (1..n_ticks).
+        drive : ndarray of int64, shape (ticks, 2)
+            The firmware's duty of each tick.
+        trigger : ndarray of bool, shape (ticks,)
+            Its trigger output after each tick.
+        sensor : ndarray of int64, shape (2,)
+            The readings the next tick gets.
+        tx : bytes
+            What the firmware transmitted in these ticks.
+        tx_end : ndarray of int64, shape (ticks,)
+            ``len(tx)`` at the end of each tick (the last includes anything left in the firmware's buffer).
+
+        Raises
+        ------
+        ValueError
+            If this model's engine is not native or ``n_ticks`` < 1.
+        """
+        if self.engine != "native":
+            raise ValueError("run_with_firmware needs the native engine")
+        n_ticks = int(n_ticks)
+        if n_ticks < 1:
+            raise ValueError(f"n_ticks must be >= 1, got {n_ticks}")
+        sensor = np.array(sensor_positions, dtype=np.int32).reshape(2)
+        rng_state = self._rng.bit_generator.state
+        draws = self._rng.standard_normal(n_ticks * self._draws_per_tick)
+        tx = np.empty(max(1 << 16, 256 * n_ticks), dtype=np.uint8)
+        arrays, records = self._new_records(n_ticks, with_firmware=True)
+        ticks = native_lens.hil_ticks(self._constants, self._state, self._end_stop_hits,
+                                      firmware.native_entry_points(), n_ticks, sensor, draws, tx, stop_id, records)
+        if ticks < n_ticks:
+            # Give back the draws of the ticks not run, so the stream stays the one tick-by-tick stepping draws.
+            self._rng.bit_generator.state = rng_state
+            self._rng.standard_normal(ticks * self._draws_per_tick)
+        drive = arrays["drive"][:ticks].astype(np.int64)
+        self._keep_records(arrays, drive, ticks)
+        tx_end = arrays["tx_end"][:ticks].copy()
+        sent = tx[:tx_end[-1]].tobytes() + firmware.transmit()
+        tx_end[-1] = len(sent)
+        return ticks, drive, arrays["trigger"][:ticks].astype(bool), sensor.astype(np.int64), sent, tx_end
 
     def run(self, drive_duty):
         """Apply a whole open-loop duty sequence, one row per tick.
@@ -755,19 +914,23 @@ class LensModel:
             raise ValueError("this LensModel was made with record=False: it keeps no trace")
         states = np.concatenate(self._rec_state)
         n = states.shape[0]
-        ticks = self._rec_tick
-        m = len(ticks)
+        if self._rec_ticks:
+            drive, applied, sensor, jitter, saturated = (np.concatenate(column) for column in zip(*self._rec_ticks))
+        else:
+            drive, applied, sensor = np.empty((0, 2), dtype=np.int64), np.empty((0, 2)), np.empty((0, 2), dtype=np.int64)
+            jitter, saturated = np.empty(0), np.empty((0, 2), dtype=bool)
+        m = len(jitter)
         return LensTrace(
             times_s=np.arange(n) * self._dt_s,
             positions=self._centre + states[:, 0] / self._m_per_count,
             velocities_m_per_s=states[:, 1].copy(),
             currents_a=states[:, 2].copy(),
             tick_times_s=(np.arange(m) + 1) * units.TICK_S,
-            drive_duty=np.array([np.asarray(t[0]) for t in ticks], dtype=np.int64).reshape(m, 2),
-            applied_duty=np.array([t[1] for t in ticks], dtype=float).reshape(m, 2),
-            sensor_positions=np.array([t[2] for t in ticks], dtype=np.int64).reshape(m, 2),
-            sample_offsets_s=np.array([t[3] for t in ticks], dtype=float),
-            saturated=np.array([t[4] for t in ticks], dtype=bool).reshape(m, 2),
+            drive_duty=drive.astype(np.int64),
+            applied_duty=applied.astype(float),
+            sensor_positions=sensor.astype(np.int64),
+            sample_offsets_s=jitter.astype(float),
+            saturated=saturated.astype(bool),
             coulomb_friction_n=self.coulomb_friction_n.copy(),
             end_stop_hits=self._end_stop_hits.copy(),
         )

@@ -605,8 +605,22 @@ class FrameDecoder:
         #: Bytes skipped while hunting for a SYNC byte.
         self.skipped_bytes = 0
 
-    def feed(self, data):
-        """Add bytes; return the list of :class:`Frame` and :class:`FrameError` completed by them, in order."""
+    def feed(self, data, ends=None):
+        """Add bytes; return the list of :class:`Frame` and :class:`FrameError` completed by them, in order.
+
+        Parameters
+        ----------
+        data : bytes-like
+            The next bytes of the stream.
+        ends : list, optional
+            If given, for each event the offset in ``data`` just after its last byte is appended (the bytes
+            before it complete the event), so a caller can tell which of its reads each event came from.
+
+        Returns
+        -------
+        list of Frame or FrameError
+        """
+        carried = len(self._buffer)
         buffer = bytes(self._buffer) + bytes(data)
         events = []
         sync, min_len, max_len = _C["FRAME_SYNC"], _C["FRAME_MIN_BYTES"], _C["FRAME_MAX_BYTES"]
@@ -626,6 +640,8 @@ class FrameDecoder:
             if length > max_len or length < min_len:
                 events.append(FrameError("oversized" if length > max_len else "bad_length",
                                          buffer[position:position + 2]))
+                if ends is not None:
+                    ends.append(position + 2 - carried)
                 position += 1
                 continue
             if end - position < length:
@@ -634,10 +650,14 @@ class FrameDecoder:
             reason = _check_frame(candidate)
             if reason == "bad_crc":
                 events.append(FrameError(reason, candidate))
+                if ends is not None:
+                    ends.append(position + length - carried)
                 position += 1
                 continue
             position += length
             events.append(FrameError(reason, candidate) if reason else _frame_from_bytes(candidate))
+            if ends is not None:
+                ends.append(position - carried)
         self._buffer = bytearray(buffer[position:])
         return events
 
