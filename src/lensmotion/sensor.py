@@ -3,6 +3,7 @@
 Per pixel (theory reference 3.9 item 6)::
 
     e  = Poisson(QE * photons * (1 + PRNU)) + Poisson(D * T) + N(0, sigma_r^2)
+       (the two Poisson terms drawn as one, Poisson(QE * photons * (1 + PRNU) + D * T): the same distribution)
     e  = min(e, full_well)
     DN = clip(round(e / G + bias), 0, 2**bits - 1)
 
@@ -14,6 +15,7 @@ The closed-form mean and variance of a flat field (:func:`flat_field_dn_mean`,
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -101,6 +103,9 @@ class SensorParams:
 def prnu_pattern(shape, params=None):
     """The sensor's fixed photo-response pattern ``1 + PRNU``, float32, drawn from ``params.prnu_seed``.
 
+    One sensor has one pattern: the last one drawn is kept (read-only) and returned again for the same shape,
+    seed and sigma, so a series of captures draws it once (0.18 s at full size).
+
     Parameters
     ----------
     shape : tuple of int
@@ -115,11 +120,17 @@ def prnu_pattern(shape, params=None):
         Relative gain of each pixel, mean 1, standard deviation ``prnu_sigma``, never negative.
     """
     params = params or SensorParams()
-    generator = np.random.default_rng(params.prnu_seed)
-    pattern = generator.standard_normal(tuple(shape), dtype=np.float32)
-    pattern *= np.float32(params.prnu_sigma)
+    return _prnu_pattern(tuple(int(n) for n in shape), int(params.prnu_seed), float(params.prnu_sigma))
+
+
+@functools.lru_cache(maxsize=1)
+def _prnu_pattern(shape, seed, sigma):
+    generator = np.random.default_rng(seed)
+    pattern = generator.standard_normal(shape, dtype=np.float32)
+    pattern *= np.float32(sigma)
     pattern += np.float32(1.0)
     np.maximum(pattern, 0, out=pattern)
+    pattern.flags.writeable = False
     return pattern
 
 
@@ -188,9 +199,11 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=Non
         signal_e = photons[rows].astype(np.float64) * params.quantum_efficiency * prnu[rows]
         if np.any(signal_e < 0) or not np.all(np.isfinite(signal_e)):
             raise ValueError("photons must be finite and non-negative")
-        electrons = local.poisson(signal_e).astype(np.float64)
+        # Shot noise of the signal and of the dark current in one draw: a sum of independent Poisson variables is
+        # Poisson with the summed mean (one draw a pixel instead of two: the dark current's was half the time).
         if dark_e > 0:
-            electrons += local.poisson(dark_e, size=electrons.shape)
+            signal_e += dark_e
+        electrons = local.poisson(signal_e).astype(np.float64)
         if params.read_noise_e > 0:
             electrons += local.normal(0.0, params.read_noise_e, size=electrons.shape)
         out[rows] = electrons_to_dn(electrons, params)
