@@ -21,7 +21,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "lensmotion"))
 
 
 def pytest_sessionstart(session):
-    """With ``LENSMOTION_REQUIRE_NATIVE=1`` (set by ``make test``) a missing firmware library is an error.
+    """With ``LENSMOTION_REQUIRE_NATIVE=1`` (set by ``make test``) a missing firmware or lens model library is an error.
 
     The tests marked ``native`` skip when the library cannot be loaded, which suits a pure-Python checkout;
     the project's own test command must never pass by skipping them.
@@ -33,6 +33,11 @@ def pytest_sessionstart(session):
             firmware.load_library()
         except firmware.FirmwareUnavailableError as error:
             raise pytest.UsageError(f"LENSMOTION_REQUIRE_NATIVE=1 but the firmware library cannot be used: {error}")
+        from lensmotion import native_lens
+
+        if not native_lens.available():
+            raise pytest.UsageError("LENSMOTION_REQUIRE_NATIVE=1 but the native lens model library cannot be used: "
+                                    f"{native_lens.load_error()}")
 
 
 def pytest_collection_modifyitems(config, items):
