@@ -32,7 +32,9 @@ Cases (``--cases`` picks some):
 
 ``error`` is the max relative difference of lensmotion's result from a plain reference computed by another route:
 for RL, :func:`lensmotion.restoration.richardson_lucy_reference` (float64 ``fftconvolve``) on a 406x609 tile of the
-same case; for ``capture`` the background blur against ``fftconvolve``; for ``calibrate`` |N - 178| / 178; ``hil``
+same case (for the exponential-sum engine it includes the approximation, whose bounded relative tap error the note
+gives); for ``rl_time_to_psnr`` the structured PSF's bounded approximation error (the exponential sum's largest
+relative tap error; none for FFTs); for ``capture`` the background blur against ``fftconvolve``; for ``calibrate`` |N - 178| / 178; ``hil``
 rows have none. Peak memory is traced with tracemalloc around a separate lensmotion run (numpy registers its
 buffers; ``hil_batch`` reports the largest worker's peak resident set, VmHWM, instead).
 
@@ -136,6 +138,8 @@ def rl_case(name, shape, kernel, repeat, *, psf_tolerance=0.0):
     tile_result = deconvolve(tile, kernel, num_iter=ITERATIONS, psf_tolerance=psf_tolerance).image
     error = relative_difference(tile_result, richardson_lucy_reference(tile, kernel, ITERATIONS))
     note = f"engine {result.parameters['engine']}: {result.parameters['engine_reason']}"
+    if result.parameters["engine"] == "exponentials":
+        note += f"; {(ours_s / ITERATIONS) * 1e3:.1f} ms per iteration with set-up"
     return {"case": name, "lensmotion_s": ours_s, "baseline_s": baseline_s, "baseline": "skimage richardson_lucy",
             "peak_memory_mb": traced_peak_mb(ours), "error": error, "note": note}
 
@@ -151,7 +155,7 @@ def rl_time_to_psnr_case(shape, repeat):
     import scipy.signal
     from skimage.restoration import richardson_lucy as skimage_rl
 
-    from lensmotion.restoration import richardson_lucy
+    from lensmotion.restoration import deconvolve, richardson_lucy
 
     kernel = sqrt_kernel(PSF_LENGTH_PX + 1)
     truth = texture(shape, seed=2).astype(np.float64)
@@ -173,11 +177,14 @@ def rl_time_to_psnr_case(shape, repeat):
         if reached >= target_db:
             break
     ours_s, _ = median_time(lambda: accelerated(iterations), repeat)
+    parameters = deconvolve(image[:8], kernel, num_iter=1, accelerate=True, boundary="zero").parameters
     note = (f"{iterations} accelerated iterations reach {reached:.2f} dB, 100 plain RL iterations of the same "
-            f"(zero-boundary) model {target_db:.2f} dB, scikit-image's 100 {skimage_db:.2f} dB (interior PSNR)")
+            f"(zero-boundary) model {target_db:.2f} dB, scikit-image's 100 {skimage_db:.2f} dB (interior PSNR); "
+            f"{ours_s / iterations * 1e3:.1f} ms per iteration with set-up; engine {parameters['engine']}: "
+            f"{parameters['engine_reason']}")
     return {"case": "rl_time_to_psnr", "lensmotion_s": ours_s, "baseline_s": baseline_s,
             "baseline": "skimage richardson_lucy, 100 iterations", "peak_memory_mb": traced_peak_mb(
-                lambda: accelerated(iterations)), "error": None, "note": note}
+                lambda: accelerated(iterations)), "error": parameters["psf_error"], "note": note}
 
 
 def capture_case(shape, repeat):

@@ -9,7 +9,7 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 
-add_library(lensrl SHARED src/lensrl.c)
+add_library(lensrl SHARED src/lensrl.c src/lensexp.c)
 target_include_directories(lensrl PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 set_target_properties(lensrl PROPERTIES C_VISIBILITY_PRESET default)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")

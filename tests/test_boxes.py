@@ -170,6 +170,8 @@ def test_auto_engine_takes_rectangles_only_where_they_are_cheap():
     assert choose_engine(np.ones((15, 15)))[0] == "boxes"
     assert choose_engine(np.ones((1, 178)))[0] == "boxes"
     name, _, reason = choose_engine(1 / np.sqrt(np.arange(1, 179)))
+    assert name == "exponentials" and "178 rectangles" in reason  # too many rectangles; smooth: exponentials
+    name, _, reason = choose_engine(np.random.default_rng(0).random(178) + 0.1)
     assert name == "fft" and "178 rectangles" in reason
     assert choose_engine(np.ones((15, 15)), boundary="reflect")[0] == "fft"
     assert choose_engine(np.ones((15, 15)), dtype=np.float64)[0] == "fft"

@@ -1,4 +1,5 @@
-/* lensrl: Richardson-Lucy steps for blur kernels that are sums of weighted rectangles, by running sums. */
+/* lensrl: Richardson-Lucy steps for blur kernels that are sums of weighted rectangles (running sums) or, in 1D, of
+ * truncated exponentials (recursive filters). */
 #ifndef LENSRL_H
 #define LENSRL_H
 
@@ -9,7 +10,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature below changes; the Python binding refuses a library of another version. */
-#define LENSRL_ABI_VERSION 2
+#define LENSRL_ABI_VERSION 3
 
 /* What lensrl_box_step writes once the blurred row b = sum_r w_r * box_r(in) is known. */
 enum lensrl_mode {
@@ -65,6 +66,37 @@ int32_t lensrl_finish_rows(int32_t mode, const float *blurred, int64_t blurred_p
                            int64_t norm_pitch, const float *factor, float *gradient, int64_t aux_pitch, int32_t rows,
                            int32_t cols, int32_t row_start, int32_t row_stop, const int32_t *region, float eps,
                            int32_t sums_change, double *sums);
+
+/* Most terms of an exponential-sum filter (lensrl_exp_blur, lensrl_exp_step). */
+#define LENSRL_EXP_MAX_TERMS 16
+
+/*
+ * Rows of a 1D blur by the taps h[i] = sum_k weights[k] * rates[k]^i, 0 <= i < length (0 < rates[k] < 1), centred as
+ * scipy.signal.convolve(mode='same'): out[y][n] = sum_i h[i] in[y][n + centre - i] (adjoint 0) or
+ * sum_i h[i] in[y][n - centre + i] (adjoint nonzero, the transpose), in taken as 0 outside [0, cols). Each term is a
+ * first-order recursion with its exact truncation at length (a float64 state), so a pixel costs O(n_terms) whatever
+ * the length. rows x cols float32 planes with the given pitches; in and out must not overlap. Returns LENSRL_OK or a
+ * negative error.
+ */
+int32_t lensrl_exp_blur(int32_t adjoint, const float *in, int64_t in_pitch, float *out, int64_t out_pitch,
+                        int32_t rows, int32_t cols, int32_t n_terms, const double *rates, const double *weights,
+                        int32_t length, int32_t centre);
+
+/*
+ * One Richardson-Lucy iteration over the rows [row_start, row_stop) of a 1D problem (every row its own problem) with
+ * the exponential-sum blur of lensrl_exp_blur, fused row block by row block: with previous, the Biggs-Andrews
+ * extrapolation by alpha (lensrl_extrapolate); then b = H x from the estimate on its support columns
+ * [support[0], support[1]) (zero elsewhere), the ratio data / max(b, eps) on the data region (the chi-square into
+ * sums[4] with inverse_variance), H^T(ratio) on the support, and the update of the estimate in place with the sums
+ * of LENSRL_UPDATE (inverse_norm, factor, gradient, sums_change as in lensrl_box_step). region = (row0, row1, col0,
+ * col1); data, inverse_variance, factor and gradient share aux_pitch; previous has the estimate's pitch.
+ */
+int32_t lensrl_exp_step(float *estimate, int64_t estimate_pitch, float *previous, float alpha, const float *data,
+                        const float *inverse_variance, const float *inverse_norm, int64_t norm_pitch,
+                        const float *factor, float *gradient, int64_t aux_pitch, int32_t rows, int32_t cols,
+                        int32_t row_start, int32_t row_stop, int32_t n_terms, const double *rates,
+                        const double *weights, int32_t length, int32_t centre, const int32_t *region,
+                        const int32_t *support, float eps, int32_t sums_change, double *sums);
 
 /* Biggs-Andrews extrapolation of count values: x <- max(x + alpha (x - previous), 0), previous <- old x. */
 void lensrl_extrapolate(float *estimate, float *previous, int64_t count, float alpha);

@@ -1,4 +1,5 @@
-"""ctypes binding of the native Richardson-Lucy kernels (native/src/lensrl.c): rectangle-sum blurs by running sums.
+"""ctypes binding of the native Richardson-Lucy kernels: rectangle-sum blurs by running sums (native/src/lensrl.c)
+and 1D blurs by sums of truncated exponentials, recursive filters (native/src/lensexp.c).
 
 The library is found through ``$LENSMOTION_RL_LIB`` (a path), else the copy installed in the package. Where it is
 missing, :func:`available` is False and :mod:`lensmotion.restoration` uses its FFT path; ``LENSMOTION_REQUIRE_NATIVE=1``
@@ -14,11 +15,13 @@ import numpy as np
 
 from lensmotion import native_library
 
-__all__ = ["ABI_VERSION", "NativeUnavailableError", "available", "box_step", "finish_rows", "extrapolate", "BLUR",
-           "RATIO", "UPDATE"]
+__all__ = ["ABI_VERSION", "MAX_TERMS", "NativeUnavailableError", "available", "box_step", "finish_rows", "extrapolate",
+           "exp_blur", "exp_step", "BLUR", "RATIO", "UPDATE"]
 
 #: The ABI this binding speaks (``LENSRL_ABI_VERSION`` in native/include/lensrl.h).
-ABI_VERSION = 2
+ABI_VERSION = 3
+#: Most terms of an exponential-sum filter (``LENSRL_EXP_MAX_TERMS``).
+MAX_TERMS = 16
 #: Modes of :func:`box_step` (``enum lensrl_mode``).
 BLUR, RATIO, UPDATE = 0, 1, 2
 _ERRORS = {-1: "bad argument", -2: "out of memory"}
@@ -63,6 +66,11 @@ def _load():
     lib.lensrl_finish_rows.restype = i32
     lib.lensrl_finish_rows.argtypes = [i32, p, i64, p, i64, p, p, p, i64, p, p, i64, i32, i32, i32, i32, p,
                                        ctypes.c_float, i32, p]
+    lib.lensrl_exp_blur.restype = i32
+    lib.lensrl_exp_blur.argtypes = [i32, p, i64, p, i64, i32, i32, i32, p, p, i32, i32]
+    lib.lensrl_exp_step.restype = i32
+    lib.lensrl_exp_step.argtypes = [p, i64, p, ctypes.c_float, p, p, p, i64, p, p, i64, i32, i32, i32, i32, i32, p,
+                                    p, i32, i32, p, p, ctypes.c_float, i32, p]
     lib.lensrl_extrapolate.restype = None
     lib.lensrl_extrapolate.argtypes = [p, p, i64, ctypes.c_float]
     _LIBRARY = lib
@@ -193,3 +201,122 @@ def extrapolate(estimate, previous, alpha):
     if estimate.shape != previous.shape or not (estimate.flags.c_contiguous and previous.flags.c_contiguous):
         raise TypeError("estimate and previous must be C-contiguous arrays of one shape")
     lib.lensrl_extrapolate(_pointer(estimate), _pointer(previous), estimate.size, float(alpha))
+
+
+def _terms(rates, weights, length, centre):
+    """The filter arguments of the exponential kernels, checked: (count, rates, weights) as float64 arrays."""
+    rates = np.ascontiguousarray(rates, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if rates.ndim != 1 or rates.shape != weights.shape or not 1 <= rates.size <= MAX_TERMS:
+        raise ValueError(f"rates and weights must be two 1D arrays of one length in [1, {MAX_TERMS}], got shapes "
+                         f"{rates.shape} and {weights.shape}")
+    if not np.all((rates > 0) & (rates < 1)) or not np.all(np.isfinite(weights)):
+        raise ValueError("rates must lie in (0, 1) and weights be finite")
+    if not (int(length) >= 1 and 0 <= int(centre) < int(length)):
+        raise ValueError(f"need length >= 1 and 0 <= centre < length, got length {length}, centre {centre}")
+    return rates.size, rates, weights
+
+
+def exp_blur(source, out, rates, weights, length, centre, *, adjoint=False):
+    """Blur the rows of a float32 plane by ``h[i] = sum_k weights[k] rates[k]**i``, ``0 <= i < length``.
+
+    ``out[y, n] = sum_i h[i] source[y, n + centre - i]`` (``scipy.signal.convolve(row, h, 'same')`` for ``centre =
+    (length - 1) // 2``), or with ``adjoint`` the transpose ``sum_i h[i] source[y, n - centre + i]``; the source is 0
+    outside the plane. O(K) operations a pixel (float64 state), whatever the length.
+
+    Parameters
+    ----------
+    source, out : (M, N) float32 ndarray
+        Input and output planes (rows of unit stride, not overlapping).
+    rates, weights : (K,) array_like
+        The terms, ``0 < rates < 1``, ``1 <= K <=`` :data:`MAX_TERMS`.
+    length : int
+        Taps ``L`` (each exponential is cut off after ``L`` taps, exactly).
+    centre : int
+        The tap at the origin, ``0 <= centre < length``.
+    adjoint : bool, optional
+        The correlation (``H^T``) instead of the convolution.
+    """
+    lib = _load()
+    count, rates, weights = _terms(rates, weights, length, centre)
+    if source.ndim != 2 or out.shape != source.shape:
+        raise ValueError(f"source and out must be 2D planes of one shape, got {source.shape} and {out.shape}")
+    status = lib.lensrl_exp_blur(int(bool(adjoint)), _pointer(source), _pitch(source), _pointer(out), _pitch(out),
+                                 source.shape[0], source.shape[1], count, rates.ctypes.data, weights.ctypes.data,
+                                 int(length), int(centre))
+    if status != 0:
+        raise ValueError(f"native exponential blur refused its arguments: {_ERRORS.get(status, status)}")
+
+
+def exp_step(estimate, data, rates, weights, length, centre, *, rows=None, region, support, previous=None, alpha=0.0,
+             inverse_variance=None, inverse_norm=None, factor=None, gradient=None, eps=1e-12, sums_change=False,
+             sums=None):
+    """One fused Richardson-Lucy iteration over ``rows`` of a 1D problem with the exponential-sum blur.
+
+    Row block by row block (4 rows): the Biggs-Andrews extrapolation (with ``previous``), ``b = H x``, the ratio
+    ``data / max(b, eps)`` on the data region, ``H^T(ratio)`` and the update ``x <- max(x H^T(ratio) / H^T 1 *
+    factor, 0)`` with the sums of :func:`box_step`'s :data:`UPDATE` (and the chi-square in ``sums[4]``).
+
+    Parameters
+    ----------
+    estimate : (M, N) float32 ndarray
+        The estimate, updated in place.
+    data : (M, N) float32 ndarray
+        The observed rows on the same grid.
+    rates, weights, length, centre
+        The blur, as in :func:`exp_blur`.
+    rows : (int, int), optional
+        Rows ``[start, stop)`` (default all).
+    region : (int, int, int, int)
+        Data region ``(row0, row1, col0, col1)``.
+    support : (int, int)
+        Columns ``[col0, col1)`` outside which the estimate is 0 (and stays so).
+    previous : (M, N) float32 ndarray, optional
+        The previous estimate, for the extrapolation by ``alpha`` (replaced by the estimate before it moves).
+    alpha : float
+        Extrapolation factor.
+    inverse_variance, factor, gradient : (M, N) float32 ndarray, optional
+        As in :func:`box_step` (the pitch of ``data``).
+    inverse_norm : (M, N) or (N,) float32 ndarray, optional
+        ``1 / H^T 1``.
+    eps : float
+        Floor of the blurred estimate in the ratio.
+    sums_change : bool
+        Accumulate the relative-change sums over the region.
+    sums : (5,) float64 ndarray, optional
+        Accumulator (a new one is made if omitted).
+
+    Returns
+    -------
+    (5,) float64 ndarray
+        ``sums``.
+    """
+    lib = _load()
+    count, rates, weights = _terms(rates, weights, length, centre)
+    m, n = estimate.shape
+    for name, plane in (("data", data), ("previous", previous), ("inverse_variance", inverse_variance),
+                        ("factor", factor), ("gradient", gradient)):
+        if plane is not None and plane.shape != (m, n):
+            raise ValueError(f"{name} has shape {plane.shape}, the estimate {estimate.shape}")
+    if previous is not None and _pitch(previous) != _pitch(estimate):
+        raise ValueError("previous must have the estimate's row pitch")
+    pitches = {_pitch(a) for a in (data, inverse_variance, factor, gradient) if a is not None}
+    if len(pitches) != 1:
+        raise ValueError("data, inverse_variance, factor and gradient must share one row pitch")
+    start, stop = (0, m) if rows is None else rows
+    region = np.asarray(region, dtype=np.int32)
+    support = np.asarray(support, dtype=np.int32)
+    if region.shape != (4,) or support.shape != (2,):
+        raise ValueError("region must be 4 integers and support 2")
+    sums = np.zeros(5) if sums is None else sums
+    if sums.shape != (5,) or sums.dtype != np.float64:
+        raise TypeError("sums must be a float64 array of 5 entries")
+    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
+    status = lib.lensrl_exp_step(
+        _pointer(estimate), _pitch(estimate), _pointer(previous), float(alpha), _pointer(data),
+        _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient),
+        pitches.pop(), m, n, int(start), int(stop), count, rates.ctypes.data, weights.ctypes.data, int(length),
+        int(centre), region.ctypes.data, support.ctypes.data, float(eps), int(bool(sums_change)), sums.ctypes.data)
+    if status != 0:
+        raise ValueError(f"native exponential step refused its arguments: {_ERRORS.get(status, status)}")
+    return sums

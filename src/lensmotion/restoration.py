@@ -37,6 +37,12 @@ full-sensor captures need:
   them in a few reads per pixel whatever their size, fused with the ratio and the update of each iteration.
   Exact by default; ``psf_tolerance`` admits an approximation whose L1 error is bounded and reported.
 
+* **Recursive filters for smooth 1D PSFs** (``engine='exponentials'``, chosen by ``'auto'`` where it fits): a PSF that
+  is a smooth function of the tap index, such as 1/sqrt, is written as a sum of K truncated exponentials
+  (:mod:`lensmotion.expsum`), each an exact first-order recursion, so that a blur costs O(K) a pixel whatever the
+  length (native/src/lensexp.c), one fused native call per row band and iteration. The fit's largest relative tap
+  error bounds the blur's relative error pixel by pixel and is reported.
+
 Dtype policy (as scikit-image's ``_supported_float_type``): float16 and float32 images are processed
 and returned as float32, float64 as float64, integer and boolean images as float64. The PSF is cast
 to the image's working type.
@@ -58,9 +64,10 @@ except ImportError:  # pragma: no cover - exercised only where ducc0 is not inst
 import scipy.fft
 
 from lensmotion import boxes as _boxes
+from lensmotion import expsum as _expsum
 from lensmotion import native_rl
 
-__all__ = ["BOUNDARIES", "DEFAULT_DISCREPANCY", "ENGINES", "METHODS", "STOPS", "NoiseModel", "Restoration",
+__all__ = ["BOUNDARIES", "DEFAULT_DISCREPANCY", "ENGINES", "EXPONENTIAL_TOLERANCE", "METHODS", "STOPS", "NoiseModel", "Restoration",
            "choose_engine", "deconvolve", "fft_length", "richardson_lucy", "richardson_lucy_reference",
            "richardson_lucy_tv", "wiener", "working_dtype"]
 
@@ -77,8 +84,19 @@ STOPS = ("iterations", "discrepancy")
 #: bar scene (sparse, sharp edges) the peak lies lower (0.42-0.61) and 0.65 stopped 0.04-1.0 dB short
 #: (docs/performance.md).
 DEFAULT_DISCREPANCY = 0.65
-#: How the blur is evaluated: chosen per problem, FFTs, or running sums over the PSF's rectangles (native).
-ENGINES = ("auto", "fft", "boxes")
+#: How the blur is evaluated: chosen per problem, FFTs, running sums over the PSF's rectangles (native), or
+#: recursive filters of a sum of truncated exponentials (native, 1D).
+ENGINES = ("auto", "fft", "boxes", "exponentials")
+#: Largest relative tap error ``max_i |h~_i - h_i| / h_i`` at which ``engine='auto'`` takes an exponential sum (the
+#: blur of a non-negative image is then within this relative error pixel by pixel; the float32 FFT path's RL result
+#: differs from the float64 reference by about 1e-5 on the suite's tile).
+EXPONENTIAL_TOLERANCE = _expsum.DEFAULT_TOLERANCE
+#: Most terms for which ``'auto'`` prefers the exponentials to FFTs. Measured on the 2-core development machine at
+#: 3248x4872 (float32, 2 threads, ms per iteration): 8 terms took about 43 ms, the FFT path 61-125 ms; each term
+#: costs about 5 ms (two recursions of 2-3 multiply-adds a pixel).
+_EXP_TERM_LIMIT = 12
+#: PSF lengths for which ``'auto'`` tries the fit (a fit of a longer PSF takes seconds; a short one is cheap by FFT).
+_EXP_AUTO_LENGTHS = (16, 512)
 #: Largest running-sum cost (reads per pixel per blur, :meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) for which
 #: ``engine='auto'`` prefers the rectangles to FFTs, for 1D and 2D PSFs. Measured on the 2-core development machine
 #: at 3248x4872 (float32, 2 threads, ms per iteration): the running sums took 33 ms at cost 5, and about 2.3 ms (1D)
@@ -264,7 +282,7 @@ class _Problem:
     """
 
     def __init__(self, stack, psf_grid_axes, psf, boundary, flux_preserving, float_type, workers, initial,
-                 box_kernel=None, noise=None):
+                 box_kernel=None, noise=None, exp_sum=None):
         self.boundary = boundary
         self.axes = psf_grid_axes
         self.float_type = float_type
@@ -275,10 +293,13 @@ class _Problem:
         self.workers = workers
         self.fft = _Fft(self.grid_shape, 1 if self.one_d else workers)
         self.box_kernel = box_kernel
+        self.exp_sum = exp_sum
         self.ratio = None
         self.native_pointwise = box_kernel is None and float_type == np.float32 and native_rl.available()
 
-        if box_kernel is None:
+        if exp_sum is not None:
+            self.exp_centre = self.axes[0].centre
+        elif box_kernel is None:
             kernel = _kernel_on_grid(psf, self.axes, float_type)
             transfer = self._transform(kernel)
             self.transfer = transfer
@@ -332,6 +353,11 @@ class _Problem:
         """``H^T 1_D``: how much of each grid pixel's light lands on observed pixels (working precision)."""
         indicator = np.zeros(self.grid_shape, dtype=self.float_type)
         indicator[self.data_region] = 1
+        if self.exp_sum is not None:
+            out = np.empty_like(indicator)
+            native_rl.exp_blur(indicator.reshape(1, -1), out.reshape(1, -1), self.exp_sum.rates, self.exp_sum.weights,
+                               self.exp_sum.length, self.exp_centre, adjoint=True)
+            return out
         if self.box_kernel is not None:
             plane = indicator.reshape(1, -1) if self.one_d else indicator
             out = np.empty_like(plane)
@@ -528,7 +554,8 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None, discr
     """
     if accelerate:
         problem.enable_acceleration()
-    groups = problem.blocks() if problem.box_kernel is None else [None] * problem.workers
+    native_engine = problem.box_kernel is not None or problem.exp_sum is not None
+    groups = [None] * problem.workers if native_engine else problem.blocks()
     want_change = tol is not None
     alpha = 0.0
     relative_change = None
@@ -538,7 +565,9 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None, discr
     try:
         for iteration in range(num_iter):
             regularized = _tv_factor(problem, tv_weight) if tv_weight else None
-            if problem.box_kernel is not None:
+            if problem.exp_sum is not None:
+                sums = _exp_iteration(problem, alpha, want_change, regularized, pool)
+            elif problem.box_kernel is not None:
                 sums = _box_iteration(problem, alpha, want_change, regularized, pool)
             elif pool is None:
                 sums = _run_worker(problem, groups[0], alpha, want_change, regularized)
@@ -621,6 +650,34 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
     sums = run(update_pass)
     sums[4] = fit[4]
     return sums
+
+
+def _exp_iteration(problem, alpha, want_change, regularized, pool):
+    """One (accelerated) Richardson-Lucy iteration with the native exponential-sum blur; return the sums.
+
+    One fused native call per row band (two per thread): the extrapolation, ``H x``, the ratio, ``H^T(ratio)`` and
+    the update with its sums, 4 rows at a time (:func:`lensmotion.native_rl.exp_step`).
+    """
+    rows = problem.estimate.shape[0]
+    region = problem.native_region(rows)
+    support = problem.axes[0].support
+    terms = problem.exp_sum
+    count = max(1, min(rows, 2 * problem.workers))
+    edges = np.linspace(0, rows, count + 1).round().astype(int)
+
+    def step(start, stop):
+        return native_rl.exp_step(
+            problem.estimate, problem.data, terms.rates, terms.weights, terms.length, problem.exp_centre,
+            rows=(int(start), int(stop)), region=region, support=support, previous=problem.previous, alpha=alpha,
+            inverse_variance=problem.inverse_variance, inverse_norm=problem.inverse_norm, factor=regularized,
+            gradient=problem.gradient, eps=_DIVISION_EPS, sums_change=want_change)
+
+    bands = [(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    if pool is None:
+        results = [step(a, b) for a, b in bands]
+    else:
+        results = [f.result() for f in [pool.submit(step, a, b) for a, b in bands]]
+    return sum(results[1:], results[0])
 
 
 def _tv_factor(problem, weight):
@@ -736,33 +793,36 @@ class NoiseModel:
 
 
 def choose_engine(psf, *, boundary="valid", dtype=np.float32, engine="auto", psf_tolerance=0.0):
-    """Say how Richardson-Lucy will blur with ``psf``: by FFTs, or by running sums over its rectangles.
+    """Say how Richardson-Lucy will blur with ``psf``: by FFTs, running sums over rectangles, or exponentials.
 
     Parameters
     ----------
     psf : (L,), (1, L), (L, 1) or (K, L) array_like
         The PSF (normalised or not).
     boundary : str
-        Boundary model; the running sums serve ``'valid'`` and ``'zero'`` (the masked models, where the blur is
+        Boundary model; the native engines serve ``'valid'`` and ``'zero'`` (the masked models, where the blur is
         not circular).
     dtype : numpy dtype
-        Image dtype; the native kernel works in float32 (float16/float32 images).
-    engine : {'auto', 'fft', 'boxes'}
+        Image dtype; the native kernels work in float32 (float16/float32 images).
+    engine : {'auto', 'fft', 'boxes', 'exponentials'}
         ``'auto'`` takes the rectangles where the native library is present, the model and dtype allow it and the
-        running-sum cost (:meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) is below the FFT's; ``'boxes'``
-        insists (and raises with the reason where it cannot); ``'fft'`` never uses them.
+        running-sum cost (:meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) is below the FFT's; else, for a 1D PSF
+        of 16 to 512 taps, a sum of at most 12 truncated exponentials whose largest relative tap error is within
+        :data:`EXPONENTIAL_TOLERANCE` (:func:`lensmotion.expsum.fit`); else FFTs. ``'boxes'`` and
+        ``'exponentials'`` insist (and raise with the reason where they cannot serve); ``'fft'`` never uses them.
     psf_tolerance : float
-        Relative L1 error allowed in writing the PSF as rectangles (default 0: exact).
+        Relative L1 error allowed in writing the PSF as rectangles (default 0: exact); for ``'exponentials'``, a
+        positive value is the bound on the largest relative tap error instead of :data:`EXPONENTIAL_TOLERANCE`.
 
     Returns
     -------
-    (str, BoxKernel or None, str)
-        ``('boxes', kernel, reason)`` or ``('fft', None, reason)``.
+    (str, BoxKernel or ExponentialSum or None, str)
+        ``('boxes', kernel, reason)``, ``('exponentials', terms, reason)`` or ``('fft', None, reason)``.
 
     Raises
     ------
     ValueError
-        For ``engine='boxes'`` where the running sums cannot serve, or an unknown engine.
+        For ``engine='boxes'`` or ``'exponentials'`` where it cannot serve, or an unknown engine.
     """
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
@@ -777,31 +837,60 @@ def choose_engine(psf, *, boundary="valid", dtype=np.float32, engine="auto", psf
         kernel = kernel.reshape(1, -1)
     reasons = []
     if boundary not in ("valid", "zero"):
-        reasons.append(f"boundary {boundary!r} is circular on the FFT grid (running sums serve 'valid' and 'zero')")
+        reasons.append(f"boundary {boundary!r} is circular on the FFT grid (the native engines serve 'valid' and "
+                       f"'zero')")
     if working_dtype(dtype) != np.float32:
-        reasons.append(f"the native kernel works in float32, the image is processed in {working_dtype(dtype)}")
+        reasons.append(f"the native kernels work in float32, the image is processed in {working_dtype(dtype)}")
+    if engine == "exponentials" and not one_d:
+        reasons.append(f"exponential sums serve 1D PSFs, this one is {kernel.shape[0]}x{kernel.shape[1]}")
     if not reasons and not native_rl.available():
         reasons.append("the native library is not installed")
     if reasons:
-        if engine == "boxes":
-            raise ValueError("engine='boxes' cannot serve this problem: " + "; ".join(reasons))
+        if engine != "auto":
+            raise ValueError(f"engine={engine!r} cannot serve this problem: " + "; ".join(reasons))
         return "fft", None, "; ".join(reasons)
-    box_kernel = _boxes.decompose(kernel / kernel.sum(), tolerance=psf_tolerance)
+    normalised = kernel / kernel.sum()
+    if engine == "exponentials":
+        terms, summary = _fit_exponentials(normalised, psf_tolerance or EXPONENTIAL_TOLERANCE)
+        if terms is None:
+            raise ValueError("engine='exponentials' cannot serve this problem: " + summary)
+        return "exponentials", terms, summary
+    box_kernel = _boxes.decompose(normalised, tolerance=psf_tolerance)
     cost = box_kernel.cost_per_pixel()
     limit = _BOX_COST_LIMIT[1 if one_d else 2]
     summary = (f"{len(box_kernel.weights)} rectangles, {cost:g} reads per pixel, L1 error "
                f"{box_kernel.relative_error:.2%}")
-    if engine == "auto" and cost > limit:
-        return "fft", None, f"{summary}: more than the FFT's {limit:g}"
-    return "boxes", box_kernel, summary
+    if engine == "boxes" or cost <= limit:
+        return "boxes", box_kernel, summary
+    summary = f"{summary}: more than the FFT's {limit:g}"
+    if not one_d or not _EXP_AUTO_LENGTHS[0] <= kernel.shape[1] <= _EXP_AUTO_LENGTHS[1]:
+        return "fft", None, summary
+    terms, fitted = _fit_exponentials(normalised, EXPONENTIAL_TOLERANCE)
+    if terms is None:
+        return "fft", None, f"{summary}; {fitted}"
+    if terms.terms > _EXP_TERM_LIMIT:
+        return "fft", None, f"{summary}; {fitted}: more than the FFT's {_EXP_TERM_LIMIT}"
+    return "exponentials", terms, f"{summary}; {fitted}"
+
+
+def _fit_exponentials(kernel, tolerance):
+    """``(ExponentialSum, summary)`` of a normalised 1D kernel, or ``(None, why not)``."""
+    try:
+        terms = _expsum.fit(kernel.ravel(), tolerance=tolerance)
+    except ValueError as error:
+        return None, str(error)
+    return terms, (f"{terms.terms} truncated exponentials, relative tap error {terms.relative_error:.2e} "
+                   f"(bound {tolerance:g})")
 
 
 def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="auto", psf_tolerance=0.0, noise=None):
     """Build the problem for the fast 1D path or the 2D path; return (problem, finish) with finish(out)."""
     image, float_type = _check_image(image)
     psf = _check_psf(psf, float_type, flux_preserving)
-    chosen, box_kernel, reason = choose_engine(psf, boundary=boundary, dtype=float_type, engine=engine,
+    chosen, structured, reason = choose_engine(psf, boundary=boundary, dtype=float_type, engine=engine,
                                                psf_tolerance=psf_tolerance)
+    box_kernel = structured if chosen == "boxes" else None
+    exp_sum = structured if chosen == "exponentials" else None
     planes = image if image.ndim == 3 else image[np.newaxis]
     if psf.shape[0] > planes.shape[1] or psf.shape[1] > planes.shape[2]:
         raise ValueError(f"psf shape {psf.shape} is larger than the image plane {planes.shape[1:]}")
@@ -815,7 +904,7 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="au
         stack = np.ascontiguousarray(oriented).reshape(count * rows, cols)
         axis = _Axis(cols, kernel.size, boundary)
         problem = _Problem(stack, [axis], kernel, boundary, flux_preserving, float_type, workers, initial,
-                           box_kernel=box_kernel, noise=noise)
+                           box_kernel=box_kernel, noise=noise, exp_sum=exp_sum)
 
         def to_planes(array):
             shaped = array.reshape(count, rows, -1)
@@ -841,7 +930,7 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="au
         def finish(stacked):
             result = np.ascontiguousarray(stacked[(slice(None),) + problem.data_region])
             return result[0] if squeeze else result
-    problem.engine = (chosen, reason, None if box_kernel is None else box_kernel.relative_error)
+    problem.engine = (chosen, reason, None if structured is None else structured.relative_error)
     return problem, finish
 
 
@@ -892,12 +981,15 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
         Threads (default: the CPU count, at most 8).
     progress : callable, optional
         Called as ``progress(iteration, num_iter)`` after every iteration.
-    engine : {'auto', 'fft', 'boxes'}, optional
+    engine : {'auto', 'fft', 'boxes', 'exponentials'}, optional
         How the blur is evaluated (:func:`choose_engine`): ``'auto'`` (default) uses the native running sums where
-        the PSF is a few rectangles (a box, a '+', a path of constant-velocity segments) and FFTs otherwise.
+        the PSF is a few rectangles (a box, a '+', a path of constant-velocity segments), native recursive filters
+        where a 1D PSF is a smooth function of the tap index (such as 1/sqrt; a sum of truncated exponentials within
+        :data:`EXPONENTIAL_TOLERANCE`) and FFTs otherwise.
     psf_tolerance : float, optional
-        Relative L1 error allowed in writing the PSF as rectangles (default 0, exact); the achieved error is in
-        :class:`Restoration` ``parameters['psf_error']``.
+        Relative L1 error allowed in writing the PSF as rectangles (default 0, exact); with
+        ``engine='exponentials'``, the bound on the largest relative tap error (0: :data:`EXPONENTIAL_TOLERANCE`). The
+        achieved error is in :class:`Restoration` ``parameters['psf_error']``.
     stop : {'iterations', 'discrepancy'}, optional
         ``'iterations'`` (default) runs ``num_iter`` (or until ``tol``); ``'discrepancy'`` also stops after the first
         iteration whose estimate ``x`` fits the data to within the noise, ``sum((y - H x)^2 / var(y)) / M <=
@@ -1174,7 +1266,8 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
         ``progress(iteration, num_iter)`` after every iteration ('rl', 'tv').
     engine, psf_tolerance : optional
         Blur evaluation of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters`` records the engine used, why,
-        and the PSF's L1 error in rectangles.
+        and the PSF's approximation error (``psf_error``: the L1 error in rectangles, or the exponential sum's
+        largest relative tap error).
     stop, noise, discrepancy : optional
         Stopping rule of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters['discrepancy']`` is the last
         ``chi^2 / M`` when it is ``'discrepancy'``.

@@ -1,0 +1,205 @@
+"""Exponential-sum PSFs: the fit against 1/sqrt, the native recursive blur against scipy, and RL with the engine."""
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from lensmotion import expsum, native_rl, restoration
+from lensmotion.psf import sqrt_psf
+from lensmotion.restoration import NoiseModel, choose_engine, deconvolve, richardson_lucy_reference
+
+needs_native = pytest.mark.skipif(not native_rl.available(), reason="native library liblensrl not built "
+                                  "(cmake --build build/firmware-host; LENSMOTION_RL_LIB)")
+
+
+def closed_form(length):
+    taps = 1 / np.sqrt(np.arange(1, length + 1))
+    return taps / taps.sum()
+
+
+def test_fit_of_the_papers_psf_is_within_its_stated_error_of_the_closed_form():
+    terms = expsum.fit(closed_form(178))
+    measured = np.max(np.abs(terms.taps() - closed_form(178)) / closed_form(178))
+    assert terms.relative_error == pytest.approx(measured, rel=1e-9)
+    assert measured <= expsum.DEFAULT_TOLERANCE
+    assert terms.terms <= 8
+    assert np.all((terms.rates > 0) & (terms.rates < 1)) and np.all(np.diff(terms.rates) > 0)
+
+
+def test_a_looser_tolerance_takes_fewer_terms_and_stays_within_it():
+    tight = expsum.fit(sqrt_psf(178), tolerance=1e-5)
+    loose = expsum.fit(sqrt_psf(178), tolerance=1e-3)
+    assert loose.terms < tight.terms
+    assert tight.relative_error <= 1e-5 < loose.relative_error <= 1e-3
+
+
+@pytest.mark.parametrize("taps, message", [
+    (np.random.default_rng(3).random(60) + 0.1, "no sum of at most"),
+    (np.exp(-np.linspace(-3, 3, 41) ** 2), "no sum of at most"),
+    (np.r_[1.0, 0.0, 0.5], "positive"),
+    (np.ones((3, 3)), "1D"),
+])
+def test_fit_refuses_what_it_cannot_approximate(taps, message):
+    with pytest.raises(ValueError, match=message):
+        expsum.fit(taps)
+
+
+def test_blur_reference_is_scipy_same_mode_and_its_transpose():
+    rng = np.random.default_rng(0)
+    x, y = rng.random((3, 40)), rng.random((3, 40))
+    taps = rng.random(9)
+    np.testing.assert_allclose(expsum.blur_reference(x, taps), [scipy.signal.convolve(r, taps, "same") for r in x])
+    assert np.vdot(expsum.blur_reference(x, taps), y) == pytest.approx(
+        np.vdot(x, expsum.blur_reference(y, taps, adjoint=True)))
+
+
+@needs_native
+@pytest.mark.parametrize("adjoint", [False, True])
+@pytest.mark.parametrize("length, centre", [(178, 88), (179, 89), (20, 0), (20, 19)])
+def test_native_blur_matches_scipy_within_the_fit_error(length, centre, adjoint):
+    rng = np.random.default_rng(length + centre)
+    image = rng.random((37, 500)).astype(np.float32)  # 37 rows: the last block of 4 lanes is partial
+    terms = expsum.fit(closed_form(length))
+    out = np.empty_like(image)
+    native_rl.exp_blur(image, out, terms.rates, terms.weights, length, centre, adjoint=adjoint)
+    # the recursion is the approximant's blur, to float32 rounding ...
+    approximant = expsum.blur_reference(image, terms.taps(), centre, adjoint=adjoint)
+    np.testing.assert_allclose(out, approximant, rtol=2e-6, atol=1e-7)
+    # ... and, the image being non-negative, within the fit's relative error of the exact blur, pixel by pixel
+    exact = expsum.blur_reference(image, closed_form(length), centre, adjoint=adjoint)
+    assert np.max(np.abs(out - exact) / exact) <= terms.relative_error + 2e-6
+
+
+@needs_native
+def test_native_exponential_adjoint_is_the_transpose_of_the_blur():
+    rng = np.random.default_rng(8)
+    x = rng.random((9, 300)).astype(np.float32)
+    y = rng.random((9, 300)).astype(np.float32)
+    rates, weights = np.array([0.2, 0.7, 0.97, 0.999]), np.array([0.5, -0.1, 0.3, 0.05])
+    hx, hty = np.empty_like(x), np.empty_like(y)
+    native_rl.exp_blur(x, hx, rates, weights, 120, 40)
+    native_rl.exp_blur(y, hty, rates, weights, 120, 40, adjoint=True)
+    assert np.vdot(hx.astype(np.float64), y) == pytest.approx(np.vdot(x.astype(np.float64), hty), rel=1e-6)
+
+
+@needs_native
+@pytest.mark.parametrize("adjoint", [False, True])
+def test_native_exponential_blur_has_no_drift_after_a_bright_value_leaves(adjoint):
+    # a float32 state would keep about 1e6 * 6e-8 = 0.06 of the bright pixel once it has left the window, 60 times
+    # the background; the float64 state keeps nothing measurable
+    image = np.full((5, 2000), 1e-3, dtype=np.float32)
+    image[:, -1 if adjoint else 0] = 1e6
+    terms = expsum.fit(closed_form(178))
+    out = np.empty_like(image)
+    native_rl.exp_blur(image, out, terms.rates, terms.weights, 178, 88, adjoint=adjoint)
+    far = out[:, 300:-300]
+    np.testing.assert_allclose(far, 1e-3 * terms.taps().sum(), rtol=1e-5)
+
+
+@needs_native
+def test_native_exponential_kernels_refuse_bad_arguments():
+    image = np.ones((4, 50), np.float32)
+    out = np.empty_like(image)
+    with pytest.raises(ValueError, match=r"rates must lie in \(0, 1\)"):
+        native_rl.exp_blur(image, out, [1.0], [1.0], 10, 4)
+    with pytest.raises(ValueError, match="centre"):
+        native_rl.exp_blur(image, out, [0.5], [1.0], 10, 10)
+    with pytest.raises(ValueError, match="refused"):
+        native_rl.exp_step(image.copy(), image, [0.5], [1.0], 10, 4, region=(0, 4, 0, 60), support=(0, 50))
+    with pytest.raises(TypeError, match="float32"):
+        native_rl.exp_blur(image.astype(np.float64), out, [0.5], [1.0], 10, 4)
+
+
+def blurred_scene(kernel, shape=(24, 300), seed=0):
+    rng = np.random.default_rng(seed)
+    kernel = np.atleast_2d(kernel)
+    scene = rng.random((shape[0] + kernel.shape[0] - 1, shape[1] + kernel.shape[1] - 1)) + 0.1
+    return scipy.signal.fftconvolve(scene, kernel / kernel.sum(), mode="valid").astype(np.float32)
+
+
+@needs_native
+@pytest.mark.parametrize("length", [60, 178])
+def test_rl_with_exponentials_matches_the_plain_reference_within_the_fit_error(length):
+    kernel = closed_form(length)[np.newaxis]
+    blurred = blurred_scene(kernel)
+    iterations = 12
+    reference = richardson_lucy_reference(blurred, kernel, iterations)
+    result = deconvolve(blurred, kernel, num_iter=iterations, engine="exponentials")
+    error = result.parameters["psf_error"]
+    assert result.parameters["engine"] == "exponentials" and 0 < error <= expsum.DEFAULT_TOLERANCE
+    # each iteration's factor H^T(y / Hx) / H^T 1 moves by at most about 3 error (three blurs); float32 adds ~1e-5
+    bound = 3 * iterations * error + 2e-5
+    assert np.max(np.abs(result.image - reference)) / np.max(reference) <= bound
+
+
+@needs_native
+@pytest.mark.parametrize("options", [dict(boundary="zero"), dict(accelerate=True, tol=1e-9), dict(method="tv"),
+                                     dict(vertical=True)])
+def test_rl_with_exponentials_agrees_with_the_fft_engine(options):
+    options = dict(options)
+    kernel = sqrt_psf(100)[np.newaxis]
+    blurred = blurred_scene(kernel, seed=4)
+    if options.pop("vertical", False):
+        kernel, blurred = kernel.T, np.ascontiguousarray(blurred.T)
+    fft = deconvolve(blurred, kernel, num_iter=3, engine="fft", **options)
+    ours = deconvolve(blurred, kernel, num_iter=3, engine="exponentials", **options)
+    assert ours.parameters["engine"] == "exponentials"
+    np.testing.assert_allclose(ours.image, fft.image, rtol=1e-4, atol=1e-4 * float(fft.image.max()))
+    if options.get("tol"):
+        assert ours.relative_change == pytest.approx(fft.relative_change, rel=1e-3)
+
+
+@needs_native
+def test_discrepancy_stop_with_exponentials_sees_the_same_fit_as_the_fft_engine():
+    kernel = sqrt_psf(80)[np.newaxis]
+    rng = np.random.default_rng(2)
+    clean = blurred_scene(kernel, seed=5) * 1000 + 100
+    noisy = rng.poisson(clean).astype(np.float32)
+    noise = NoiseModel(gain_e_per_dn=1.0, read_noise_dn=1.0)
+    runs = [deconvolve(noisy, kernel, num_iter=50, engine=engine, stop="discrepancy", noise=noise, accelerate=True)
+            for engine in ("fft", "exponentials")]
+    assert runs[1].iterations == runs[0].iterations < 50
+    assert runs[1].parameters["discrepancy"] == pytest.approx(runs[0].parameters["discrepancy"], rel=1e-3)
+
+
+@needs_native
+def test_auto_takes_exponentials_for_the_papers_psf_and_reports_the_fit_error():
+    name, terms, reason = choose_engine(sqrt_psf(178))
+    assert name == "exponentials"
+    assert terms.relative_error <= restoration.EXPONENTIAL_TOLERANCE
+    assert f"{terms.relative_error:.2e}" in reason
+
+
+@needs_native
+def test_a_psf_that_does_not_fit_falls_back_to_fft_with_the_reason():
+    kernel = np.random.default_rng(1).random(64) + 0.1
+    name, terms, reason = choose_engine(kernel)
+    assert (name, terms) == ("fft", None)
+    assert "no sum of at most" in reason
+    with pytest.raises(ValueError, match="engine='exponentials' cannot serve.*no sum of at most"):
+        choose_engine(kernel, engine="exponentials")
+    blurred = blurred_scene(kernel[np.newaxis])
+    assert deconvolve(blurred, kernel, num_iter=2).parameters["engine"] == "fft"
+
+
+@pytest.mark.parametrize("kwargs, message", [(dict(boundary="reflect"), "circular"),
+                                             (dict(dtype=np.float64), "float32"),
+                                             (dict(psf=np.ones((5, 5))), "1D PSFs")])
+def test_exponentials_refuse_what_they_cannot_serve(kwargs, message):
+    kwargs = dict(kwargs)
+    psf = kwargs.pop("psf", sqrt_psf(178))
+    with pytest.raises(ValueError, match=message):
+        choose_engine(psf, engine="exponentials", **kwargs)
+
+
+def test_without_the_native_library_auto_uses_ffts_and_exponentials_refuse(monkeypatch):
+    monkeypatch.setattr(native_rl, "available", lambda: False)
+    name, _, reason = choose_engine(sqrt_psf(178))
+    assert name == "fft" and "not installed" in reason
+    with pytest.raises(ValueError, match="not installed"):
+        choose_engine(sqrt_psf(178), engine="exponentials")
+    blurred = blurred_scene(sqrt_psf(50)[np.newaxis], shape=(8, 120))
+    result = deconvolve(blurred, sqrt_psf(50), num_iter=3)
+    assert result.parameters["engine"] == "fft"
+    reference = richardson_lucy_reference(blurred, sqrt_psf(50), 3)
+    assert np.max(np.abs(result.image - reference)) / np.max(reference) < 1e-4
