@@ -100,6 +100,13 @@ def test_auto_falls_back_to_python_and_native_insists_when_the_library_is_missin
     lines = done.stdout.splitlines()
     assert lines[0] == "python"
     assert lines[1].startswith("refused:") and "LENSMOTION_SIM_LIB" in lines[1] and "missing.so" in lines[1]
+    # Another project library in its place: refused by name, not a traceback.
+    from lensmotion import firmware
+
+    env["LENSMOTION_SIM_LIB"] = str(firmware.library_path())
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    lines = done.stdout.splitlines()
+    assert lines[0] == "python" and "is not the native lens model library" in lines[1]
 
 
 def stepped_run(seed, n_ticks, rx_at):

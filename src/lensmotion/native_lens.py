@@ -37,59 +37,29 @@ class Records(ctypes.Structure):
                 ("trigger", ctypes.c_void_p), ("tx_end", ctypes.c_void_p)]
 
 
-_LIBRARY = None
-_LOAD_ERROR = None
-
-
-def _load():
-    global _LIBRARY, _LOAD_ERROR
-    if _LIBRARY is not None:
-        return _LIBRARY
-    if _LOAD_ERROR is not None:
-        raise _LOAD_ERROR
-    try:
-        path = native_library.locate("lenssim", "LENSMOTION_SIM_LIB", "native lens model library",
-                                     NativeLensUnavailableError)
-        try:
-            lib = ctypes.CDLL(str(path))
-        except OSError as error:
-            raise NativeLensUnavailableError(f"cannot load native lens model library {path}: {error}") from error
-        for name in ("lenssim_abi_version", "lenssim_param_count", "lenssim_state_count"):
-            getattr(lib, name).restype = ctypes.c_int32
-            getattr(lib, name).argtypes = []
-        found = (lib.lenssim_abi_version(), lib.lenssim_param_count(), lib.lenssim_state_count())
-        if found != (ABI_VERSION, len(PARAMETERS), STATE_SIZE):
-            raise NativeLensUnavailableError(
-                f"{path} has ABI version {found[0]} with {found[1]} parameters and {found[2]} state values; this "
-                f"package needs version {ABI_VERSION} with {len(PARAMETERS)} and {STATE_SIZE}: rebuild it")
-    except NativeLensUnavailableError as error:
-        _LOAD_ERROR = error
-        raise
+def _bind(lib):
     p, i32 = ctypes.c_void_p, ctypes.c_int32
     lib.lenssim_lens_ticks.restype = i32
     lib.lenssim_lens_ticks.argtypes = [p, p, p, i32, p, p, ctypes.POINTER(Records)]
     lib.lenssim_hil_ticks.restype = i32
     lib.lenssim_hil_ticks.argtypes = [p, p, p, p, p, p, i32, p, p, p, ctypes.c_int64, i32, ctypes.POINTER(Records)]
-    _LIBRARY = lib
-    return lib
+
+
+_LIBRARY = native_library.LazyLibrary(
+    "lenssim", "LENSMOTION_SIM_LIB", "native lens model library", NativeLensUnavailableError,
+    {"lenssim_abi_version": ABI_VERSION, "lenssim_param_count": len(PARAMETERS), "lenssim_state_count": STATE_SIZE},
+    _bind)
+_load = _LIBRARY.get
 
 
 def available():
     """Whether the native lens library loads (with this package's ABI)."""
-    try:
-        _load()
-    except NativeLensUnavailableError:
-        return False
-    return True
+    return _LIBRARY.load_error() is None
 
 
 def load_error():
     """Why the native lens library cannot be used (a message), or None when it can."""
-    try:
-        _load()
-    except NativeLensUnavailableError as error:
-        return str(error)
-    return None
+    return _LIBRARY.load_error()
 
 
 def _address(array, dtype):

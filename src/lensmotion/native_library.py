@@ -1,13 +1,14 @@
-"""Where the project's compiled libraries are: an environment variable naming a file, else the package's copy."""
+"""Where the project's compiled libraries are (an environment variable naming a file, else the package's copy) and their loading."""
 
 from __future__ import annotations
 
+import ctypes
 import importlib.resources
 import os
 import sys
 from pathlib import Path
 
-__all__ = ["library_file_names", "locate"]
+__all__ = ["LazyLibrary", "library_file_names", "locate"]
 
 
 def library_file_names(stem):
@@ -58,3 +59,68 @@ def locate(stem, variable, what, error):
     raise error(f"{what} not found: install lensmotion with `make install` (builds it with CMake), or build it with "
                 f"`cmake -S . -B build/firmware-host && cmake --build build/firmware-host` and set "
                 f"{variable}=build/firmware-host/{subdirectory}/{library_file_names(stem)[0]}")
+
+
+class LazyLibrary:
+    """A compiled library loaded on first use, its version functions checked, and any failure kept and re-raised.
+
+    Parameters
+    ----------
+    stem, variable, what, error
+        As for :func:`locate`.
+    versions : dict of str to int
+        Functions of the library that take nothing and return an int32, and the value each must return (an ABI
+        version, a table size).
+    bind : callable
+        ``bind(lib)`` sets the other functions' ``restype`` and ``argtypes``.
+    """
+
+    def __init__(self, stem, variable, what, error, versions, bind):
+        self._stem, self._variable, self._what, self._error = stem, variable, what, error
+        self._versions = dict(versions)
+        self._bind = bind
+        self._library = None
+        self._failure = None
+
+    def get(self):
+        """The loaded :class:`ctypes.CDLL`.
+
+        Raises
+        ------
+        error
+            The class given at construction: the library is missing, does not load, or has other versions.
+        """
+        if self._library is not None:
+            return self._library
+        if self._failure is not None:
+            raise self._failure
+        try:
+            path = locate(self._stem, self._variable, self._what, self._error)
+            try:
+                lib = ctypes.CDLL(str(path))
+            except OSError as failure:
+                raise self._error(f"cannot load {self._what} {path}: {failure}") from failure
+            found = {}
+            for name in self._versions:
+                try:
+                    function = getattr(lib, name)
+                except AttributeError:
+                    raise self._error(f"{path} is not the {self._what}: it has no {name}()") from None
+                function.restype, function.argtypes = ctypes.c_int32, []
+                found[name] = int(function())
+            if found != self._versions:
+                raise self._error(f"{path} reports {found}, this package needs {self._versions}: rebuild it")
+        except self._error as failure:
+            self._failure = failure
+            raise
+        self._bind(lib)
+        self._library = lib
+        return lib
+
+    def load_error(self):
+        """Why the library cannot be used (a message), or None when it loads."""
+        try:
+            self.get()
+        except self._error as failure:
+            return str(failure)
+        return None
