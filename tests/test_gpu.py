@@ -1,0 +1,59 @@
+"""The device Richardson-Lucy (lensmotion.gpu): its array code on numpy against the plain reference, and on a GPU."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lensmotion import gpu, psf, restoration
+
+CUDA_ERROR = gpu.device_error("cuda")
+
+
+def blurred_scene(rng, shape, kernel):
+    import scipy.signal
+
+    kernel = np.atleast_2d(kernel)
+    scene = rng.random((shape[0] + kernel.shape[0] - 1, shape[1] + kernel.shape[1] - 1)) + 0.05
+    return scipy.signal.fftconvolve(scene, kernel / kernel.sum(), mode="valid")
+
+
+@pytest.mark.parametrize("kernel", [psf.sqrt_psf(23), np.ones((5, 9)), "random"], ids=["1/sqrt", "box", "random"])
+def test_device_code_on_numpy_is_the_reference_iteration(rng, kernel):
+    kernel = rng.random((4, 6)) if isinstance(kernel, str) else kernel
+    image = blurred_scene(rng, (48, 71), kernel)
+    reference = restoration.richardson_lucy_reference(image, kernel, 12)
+    ours = gpu.richardson_lucy_on_device(image, kernel, 12, device="cpu", dtype=np.float64)
+    np.testing.assert_allclose(ours, reference, rtol=1e-10, atol=1e-12)
+    single = gpu.richardson_lucy_on_device(image, kernel, 12, device="cpu")
+    assert single.dtype == np.float32
+    np.testing.assert_allclose(single, reference, rtol=2e-5, atol=2e-5 * reference.max())
+
+
+def test_device_code_refuses_bad_input(rng):
+    image = rng.random((20, 30))
+    with pytest.raises(ValueError, match="unknown device"):
+        gpu.richardson_lucy_on_device(image, psf.sqrt_psf(5), device="tpu")
+    with pytest.raises(ValueError, match="non-negative"):
+        gpu.richardson_lucy_on_device(-image, psf.sqrt_psf(5), device="cpu")
+    with pytest.raises(ValueError, match="larger than the image"):
+        gpu.richardson_lucy_on_device(image, np.ones((1, 40)), device="cpu")
+    with pytest.raises(ValueError, match="num_iter"):
+        gpu.richardson_lucy_on_device(image, psf.sqrt_psf(5), 0, device="cpu")
+    with pytest.raises(ValueError, match="dtype"):
+        gpu.richardson_lucy_on_device(image, psf.sqrt_psf(5), device="cpu", dtype=np.int32)
+
+
+@pytest.mark.skipif(CUDA_ERROR is None, reason="a CUDA device is present: the refusal cannot be seen here")
+def test_cuda_without_a_device_says_why(rng):
+    with pytest.raises(RuntimeError, match="device='cuda'"):
+        gpu.richardson_lucy_on_device(rng.random((20, 30)), psf.sqrt_psf(5), device="cuda")
+
+
+@pytest.mark.skipif(CUDA_ERROR is not None, reason=f"no GPU path here: {CUDA_ERROR}")
+def test_cuda_matches_the_reference(rng):
+    kernel = psf.sqrt_psf(41)
+    image = blurred_scene(rng, (256, 300), kernel)
+    reference = restoration.richardson_lucy_reference(image, kernel, 10)
+    ours = gpu.richardson_lucy_on_device(image, kernel, 10, device="cuda", dtype=np.float64)
+    np.testing.assert_allclose(ours, reference, rtol=1e-9, atol=1e-12)
