@@ -70,6 +70,28 @@ def test_native_blur_matches_scipy_within_the_fit_error(length, centre, adjoint)
     assert np.max(np.abs(out - exact) / exact) <= terms.relative_error + 2e-6
 
 
+# term sets beyond the kernels specialised at compile time (at most 8 with tails, 4 without): counts at run time
+MANY_TERMS = {
+    "untailed": (np.array([0.05, 0.1, 0.2, 0.3, 0.4, 0.5]), np.array([0.3, -0.1, 0.2, 0.1, -0.05, 0.2])),
+    "tailed": (np.linspace(0.9, 0.999, 10), np.linspace(0.02, 0.1, 10)),
+    "both": (np.r_[0.1, 0.2, 0.3, 0.4, 0.5, np.linspace(0.9, 0.999, 9)], np.r_[[0.1] * 5, [0.01] * 9]),
+}
+
+
+@needs_native
+@pytest.mark.parametrize("adjoint", [False, True])
+@pytest.mark.parametrize("terms", sorted(MANY_TERMS))
+def test_native_blur_with_many_terms_matches_scipy(terms, adjoint):
+    rates, weights = MANY_TERMS[terms]
+    image = np.random.default_rng(5).random((6, 700)).astype(np.float32)
+    out = np.empty_like(image)
+    native_rl.exp_blur(image, out, rates, weights, 178, 60, adjoint=adjoint)
+    taps = (rates[np.newaxis, :] ** np.arange(178)[:, np.newaxis]) @ weights
+    expected = np.array([scipy.signal.convolve(row, taps[::-1] if adjoint else taps, "full")[
+        (177 - 60 if adjoint else 60):][:700] for row in image.astype(np.float64)])
+    np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-6 * np.abs(expected).max())
+
+
 @needs_native
 def test_native_exponential_adjoint_is_the_transpose_of_the_blur():
     rng = np.random.default_rng(8)
@@ -203,3 +225,91 @@ def test_without_the_native_library_auto_uses_ffts_and_exponentials_refuse(monke
     assert result.parameters["engine"] == "fft"
     reference = richardson_lucy_reference(blurred, sqrt_psf(50), 3)
     assert np.max(np.abs(result.image - reference)) / np.max(reference) < 1e-4
+
+
+def exp_step_reference(estimate, data, taps, centre, region, support, previous=None, alpha=0.0,
+                       inverse_variance=None, inverse_norm=None, factor=None, gradient=None, eps=1e-12):
+    """One exp_step in float64 numpy (expsum.blur_reference with the approximant's taps): the new estimate, previous,
+    gradient and the five sums."""
+    x = estimate.astype(np.float64)
+    sums = np.zeros(5)
+    new_previous = None
+    if previous is not None:
+        new_previous = x.copy()
+        x = np.maximum(x + alpha * (x - previous), 0)
+    r0, r1, c0, c1 = region
+    inside = np.zeros(x.shape, bool)
+    inside[r0:r1, c0:c1] = True
+    on_support = np.zeros(x.shape[1], bool)
+    on_support[support[0]:support[1]] = True
+    blurred = expsum.blur_reference(np.where(on_support, x, 0), taps, centre)
+    ratio = np.where(inside, data / np.maximum(blurred, eps), 0)
+    if inverse_variance is not None:
+        sums[4] = np.sum(np.where(inside, (data - blurred) ** 2 * inverse_variance, 0))
+    correction = np.where(on_support, expsum.blur_reference(ratio, taps, centre, adjoint=True), 0)
+    if inverse_norm is not None:
+        correction = correction * inverse_norm
+    if factor is not None:
+        correction = correction * factor
+    change = x * (correction - 1)
+    new_gradient = None
+    if gradient is not None:
+        sums[0], sums[1] = np.vdot(change, gradient), np.vdot(gradient, gradient)
+        new_gradient = change
+    updated = np.maximum(x * correction, 0)
+    sums[2], sums[3] = np.sum(change[inside] ** 2), np.sum(updated[inside] ** 2)
+    return updated, new_previous, new_gradient, sums
+
+
+@needs_native
+@pytest.mark.parametrize("case", ["plain", "accelerated", "noise", "norm_plane", "factor", "rows", "narrow", "short",
+                                  "many_terms"])
+def test_native_exp_step_is_one_rl_iteration(case):
+    # every option of the fused kernel against numpy in float64: 23 rows (a partial last block of 4), a data region
+    # inside a padded grid, the support reaching past the data by the PSF (the 'valid' model)
+    rng = np.random.default_rng(len(case))
+    rows, cols, length = 23, 400, 61
+    terms = expsum.fit(closed_form(length))
+    centre = 30
+    region, support = [0, rows, 70, 330], (70 + centre - length + 1, 330 + centre)
+    if case == "rows":
+        region[:2] = [5, 18]  # rows outside the region: ratio 0 there, no chi-square or change sums
+    if case == "narrow":
+        support = (70, 330)  # the 'zero' model
+    if case == "short":
+        rows, length, centre = 3, 7, 0  # fewer rows than lanes; a PSF shorter than the tails' cut-off
+        terms = expsum.fit(closed_form(length))
+        region, support = [0, rows, 20, 380], (20 - length + 1, 380)
+    if case == "many_terms":
+        rates, weights = MANY_TERMS["both"]
+        terms = expsum.ExponentialSum(rates, weights / ((rates[np.newaxis] ** np.arange(length)[:, np.newaxis])
+                                                       @ weights).sum(), length, 0.0)
+    estimate = np.zeros((rows, cols), np.float32)
+    estimate[:, support[0]:support[1]] = rng.random((rows, support[1] - support[0])) + 0.5
+    data = (rng.random((rows, cols)) + 0.5).astype(np.float32)
+    options = {}
+    if case == "accelerated":
+        options.update(previous=np.where(estimate > 0, estimate * 0.9, 0).astype(np.float32), alpha=0.4,
+                       gradient=(rng.random((rows, cols)) - 0.5).astype(np.float32))
+    if case == "noise":
+        options["inverse_variance"] = (rng.random((rows, cols)) + 0.1).astype(np.float32)
+    options["inverse_norm"] = (rng.random(cols) + 0.5).astype(np.float32)
+    if case == "norm_plane":
+        options["inverse_norm"] = (rng.random((rows, cols)) + 0.5).astype(np.float32)
+    if case == "factor":
+        options["factor"] = (rng.random((rows, cols)) + 0.5).astype(np.float32)
+    expected, previous, gradient, sums = exp_step_reference(estimate, data, terms.taps(), centre, region, support,
+                                                            **options)
+    ours = estimate.copy()
+    native = {key: value.copy() if isinstance(value, np.ndarray) else value for key, value in options.items()}
+    got = np.zeros(5)
+    for start, stop in ((0, min(9, rows)), (min(9, rows), rows)):  # two bands, the first ending mid-block
+        if stop > start:
+            native_rl.exp_step(ours, data, terms.rates, terms.weights, length, centre, rows=(start, stop),
+                               region=region, support=support, sums_change=True, sums=got, **native)
+    np.testing.assert_allclose(ours, expected, rtol=1e-5, atol=1e-6)
+    if previous is not None:
+        np.testing.assert_array_equal(native["previous"], previous.astype(np.float32))
+    if gradient is not None:
+        np.testing.assert_allclose(native["gradient"], gradient, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got, sums, rtol=1e-4, atol=1e-9)

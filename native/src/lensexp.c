@@ -5,6 +5,12 @@
 #include <stdlib.h>
 #include <string.h>
 
+#if defined(__SSE2__)
+/* SSE2 is in every x86-64: the 4x4 transposes between row and interleaved layouts. */
+#include <emmintrin.h>
+#define LENSEXP_SSE 1
+#endif
+
 #if defined(__GNUC__)
 #define LENSEXP_INLINE static inline __attribute__((always_inline))
 #else
@@ -48,16 +54,17 @@ typedef struct {
 /*
  * The recursion over count columns of LANES interleaved rows. x points at column 0 of a float buffer of LANES values a
  * column, x - step * length is readable (the lagged input) and step is +LANES (along the row) or -LANES (backwards,
- * the adjoint). out (same layout and step, float64) gets the filter's output (added to it with `accumulate`). The
- * state is float64: a value leaves the window by subtraction, and a float32 state would keep a residue of a bright
- * value that has left. Terms [first, first + n_terms) are run, with their tails unless `untailed`. With the counts
- * and flags constant (the callers below), the term loop unrolls, the state stays in registers and the lane loops
- * vectorise.
+ * the adjoint). out (same layout and step, float) gets the filter's output. The state is float64: a value leaves the
+ * window by subtraction, and a float32 state would keep a residue of a bright value that has left. Terms [0, tailed)
+ * run with their tails, then [tailed, tailed + untailed) without (their input is the entering value itself). The
+ * weighted sum is split over two accumulators (even and odd terms), so that its dependency chain is half as long.
+ * With the counts constant (the callers below), the term loops unroll, the state stays in registers and the lane
+ * loops vectorise.
  */
-LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t first, int32_t n_terms, int untailed,
-                              int accumulate, int use_fma, const float *x, ptrdiff_t step, int32_t length,
-                              double *out, int32_t count) {
+LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int use_fma,
+                              const float *x, ptrdiff_t step, int32_t length, float *out, int32_t count) {
     double z[LENSRL_EXP_MAX_TERMS][LANES];
+    const int32_t n_terms = tailed + untailed;
     LENSEXP_UNROLL
     for (int32_t k = 0; k < n_terms; k++)
         for (int j = 0; j < LANES; j++) z[k][j] = 0.0;
@@ -65,68 +72,80 @@ LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t first, int32_t
     for (int32_t t = 0; t < count; t++) {
         const float *now = x + (ptrdiff_t)t * step;
         const float *gone = now - lag;
-        double *written = out + (ptrdiff_t)t * step;
-        double entering[LANES], leaving[LANES], sum[LANES];
+        double entering[LANES], leaving[LANES], even[LANES], odd[LANES];
         for (int j = 0; j < LANES; j++) {
             entering[j] = (double)now[j];
-            leaving[j] = untailed ? 0.0 : (double)gone[j];
-            sum[j] = accumulate ? written[j] : 0.0;
+            leaving[j] = tailed ? (double)gone[j] : 0.0;
+            even[j] = 0.0;
+            odd[j] = 0.0;
         }
         LENSEXP_UNROLL
-        for (int32_t k = 0; k < n_terms; k++) {
-            const double *rate = terms->rate[first + k], *tail = terms->tail[first + k];
-            const double *weight = terms->weight[first + k];
+        for (int32_t k = 0; k < tailed; k++) {
+            const double *rate = terms->rate[k], *tail = terms->tail[k], *weight = terms->weight[k];
+            double *sum = (k & 1) ? odd : even;
             for (int j = 0; j < LANES; j++) {
-                double input = untailed ? entering[j] : LENSEXP_FMA(use_fma, -tail[j], leaving[j], entering[j]);
+                double input = LENSEXP_FMA(use_fma, -tail[j], leaving[j], entering[j]);
                 z[k][j] = LENSEXP_FMA(use_fma, rate[j], z[k][j], input);
                 sum[j] = LENSEXP_FMA(use_fma, weight[j], z[k][j], sum[j]);
             }
         }
-        for (int j = 0; j < LANES; j++) written[j] = sum[j];
+        LENSEXP_UNROLL
+        for (int32_t k = tailed; k < n_terms; k++) {
+            const double *rate = terms->rate[k], *weight = terms->weight[k];
+            double *sum = (k & 1) ? odd : even;
+            for (int j = 0; j < LANES; j++) {
+                z[k][j] = LENSEXP_FMA(use_fma, rate[j], z[k][j], entering[j]);
+                sum[j] = LENSEXP_FMA(use_fma, weight[j], z[k][j], sum[j]);
+            }
+        }
+        float *written = out + (ptrdiff_t)t * step;
+        for (int j = 0; j < LANES; j++) written[j] = (float)(even[j] + odd[j]);
     }
     (void)use_fma;
 }
 
-/* The filter's terms in two runs: [0, tailed) with tails, then [tailed, tailed + untailed) without. */
-#define LENSEXP_RUN(COUNT, UNTAILED, ACCUMULATE, USE_FMA)                                                          \
-    recursion(terms, first, COUNT, UNTAILED, ACCUMULATE, USE_FMA, x, step, length, out, count)
-#define LENSEXP_SWITCH(N, UNTAILED, ACCUMULATE, USE_FMA)                                                           \
-    switch (N) {                                                                                                   \
-    case 0: break;                                                                                                 \
-    case 1: LENSEXP_RUN(1, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 2: LENSEXP_RUN(2, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 3: LENSEXP_RUN(3, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 4: LENSEXP_RUN(4, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 5: LENSEXP_RUN(5, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 6: LENSEXP_RUN(6, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 7: LENSEXP_RUN(7, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    case 8: LENSEXP_RUN(8, UNTAILED, ACCUMULATE, USE_FMA); break;                                                  \
-    default: LENSEXP_RUN(N, UNTAILED, ACCUMULATE, USE_FMA); break;                                                 \
+/* The recursion with its counts as constants: every (tailed, untailed) with tailed <= 8 and untailed <= 4 (the fits
+ * of smooth PSFs: the slow terms carry tails, the few fast ones die out within the PSF), else the counts at run
+ * time (correct, slower: the state then lives in memory). */
+#define LENSEXP_RUN(T, U, USE_FMA) recursion(terms, T, U, USE_FMA, x, step, length, out, count)
+#define LENSEXP_UNTAILED(T, USE_FMA)                                                                               \
+    switch (untailed) {                                                                                            \
+    case 0: LENSEXP_RUN(T, 0, USE_FMA); return;                                                                    \
+    case 1: LENSEXP_RUN(T, 1, USE_FMA); return;                                                                    \
+    case 2: LENSEXP_RUN(T, 2, USE_FMA); return;                                                                    \
+    case 3: LENSEXP_RUN(T, 3, USE_FMA); return;                                                                    \
+    case 4: LENSEXP_RUN(T, 4, USE_FMA); return;                                                                    \
+    default: break;                                                                                                \
     }
 #define LENSEXP_BODY(USE_FMA)                                                                                      \
-    int32_t first = 0;                                                                                             \
-    LENSEXP_SWITCH(tailed, 0, 0, USE_FMA)                                                                          \
-    first = tailed;                                                                                                \
-    if (tailed == 0) {                                                                                             \
-        LENSEXP_SWITCH(untailed, 1, 0, USE_FMA)                                                                    \
-    } else {                                                                                                       \
-        LENSEXP_SWITCH(untailed, 1, 1, USE_FMA)                                                                    \
-    }
+    switch (tailed) {                                                                                              \
+    case 0: LENSEXP_UNTAILED(0, USE_FMA) break;                                                                    \
+    case 1: LENSEXP_UNTAILED(1, USE_FMA) break;                                                                    \
+    case 2: LENSEXP_UNTAILED(2, USE_FMA) break;                                                                    \
+    case 3: LENSEXP_UNTAILED(3, USE_FMA) break;                                                                    \
+    case 4: LENSEXP_UNTAILED(4, USE_FMA) break;                                                                    \
+    case 5: LENSEXP_UNTAILED(5, USE_FMA) break;                                                                    \
+    case 6: LENSEXP_UNTAILED(6, USE_FMA) break;                                                                    \
+    case 7: LENSEXP_UNTAILED(7, USE_FMA) break;                                                                    \
+    case 8: LENSEXP_UNTAILED(8, USE_FMA) break;                                                                    \
+    default: break;                                                                                                \
+    }                                                                                                              \
+    LENSEXP_RUN(tailed, untailed, USE_FMA);
 
 static void recursion_plain(const lensexp_terms *terms, int32_t tailed, int32_t untailed, const float *x,
-                            ptrdiff_t step, int32_t length, double *out, int32_t count) {
+                            ptrdiff_t step, int32_t length, float *out, int32_t count) {
     LENSEXP_BODY(0)
 }
 
 #ifdef LENSEXP_DISPATCH
 LENSEXP_V3
 static void recursion_fma(const lensexp_terms *terms, int32_t tailed, int32_t untailed, const float *x,
-                          ptrdiff_t step, int32_t length, double *out, int32_t count) {
+                          ptrdiff_t step, int32_t length, float *out, int32_t count) {
     LENSEXP_BODY(1)
 }
 #endif
 
-typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, const float *, ptrdiff_t, int32_t, double *,
+typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, const float *, ptrdiff_t, int32_t, float *,
                                int32_t);
 
 static lensexp_kernel pick_kernel(void) {
@@ -137,7 +156,8 @@ static lensexp_kernel pick_kernel(void) {
     return recursion_plain;
 }
 
-/* A filter with its per-call scratch: interleaved buffers (float input, float64 output) of `span` columns. */
+/* A filter with its per-call scratch, allocated once a call (not a row block): interleaved float buffers of `span`
+ * columns for the recursion's input and output, and LANES rows of cols in row layout. */
 typedef struct {
     lensexp_terms terms;
     int32_t tailed;   /* terms [0, tailed) run with their tails */
@@ -146,10 +166,11 @@ typedef struct {
     int32_t centre;
     lensexp_kernel kernel;
     int64_t span;   /* columns of the interleaved buffers */
-    float *input;   /* LANES * span */
-    double *output; /* LANES * span */
-    float *rows;    /* LANES rows of cols: the row-layout blur handed to the pointwise steps */
-    float *zeros;   /* one row of cols zeros: the input of the lanes beyond the last row */
+    float *input;   /* LANES * span: the estimate, then the ratio */
+    float *output;  /* LANES * span: H x, then H^T(ratio) */
+    float *rows;    /* LANES rows of cols: H^T(ratio) in row layout, zero outside the columns written */
+    float *zeros;   /* one row of cols zeros: what the lanes beyond the last row (and outside the region) read */
+    float *ones;    /* one row of cols ones: the normalisation or factor where none is given */
 } lensexp_filter;
 
 static void filter_free(lensexp_filter *filter) {
@@ -157,6 +178,7 @@ static void filter_free(lensexp_filter *filter) {
     free(filter->output);
     free(filter->rows);
     free(filter->zeros);
+    free(filter->ones);
 }
 
 /* Below this a tail is dropped: the term's last tap is then under 2^-60 of its first (far below float64 rounding of
@@ -194,78 +216,216 @@ static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double
     filter->kernel = pick_kernel();
     filter->span = (int64_t)cols + 3 * (int64_t)length + 8;
     filter->input = calloc((size_t)(LANES * filter->span), sizeof(float));
-    filter->output = calloc((size_t)(LANES * filter->span), sizeof(double));
+    filter->output = calloc((size_t)(LANES * filter->span), sizeof(float));
     filter->rows = calloc((size_t)(LANES * (int64_t)cols), sizeof(float));
     filter->zeros = calloc((size_t)cols, sizeof(float));
-    if (filter->input == NULL || filter->output == NULL || filter->rows == NULL || filter->zeros == NULL)
+    filter->ones = malloc((size_t)cols * sizeof(float));
+    if (filter->input == NULL || filter->output == NULL || filter->rows == NULL || filter->zeros == NULL ||
+        filter->ones == NULL)
         return LENSRL_NO_MEMORY;
+    for (int32_t c = 0; c < cols; c++) filter->ones[c] = 1.0f;
     return LENSRL_OK;
 }
 
-/* Buffer column of image column c: image columns -length.. map to 0.., so the lagged reads stay inside. */
-LENSEXP_INLINE int64_t buffer_column(const lensexp_filter *filter, int64_t c) {
-    return LANES * (c + 2 * (int64_t)filter->length);
+/* Interleaved column 0 of a buffer: image columns -2 length.. map to 0.., so the lagged reads stay inside. */
+LENSEXP_INLINE float *lanes_at(const lensexp_filter *filter, float *buffer) {
+    return buffer + LANES * 2 * (int64_t)filter->length;
 }
 
-/* Copy columns [c0, c1) of `lanes` rows (row j at rows + j * pitch) into the interleaved input, zero elsewhere
- * (and in the lanes beyond `lanes`). */
-static void interleave(const lensexp_filter *filter, const float *rows, int64_t pitch, int32_t lanes, int32_t c0,
-                       int32_t c1) {
-    const float *row[LANES];
-    for (int j = 0; j < LANES; j++) row[j] = j < lanes ? rows + (int64_t)j * pitch : filter->zeros;
-    const int64_t start = buffer_column(filter, c0), stop = buffer_column(filter, c1);
-    memset(filter->input, 0, (size_t)start * sizeof(float));
-    memset(filter->input + stop, 0, (size_t)(LANES * filter->span - stop) * sizeof(float));
-    const float *restrict r0 = row[0], *restrict r1 = row[1], *restrict r2 = row[2], *restrict r3 = row[3];
-    float *restrict out = filter->input + start;
+/* Zero the interleaved columns [c0, c1) of a buffer given at its column 0. */
+static void zero_lanes(float *lanes, int64_t c0, int64_t c1) {
+    if (c1 > c0) memset(lanes + LANES * c0, 0, (size_t)(LANES * (c1 - c0)) * sizeof(float));
+}
+
+/* lanes[LANES c + j] = row[j][c] for c in [c0, c1): 4x4 tiles transposed in SSE registers. */
+static void to_lanes(float *restrict lanes, const float *const row[LANES], int32_t c0, int32_t c1) {
+    int32_t c = c0;
+#ifdef LENSEXP_SSE
+    for (; c + 4 <= c1; c += 4) {
+        __m128 a = _mm_loadu_ps(row[0] + c), b = _mm_loadu_ps(row[1] + c);
+        __m128 d = _mm_loadu_ps(row[2] + c), e = _mm_loadu_ps(row[3] + c);
+        _MM_TRANSPOSE4_PS(a, b, d, e);
+        float *out = lanes + LANES * (int64_t)c;
+        _mm_storeu_ps(out, a);
+        _mm_storeu_ps(out + 4, b);
+        _mm_storeu_ps(out + 8, d);
+        _mm_storeu_ps(out + 12, e);
+    }
+#endif
+    for (; c < c1; c++)
+        for (int j = 0; j < LANES; j++) lanes[LANES * (int64_t)c + j] = row[j][c];
+}
+
+/* row[j][c] = lanes[LANES (c + shift) + j] for c in [c0, c1). */
+static void from_lanes(float *const row[LANES], const float *restrict lanes, int32_t shift, int32_t c0, int32_t c1) {
+    int32_t c = c0;
+#ifdef LENSEXP_SSE
+    for (; c + 4 <= c1; c += 4) {
+        const float *in = lanes + LANES * ((int64_t)c + shift);
+        __m128 a = _mm_loadu_ps(in), b = _mm_loadu_ps(in + 4), d = _mm_loadu_ps(in + 8), e = _mm_loadu_ps(in + 12);
+        _MM_TRANSPOSE4_PS(a, b, d, e);
+        _mm_storeu_ps(row[0] + c, a);
+        _mm_storeu_ps(row[1] + c, b);
+        _mm_storeu_ps(row[2] + c, d);
+        _mm_storeu_ps(row[3] + c, e);
+    }
+#endif
+    for (; c < c1; c++)
+        for (int j = 0; j < LANES; j++) row[j][c] = lanes[LANES * ((int64_t)c + shift) + j];
+}
+
+/*
+ * The ratio of Richardson-Lucy in the interleaved layout, columns [c0, c1): ratio[n] = data[n] / max(b[n + shift],
+ * eps) (data read from its LANES rows, transposed 4 columns at a time), with the chi-square sum (data - b)^2 *
+ * inverse_variance (float64) where inverse_variance rows are given. `b > eps ? b : eps` is max(b, eps) with a NaN
+ * blur taking eps, as in lensrl.c.
+ */
+static void ratio_lanes(float *restrict ratio, const float *restrict blurred, int32_t shift, const float *const data[LANES],
+                        const float *const inverse_variance[LANES], int32_t c0, int32_t c1, float eps, double *chi) {
+    double total = 0.0;
+    int32_t c = c0;
+#ifdef LENSEXP_SSE
+    const __m128 floor = _mm_set1_ps(eps);
+    __m128d acc_low = _mm_setzero_pd(), acc_high = _mm_setzero_pd();
+    for (; c + 4 <= c1; c += 4) {
+        __m128 d[4] = {_mm_loadu_ps(data[0] + c), _mm_loadu_ps(data[1] + c), _mm_loadu_ps(data[2] + c),
+                       _mm_loadu_ps(data[3] + c)};
+        _MM_TRANSPOSE4_PS(d[0], d[1], d[2], d[3]);
+        __m128 v[4];
+        if (inverse_variance != NULL) {
+            for (int i = 0; i < 4; i++) v[i] = _mm_loadu_ps(inverse_variance[i] + c);
+            _MM_TRANSPOSE4_PS(v[0], v[1], v[2], v[3]);
+        }
+        const float *in = blurred + LANES * ((int64_t)c + shift);
+        float *out = ratio + LANES * (int64_t)c;
+        for (int i = 0; i < 4; i++) {
+            __m128 b = _mm_loadu_ps(in + 4 * i);
+            _mm_storeu_ps(out + 4 * i, _mm_div_ps(d[i], _mm_max_ps(b, floor)));
+            if (inverse_variance != NULL) {
+                __m128d r_low = _mm_sub_pd(_mm_cvtps_pd(d[i]), _mm_cvtps_pd(b));
+                __m128d r_high = _mm_sub_pd(_mm_cvtps_pd(_mm_movehl_ps(d[i], d[i])), _mm_cvtps_pd(_mm_movehl_ps(b, b)));
+                acc_low = _mm_add_pd(acc_low, _mm_mul_pd(_mm_mul_pd(r_low, r_low), _mm_cvtps_pd(v[i])));
+                acc_high = _mm_add_pd(acc_high,
+                                      _mm_mul_pd(_mm_mul_pd(r_high, r_high), _mm_cvtps_pd(_mm_movehl_ps(v[i], v[i]))));
+            }
+        }
+    }
+    double parts[4];
+    _mm_storeu_pd(parts, acc_low);
+    _mm_storeu_pd(parts + 2, acc_high);
+    total = (parts[0] + parts[1]) + (parts[2] + parts[3]);
+#endif
+    for (; c < c1; c++) {
+        for (int j = 0; j < LANES; j++) {
+            float b = blurred[LANES * ((int64_t)c + shift) + j];
+            ratio[LANES * (int64_t)c + j] = data[j][c] / (b > eps ? b : eps);
+            if (inverse_variance != NULL) {
+                double residual = (double)data[j][c] - (double)b;
+                total += residual * residual * (double)inverse_variance[j][c];
+            }
+        }
+    }
+    *chi += total;
+}
+
+/* The update of lensrl.c's LENSRL_UPDATE for one row in one pass: c = g * norm * factor, the gradient x (c - 1) with
+ * its sums (with `accelerated`), the change sums over [col0, col1) (with `change`), x <- max(x c, 0). */
+LENSEXP_INLINE void update_span(float *restrict x, const float *restrict g, const float *restrict norm,
+                                const float *restrict factor, float *restrict gradient, int32_t c0, int32_t c1,
+                                int accelerated, int change, double *sums) {
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+#pragma omp simd reduction(+ : s0, s1, s2, s3)
     for (int32_t c = c0; c < c1; c++) {
-        out[0] = r0[c];
-        out[1] = r1[c];
-        out[2] = r2[c];
-        out[3] = r3[c];
-        out += LANES;
+        float correction = g[c] * norm[c] * factor[c];
+        float step = x[c] * (correction - 1.0f);
+        float updated = x[c] * correction;
+        updated = updated > 0.0f ? updated : 0.0f;
+        if (accelerated) {
+            float old = gradient[c];
+            s0 += (double)step * (double)old;
+            s1 += (double)old * (double)old;
+            gradient[c] = step;
+        }
+        if (change) {
+            s2 += (double)step * (double)step;
+            s3 += (double)updated * (double)updated;
+        }
+        x[c] = updated;
+    }
+    sums[0] += s0;
+    sums[1] += s1;
+    sums[2] += s2;
+    sums[3] += s3;
+}
+
+LENSEXP_INLINE void update_row_body(float *x, const float *g, const float *norm, const float *factor, float *gradient,
+                                    int32_t cols, int32_t col0, int32_t col1, int change, double *sums) {
+    if (gradient != NULL) {
+        update_span(x, g, norm, factor, gradient, 0, col0, 1, 0, sums);
+        if (change)
+            update_span(x, g, norm, factor, gradient, col0, col1, 1, 1, sums);
+        else
+            update_span(x, g, norm, factor, gradient, col0, col1, 1, 0, sums);
+        update_span(x, g, norm, factor, gradient, col1, cols, 1, 0, sums);
+    } else {
+        update_span(x, g, norm, factor, gradient, 0, col0, 0, 0, sums);
+        if (change)
+            update_span(x, g, norm, factor, gradient, col0, col1, 0, 1, sums);
+        else
+            update_span(x, g, norm, factor, gradient, col0, col1, 0, 0, sums);
+        update_span(x, g, norm, factor, gradient, col1, cols, 0, 0, sums);
     }
 }
 
-/* Columns [c0, c1) of the interleaved output, shifted by `shift` (row column c takes buffer column c + shift), into
- * `lanes` rows of the row scratch; the row scratch is zero elsewhere. */
-static void deinterleave(const lensexp_filter *filter, int32_t lanes, int32_t cols, int32_t c0, int32_t c1,
-                         int32_t shift) {
-    for (int32_t j = 0; j < lanes; j++) {
-        float *row = filter->rows + (int64_t)j * cols;
-        memset(row, 0, (size_t)c0 * sizeof(float));
-        memset(row + c1, 0, (size_t)(cols - c1) * sizeof(float));
-    }
-    float *restrict r0 = filter->rows, *restrict r1 = filter->rows + cols, *restrict r2 = filter->rows + 2 * (int64_t)cols,
-                    *restrict r3 = filter->rows + 3 * (int64_t)cols;
-    const double *restrict in = filter->output + buffer_column(filter, c0 + shift);
-    for (int32_t c = c0; c < c1; c++) {
-        r0[c] = (float)in[0];
-        r1[c] = (float)in[1];
-        r2[c] = (float)in[2];
-        r3[c] = (float)in[3];
-        in += LANES;
-    }
+static void update_row_plain(float *x, const float *g, const float *norm, const float *factor, float *gradient,
+                             int32_t cols, int32_t col0, int32_t col1, int change, double *sums) {
+    update_row_body(x, g, norm, factor, gradient, cols, col0, col1, change, sums);
 }
 
-/* The causal convolution f[m] = sum_{i<L} h[i] in[m - i] for m in [m0, m1), the input being zero before its first
- * column `first` (the recursion starts there with a zero state; m0 >= first). */
+#ifdef LENSEXP_DISPATCH
+LENSEXP_V3
+static void update_row_v3(float *x, const float *g, const float *norm, const float *factor, float *gradient,
+                          int32_t cols, int32_t col0, int32_t col1, int change, double *sums) {
+    update_row_body(x, g, norm, factor, gradient, cols, col0, col1, change, sums);
+}
+#endif
+
+typedef void (*lensexp_update)(float *, const float *, const float *, const float *, float *, int32_t, int32_t,
+                               int32_t, int, double *);
+
+static lensexp_update pick_update(void) {
+#ifdef LENSEXP_DISPATCH
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return update_row_v3;
+#endif
+    return update_row_plain;
+}
+
+/* The causal convolution f[m] = sum_{i<L} h[i] in[m - i] for m in [first, m1), the input being zero before its first
+ * column `first` (the recursion starts there with a zero state) and read from columns [first - L, m1). */
 static void forward(const lensexp_filter *filter, int32_t first, int32_t m1) {
     if (m1 <= first) return;
-    filter->kernel(&filter->terms, filter->tailed, filter->untailed, filter->input + buffer_column(filter, first),
-                   LANES, filter->length, filter->output + buffer_column(filter, first), m1 - first);
+    filter->kernel(&filter->terms, filter->tailed, filter->untailed,
+                   lanes_at(filter, filter->input) + LANES * (int64_t)first, LANES, filter->length,
+                   lanes_at(filter, filter->output) + LANES * (int64_t)first, m1 - first);
 }
 
 /* The anti-causal correlation a[p] = sum_{i<L} h[i] in[p + i] for p in [p0, last], the input being zero after
- * column `last` (the recursion runs backwards from there). */
+ * column `last` (the recursion runs backwards from there) and read from columns [p0, last + L]. */
 static void backward(const lensexp_filter *filter, int32_t p0, int32_t last) {
     if (last < p0) return;
-    filter->kernel(&filter->terms, filter->tailed, filter->untailed, filter->input + buffer_column(filter, last),
-                   -LANES, filter->length, filter->output + buffer_column(filter, last), last - p0 + 1);
+    filter->kernel(&filter->terms, filter->tailed, filter->untailed,
+                   lanes_at(filter, filter->input) + LANES * (int64_t)last, -LANES, filter->length,
+                   lanes_at(filter, filter->output) + LANES * (int64_t)last, last - p0 + 1);
 }
 
 /* Checks of the window arguments (half-open column ranges inside the plane). */
 static int window_ok(int32_t c0, int32_t c1, int32_t cols) { return c0 >= 0 && c1 <= cols && c0 <= c1; }
+
+/* The LANES row pointers of a block of `lanes` rows (row j at base + j * pitch); the others read `fill`. */
+static void block_rows(const float *row[LANES], const float *base, int64_t pitch, int32_t lanes, const float *fill) {
+    for (int j = 0; j < LANES; j++) row[j] = (base != NULL && j < lanes) ? base + (int64_t)j * pitch : fill;
+}
 
 int32_t lensrl_exp_blur(int32_t adjoint, const float *in, int64_t in_pitch, float *out, int64_t out_pitch,
                         int32_t rows, int32_t cols, int32_t n_terms, const double *rates, const double *weights,
@@ -273,20 +433,25 @@ int32_t lensrl_exp_blur(int32_t adjoint, const float *in, int64_t in_pitch, floa
     if (in == NULL || out == NULL || rows < 1 || cols < 1 || in_pitch < cols || out_pitch < cols) return LENSRL_BAD_ARGUMENT;
     lensexp_filter filter;
     int32_t status = filter_init(&filter, n_terms, rates, weights, length, centre, cols);
+    float *input = lanes_at(&filter, filter.input), *output = lanes_at(&filter, filter.output);
     for (int32_t y = 0; status == LENSRL_OK && y < rows; y += LANES) {
         int32_t lanes = rows - y < LANES ? rows - y : LANES;
-        interleave(&filter, in + (int64_t)y * in_pitch, in_pitch, lanes, 0, cols);
+        const float *row[LANES];
+        float *target[LANES];
+        block_rows(row, in + (int64_t)y * in_pitch, in_pitch, lanes, filter.zeros);
+        to_lanes(input, row, 0, cols); /* the input's other columns stay zero (calloc) */
+        for (int j = 0; j < LANES; j++) target[j] = filter.rows + (int64_t)j * cols;
         if (adjoint) {
             /* out[m] = a[m - centre]: the correlation from the last column down to -centre */
             backward(&filter, -centre, cols - 1);
-            deinterleave(&filter, lanes, cols, 0, cols, -centre);
+            from_lanes(target, output, -centre, 0, cols);
         } else {
             /* out[n] = f[n + centre] */
             forward(&filter, 0, cols + centre);
-            deinterleave(&filter, lanes, cols, 0, cols, centre);
+            from_lanes(target, output, centre, 0, cols);
         }
         for (int32_t j = 0; j < lanes; j++)
-            memcpy(out + (int64_t)(y + j) * out_pitch, filter.rows + (int64_t)j * cols, (size_t)cols * sizeof(float));
+            memcpy(out + (int64_t)(y + j) * out_pitch, target[j], (size_t)cols * sizeof(float));
     }
     filter_free(&filter);
     return status;
@@ -308,8 +473,24 @@ int32_t lensrl_exp_step(float *estimate, int64_t estimate_pitch, float *previous
     if (inverse_norm != NULL && norm_pitch != 0 && norm_pitch < cols) return LENSRL_BAD_ARGUMENT;
     lensexp_filter filter;
     int32_t status = filter_init(&filter, n_terms, rates, weights, length, centre, cols);
+    if (status != LENSRL_OK) {
+        filter_free(&filter);
+        return status;
+    }
+    const lensexp_update update_row = pick_update();
     const int32_t c0 = region[2], c1 = region[3], s0 = support[0], s1 = support[1];
-    for (int32_t y = row_start; status == LENSRL_OK && y < row_stop; y += LANES) {
+    /* H x is needed on the data columns [c0, c1): the forward recursion runs over [first, c1 + centre) and reads the
+     * estimate over [first - L, c1 + centre), zero outside the support. H^T(ratio) is needed on the support up to
+     * c1 + centre (beyond, the ratio being zero after c1, it vanishes): the backward recursion runs from c1 - 1 down
+     * to p0 and reads the ratio over [p0, c1 - 1 + L], zero outside the data columns. */
+    const int32_t first = s0 < c0 + centre ? s0 : c0 + centre;
+    const int32_t g1 = s1 < c1 + centre ? s1 : c1 + centre;
+    const int32_t p0 = s0 - centre < c0 ? s0 - centre : c0;
+    float *input = lanes_at(&filter, filter.input), *output = lanes_at(&filter, filter.output);
+    float *correction[LANES];
+    for (int j = 0; j < LANES; j++) correction[j] = filter.rows + (int64_t)j * cols; /* zero outside [s0, g1) */
+    double local[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
+    for (int32_t y = row_start; y < row_stop; y += LANES) {
         const int32_t lanes = row_stop - y < LANES ? row_stop - y : LANES;
         float *x = estimate + (int64_t)y * estimate_pitch;
         const int64_t aux = (int64_t)y * aux_pitch;
@@ -318,25 +499,39 @@ int32_t lensrl_exp_step(float *estimate, int64_t estimate_pitch, float *previous
                 lensrl_extrapolate(x + (int64_t)j * estimate_pitch, previous + (int64_t)(y + j) * estimate_pitch,
                                    cols, alpha);
         /* H x on the data columns: b[n] = f[n + centre], the estimate being zero outside its support */
-        interleave(&filter, x, estimate_pitch, lanes, s0, s1);
-        if (c1 > c0) forward(&filter, s0 < c0 + centre ? s0 : c0 + centre, c1 + centre);
-        deinterleave(&filter, lanes, cols, c0, c1, centre);
-        int32_t local[4] = {region[0] - y, region[1] - y, c0, c1};
-        for (int k = 0; k < 2; k++) local[k] = local[k] < 0 ? 0 : (local[k] > lanes ? lanes : local[k]);
-        if (local[1] < local[0]) local[1] = local[0];
-        status = lensrl_finish_rows(LENSRL_RATIO, filter.rows, cols, filter.rows, cols, data + aux,
-                                    inverse_variance ? inverse_variance + aux : NULL, NULL, 0, NULL, NULL, aux_pitch,
-                                    lanes, cols, 0, lanes, local, eps, 0, sums);
-        if (status != LENSRL_OK) break;
-        /* H^T(ratio) on the support: g[m] = a[m - centre], the ratio being zero outside the data columns */
-        interleave(&filter, filter.rows, cols, lanes, c0, c1);
-        if (c1 > c0) backward(&filter, s0 - centre < c0 ? s0 - centre : c0, c1 - 1);
-        deinterleave(&filter, lanes, cols, s0, s1 < c1 + centre ? s1 : c1 + centre, -centre);
-        const float *norm_row = inverse_norm == NULL ? NULL : inverse_norm + (norm_pitch ? (int64_t)y * norm_pitch : 0);
-        status = lensrl_finish_rows(LENSRL_UPDATE, filter.rows, cols, x, estimate_pitch, NULL, NULL, norm_row,
-                                    norm_pitch, factor ? factor + aux : NULL, gradient ? gradient + aux : NULL,
-                                    aux_pitch, lanes, cols, 0, lanes, local, eps, sums_change, sums);
+        if (c1 > c0) {
+            const float *row[LANES];
+            block_rows(row, x, estimate_pitch, lanes, filter.zeros);
+            zero_lanes(input, (int64_t)first - length, s0);
+            to_lanes(input, row, s0, s1);
+            zero_lanes(input, s1, (int64_t)c1 + centre);
+            forward(&filter, first, c1 + centre);
+            /* the ratio on the data region (lanes outside its rows read zero data: ratio 0, no chi-square) */
+            const float *data_rows[LANES], *variance_rows[LANES];
+            for (int j = 0; j < LANES; j++) {
+                int inside = j < lanes && y + j >= region[0] && y + j < region[1];
+                data_rows[j] = inside ? data + aux + (int64_t)j * aux_pitch : filter.zeros;
+                variance_rows[j] = inside && inverse_variance ? inverse_variance + aux + (int64_t)j * aux_pitch
+                                                              : filter.zeros;
+            }
+            zero_lanes(input, p0, c0);
+            ratio_lanes(input, output, centre, data_rows, inverse_variance ? variance_rows : NULL, c0, c1, eps,
+                        &local[4]);
+            zero_lanes(input, c1, (int64_t)c1 + length);
+            /* H^T(ratio) on the support: g[m] = a[m - centre] */
+            backward(&filter, p0, c1 - 1);
+            from_lanes(correction, output, -centre, s0, g1);
+        }
+        for (int32_t j = 0; j < lanes; j++) {
+            const int64_t at = aux + (int64_t)j * aux_pitch;
+            const float *norm = inverse_norm == NULL ? filter.ones
+                                                     : inverse_norm + (norm_pitch ? (int64_t)(y + j) * norm_pitch : 0);
+            int inside = y + j >= region[0] && y + j < region[1];
+            update_row(x + (int64_t)j * estimate_pitch, correction[j], norm, factor ? factor + at : filter.ones,
+                       gradient ? gradient + at : NULL, cols, c0, c1, sums_change && inside, local);
+        }
     }
+    for (int k = 0; k < 5; k++) sums[k] += local[k];
     filter_free(&filter);
     return status;
 }
