@@ -177,7 +177,9 @@ def _check_image(image):
         raise ValueError(f"image has an empty axis: shape {image.shape}")
     float_type = working_dtype(image.dtype)
     image = image.astype(float_type, copy=False)
-    if not np.all(np.isfinite(image)):
+    # One reduction and no temporary in the common case: a NaN or an infinity makes the float64 sum non-finite;
+    # only then (or for finite values so large that their sum overflows) is every pixel checked.
+    if not math.isfinite(float(np.sum(image, dtype=np.float64))) and not np.all(np.isfinite(image)):
         raise ValueError("image contains NaN or infinite values")
     return image, float_type
 
@@ -331,7 +333,6 @@ class _Problem:
             np.divide(1, inside, out=inverse[support], where=inside > 1e-6)
             self.inverse_norm = inverse
 
-        self.estimate = np.zeros_like(self.data)
         if initial is None:
             level = float(np.mean(stack, dtype=np.float64))
             start = max(level, np.finfo(float_type).tiny)
@@ -339,7 +340,11 @@ class _Problem:
             start = float(initial)
             if not math.isfinite(start) or start <= 0:
                 raise ValueError(f"initial estimate must be a positive finite value, got {initial!r}")
-        self.estimate[(slice(None),) + support] = start
+        if all(axis.support == (0, axis.grid) for axis in self.axes):
+            self.estimate = np.full(self.data.shape, start, dtype=self.data.dtype)
+        else:
+            self.estimate = np.zeros(self.data.shape, dtype=self.data.dtype)
+            self.estimate[(slice(None),) + support] = start
         self.previous = None
         self.gradient = None
 
@@ -395,7 +400,7 @@ class _Problem:
 
     def enable_acceleration(self):
         self.previous = self.estimate.copy()
-        self.gradient = np.zeros_like(self.estimate)
+        self.gradient = np.zeros(self.estimate.shape, dtype=self.estimate.dtype)
 
     def blocks(self):
         """Split the item axis into contiguous ranges, one list of blocks per worker."""
@@ -1062,7 +1067,7 @@ def _richardson_lucy(image, psf, num_iter, *, boundary, clip, accelerate, tol, f
     noise = _check_stop(stop, noise, discrepancy)
     problem, finish = _prepare(image, psf, boundary, flux_preserving, workers, initial, engine, psf_tolerance,
                                noise)
-    if np.any(problem.data < 0):
+    if problem.data.min() < 0:
         raise ValueError("image has negative values; Richardson-Lucy needs non-negative (e.g. dark-subtracted "
                          "and clipped) data")
     iterations, change, fit = _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=tv_weight,
