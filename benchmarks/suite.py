@@ -26,6 +26,9 @@ Cases (``--cases`` picks some):
   small``; one shared reference, captures blurred with ``sqrt_psf(178)``) with the worker count it chooses, each
   run into a new database; baseline the same batch with ``--workers 1``. The note gives pairs per second; the
   error is the largest |N - 178| / 178; the peak memory is that of one pair's worker item, traced in this process.
+- ``rl_gpu``: plain RL of the ``rl_1d`` case on a CUDA device (``richardson_lucy(..., device='cuda')``, CuPy, set-up
+  and transfers included); baseline the CPU engines (``device=None``) in the same run. Where no GPU is usable the
+  row says why (``skipped`` in the JSON) instead of timing anything.
 - ``calibrate``: fit N and the shift on a 16 Mpixel stationary/moving pair (made by blurring a texture with
   ``sqrt_psf(178)`` shifted by 3 px, with noise); baseline an exhaustive least-squares search over integer N in
   [2, 400] (250 at ``--size small``) at the true shift, on the same rows; lensmotion searches the same N.
@@ -54,7 +57,7 @@ import tracemalloc
 import numpy as np
 
 CASES = ("rl_1d", "rl_2d_box", "rl_2d_cross", "rl_time_to_psnr", "capture", "hil", "hil_batch", "calibrate",
-         "batch_deblur", "batch_calibrate")
+         "batch_deblur", "batch_calibrate", "rl_gpu")
 SIZES = {"full": (3248, 4872), "small": (406, 609)}
 TILE = SIZES["small"]
 ITERATIONS = 20
@@ -416,6 +419,26 @@ def batch_calibrate_case(shape, repeat):
                     f"({why}) against {count / runs['one']:.2f} on one; N {sorted({n for n, _ in fits['all']})}"}
 
 
+def rl_gpu_case(shape, repeat):
+    """RL of the rl_1d case on the GPU against the CPU engines, or a skipped row saying why there is no GPU."""
+    from lensmotion import gpu
+    from lensmotion.restoration import richardson_lucy, richardson_lucy_reference
+
+    reason = gpu.device_error("cuda")
+    if reason is not None:
+        return {"case": "rl_gpu", "skipped": reason}
+    kernel = sqrt_kernel()
+    image = blurred_texture(shape, kernel)
+    ours_s, _ = median_time(lambda: richardson_lucy(image, kernel, ITERATIONS, device="cuda"), repeat)
+    baseline_s, _ = median_time(lambda: richardson_lucy(image, kernel, ITERATIONS), repeat)
+    tile = blurred_texture(TILE, kernel, seed=1)
+    error = relative_difference(richardson_lucy(tile, kernel, ITERATIONS, device="cuda"),
+                                richardson_lucy_reference(tile, kernel, ITERATIONS))
+    return {"case": "rl_gpu", "lensmotion_s": ours_s, "baseline_s": baseline_s,
+            "baseline": "the CPU engines (device=None)", "peak_memory_mb": None, "error": error,
+            "note": "CuPy on the current CUDA device; peak host memory not traced"}
+
+
 def run_case(name, shape, repeat):
     if name == "rl_1d":
         return rl_case(name, shape, sqrt_kernel(), repeat)
@@ -435,6 +458,8 @@ def run_case(name, shape, repeat):
         return batch_deblur_case(shape, repeat)
     if name == "batch_calibrate":
         return batch_calibrate_case(shape, repeat)
+    if name == "rl_gpu":
+        return rl_gpu_case(shape, repeat)
     return calibrate_case(shape, repeat)
 
 
@@ -460,12 +485,17 @@ def main(argv=None):
         print(f"{'case':16} {'lensmotion':>11} {'baseline':>11} {'ratio':>8} {'peak MiB':>9} {'error':>9}  notes")
     for name in names:
         row = run_case(name, shape, args.repeat)
-        row["ratio"] = row["baseline_s"] / row["lensmotion_s"]
         rows.append(row)
+        if "skipped" in row:
+            if not args.json:
+                print(f"{name:16} skipped: {row['skipped']}", flush=True)
+            continue
+        row["ratio"] = row["baseline_s"] / row["lensmotion_s"]
         if not args.json:
             error = "-" if row["error"] is None else f"{row['error']:.2e}"
+            memory = "-" if row["peak_memory_mb"] is None else f"{row['peak_memory_mb']:.0f}"
             print(f"{name:16} {row['lensmotion_s']:10.3f}s {row['baseline_s']:10.3f}s {row['ratio']:7.1f}x "
-                  f"{row['peak_memory_mb']:9.0f} {error:>9}  vs {row['baseline']}; {row['note']}", flush=True)
+                  f"{memory:>9} {error:>9}  vs {row['baseline']}; {row['note']}", flush=True)
     if args.json:
         json.dump(rows, sys.stdout, indent=1)
         print()

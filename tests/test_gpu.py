@@ -57,3 +57,30 @@ def test_cuda_matches_the_reference(rng):
     reference = restoration.richardson_lucy_reference(image, kernel, 10)
     ours = gpu.richardson_lucy_on_device(image, kernel, 10, device="cuda", dtype=np.float64)
     np.testing.assert_allclose(ours, reference, rtol=1e-9, atol=1e-12)
+
+
+def test_richardson_lucy_refuses_options_the_device_path_lacks(rng):
+    image = rng.random((20, 30)).astype(np.float32)
+    with pytest.raises(ValueError, match=r"drop accelerate=True, stop='discrepancy'"):
+        restoration.richardson_lucy(image, psf.sqrt_psf(5), 5, device="cuda", accelerate=True, stop="discrepancy")
+    with pytest.raises(ValueError, match="boundary='zero'"):
+        restoration.richardson_lucy(image, psf.sqrt_psf(5), 5, device="cuda", boundary="zero")
+    with pytest.raises(ValueError, match="one 2D image"):
+        restoration.richardson_lucy(np.stack([image, image]), psf.sqrt_psf(5), 5, device="cuda")
+
+
+@pytest.mark.skipif(CUDA_ERROR is None, reason="a CUDA device is present: the refusal cannot be seen here")
+def test_richardson_lucy_on_cuda_without_a_device_says_why(rng):
+    with pytest.raises(RuntimeError, match="device='cuda'"):
+        restoration.richardson_lucy(rng.random((20, 30)), psf.sqrt_psf(5), 5, device="cuda")
+
+
+@pytest.mark.skipif(CUDA_ERROR is not None, reason=f"no GPU path here: {CUDA_ERROR}")
+def test_richardson_lucy_on_cuda_matches_the_cpu_engines(rng):
+    kernel = psf.sqrt_psf(41)
+    image = blurred_scene(rng, (256, 300), kernel).astype(np.float32)
+    calls = []
+    ours = restoration.richardson_lucy(image, kernel, 10, device="cuda", progress=lambda i, n: calls.append(i))
+    theirs = restoration.richardson_lucy(image, kernel, 10)
+    assert ours.dtype == np.float32 and calls == list(range(1, 11))
+    np.testing.assert_allclose(ours, theirs, rtol=1e-4, atol=1e-4 * float(theirs.max()))

@@ -53,7 +53,7 @@ def device_error(device):
     return None
 
 
-def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=np.float32):
+def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=np.float32, progress=None):
     """Plain Richardson-Lucy for the ``'valid'`` model with FFTs on ``device``; the result comes back as numpy.
 
     Parameters
@@ -69,6 +69,8 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
         Where to compute: CuPy on the current CUDA device (default), or numpy.
     dtype : numpy dtype, optional
         Working precision, float32 (default) or float64.
+    progress : callable, optional
+        Called as ``progress(iteration, num_iter)`` after every iteration.
 
     Returns
     -------
@@ -126,11 +128,13 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
     seen = sensitivity > 1e-6
     inverse_sensitivity = xp.where(seen, 1 / xp.where(seen, sensitivity, 1), 0).astype(dtype)
     estimate = xp.where(seen, data.mean(), 0).astype(dtype)
-    for _ in range(int(num_iter)):
+    for iteration in range(int(num_iter)):
         blurred = inverse(spectrum(estimate) * transfer)[observed]
         ratio = data / xp.maximum(blurred, dtype.type(_DIVISION_EPS))
         estimate *= adjoint(ratio) * inverse_sensitivity
         xp.maximum(estimate, 0, out=estimate)
+        if progress is not None:
+            progress(iteration + 1, int(num_iter))
     top = k_rows - 1 - (k_rows - 1) // 2
     left = k_cols - 1 - (k_cols - 1) // 2
     result = estimate[top:top + rows, left:left + cols]

@@ -949,7 +949,7 @@ def _check_iterations(num_iter, tol):
 
 def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, accelerate=False, tol=None,
                     flux_preserving=True, initial=None, workers=None, progress=None, engine="auto", psf_tolerance=0.0,
-                    stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY):
+                    stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY, device=None):
     """Richardson-Lucy deconvolution with edge-safe boundaries and a fast path for 1D motion PSFs.
 
     Parameters
@@ -1005,6 +1005,11 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
     discrepancy : float, optional
         Target of ``chi^2 / M`` (default :data:`DEFAULT_DISCREPANCY`, 0.65; 1 is the value the true scene gives,
         which stops RL early).
+    device : {None, 'cpu', 'cuda'}, optional
+        ``'cuda'``: plain iterations of the ``'valid'`` model by FFTs on a CUDA device through CuPy
+        (:func:`lensmotion.gpu.richardson_lucy_on_device`; optional, never required), for a single 2D image with
+        the default options (no ``accelerate``, ``tol``, ``initial``, discrepancy stop or other boundary: asking for
+        one raises ``ValueError``). None or ``'cpu'`` (default): the engines above.
 
     Returns
     -------
@@ -1035,10 +1040,37 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
     >>> richardson_lucy(blurred, psf, 50).argmax(axis=1)[0]
     30
     """
+    if device not in (None, "cpu"):
+        return _richardson_lucy_on_device(image, psf, num_iter, device, boundary=boundary, accelerate=accelerate,
+                                          tol=tol, flux_preserving=flux_preserving, initial=initial, engine=engine,
+                                          psf_tolerance=psf_tolerance, stop=stop, clip=clip, progress=progress)
     return _richardson_lucy(image, psf, num_iter, boundary=boundary, clip=clip, accelerate=accelerate, tol=tol,
                             flux_preserving=flux_preserving, initial=initial, workers=workers, progress=progress,
                             engine=engine, psf_tolerance=psf_tolerance, stop=stop, noise=noise,
                             discrepancy=discrepancy)[0]
+
+
+def _richardson_lucy_on_device(image, psf, num_iter, device, *, boundary, accelerate, tol, flux_preserving, initial,
+                               engine, psf_tolerance, stop, clip, progress):
+    """:func:`richardson_lucy` on a device (:mod:`lensmotion.gpu`), after refusing what that path does not do."""
+    from lensmotion import gpu
+
+    unsupported = {"boundary": (boundary, "valid"), "accelerate": (accelerate, False), "tol": (tol, None),
+                   "flux_preserving": (flux_preserving, True), "initial": (initial, None), "engine": (engine, "auto"),
+                   "psf_tolerance": (psf_tolerance, 0.0), "stop": (stop, "iterations")}
+    asked = [f"{name}={value!r}" for name, (value, default) in unsupported.items() if value != default]
+    if asked:
+        raise ValueError(f"device={device!r} runs plain Richardson-Lucy of the 'valid' model only; drop "
+                         f"{', '.join(asked)}")
+    image, float_type = _check_image(image)
+    if image.ndim != 2:
+        raise ValueError(f"device={device!r} takes one 2D image, got shape {image.shape}")
+    psf = _check_psf(psf, np.float64, True)
+    result = gpu.richardson_lucy_on_device(image, psf, _check_iterations(num_iter, None), device=device,
+                                           dtype=float_type, progress=progress)
+    if clip:
+        np.minimum(result, 1, out=result)
+    return result
 
 
 def _check_stop(stop, noise, discrepancy):
