@@ -31,34 +31,7 @@ class NativeUnavailableError(RuntimeError):
     """The native kernel library is missing, does not load, or has another ABI version."""
 
 
-def _library_path():
-    return native_library.locate("lensrl", "LENSMOTION_RL_LIB", "native deblurring library", NativeUnavailableError)
-
-
-_LIBRARY = None
-_LOAD_ERROR = None
-
-
-def _load():
-    global _LIBRARY, _LOAD_ERROR
-    if _LIBRARY is not None:
-        return _LIBRARY
-    if _LOAD_ERROR is not None:
-        raise _LOAD_ERROR
-    try:
-        path = _library_path()
-        try:
-            lib = ctypes.CDLL(str(path))
-        except OSError as error:
-            raise NativeUnavailableError(f"cannot load native deblurring library {path}: {error}") from error
-        lib.lensrl_abi_version.restype = ctypes.c_int32
-        lib.lensrl_abi_version.argtypes = []
-        version = lib.lensrl_abi_version()
-        if version != ABI_VERSION:
-            raise NativeUnavailableError(f"{path} has ABI version {version}, this package needs {ABI_VERSION}")
-    except NativeUnavailableError as error:
-        _LOAD_ERROR = error
-        raise
+def _bind(lib):
     p, i32, i64 = ctypes.c_void_p, ctypes.c_int32, ctypes.c_int64
     lib.lensrl_box_step.restype = i32
     lib.lensrl_box_step.argtypes = [i32, p, i64, p, i64, p, p, p, i64, p, p, i64, i32, i32, i32, i32, i32, p, p, p,
@@ -73,8 +46,11 @@ def _load():
                                     p, i32, i32, p, p, ctypes.c_float, i32, p]
     lib.lensrl_extrapolate.restype = None
     lib.lensrl_extrapolate.argtypes = [p, p, i64, ctypes.c_float]
-    _LIBRARY = lib
-    return lib
+
+
+_LIBRARY = native_library.LazyLibrary("lensrl", "LENSMOTION_RL_LIB", "native deblurring library", NativeUnavailableError,
+                                      {"lensrl_abi_version": ABI_VERSION}, _bind)
+_load = _LIBRARY.get
 
 
 def available():
