@@ -228,8 +228,9 @@ class HilSession:
             ``until(session) -> bool``, checked after each tick; stop early when it returns True (the ticks then
             run one at a time).
         until_reply : callable, optional
-            ``until_reply(frame) -> bool``, checked on each non-telemetry frame from the firmware that arrives in
-            these ticks; stop after the tick that brought one for which it returns True.
+            ``until_reply(frame) -> bool``, checked on each reply that arrives in these ticks (what goes to
+            :attr:`replies`: not telemetry, acks or naks); stop after the tick that brought one for which it returns
+            True.
         heartbeat_ticks : int, optional
             Send a ``heartbeat`` this often so the firmware's link watchdog stays quiet (0: never).
 
