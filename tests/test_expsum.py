@@ -58,16 +58,77 @@ def test_blur_reference_is_scipy_same_mode_and_its_transpose():
 @pytest.mark.parametrize("length, centre", [(178, 88), (179, 89), (20, 0), (20, 19)])
 def test_native_blur_matches_scipy_within_the_fit_error(length, centre, adjoint):
     rng = np.random.default_rng(length + centre)
-    image = rng.random((37, 500)).astype(np.float32)  # 37 rows: the last block of 4 lanes is partial
+    image = rng.random((37, 500)).astype(np.float32)  # 37 rows: the last block of 8 lanes is partial
     terms = expsum.fit(closed_form(length))
     out = np.empty_like(image)
     native_rl.exp_blur(image, out, terms.rates, terms.weights, length, centre, adjoint=adjoint)
     # the recursion is the approximant's blur, to float32 rounding ...
     approximant = expsum.blur_reference(image, terms.taps(), centre, adjoint=adjoint)
     np.testing.assert_allclose(out, approximant, rtol=2e-6, atol=1e-7)
-    # ... and, the image being non-negative, within the fit's relative error of the exact blur, pixel by pixel
+    # ... and, the image being non-negative, within the fit's relative error of the exact blur, pixel by pixel, plus
+    # the float32 states' rounding: a few units of float32 resolution of the largest value in the row
     exact = expsum.blur_reference(image, closed_form(length), centre, adjoint=adjoint)
-    assert np.max(np.abs(out - exact) / exact) <= terms.relative_error + 2e-6
+    rounding = 8 * np.finfo(np.float32).eps * exact.max(axis=1, keepdims=True)
+    assert np.all(np.abs(out - exact) <= terms.relative_error * exact + rounding)
+
+
+@needs_native
+@pytest.mark.parametrize("adjoint", [False, True])
+def test_a_dark_region_beside_a_bright_one_keeps_its_relative_precision(adjoint):
+    # A value leaves the recursion's window by subtraction: in a float32 state, the rounding of a bright band stays
+    # behind for as long as a term remembers (measured: 5 % of a region 60000 times darker, with every term in
+    # float32). The slow terms run in float64, so the dark region after the band keeps about 1e-5.
+    rng = np.random.default_rng(1)
+    image = (rng.random((16, 3000)) * 1000 + 10).astype(np.float32)
+    image[:, 1000:1300] = 60000
+    image[:, 1300:] = 1.0
+    if adjoint:
+        image = image[:, ::-1].copy()  # the adjoint runs backwards: the dark region after the band is on the left
+    terms = expsum.fit(closed_form(178))
+    out = np.empty_like(image)
+    native_rl.exp_blur(image, out, terms.rates, terms.weights, 178, 88, adjoint=adjoint)
+    approximant = expsum.blur_reference(image, terms.taps(), 88, adjoint=adjoint)
+    dark = (slice(None), slice(1300 + 178, None)) if not adjoint else (slice(None), slice(0, 3000 - 1300 - 178))
+    assert np.max(np.abs(out[dark] - approximant[dark]) / approximant[dark]) < 1e-4
+
+
+_KERNELS_SCRIPT = """
+import sys
+import numpy as np
+from lensmotion import expsum, native_rl
+length, centre, folder = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+taps = 1 / np.sqrt(np.arange(1, length + 1))
+terms = expsum.fit(taps / taps.sum())
+image = np.load(folder + "/image.npy")
+outputs = {}
+for adjoint in (False, True):
+    outputs[f"blur{int(adjoint)}"] = out = np.empty_like(image)
+    native_rl.exp_blur(image, out, terms.rates, terms.weights, length, centre, adjoint=adjoint)
+outputs["step"] = estimate = image.copy()
+native_rl.exp_step(estimate, (image * 0.9 + 0.05).astype(np.float32), terms.rates, terms.weights, length, centre,
+                   region=(2, 19, 30, 650), support=(10, 690))
+np.savez(sys.argv[4], **outputs)
+"""
+
+
+@needs_native
+@pytest.mark.parametrize("length, centre", [(178, 88), (20, 19), (40, 3)])
+def test_the_portable_kernels_agree_with_the_vector_ones(tmp_path, length, centre):
+    # LENSRL_PORTABLE=1 selects the plain C kernels (what runs without AVX2 and FMA), in a fresh process each
+    import os
+    import subprocess
+    import sys
+
+    np.save(tmp_path / "image.npy", np.random.default_rng(length).random((21, 700)).astype(np.float32))
+    results = {}
+    for portable in ("", "1"):
+        target = tmp_path / f"out{portable}.npz"
+        subprocess.run([sys.executable, "-c", _KERNELS_SCRIPT, str(length), str(centre), str(tmp_path), str(target)],
+                       check=True, env=dict(os.environ, LENSRL_PORTABLE=portable))
+        results[portable] = np.load(target)
+    for name in ("blur0", "blur1", "step"):
+        vector, portable = results[""][name], results["1"][name]
+        np.testing.assert_allclose(portable, vector, rtol=2e-5, atol=1e-7 * np.abs(vector).max())
 
 
 # term sets beyond the kernels specialised at compile time (at most 8 with tails, 4 without): counts at run time

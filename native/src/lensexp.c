@@ -1,6 +1,7 @@
 /* lensexp: 1D blurs by PSFs written as sums of truncated exponentials (recursive filters), fused with RL's steps. */
 #include "lensrl.h"
 
+#include <math.h>
 #include <stddef.h>
 #include <stdlib.h>
 #include <string.h>
@@ -23,18 +24,34 @@
 #define LENSEXP_V3 __attribute__((target("arch=x86-64-v3")))
 #endif
 
-/* Rows filtered together, one per lane: the recursion is serial along a row, so the vectors run across rows. */
-#define LANES 4
+/* Rows filtered together, one per lane: the recursion is serial along a row, so the vectors run across rows (8 float
+ * lanes: one AVX register; the transposes work on 4x4 tiles). */
+#define LANES 8
 
-/* The terms of one filter: z_k[t] = rate_k z_k[t-1] + x[t] - tail_k x[t-L] and out[t] = sum_k weight_k z_k[t], with
+/* A term whose memory 1 / (1 - rate) is longer than this many taps keeps a float64 state; the others run in float32.
+ * A value leaves the window by subtraction, so a state's rounding error (about 2^-24 of its magnitude) stays behind
+ * for as long as the term remembers; for the slow terms near a bright region that residue would be large against a
+ * dark one (measured: 5 % of a value 60000 times darker than its neighbour with every term in float32, 1e-5 with
+ * the slow ones in float64). */
+#define LENSEXP_FLOAT_MEMORY_TAPS 32.0
+
+/* A float32 term's tail is dropped when the mass it would remove, weight rate^L / (1 - rate), is under this fraction
+ * of the filter's mass (a quarter of float32 resolution): its input is then the entering value alone. */
+#define LENSEXP_NEGLIGIBLE_MASS 1.4901161193847656e-08
+
+/*
+ * The terms of one filter: z_k[t] = rate_k z_k[t-1] + x[t] - tail_k x[t-L] and out[t] = sum_k weight_k z_k[t], with
  * tail_k = rate_k^L; exact for the truncated exponentials sum_{i<L} weight_k rate_k^i. Each constant is stored once
- * per lane, so that the vector operations read it straight from memory. The terms whose tail is below 2^-60 (fast
- * decay: the term has died out within L taps to far below float64 resolution of its own sum) come last and skip the
- * tail's operation. */
+ * per lane, so that the vector operations read it straight from memory. The float32 terms: [0, tailed) with their
+ * tails, then [tailed, tailed + untailed) without; the float64 terms (all with tails) apart.
+ */
 typedef struct {
-    double rate[LENSRL_EXP_MAX_TERMS][LANES];
-    double tail[LENSRL_EXP_MAX_TERMS][LANES];
-    double weight[LENSRL_EXP_MAX_TERMS][LANES];
+    float rate[LENSRL_EXP_MAX_TERMS][LANES];
+    float tail[LENSRL_EXP_MAX_TERMS][LANES];
+    float weight[LENSRL_EXP_MAX_TERMS][LANES];
+    double wide_rate[LENSRL_EXP_MAX_TERMS][LANES];
+    double wide_tail[LENSRL_EXP_MAX_TERMS][LANES];
+    double wide_weight[LENSRL_EXP_MAX_TERMS][LANES];
 } lensexp_terms;
 
 #if defined(__GNUC__) && !defined(__clang__)
@@ -45,123 +62,185 @@ typedef struct {
 #define LENSEXP_UNROLL
 #endif
 
-#if defined(__GNUC__)
-#define LENSEXP_FMA(use_fma, a, b, c) ((use_fma) ? __builtin_fma((a), (b), (c)) : (a) * (b) + (c))
-#else
-#define LENSEXP_FMA(use_fma, a, b, c) ((a) * (b) + (c))
-#endif
-
 /*
  * The recursion over count columns of LANES interleaved rows. x points at column 0 of a float buffer of LANES values a
  * column, x - step * length is readable (the lagged input) and step is +LANES (along the row) or -LANES (backwards,
- * the adjoint). out (same layout and step, float) gets the filter's output. The state is float64: a value leaves the
- * window by subtraction, and a float32 state would keep a residue of a bright value that has left. Terms [0, tailed)
- * run with their tails, then [tailed, tailed + untailed) without (their input is the entering value itself). The
- * weighted sum is split over two accumulators (even and odd terms), so that its dependency chain is half as long.
- * With the counts constant (the callers below), the term loops unroll, the state stays in registers and the lane
- * loops vectorise.
+ * the adjoint). out (same layout and step) gets the filter's output. The float32 terms: [0, tailed) with tails, then
+ * [tailed, tailed + untailed) without; the float64 terms [0, wide). The weighted sum is split over two accumulators
+ * (even and odd terms), so that its dependency chain is half as long. With the counts constant (the callers below),
+ * the term loops unroll, the state stays in registers and the lane loops vectorise.
  */
-LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int use_fma,
+LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t wide,
                               const float *x, ptrdiff_t step, int32_t length, float *out, int32_t count) {
-    double z[LENSRL_EXP_MAX_TERMS][LANES];
+    float z[LENSRL_EXP_MAX_TERMS][LANES];
+    double w[LENSRL_EXP_MAX_TERMS][LANES];
     const int32_t n_terms = tailed + untailed;
     LENSEXP_UNROLL
     for (int32_t k = 0; k < n_terms; k++)
-        for (int j = 0; j < LANES; j++) z[k][j] = 0.0;
+        for (int j = 0; j < LANES; j++) z[k][j] = 0.0f;
+    LENSEXP_UNROLL
+    for (int32_t k = 0; k < wide; k++)
+        for (int j = 0; j < LANES; j++) w[k][j] = 0.0;
     const ptrdiff_t lag = step * (ptrdiff_t)length;
     for (int32_t t = 0; t < count; t++) {
         const float *now = x + (ptrdiff_t)t * step;
         const float *gone = now - lag;
-        double entering[LANES], leaving[LANES], even[LANES], odd[LANES];
+        float even[LANES], odd[LANES];
+        double sum[LANES];
         for (int j = 0; j < LANES; j++) {
-            entering[j] = (double)now[j];
-            leaving[j] = tailed ? (double)gone[j] : 0.0;
-            even[j] = 0.0;
-            odd[j] = 0.0;
+            even[j] = odd[j] = 0.0f;
+            sum[j] = 0.0;
         }
         LENSEXP_UNROLL
-        for (int32_t k = 0; k < tailed; k++) {
-            const double *rate = terms->rate[k], *tail = terms->tail[k], *weight = terms->weight[k];
-            double *sum = (k & 1) ? odd : even;
+        for (int32_t k = 0; k < n_terms; k++) {
+            float *part = (k & 1) ? odd : even;
             for (int j = 0; j < LANES; j++) {
-                double input = LENSEXP_FMA(use_fma, -tail[j], leaving[j], entering[j]);
-                z[k][j] = LENSEXP_FMA(use_fma, rate[j], z[k][j], input);
-                sum[j] = LENSEXP_FMA(use_fma, weight[j], z[k][j], sum[j]);
+                float input = k < tailed ? now[j] - terms->tail[k][j] * gone[j] : now[j];
+                z[k][j] = terms->rate[k][j] * z[k][j] + input;
+                part[j] += terms->weight[k][j] * z[k][j];
             }
         }
         LENSEXP_UNROLL
-        for (int32_t k = tailed; k < n_terms; k++) {
-            const double *rate = terms->rate[k], *weight = terms->weight[k];
-            double *sum = (k & 1) ? odd : even;
+        for (int32_t k = 0; k < wide; k++)
             for (int j = 0; j < LANES; j++) {
-                z[k][j] = LENSEXP_FMA(use_fma, rate[j], z[k][j], entering[j]);
-                sum[j] = LENSEXP_FMA(use_fma, weight[j], z[k][j], sum[j]);
+                double input = (double)now[j] - terms->wide_tail[k][j] * (double)gone[j];
+                w[k][j] = terms->wide_rate[k][j] * w[k][j] + input;
+                sum[j] += terms->wide_weight[k][j] * w[k][j];
             }
-        }
         float *written = out + (ptrdiff_t)t * step;
-        for (int j = 0; j < LANES; j++) written[j] = (float)(even[j] + odd[j]);
+        for (int j = 0; j < LANES; j++) written[j] = (even[j] + odd[j]) + (float)sum[j];
     }
-    (void)use_fma;
 }
 
-/* The recursion with its counts as constants: every (tailed, untailed) with tailed <= 8 and untailed <= 4 (the fits
- * of smooth PSFs: the slow terms carry tails, the few fast ones die out within the PSF), else the counts at run
- * time (correct, slower: the state then lives in memory). */
-#define LENSEXP_RUN(T, U, USE_FMA) recursion(terms, T, U, USE_FMA, x, step, length, out, count)
-#define LENSEXP_UNTAILED(T, USE_FMA)                                                                               \
+#if defined(LENSEXP_DISPATCH)
+#include <immintrin.h>
+
+/* recursion() in AVX2 and FMA intrinsics: one register a float32 term's state, two a float64 one's, the constants
+ * read from memory by the FMAs (compilers left to vectorise the plain loops keep part of the state in scalar
+ * registers). */
+LENSEXP_V3 LENSEXP_INLINE void recursion_v3(const lensexp_terms *terms, int32_t tailed, int32_t untailed,
+                                            int32_t wide, const float *x, ptrdiff_t step, int32_t length, float *out,
+                                            int32_t count) {
+    __m256 z[LENSRL_EXP_MAX_TERMS];
+    __m256d low[LENSRL_EXP_MAX_TERMS], high[LENSRL_EXP_MAX_TERMS];
+    const int32_t n_terms = tailed + untailed;
+    LENSEXP_UNROLL
+    for (int32_t k = 0; k < n_terms; k++) z[k] = _mm256_setzero_ps();
+    LENSEXP_UNROLL
+    for (int32_t k = 0; k < wide; k++) low[k] = high[k] = _mm256_setzero_pd();
+    const ptrdiff_t lag = step * (ptrdiff_t)length;
+    for (int32_t t = 0; t < count; t++) {
+        const float *now = x + (ptrdiff_t)t * step;
+        const __m256 entering = _mm256_loadu_ps(now);
+        const __m256 leaving = (tailed || wide) ? _mm256_loadu_ps(now - lag) : _mm256_setzero_ps();
+        __m256 even = _mm256_setzero_ps(), odd = _mm256_setzero_ps();
+        LENSEXP_UNROLL
+        for (int32_t k = 0; k < n_terms; k++) {
+            __m256 input = k < tailed ? _mm256_fnmadd_ps(_mm256_loadu_ps(terms->tail[k]), leaving, entering) : entering;
+            z[k] = _mm256_fmadd_ps(_mm256_loadu_ps(terms->rate[k]), z[k], input);
+            if (k & 1)
+                odd = _mm256_fmadd_ps(_mm256_loadu_ps(terms->weight[k]), z[k], odd);
+            else
+                even = _mm256_fmadd_ps(_mm256_loadu_ps(terms->weight[k]), z[k], even);
+        }
+        __m256 total = _mm256_add_ps(even, odd);
+        if (wide) {
+            const __m256d in_low = _mm256_cvtps_pd(_mm256_castps256_ps128(entering));
+            const __m256d in_high = _mm256_cvtps_pd(_mm256_extractf128_ps(entering, 1));
+            const __m256d gone_low = _mm256_cvtps_pd(_mm256_castps256_ps128(leaving));
+            const __m256d gone_high = _mm256_cvtps_pd(_mm256_extractf128_ps(leaving, 1));
+            __m256d sum_low = _mm256_setzero_pd(), sum_high = _mm256_setzero_pd();
+            LENSEXP_UNROLL
+            for (int32_t k = 0; k < wide; k++) {
+                const double *rate = terms->wide_rate[k], *tail = terms->wide_tail[k], *weight = terms->wide_weight[k];
+                low[k] = _mm256_fmadd_pd(_mm256_loadu_pd(rate), low[k],
+                                         _mm256_fnmadd_pd(_mm256_loadu_pd(tail), gone_low, in_low));
+                high[k] = _mm256_fmadd_pd(_mm256_loadu_pd(rate + 4), high[k],
+                                          _mm256_fnmadd_pd(_mm256_loadu_pd(tail + 4), gone_high, in_high));
+                sum_low = _mm256_fmadd_pd(_mm256_loadu_pd(weight), low[k], sum_low);
+                sum_high = _mm256_fmadd_pd(_mm256_loadu_pd(weight + 4), high[k], sum_high);
+            }
+            const __m256 wide_sum = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm256_cvtpd_ps(sum_low)),
+                                                         _mm256_cvtpd_ps(sum_high), 1);
+            total = _mm256_add_ps(total, wide_sum);
+        }
+        _mm256_storeu_ps(out + (ptrdiff_t)t * step, total);
+    }
+}
+#endif
+
+/* The recursion with its counts as constants (float32 tailed <= 3 and untailed <= 8, float64 <= 3: the fits of
+ * smooth PSFs have a few slow terms in float64, a few with tails and several fast ones), else the counts at run time
+ * (correct, slower: the state then lives in memory). */
+#define LENSEXP_UNTAILED(RUN, W, T)                                                                                \
     switch (untailed) {                                                                                            \
-    case 0: LENSEXP_RUN(T, 0, USE_FMA); return;                                                                    \
-    case 1: LENSEXP_RUN(T, 1, USE_FMA); return;                                                                    \
-    case 2: LENSEXP_RUN(T, 2, USE_FMA); return;                                                                    \
-    case 3: LENSEXP_RUN(T, 3, USE_FMA); return;                                                                    \
-    case 4: LENSEXP_RUN(T, 4, USE_FMA); return;                                                                    \
+    case 0: RUN(T, 0, W); return;                                                                                  \
+    case 1: RUN(T, 1, W); return;                                                                                  \
+    case 2: RUN(T, 2, W); return;                                                                                  \
+    case 3: RUN(T, 3, W); return;                                                                                  \
+    case 4: RUN(T, 4, W); return;                                                                                  \
+    case 5: RUN(T, 5, W); return;                                                                                  \
+    case 6: RUN(T, 6, W); return;                                                                                  \
+    case 7: RUN(T, 7, W); return;                                                                                  \
+    case 8: RUN(T, 8, W); return;                                                                                  \
     default: break;                                                                                                \
     }
-#define LENSEXP_BODY(USE_FMA)                                                                                      \
+#define LENSEXP_TAILED(RUN, W)                                                                                     \
     switch (tailed) {                                                                                              \
-    case 0: LENSEXP_UNTAILED(0, USE_FMA) break;                                                                    \
-    case 1: LENSEXP_UNTAILED(1, USE_FMA) break;                                                                    \
-    case 2: LENSEXP_UNTAILED(2, USE_FMA) break;                                                                    \
-    case 3: LENSEXP_UNTAILED(3, USE_FMA) break;                                                                    \
-    case 4: LENSEXP_UNTAILED(4, USE_FMA) break;                                                                    \
-    case 5: LENSEXP_UNTAILED(5, USE_FMA) break;                                                                    \
-    case 6: LENSEXP_UNTAILED(6, USE_FMA) break;                                                                    \
-    case 7: LENSEXP_UNTAILED(7, USE_FMA) break;                                                                    \
-    case 8: LENSEXP_UNTAILED(8, USE_FMA) break;                                                                    \
+    case 0: LENSEXP_UNTAILED(RUN, W, 0) break;                                                                     \
+    case 1: LENSEXP_UNTAILED(RUN, W, 1) break;                                                                     \
+    case 2: LENSEXP_UNTAILED(RUN, W, 2) break;                                                                     \
+    case 3: LENSEXP_UNTAILED(RUN, W, 3) break;                                                                     \
+    default: break;                                                                                                \
+    }
+#define LENSEXP_BODY(RUN)                                                                                          \
+    switch (wide) {                                                                                                \
+    case 0: LENSEXP_TAILED(RUN, 0) break;                                                                          \
+    case 1: LENSEXP_TAILED(RUN, 1) break;                                                                          \
+    case 2: LENSEXP_TAILED(RUN, 2) break;                                                                          \
+    case 3: LENSEXP_TAILED(RUN, 3) break;                                                                          \
     default: break;                                                                                                \
     }                                                                                                              \
-    LENSEXP_RUN(tailed, untailed, USE_FMA);
+    RUN(tailed, untailed, wide);
 
-static void recursion_plain(const lensexp_terms *terms, int32_t tailed, int32_t untailed, const float *x,
-                            ptrdiff_t step, int32_t length, float *out, int32_t count) {
-    LENSEXP_BODY(0)
+#define LENSEXP_RUN_PLAIN(T, U, W) recursion(terms, T, U, W, x, step, length, out, count)
+
+static void recursion_plain(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t wide,
+                            const float *x, ptrdiff_t step, int32_t length, float *out, int32_t count) {
+    LENSEXP_BODY(LENSEXP_RUN_PLAIN)
 }
 
 #ifdef LENSEXP_DISPATCH
+#define LENSEXP_RUN_V3(T, U, W) recursion_v3(terms, T, U, W, x, step, length, out, count)
+
 LENSEXP_V3
-static void recursion_fma(const lensexp_terms *terms, int32_t tailed, int32_t untailed, const float *x,
+static void recursion_fma(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t wide, const float *x,
                           ptrdiff_t step, int32_t length, float *out, int32_t count) {
-    LENSEXP_BODY(1)
+    LENSEXP_BODY(LENSEXP_RUN_V3)
 }
 #endif
 
-typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, const float *, ptrdiff_t, int32_t, float *,
-                               int32_t);
+typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, int32_t, const float *, ptrdiff_t, int32_t,
+                               float *, int32_t);
 
-static lensexp_kernel pick_kernel(void) {
 #ifdef LENSEXP_DISPATCH
+/* Whether the AVX2+FMA kernels run: where the CPU has them and LENSRL_PORTABLE is not set in the environment (the
+ * portable kernels, for comparisons). */
+static int use_v3(void) {
+    const char *portable = getenv("LENSRL_PORTABLE");
+    if (portable != NULL && portable[0] != '\0' && portable[0] != '0') return 0;
     __builtin_cpu_init();
-    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return recursion_fma;
-#endif
-    return recursion_plain;
+    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
 }
+#endif
 
 /* A filter with its per-call scratch, allocated once a call (not a row block): interleaved float buffers of `span`
  * columns for the recursion's input and output, and LANES rows of cols in row layout. */
 typedef struct {
     lensexp_terms terms;
-    int32_t tailed;   /* terms [0, tailed) run with their tails */
-    int32_t untailed; /* terms [tailed, tailed + untailed) without */
+    int32_t tailed;   /* float32 terms [0, tailed) run with their tails */
+    int32_t untailed; /* float32 terms [tailed, tailed + untailed) without */
+    int32_t wide;     /* float64 terms [0, wide) */
     int32_t length;
     int32_t centre;
     lensexp_kernel kernel;
@@ -181,29 +260,42 @@ static void filter_free(lensexp_filter *filter) {
     free(filter->ones);
 }
 
-/* Below this a tail is dropped: the term's last tap is then under 2^-60 of its first (far below float64 rounding of
- * the sum the term contributes to), so the cut off at `length` changes nothing a float64 state can hold. */
-#define LENSEXP_NEGLIGIBLE_TAIL 8.673617379884035e-19
-
 static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double *rates, const double *weights,
                            int32_t length, int32_t centre, int32_t cols) {
     memset(filter, 0, sizeof *filter);
     if (n_terms < 1 || n_terms > LENSRL_EXP_MAX_TERMS || rates == NULL || weights == NULL || length < 1 ||
         centre < 0 || centre >= length || cols < 1)
         return LENSRL_BAD_ARGUMENT;
-    for (int pass = 0; pass < 2; pass++) {
+    double tails[LENSRL_EXP_MAX_TERMS], mass = 0.0;
+    for (int32_t k = 0; k < n_terms; k++) {
+        double rate = rates[k];
+        if (!(rate > 0.0 && rate < 1.0) || !(weights[k] - weights[k] == 0.0)) return LENSRL_BAD_ARGUMENT;
+        tails[k] = 1.0;
+        for (int32_t i = 0; i < length; i++) tails[k] *= rate;
+        mass += fabs(weights[k]) * (1.0 - tails[k]) / (1.0 - rate);
+    }
+    /* the float64 terms, then the float32 ones with tails, then those without */
+    for (int pass = 0; pass < 3; pass++) {
         for (int32_t k = 0; k < n_terms; k++) {
-            double rate = rates[k];
-            if (!(rate > 0.0 && rate < 1.0) || !(weights[k] - weights[k] == 0.0)) return LENSRL_BAD_ARGUMENT;
-            double tail = 1.0;
-            for (int32_t i = 0; i < length; i++) tail *= rate;
-            int negligible = tail < LENSEXP_NEGLIGIBLE_TAIL;
-            if (negligible != pass) continue;
-            int32_t slot = filter->tailed + filter->untailed;
+            const double rate = rates[k], tail = tails[k];
+            const int wide = 1.0 / (1.0 - rate) > LENSEXP_FLOAT_MEMORY_TAPS;
+            const int negligible = fabs(weights[k]) * tail / (1.0 - rate) < LENSEXP_NEGLIGIBLE_MASS * mass;
+            const int kind = wide ? 0 : (negligible ? 2 : 1);
+            if (kind != pass) continue;
+            if (wide) {
+                for (int j = 0; j < LANES; j++) {
+                    filter->terms.wide_rate[filter->wide][j] = rate;
+                    filter->terms.wide_tail[filter->wide][j] = tail;
+                    filter->terms.wide_weight[filter->wide][j] = weights[k];
+                }
+                filter->wide++;
+                continue;
+            }
+            const int32_t slot = filter->tailed + filter->untailed;
             for (int j = 0; j < LANES; j++) {
-                filter->terms.rate[slot][j] = rate;
-                filter->terms.tail[slot][j] = negligible ? 0.0 : tail;
-                filter->terms.weight[slot][j] = weights[k];
+                filter->terms.rate[slot][j] = (float)rate;
+                filter->terms.tail[slot][j] = negligible ? 0.0f : (float)tail;
+                filter->terms.weight[slot][j] = (float)weights[k];
             }
             if (negligible)
                 filter->untailed++;
@@ -213,7 +305,11 @@ static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double
     }
     filter->length = length;
     filter->centre = centre;
-    filter->kernel = pick_kernel();
+#ifdef LENSEXP_DISPATCH
+    filter->kernel = use_v3() ? recursion_fma : recursion_plain;
+#else
+    filter->kernel = recursion_plain;
+#endif
     filter->span = (int64_t)cols + 3 * (int64_t)length + 8;
     filter->input = calloc((size_t)(LANES * filter->span), sizeof(float));
     filter->output = calloc((size_t)(LANES * filter->span), sizeof(float));
@@ -242,14 +338,16 @@ static void to_lanes(float *restrict lanes, const float *const row[LANES], int32
     int32_t c = c0;
 #ifdef LENSEXP_SSE
     for (; c + 4 <= c1; c += 4) {
-        __m128 a = _mm_loadu_ps(row[0] + c), b = _mm_loadu_ps(row[1] + c);
-        __m128 d = _mm_loadu_ps(row[2] + c), e = _mm_loadu_ps(row[3] + c);
-        _MM_TRANSPOSE4_PS(a, b, d, e);
-        float *out = lanes + LANES * (int64_t)c;
-        _mm_storeu_ps(out, a);
-        _mm_storeu_ps(out + 4, b);
-        _mm_storeu_ps(out + 8, d);
-        _mm_storeu_ps(out + 12, e);
+        for (int h = 0; h < LANES; h += 4) {
+            __m128 a = _mm_loadu_ps(row[h] + c), b = _mm_loadu_ps(row[h + 1] + c);
+            __m128 d = _mm_loadu_ps(row[h + 2] + c), e = _mm_loadu_ps(row[h + 3] + c);
+            _MM_TRANSPOSE4_PS(a, b, d, e);
+            float *out = lanes + LANES * (int64_t)c + h;
+            _mm_storeu_ps(out, a);
+            _mm_storeu_ps(out + LANES, b);
+            _mm_storeu_ps(out + 2 * LANES, d);
+            _mm_storeu_ps(out + 3 * LANES, e);
+        }
     }
 #endif
     for (; c < c1; c++)
@@ -261,13 +359,16 @@ static void from_lanes(float *const row[LANES], const float *restrict lanes, int
     int32_t c = c0;
 #ifdef LENSEXP_SSE
     for (; c + 4 <= c1; c += 4) {
-        const float *in = lanes + LANES * ((int64_t)c + shift);
-        __m128 a = _mm_loadu_ps(in), b = _mm_loadu_ps(in + 4), d = _mm_loadu_ps(in + 8), e = _mm_loadu_ps(in + 12);
-        _MM_TRANSPOSE4_PS(a, b, d, e);
-        _mm_storeu_ps(row[0] + c, a);
-        _mm_storeu_ps(row[1] + c, b);
-        _mm_storeu_ps(row[2] + c, d);
-        _mm_storeu_ps(row[3] + c, e);
+        for (int h = 0; h < LANES; h += 4) {
+            const float *in = lanes + LANES * ((int64_t)c + shift) + h;
+            __m128 a = _mm_loadu_ps(in), b = _mm_loadu_ps(in + LANES), d = _mm_loadu_ps(in + 2 * LANES);
+            __m128 e = _mm_loadu_ps(in + 3 * LANES);
+            _MM_TRANSPOSE4_PS(a, b, d, e);
+            _mm_storeu_ps(row[h] + c, a);
+            _mm_storeu_ps(row[h + 1] + c, b);
+            _mm_storeu_ps(row[h + 2] + c, d);
+            _mm_storeu_ps(row[h + 3] + c, e);
+        }
     }
 #endif
     for (; c < c1; c++)
@@ -288,25 +389,28 @@ static void ratio_lanes(float *restrict ratio, const float *restrict blurred, in
     const __m128 floor = _mm_set1_ps(eps);
     __m128d acc_low = _mm_setzero_pd(), acc_high = _mm_setzero_pd();
     for (; c + 4 <= c1; c += 4) {
-        __m128 d[4] = {_mm_loadu_ps(data[0] + c), _mm_loadu_ps(data[1] + c), _mm_loadu_ps(data[2] + c),
-                       _mm_loadu_ps(data[3] + c)};
-        _MM_TRANSPOSE4_PS(d[0], d[1], d[2], d[3]);
-        __m128 v[4];
-        if (inverse_variance != NULL) {
-            for (int i = 0; i < 4; i++) v[i] = _mm_loadu_ps(inverse_variance[i] + c);
-            _MM_TRANSPOSE4_PS(v[0], v[1], v[2], v[3]);
-        }
-        const float *in = blurred + LANES * ((int64_t)c + shift);
-        float *out = ratio + LANES * (int64_t)c;
-        for (int i = 0; i < 4; i++) {
-            __m128 b = _mm_loadu_ps(in + 4 * i);
-            _mm_storeu_ps(out + 4 * i, _mm_div_ps(d[i], _mm_max_ps(b, floor)));
+        for (int h = 0; h < LANES; h += 4) {
+            __m128 d[4] = {_mm_loadu_ps(data[h] + c), _mm_loadu_ps(data[h + 1] + c), _mm_loadu_ps(data[h + 2] + c),
+                           _mm_loadu_ps(data[h + 3] + c)};
+            _MM_TRANSPOSE4_PS(d[0], d[1], d[2], d[3]);
+            __m128 v[4];
             if (inverse_variance != NULL) {
-                __m128d r_low = _mm_sub_pd(_mm_cvtps_pd(d[i]), _mm_cvtps_pd(b));
-                __m128d r_high = _mm_sub_pd(_mm_cvtps_pd(_mm_movehl_ps(d[i], d[i])), _mm_cvtps_pd(_mm_movehl_ps(b, b)));
-                acc_low = _mm_add_pd(acc_low, _mm_mul_pd(_mm_mul_pd(r_low, r_low), _mm_cvtps_pd(v[i])));
-                acc_high = _mm_add_pd(acc_high,
-                                      _mm_mul_pd(_mm_mul_pd(r_high, r_high), _mm_cvtps_pd(_mm_movehl_ps(v[i], v[i]))));
+                for (int i = 0; i < 4; i++) v[i] = _mm_loadu_ps(inverse_variance[h + i] + c);
+                _MM_TRANSPOSE4_PS(v[0], v[1], v[2], v[3]);
+            }
+            const float *in = blurred + LANES * ((int64_t)c + shift) + h;
+            float *out = ratio + LANES * (int64_t)c + h;
+            for (int i = 0; i < 4; i++) {
+                __m128 b = _mm_loadu_ps(in + LANES * i);
+                _mm_storeu_ps(out + LANES * i, _mm_div_ps(d[i], _mm_max_ps(b, floor)));
+                if (inverse_variance != NULL) {
+                    __m128d r_low = _mm_sub_pd(_mm_cvtps_pd(d[i]), _mm_cvtps_pd(b));
+                    __m128d r_high =
+                        _mm_sub_pd(_mm_cvtps_pd(_mm_movehl_ps(d[i], d[i])), _mm_cvtps_pd(_mm_movehl_ps(b, b)));
+                    __m128d v_high = _mm_cvtps_pd(_mm_movehl_ps(v[i], v[i]));
+                    acc_low = _mm_add_pd(acc_low, _mm_mul_pd(_mm_mul_pd(r_low, r_low), _mm_cvtps_pd(v[i])));
+                    acc_high = _mm_add_pd(acc_high, _mm_mul_pd(_mm_mul_pd(r_high, r_high), v_high));
+                }
             }
         }
     }
@@ -395,28 +499,30 @@ typedef void (*lensexp_update)(float *, const float *, const float *, const floa
 
 static lensexp_update pick_update(void) {
 #ifdef LENSEXP_DISPATCH
-    __builtin_cpu_init();
-    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return update_row_v3;
+    if (use_v3()) return update_row_v3;
 #endif
     return update_row_plain;
+}
+
+/* The filter over count columns from x (step +-LANES) into out. */
+static void run_filter(const lensexp_filter *filter, const float *x, ptrdiff_t step, float *out, int32_t count) {
+    filter->kernel(&filter->terms, filter->tailed, filter->untailed, filter->wide, x, step, filter->length, out, count);
 }
 
 /* The causal convolution f[m] = sum_{i<L} h[i] in[m - i] for m in [first, m1), the input being zero before its first
  * column `first` (the recursion starts there with a zero state) and read from columns [first - L, m1). */
 static void forward(const lensexp_filter *filter, int32_t first, int32_t m1) {
     if (m1 <= first) return;
-    filter->kernel(&filter->terms, filter->tailed, filter->untailed,
-                   lanes_at(filter, filter->input) + LANES * (int64_t)first, LANES, filter->length,
-                   lanes_at(filter, filter->output) + LANES * (int64_t)first, m1 - first);
+    run_filter(filter, lanes_at(filter, filter->input) + LANES * (int64_t)first, LANES,
+               lanes_at(filter, filter->output) + LANES * (int64_t)first, m1 - first);
 }
 
 /* The anti-causal correlation a[p] = sum_{i<L} h[i] in[p + i] for p in [p0, last], the input being zero after
  * column `last` (the recursion runs backwards from there) and read from columns [p0, last + L]. */
 static void backward(const lensexp_filter *filter, int32_t p0, int32_t last) {
     if (last < p0) return;
-    filter->kernel(&filter->terms, filter->tailed, filter->untailed,
-                   lanes_at(filter, filter->input) + LANES * (int64_t)last, -LANES, filter->length,
-                   lanes_at(filter, filter->output) + LANES * (int64_t)last, last - p0 + 1);
+    run_filter(filter, lanes_at(filter, filter->input) + LANES * (int64_t)last, -LANES,
+               lanes_at(filter, filter->output) + LANES * (int64_t)last, last - p0 + 1);
 }
 
 /* Checks of the window arguments (half-open column ranges inside the plane). */

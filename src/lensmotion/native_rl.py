@@ -198,7 +198,8 @@ def exp_blur(source, out, rates, weights, length, centre, *, adjoint=False):
 
     ``out[y, n] = sum_i h[i] source[y, n + centre - i]`` (``scipy.signal.convolve(row, h, 'same')`` for ``centre =
     (length - 1) // 2``), or with ``adjoint`` the transpose ``sum_i h[i] source[y, n - centre + i]``; the source is 0
-    outside the plane. O(K) operations a pixel (float64 state), whatever the length.
+    outside the plane. O(K) operations a pixel, whatever the length (float32 states for the terms that forget within
+    32 taps, float64 for the slower ones).
 
     Parameters
     ----------
@@ -229,7 +230,7 @@ def exp_step(estimate, data, rates, weights, length, centre, *, rows=None, regio
              sums=None):
     """One fused Richardson-Lucy iteration over ``rows`` of a 1D problem with the exponential-sum blur.
 
-    Row block by row block (4 rows): the Biggs-Andrews extrapolation (with ``previous``), ``b = H x``, the ratio
+    Row block by row block (8 rows): the Biggs-Andrews extrapolation (with ``previous``), ``b = H x``, the ratio
     ``data / max(b, eps)`` on the data region, ``H^T(ratio)`` and the update ``x <- max(x H^T(ratio) / H^T 1 *
     factor, 0)`` with the sums of :func:`box_step`'s :data:`UPDATE` (and the chi-square in ``sums[4]``).
 

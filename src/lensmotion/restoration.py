@@ -661,7 +661,7 @@ def _exp_iteration(problem, alpha, want_change, regularized, pool):
     """One (accelerated) Richardson-Lucy iteration with the native exponential-sum blur; return the sums.
 
     One fused native call per row band (two per thread): the extrapolation, ``H x``, the ratio, ``H^T(ratio)`` and
-    the update with its sums, 4 rows at a time (:func:`lensmotion.native_rl.exp_step`).
+    the update with its sums, 8 rows at a time (:func:`lensmotion.native_rl.exp_step`).
     """
     rows = problem.estimate.shape[0]
     region = problem.native_region(rows)
