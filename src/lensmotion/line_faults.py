@@ -83,12 +83,19 @@ class ByteFaults:
         draws = self._rng.random((values.size, 4))
         flips = self._rng.integers(1, 256, size=values.size, dtype=np.uint8)
         corrupt = draws[:, 1] < c.corrupt_rate
-        values[corrupt] ^= flips[corrupt]
+        np.bitwise_xor(values, flips, out=values, where=corrupt)
         keep = draws[:, 0] >= c.drop_rate
+        kept = int(np.count_nonzero(keep))
+        self.dropped += values.size - kept
+        self.corrupted += int(np.count_nonzero(corrupt & keep))
+        if not c.duplicate_rate and not c.delay_ticks:
+            # the common case, in a few array operations: every byte leaves on this tick, in order
+            if kept:
+                self._queue.append((tick, values[keep].tobytes()))
+                self._last_release = max(self._last_release, tick)
+            return
         repeat = np.where(keep, 1 + (draws[:, 2] < c.duplicate_rate), 0)
         delayed = (draws[:, 3] < c.delay_rate) & keep if c.delay_ticks else np.zeros(values.size, bool)
-        self.dropped += int((~keep).sum())
-        self.corrupted += int((corrupt & keep).sum())
         self.duplicated += int((repeat == 2).sum())
         self.delayed += int(delayed.sum())
         out = np.repeat(values, repeat)
