@@ -69,8 +69,9 @@ class ScriptedPort:
 
 def test_protocol_mismatch_is_reported_with_both_hashes():
     def reply(data):
-        seq = protocol.decode_frame(data).seq
-        return protocol.encode_frame("ack", 0, seq=seq, result=0, queue_free=64) + protocol.encode_frame(
+        seq = protocol.FrameDecoder().feed(data)[0].seq  # the link writes several copies of identify at once
+        ack = protocol.encode_frame("ack", 0, seq=seq, result=0, queue_free=64, earlier_not_ok=0xFFFF)
+        return ack + protocol.encode_frame(
             "identify_response", 1, protocol_version=1, protocol_hash=protocol.PROTOCOL_HASH ^ 1, abi_version=1,
             tick_hz=1000, queue_capacity=64)
 

@@ -155,7 +155,7 @@ def test_a_crc_valid_reply_with_an_undefined_code_is_noise_and_ignored():
     seq = link.next_seq
     undefined = max(protocol.SPEC.enums["result"].values()) + 46
     unknown = protocol.SPEC.enums["result"]["unknown_message"]
-    forged.append(protocol.encode_frame("ack", 0, seq=seq, result=undefined, queue_free=0)
+    forged.append(protocol.encode_frame("ack", 0, seq=seq, result=undefined, queue_free=0, earlier_not_ok=0xFFFF)
                   + protocol.encode_frame("nak", 1, seq=seq, error=undefined, expected_seq=seq)
                   + protocol.encode_frame("nak", 2, seq=seq, error=unknown, expected_seq=seq))
     assert link.request("heartbeat") == "ok"
@@ -255,3 +255,56 @@ def test_a_thousand_commands_arrive_exactly_once_and_in_order_at_five_percent_lo
     assert min(stats["faults_h2f"]["dropped"], stats["faults_h2f"]["corrupted"], stats["faults_f2h"]["dropped"],
                stats["faults_f2h"]["corrupted"]) > 1000
     assert link.stats.redundant_copies > len(upload)  # the bad line was answered with extra copies
+
+
+class DropAcks:
+    """Fault hook: lose the first ``ack`` of each sequence number in :attr:`seqs` (the other frames pass)."""
+
+    def __init__(self):
+        self.seqs = set()
+
+    def __call__(self, data):
+        if not self.seqs or not data:
+            return data
+        out = bytearray()
+        for event in protocol.FrameDecoder().feed(data):
+            if isinstance(event, protocol.Frame) and event.name == "ack" and event["seq"] in self.seqs:
+                self.seqs.discard(event["seq"])
+                continue
+            out += event.raw
+        return bytes(out)
+
+
+def _serve(link, tickets):
+    began = time.monotonic()
+    while not all(ticket.done for ticket in tickets):
+        assert time.monotonic() - began < 5, "the link stalled"
+        link.service(0.002)
+
+
+def test_a_lost_ack_is_inferred_from_a_later_ones_earlier_not_ok():
+    drop = DropAcks()
+    link = Link(FirmwarePort(f2h=drop), ack_timeout_s=1.0)  # no go-back by timeout within the test
+    link.identify()
+    first = link.next_seq
+    drop.seqs = {first}
+    tickets = [link.submit("heartbeat") for _ in range(3)]
+    _serve(link, tickets)
+    assert [ticket.result for ticket in tickets] == ["ok"] * 3
+    assert tickets[0].ack.raw == b"" and tickets[1].ack.raw != b""  # the first one's ack was inferred
+    assert link.stats.inferred_acks == 1 and link.stats.retransmissions == 0
+
+
+def test_a_refused_frame_whose_ack_was_lost_is_asked_again_not_taken_as_ok():
+    drop = DropAcks()
+    link = Link(FirmwarePort(f2h=drop), ack_timeout_s=1.0)
+    link.identify()
+    drop.seqs = {link.next_seq}
+    outside = link.submit("move_now", x_positions_q8=0, y_positions_q8=0)  # outside the safe window: refused
+    after = link.submit("heartbeat")
+    _serve(link, [outside, after])
+    # the later ack's earlier_not_ok has the refused frame's bit set: the link wrote it again and the firmware
+    # re-acked it from its window with the reason
+    assert outside.result == "out_of_window" and outside.ack.raw != b""
+    assert after.result == "ok"
+    assert link.stats.inferred_acks == 0 and link.stats.retransmissions >= 1

@@ -95,11 +95,12 @@ def test_golden_frame_built_by_hand():
 
 def test_golden_dump():
     data = protocol.encode_frame("move_now", 0, x_positions_q8=524288, y_positions_q8=524288)
-    data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window", queue_free=5)
+    data += protocol.encode_frame("ack", 3, seq=0, result="out_of_window", queue_free=5, earlier_not_ok=0xFFFE)
     assert protocol.dump(b"\x00" + data) == (
         "7e 10 00 08 00 00 08 00 00 00 08 00 5a df 23 5a  seq=0 move_now x_positions_q8=524288 "
         "y_positions_q8=524288\n"
-        "7e 0b 03 03 00 08 05 d9 fa a3 36  seq=3 ack seq=0 result=out_of_window(8) queue_free=5\n"
+        "7e 0d 03 03 00 08 05 fe ff 31 6b 19 2d  seq=3 ack seq=0 result=out_of_window(8) queue_free=5 "
+        "earlier_not_ok=65534\n"
         "(1 bytes outside frames skipped)"
     )
 
@@ -162,7 +163,7 @@ def test_messages_are_checked_against_the_definition_and_framed_by_one_encoder()
     start = protocol.Message("start", trigger_delay_ticks=3, trigger_ticks=7, total_moves=3)
     assert protocol.moves_duration_ticks([*moves, start]) == 43, "start takes no program time"
     assert str(start) == "start trigger_delay_ticks=3 trigger_ticks=7 total_moves=3"
-    assert protocol.Message("ack", seq=1, result="queue_full", queue_free=0)["result"] == protocol.SPEC.enums["result"]["queue_full"]
+    assert protocol.Message("ack", seq=1, result="queue_full", queue_free=0, earlier_not_ok=0)["result"] == protocol.SPEC.enums["result"]["queue_full"]
     with pytest.raises(protocol.ProtocolError, match="missing fields \\['y_positions_q8'\\]"):
         protocol.Message("move_now", x_positions_q8=0)
     with pytest.raises(protocol.ProtocolError, match="unknown fields \\['z'\\]"):

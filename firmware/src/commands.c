@@ -32,6 +32,21 @@ void lensfw_send(struct lensfw *fw, uint8_t msg_id, const uint8_t *payload, uint
     fw->link.tx_seq++;
 }
 
+/* Bit k set when frame seq-1-k was refused or has left the window of known results (the ack's earlier_not_ok). */
+static uint16_t earlier_not_ok(const struct lensfw_link *link, uint8_t seq)
+{
+    uint16_t bits = 0;
+    for (uint8_t k = 0; k < 16u; k++) {
+        uint8_t earlier = (uint8_t)(seq - 1u - k);
+        uint8_t behind = (uint8_t)(link->last_seq - earlier);
+        int known = link->have_seq && behind < link->window_count;
+        if (!known || link->results[earlier % LENSFW_LINK_WINDOW] != LENSFW_RESULT_OK) {
+            bits = (uint16_t)(bits | (1u << k));
+        }
+    }
+    return bits;
+}
+
 static void send_ack(struct lensfw *fw, uint8_t seq, uint8_t result)
 {
     uint8_t payload[LENSFW_MSG_ACK_SIZE];
@@ -39,6 +54,7 @@ static void send_ack(struct lensfw *fw, uint8_t seq, uint8_t result)
     msg.seq = seq;
     msg.result = result;
     msg.queue_free = (uint8_t)(LENSFW_QUEUE_CAPACITY - lensfw_seq_depth(&fw->seq));
+    msg.earlier_not_ok = earlier_not_ok(&fw->link, seq);
     lensfw_send(fw, LENSFW_MSG_ACK, payload, lensfw_pack_ack(payload, &msg));
 }
 

@@ -951,6 +951,40 @@ static void test_long_stored_program(void)
 }
 #endif
 
+/* The ack's earlier_not_ok: bit k clear exactly where frame seq-1-k ran with result ok; set for a refused frame and
+ * for frames the window no longer (or never) held, in a new ack and in a re-ack of a repeat alike. */
+static void test_acks_say_which_earlier_frames_ran_ok(void)
+{
+    uint16_t bits;
+    uint8_t refused;
+    uint8_t i;
+    setup();
+    CHECK_EQ(command(LENSFW_MSG_IDENTIFY, NULL, 0), LENSFW_RESULT_OK);
+    CHECK_EQ(lensfw_get_u16(frames[0].payload + 3), 0xffffu); /* nothing before identify is known */
+    CHECK_EQ(move_now(Q8(1000), Q8(2000)), LENSFW_RESULT_OK);
+    CHECK_EQ(lensfw_get_u16(frames[0].payload + 3), 0xfffeu); /* identify (bit 0) ran ok */
+    refused = next_seq;
+    CHECK_EQ(move_now(Q8(100), Q8(2000)), LENSFW_RESULT_OUT_OF_WINDOW);
+    CHECK_EQ(lensfw_get_u16(frames[0].payload + 3), 0xfffcu);
+    CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
+    CHECK_EQ(lensfw_get_u16(frames[0].payload + 3), 0xfff9u); /* the refusal (bit 0) is set, the two before clear */
+    /* a re-ack of a repeat of that heartbeat says the same as its first ack */
+    test_send_frame(&fw, (uint8_t)(refused + 1u), LENSFW_MSG_HEARTBEAT, NULL, 0);
+    CHECK_EQ(take(), 1);
+    CHECK_EQ(frames[0].id, LENSFW_MSG_ACK);
+    CHECK_EQ(frames[0].payload[0], (uint8_t)(refused + 1u));
+    CHECK_EQ(lensfw_get_u16(frames[0].payload + 3), 0xfff9u);
+    for (i = 0; i < 14u; i++) {
+        CHECK_EQ(command(LENSFW_MSG_HEARTBEAT, NULL, 0), LENSFW_RESULT_OK);
+    }
+    /* 18 frames now: the window holds the last 16, so bit 15 (frame next_seq - 17) has left it */
+    bits = lensfw_get_u16(frames[0].payload + 3);
+    CHECK_EQ(bits & 0x8000u, 0x8000u);
+    CHECK_EQ(bits & 0x4000u, 0x4000u); /* the refusal, 14 frames back */
+    CHECK_EQ((uint8_t)(next_seq - 2u - refused), 14u);
+    CHECK_EQ(bits & 0x3fffu, 0u); /* the 14 heartbeats before this one ran ok */
+}
+
 int main(void)
 {
     test_sequence_numbers();
@@ -961,6 +995,7 @@ int main(void)
     test_telemetry();
     test_streaming_and_underrun();
     test_resent_window();
+    test_acks_say_which_earlier_frames_ran_ok();
     test_move_acked_next_to_stop_is_kept();
     test_move_next_to_stop_with_interrupts_starts_from_the_reference();
     test_fault_while_queueing_leaves_the_queue_empty();

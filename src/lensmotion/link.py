@@ -18,8 +18,15 @@ On a bad line the link also sends every frame several times in a row (``redundan
 goes): at a 5% byte loss plus 5% byte corruption a 20-byte frame arrives intact about one time in seven, so one
 copy at a time would make every frame wait out its losses one round trip after another. The count doubles after
 each loss the link detects (a nak, a fast retransmit; not a timeout, which may only mean a slow line), up to
-``max_redundancy``, and comes down by one after every frame acknowledged from its first writing; on a clean line it stays at 1, and
-nothing but the single copy is written. Extra copies cost nothing but bytes: the firmware acknowledges a repeat
+``max_redundancy``, and comes down by one after a run of ``redundancy // DECAY_DIVISOR`` frames acknowledged from
+their first writing; on a clean line it stays at 1, and nothing but the single copy is written. ``identify`` is
+written :data:`IDENTIFY_COPIES` times from the start (each copy that arrives is executed and answered, and all of
+them run before the next frame) and with more copies after each unanswered wait.
+
+An ack also says which of the 16 frames before its own ran with result ``ok`` (``earlier_not_ok``, a bit a frame,
+clear for ok). A frame whose own ack was lost is then acknowledged from a later one (an inferred ack, counted in
+:attr:`LinkStats.inferred_acks`) instead of being written again and waited for; a refused frame, or one the
+firmware's window no longer holds, is still written again, and its re-ack brings the reason. Extra copies cost nothing but bytes: the firmware acknowledges a repeat
 from its window without running it again. :meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and
 :meth:`Link.service` let a caller keep several in flight (a streamed program). Firmware-to-host frames other than
 acks and naks are queued in :attr:`Link.inbox` for the caller.
@@ -54,6 +61,12 @@ RETRANSMIT_ERRORS = frozenset({"bad_crc", "truncated", "bad_length", "oversized"
 #: ``nak`` errors that no frame this host encodes can earn (it speaks the controller's messages.txt, checked at
 #: identify): such a nak answers noise that passed the frame check, and is ignored.
 _NOT_FOR_OUR_FRAMES = frozenset({"unknown_message", "bad_payload"})
+#: Copies of ``identify`` written at first (more after each timeout on a bad line).
+IDENTIFY_COPIES = 8
+#: A run of ``redundancy // DECAY_DIVISOR`` frames acknowledged from their first writing takes one copy off.
+DECAY_DIVISOR = 4
+#: The ``result`` code of an executed frame.
+_OK = protocol.SPEC.enums["result"]["ok"]
 #: Frames in flight by default; at most the firmware's ``LENSFW_LINK_WINDOW`` (16).
 DEFAULT_WINDOW = 16
 _FIRMWARE_WINDOW = 16
@@ -96,6 +109,8 @@ class LinkStats:
         ``nak`` frames received (for any sequence number: framing naks of damaged frames included).
     stale_replies : int
         Acks and naks for a sequence number other than the one awaited (answers to extra copies).
+    inferred_acks : int
+        Frames whose own ack was lost, acknowledged from a later ack's ``earlier_not_ok`` (they ran, result ok).
     implausible_replies : int
         Acks and naks whose result code the protocol does not define: line noise that happened to pass the
         frame check, ignored.
@@ -117,6 +132,7 @@ class LinkStats:
     ack_timeouts: int = 0
     naks: int = 0
     stale_replies: int = 0
+    inferred_acks: int = 0
     implausible_replies: int = 0
     frames_received: int = 0
     frame_errors: int = 0
@@ -214,6 +230,7 @@ class Link:
         self.window = window
         self.max_redundancy = max_redundancy
         self.redundancy = 1
+        self._clean_run = 0  # frames acknowledged from their first writing since the redundancy last changed
         self.port = port
         self.ack_timeout_s = float(ack_timeout_s)
         self.max_attempts = int(max_attempts)
@@ -362,11 +379,19 @@ class Link:
     def _loss_seen(self):
         """A loss was detected: write more copies of each frame from now on."""
         self.redundancy = min(self.max_redundancy, self.redundancy * 2)
+        self._clean_run = 0
 
     def _acked_first_time(self):
-        """A frame was acknowledged from its first writing: one copy fewer from now on."""
-        if self.redundancy > 1:
+        """A frame was acknowledged from its first writing: one copy fewer after a run of such frames as long as
+        a quarter of the copies written (a bad line settles where its losses are rare, instead of falling to one
+        copy and doubling back through every level; a clean line after a burst comes down within a few hundred
+        frames)."""
+        if self.redundancy == 1:
+            return
+        self._clean_run += 1
+        if self._clean_run >= max(1, self.redundancy // DECAY_DIVISOR):
             self.redundancy -= 1
+            self._clean_run = 0
 
     def _go_back(self, reason):
         """Write every unacknowledged frame again, in order (the firmware re-acks those it already ran)."""
@@ -407,9 +432,11 @@ class Link:
             self.queue_free = reply["queue_free"]
             self._credit_ticket = ticket
             # The firmware runs frames in order: an ack for this copy means every earlier frame written before
-            # it was run too, and an earlier one still unacknowledged lost its ack. Write it again now (the
-            # firmware re-acks it from its window) instead of waiting out the ack timeout.
-            earlier = itertools.takewhile(lambda other: other is not ticket, self._in_flight)
+            # it was run too, and an earlier one still unacknowledged lost its ack. Its result is in this ack's
+            # earlier_not_ok where it was ok; otherwise write it again now (the firmware re-acks it from its
+            # window, with the reason) instead of waiting out the ack timeout.
+            earlier = list(itertools.takewhile(lambda other: other is not ticket, self._in_flight))
+            self._infer_earlier_acks(reply, earlier)
             return any(other.ack is None and other.last_sent <= ticket.last_sent for other in earlier)
         error = _result_name(reply["error"])
         ticket = awaited
@@ -440,6 +467,21 @@ class Link:
         if ticket is None:
             return self.redundancy == 1 and self.clock() - oldest.last_sent >= self.ack_timeout_s / 4
         return oldest.last_sent <= ticket.last_sent
+
+    def _infer_earlier_acks(self, reply, earlier):
+        """Acknowledge the frames before ``reply``'s whose own acks were lost and whose bit of its
+        ``earlier_not_ok`` says they ran with result ``ok`` (an inferred ack: a :class:`protocol.Frame` with empty
+        ``raw``, carrying the later ack's ``queue_free``)."""
+        bits = reply["earlier_not_ok"]
+        for other in earlier:
+            back = (reply["seq"] - 1 - other.seq) & 0xFF
+            if other.ack is not None or back >= 16 or bits >> back & 1:
+                continue
+            other.ack = protocol.Frame(reply.seq, protocol.Message(
+                "ack", seq=other.seq, result=_OK, queue_free=reply["queue_free"], earlier_not_ok=0xFFFF), b"")
+            self.stats.inferred_acks += 1
+            if other.copies == 1:
+                self._acked_first_time()
 
     def service(self, timeout_s=0.0):
         """Read and apply the firmware's answers; write the window again after a loss or a timeout.
@@ -571,20 +613,35 @@ class Link:
                     found.append(event)
             return bool(found)
 
+        # Several copies from the first writing: each one that arrives is executed and answered (the line keeps
+        # their order, so all of them run before the next frame), which is cheap on a clean line and on a bad one
+        # saves the rounds of timeouts that doubling from one copy would cost.
+        before = self.redundancy
+        self.redundancy = max(before, min(self.max_redundancy, IDENTIFY_COPIES))
         ticket = self._write_new(protocol.Message("identify"))
         while not responded():
+            overdue = self.clock() - ticket.last_sent >= self.ack_timeout_s
+            if overdue and ticket.ack is None:
+                # No ack yet: the frame or its ack was lost. A frame of a controller that answers would be acked
+                # within the timeout, so here (unlike during a program) a timeout means a lossy line: more copies.
+                # Each copy that arrives is executed and answered (identify restarts the numbering each time), so
+                # more copies also mean more answers on their way back.
+                self._loss_seen()
             self.service(0.002)
             if ticket.ack is not None and not responded() and self.clock() - ticket.last_sent >= self.ack_timeout_s:
-                # Acknowledged but its identify_response was lost: ask again (identify is always executed).
+                # Acknowledged but its identify_response was lost: ask again, with more copies.
                 if ticket.copies >= self.max_attempts and self.clock() - ticket.first_sent >= self.give_up_s:
                     raise LinkTimeoutError(f"no identify_response after {ticket.copies} identify frames: is the "
                                            "controller connected and powered?")
+                self._loss_seen()
                 ticket.ack = None
                 ticket.copies += 1
                 ticket.last_sent = self.clock()
                 self.stats.retransmissions += 1
                 self._in_flight.append(ticket)
-                self._write(ticket.frame)
+                self._write_copies(ticket.frame)
         self.wait(ticket)
         self.inbox.clear()
+        if ticket.copies == 1:
+            self.redundancy = before  # answered from the first writing: the line gave no sign of loss
         return found[-1]

@@ -5,8 +5,8 @@
 
 #include <stdint.h>
 
-#define LENSFW_PROTOCOL_HASH 0x4b2ee9f1ul
-#define LENSFW_PROTOCOL_VERSION 4
+#define LENSFW_PROTOCOL_HASH 0x9831535aul
+#define LENSFW_PROTOCOL_VERSION 5
 #define LENSFW_FRAME_SYNC 126
 #define LENSFW_FRAME_HEADER_BYTES 4
 #define LENSFW_FRAME_CRC_BYTES 4
@@ -70,9 +70,9 @@
 /* f2h 2: identify_response protocol_version=%hu protocol_hash=%u abi_version=%u tick_hz=%hu queue_capacity=%hu */
 #define LENSFW_MSG_IDENTIFY_RESPONSE 2u
 #define LENSFW_MSG_IDENTIFY_RESPONSE_SIZE 14u
-/* f2h 3: ack seq=%c result=%c queue_free=%c */
+/* f2h 3: ack seq=%c result=%c queue_free=%c earlier_not_ok=%hu */
 #define LENSFW_MSG_ACK 3u
-#define LENSFW_MSG_ACK_SIZE 3u
+#define LENSFW_MSG_ACK_SIZE 5u
 /* f2h 4: nak seq=%c error=%c expected_seq=%c */
 #define LENSFW_MSG_NAK 4u
 #define LENSFW_MSG_NAK_SIZE 3u
@@ -189,19 +189,22 @@ struct lensfw_msg_ack {
     uint8_t seq;
     uint8_t result;
     uint8_t queue_free;
+    uint16_t earlier_not_ok;
 };
 static inline void lensfw_unpack_ack(const uint8_t *p, struct lensfw_msg_ack *m)
 {
     m->seq = p[0];
     m->result = p[1];
     m->queue_free = p[2];
+    m->earlier_not_ok = lensfw_get_u16(p + 3);
 }
 static inline uint8_t lensfw_pack_ack(uint8_t *p, const struct lensfw_msg_ack *m)
 {
     p[0] = m->seq;
     p[1] = m->result;
     p[2] = m->queue_free;
-    return 3u;
+    lensfw_put_u16(p + 3, m->earlier_not_ok);
+    return 5u;
 }
 
 struct lensfw_msg_nak {
