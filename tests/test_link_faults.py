@@ -308,3 +308,48 @@ def test_a_refused_frame_whose_ack_was_lost_is_asked_again_not_taken_as_ok():
     assert outside.result == "out_of_window" and outside.ack.raw != b""
     assert after.result == "ok"
     assert link.stats.inferred_acks == 0 and link.stats.retransmissions >= 1
+
+
+def test_redundancy_settles_above_the_count_that_lost_a_frame_and_probes_down_slowly():
+    from lensmotion.link import DECAY_DIVISOR, FLOOR_PROBE_FRAMES
+
+    link = Link(FirmwarePort(), max_redundancy=48)
+    assert link.redundancy == 1
+    link._acked_first_time()
+    assert link.redundancy == 1  # a clean line stays at one copy
+    link.redundancy = 8
+    link._loss_seen()  # a frame written 8 times was lost
+    assert link.redundancy == 16
+    for _ in range(10_000):
+        link._acked_first_time()
+        if link.redundancy == 9:
+            break
+    assert link.redundancy == 9  # down to one more than the count that lost it, not below
+    for _ in range(FLOOR_PROBE_FRAMES - 1):
+        link._acked_first_time()
+    assert link.redundancy == 9
+    link._acked_first_time()
+    assert link.redundancy == 8  # the floor probes down after FLOOR_PROBE_FRAMES clean frames
+    link._loss_seen()
+    assert link.redundancy == 16
+    for _ in range(16 // DECAY_DIVISOR - 1):
+        link._acked_first_time()
+    assert link.redundancy == 16  # a run of redundancy // DECAY_DIVISOR first-time acks takes one copy off
+    link._acked_first_time()
+    assert link.redundancy == 15
+
+
+def test_a_damaged_copy_naming_its_frame_sends_the_window_again_only_without_redundancy():
+    link = Link(FirmwarePort(h2f=lambda data: b""), ack_timeout_s=10.0)  # nothing arrives: the frame stays in flight
+    link._encoder = protocol.Encoder(first_seq=5)
+    ticket, later = link.submit("heartbeat"), link.submit("heartbeat")
+    nak = protocol.decode_frame(protocol.encode_frame("nak", 0, seq=ticket.seq, error="bad_crc",
+                                                      expected_seq=ticket.seq))
+    link.redundancy = 8  # several copies of each frame: one damaged copy says nothing about the others
+    assert link._answer(nak) is False
+    link.redundancy = 1  # the only copy was damaged: write it again
+    assert link._answer(nak) is True
+    out_of_order = protocol.decode_frame(protocol.encode_frame("nak", 1, seq=later.seq, error="out_of_order",
+                                                               expected_seq=ticket.seq))
+    link.redundancy = 8
+    assert link._answer(out_of_order) is True  # a later frame arrived before it: every copy of it was lost

@@ -19,7 +19,8 @@ goes): at a 5% byte loss plus 5% byte corruption a 20-byte frame arrives intact 
 copy at a time would make every frame wait out its losses one round trip after another. The count doubles after
 each loss the link detects (a nak, a fast retransmit; not a timeout, which may only mean a slow line), up to
 ``max_redundancy``, and comes down by one after a run of ``redundancy // DECAY_DIVISOR`` frames acknowledged from
-their first writing; on a clean line it stays at 1, and nothing but the single copy is written. ``identify`` is
+their first writing, to one more than the count at the last loss (that floor itself comes down by one after
+:data:`FLOOR_PROBE_FRAMES` such frames); on a clean line it stays at 1, and nothing but the single copy is written. ``identify`` is
 written :data:`IDENTIFY_COPIES` times from the start (each copy that arrives is executed and answered, and all of
 them run before the next frame) and with more copies after each unanswered wait.
 
@@ -65,6 +66,9 @@ _NOT_FOR_OUR_FRAMES = frozenset({"unknown_message", "bad_payload"})
 IDENTIFY_COPIES = 8
 #: A run of ``redundancy // DECAY_DIVISOR`` frames acknowledged from their first writing takes one copy off.
 DECAY_DIVISOR = 4
+#: At the floor (one copy more than at the last loss), this many frames acknowledged from their first writing
+#: take the floor down by one.
+FLOOR_PROBE_FRAMES = 64
 #: The ``result`` code of an executed frame.
 _OK = protocol.SPEC.enums["result"]["ok"]
 #: Frames in flight by default; at most the firmware's ``LENSFW_LINK_WINDOW`` (16).
@@ -231,6 +235,7 @@ class Link:
         self.max_redundancy = max_redundancy
         self.redundancy = 1
         self._clean_run = 0  # frames acknowledged from their first writing since the redundancy last changed
+        self._floor = 1  # the fewest copies the redundancy comes down to (one more than at the last loss)
         self.port = port
         self.ack_timeout_s = float(ack_timeout_s)
         self.max_attempts = int(max_attempts)
@@ -377,20 +382,28 @@ class Link:
         self._write(frame * self.redundancy)
 
     def _loss_seen(self):
-        """A loss was detected: write more copies of each frame from now on."""
+        """A loss was detected: write more copies of each frame from now on, and do not come back down to the
+        count that lost it."""
+        self._floor = min(self.max_redundancy, max(self._floor, self.redundancy + 1))
         self.redundancy = min(self.max_redundancy, self.redundancy * 2)
         self._clean_run = 0
 
     def _acked_first_time(self):
         """A frame was acknowledged from its first writing: one copy fewer after a run of such frames as long as
-        a quarter of the copies written (a bad line settles where its losses are rare, instead of falling to one
-        copy and doubling back through every level; a clean line after a burst comes down within a few hundred
-        frames)."""
+        a quarter of the copies written, down to one more than the count of the last loss; at that floor, the
+        floor itself comes down by one after every :data:`FLOOR_PROBE_FRAMES` such frames (a line that got
+        better). A bad line so settles where its losses are rare, instead of falling to one copy and doubling
+        back through every level with a go-back each; a clean line stays at one copy."""
         if self.redundancy == 1:
             return
         self._clean_run += 1
-        if self._clean_run >= max(1, self.redundancy // DECAY_DIVISOR):
-            self.redundancy -= 1
+        if self.redundancy > self._floor:
+            if self._clean_run >= max(1, self.redundancy // DECAY_DIVISOR):
+                self.redundancy -= 1
+                self._clean_run = 0
+        elif self._clean_run >= FLOOR_PROBE_FRAMES:
+            self._floor = max(1, self._floor - 1)
+            self.redundancy = max(1, self.redundancy - 1)
             self._clean_run = 0
 
     def _go_back(self, reason):
@@ -466,6 +479,8 @@ class Link:
         # nothing about the others: only an out_of_order nak or a timeout then means a frame is lost.
         if ticket is None:
             return self.redundancy == 1 and self.clock() - oldest.last_sent >= self.ack_timeout_s / 4
+        if error != "out_of_order" and self.redundancy > 1:
+            return False  # a damaged copy whose sequence byte survived: the other copies may well have arrived
         return oldest.last_sent <= ticket.last_sent
 
     def _infer_earlier_acks(self, reply, earlier):
