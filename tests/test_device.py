@@ -119,6 +119,24 @@ def test_run_aligns_the_trigger_window_with_the_program(lens):
     json.dumps(result.to_dict())
 
 
+def test_the_garbage_collector_pauses_while_a_program_streams_and_comes_back_after(lens, monkeypatch):
+    # A full collection in a large process took 0.2 s here (the test session, 270,000 objects): longer than the
+    # controller's queue of a fast program lasts, so a streamed run underran now and then in the full suite.
+    import gc
+
+    seen = []
+    wait_for_end = Device._wait_for_end
+
+    def recording(self, *args):
+        seen.append(gc.isenabled())
+        return wait_for_end(self, *args)
+
+    monkeypatch.setattr(Device, "_wait_for_end", recording)
+    assert gc.isenabled()
+    result = lens.run_messages([move_now(CENTRE_Q8, CENTRE_Q8), move_linear(CENTRE_Q8 + 256, CENTRE_Q8, 20), start()])
+    assert result.ok and seen == [False] and gc.isenabled()
+
+
 def test_refused_command_is_reported_and_nothing_runs(lens):
     outside = units.positions_to_fixed(units.SAFE_MAX_POSITION + 10)
     result = lens.run_messages([move_now(CENTRE_Q8, CENTRE_Q8), move_now(outside, CENTRE_Q8), start()])

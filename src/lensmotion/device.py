@@ -16,6 +16,8 @@ Typical use::
 from __future__ import annotations
 
 import collections
+import contextlib
+import gc
 import time
 from dataclasses import dataclass, field, replace
 
@@ -33,6 +35,21 @@ __all__ = [
     "Device",
     "open_port",
 ]
+
+
+@contextlib.contextmanager
+def _no_collector_pauses():
+    """Python's cyclic garbage collector off while a program runs: the host must keep the controller's queue fed
+    in real time, and a full collection in a large process (a notebook, a test session: 0.2 s for 270,000 objects
+    measured here) outlasts the queue of a fast program (64 moves of 2 ms). Collected before, enabled after."""
+    enabled = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 class DeviceError(RuntimeError):
     """The controller cannot do what was asked (faulted, busy, refused a command) or the link failed."""
@@ -677,24 +694,25 @@ class Device:
                 refusals.append((ticket.message.name, ticket.result))
                 break
             sent += 1
-        if not refusals:
-            result = self._request(start)
-            if result != "ok":
-                refusals.append(("start", result))
         link_error = None
-        if refusals:
-            self._request("stop")
-        else:
-            try:
-                self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s),
-                                   int(tail_ticks) if telemetry else 0)
-            except DeviceError as error:
-                # The controller stopped acknowledging mid-run (a cut line): report what it sent until then.
-                link_error = str(error)
-                self._drain()
-            sent += self._streamed
-            if self._stream_refusal is not None:
-                refusals.append(self._stream_refusal)
+        with _no_collector_pauses():
+            if not refusals:
+                result = self._request(start)
+                if result != "ok":
+                    refusals.append(("start", result))
+            if refusals:
+                self._request("stop")
+            else:
+                try:
+                    self._wait_for_end(program_ticks, 2.0 if timeout_s is None else float(timeout_s),
+                                       int(tail_ticks) if telemetry else 0)
+                except DeviceError as error:
+                    # The controller stopped acknowledging mid-run (a cut line): report what it sent until then.
+                    link_error = str(error)
+                    self._drain()
+                sent += self._streamed
+                if self._stream_refusal is not None:
+                    refusals.append(self._stream_refusal)
         status = None
         if link_error is None:
             if telemetry:
