@@ -243,6 +243,7 @@ typedef struct {
     int32_t wide;     /* float64 terms [0, wide) */
     int32_t length;
     int32_t centre;
+    int v3;         /* the AVX2+FMA kernels run (use_v3(), decided once a call) */
     lensexp_kernel kernel;
     int64_t span;   /* columns of the interleaved buffers */
     float *input;   /* LANES * span: the estimate, then the ratio */
@@ -306,7 +307,8 @@ static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double
     filter->length = length;
     filter->centre = centre;
 #ifdef LENSEXP_DISPATCH
-    filter->kernel = use_v3() ? recursion_fma : recursion_plain;
+    filter->v3 = use_v3();
+    filter->kernel = filter->v3 ? recursion_fma : recursion_plain;
 #else
     filter->kernel = recursion_plain;
 #endif
@@ -497,10 +499,11 @@ static void update_row_v3(float *x, const float *g, const float *norm, const flo
 typedef void (*lensexp_update)(float *, const float *, const float *, const float *, float *, int32_t, int32_t,
                                int32_t, int, double *);
 
-static lensexp_update pick_update(void) {
+static lensexp_update pick_update(const lensexp_filter *filter) {
 #ifdef LENSEXP_DISPATCH
-    if (use_v3()) return update_row_v3;
+    if (filter->v3) return update_row_v3;
 #endif
+    (void)filter;
     return update_row_plain;
 }
 
@@ -583,7 +586,7 @@ int32_t lensrl_exp_step(float *estimate, int64_t estimate_pitch, float *previous
         filter_free(&filter);
         return status;
     }
-    const lensexp_update update_row = pick_update();
+    const lensexp_update update_row = pick_update(&filter);
     const int32_t c0 = region[2], c1 = region[3], s0 = support[0], s1 = support[1];
     /* H x is needed on the data columns [c0, c1): the forward recursion runs over [first, c1 + centre) and reads the
      * estimate over [first - L, c1 + centre), zero outside the support. H^T(ratio) is needed on the support up to

@@ -51,6 +51,7 @@ def _no_collector_pauses():
         if enabled:
             gc.enable()
 
+
 class DeviceError(RuntimeError):
     """The controller cannot do what was asked (faulted, busy, refused a command) or the link failed."""
 

@@ -92,7 +92,6 @@ class ByteFaults:
             # the common case, in a few array operations: every byte leaves on this tick, in order
             if kept:
                 self._queue.append((tick, values[keep].tobytes()))
-                self._last_release = max(self._last_release, tick)
             return
         repeat = np.where(keep, 1 + (draws[:, 2] < c.duplicate_rate), 0)
         delayed = (draws[:, 3] < c.delay_rate) & keep if c.delay_ticks else np.zeros(values.size, bool)

@@ -20,17 +20,19 @@ copy at a time would make every frame wait out its losses one round trip after a
 each loss the link detects (a nak, a fast retransmit; not a timeout, which may only mean a slow line), up to
 ``max_redundancy``, and comes down by one after a run of ``redundancy // DECAY_DIVISOR`` frames acknowledged from
 their first writing, to one more than the count at the last loss (that floor itself comes down by one after
-:data:`FLOOR_PROBE_FRAMES` such frames); on a clean line it stays at 1, and nothing but the single copy is written. ``identify`` is
-written :data:`IDENTIFY_COPIES` times from the start (each copy that arrives is executed and answered, and all of
-them run before the next frame) and with more copies after each unanswered wait.
+:data:`FLOOR_PROBE_FRAMES` such frames); on a clean line it stays at 1, and nothing but the single copy is
+written. Extra copies cost nothing but bytes: the firmware acknowledges a repeat from its window without running
+it again. ``identify`` is written :data:`IDENTIFY_COPIES` times from the start (each copy that arrives is executed
+and answered, and all of them run before the next frame) and with more copies after each unanswered wait.
 
 An ack also says which of the 16 frames before its own ran with result ``ok`` (``earlier_not_ok``, a bit a frame,
 clear for ok). A frame whose own ack was lost is then acknowledged from a later one (an inferred ack, counted in
 :attr:`LinkStats.inferred_acks`) instead of being written again and waited for; a refused frame, or one the
-firmware's window no longer holds, is still written again, and its re-ack brings the reason. Extra copies cost nothing but bytes: the firmware acknowledges a repeat
-from its window without running it again. :meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and
-:meth:`Link.service` let a caller keep several in flight (a streamed program). Firmware-to-host frames other than
-acks and naks are queued in :attr:`Link.inbox` for the caller.
+firmware's window no longer holds, is still written again, and its re-ack brings the reason.
+
+:meth:`Link.request` sends one message and waits for its ack; :meth:`Link.submit` and :meth:`Link.service` let a
+caller keep several in flight (a streamed program). Firmware-to-host frames other than acks and naks are queued in
+:attr:`Link.inbox` for the caller.
 """
 
 from __future__ import annotations
@@ -490,7 +492,7 @@ class Link:
         bits = reply["earlier_not_ok"]
         for other in earlier:
             back = (reply["seq"] - 1 - other.seq) & 0xFF
-            if other.ack is not None or back >= 16 or bits >> back & 1:
+            if other.ack is not None or back >= _FIRMWARE_WINDOW or bits >> back & 1:
                 continue
             other.ack = protocol.Frame(reply.seq, protocol.Message(
                 "ack", seq=other.seq, result=_OK, queue_free=reply["queue_free"], earlier_not_ok=0xFFFF), b"")
