@@ -119,8 +119,9 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
     observed = (slice(k_rows - 1, k_rows - 1 + rows), slice(k_cols - 1, k_cols - 1 + cols))
     scene = (slice(0, scene_shape[0]), slice(0, scene_shape[1]))
 
+    padded = xp.zeros(grid, dtype=dtype)  # zero outside the observed window, which each adjoint overwrites
+
     def adjoint(on_image):
-        padded = xp.zeros(grid, dtype=dtype)
         padded[observed] = on_image
         return inverse(spectrum(padded) * adjoint_transfer)[scene]
 

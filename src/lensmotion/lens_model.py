@@ -62,6 +62,16 @@ def _check_non_negative(owner, **values):
             raise ValueError(f"{owner}.{name} must be >= 0, got {value!r}")
 
 
+def _checked_duty(drive_duty):
+    """A requested drive duty as a float (2,) array, refused unless it has that shape and is finite."""
+    duty = np.asarray(drive_duty, dtype=float)
+    if duty.shape != (2,):
+        raise ValueError(f"drive_duty must have shape (2,), got {duty.shape}")
+    if not np.all(np.isfinite(duty)):
+        raise ValueError("drive_duty must be finite")
+    return duty
+
+
 def _check_positive(owner, **values):
     _check_finite(owner, **values)
     for name, value in values.items():
@@ -550,11 +560,7 @@ class LensModel:
             Whether the request exceeded full scale.
         """
         driver = self.params.driver
-        duty = np.asarray(drive_duty, dtype=float)
-        if duty.shape != (2,):
-            raise ValueError(f"drive_duty must have shape (2,), got {duty.shape}")
-        if not np.all(np.isfinite(duty)):
-            raise ValueError("drive_duty must be finite")
+        duty = _checked_duty(drive_duty)
         full = float(driver.full_scale_duty)
         fraction = np.rint(duty) / full
         saturated = np.abs(fraction) > 1.0
@@ -776,11 +782,7 @@ class LensModel:
 
     def _integral_duty(self, drive_duty):
         """The requested duty as int32 (2,), checked as :meth:`applied_duty` checks it and rounded as it rounds."""
-        duty = np.asarray(drive_duty, dtype=float)
-        if duty.shape != (2,):
-            raise ValueError(f"drive_duty must have shape (2,), got {duty.shape}")
-        if not np.all(np.isfinite(duty)):
-            raise ValueError("drive_duty must be finite")
+        duty = _checked_duty(drive_duty)
         # Anything beyond 4x full scale saturates alike; the bound keeps the value inside int32.
         bound = 4.0 * float(self.params.driver.full_scale_duty)
         return np.clip(np.rint(duty), -bound, bound).astype(np.int32)
@@ -926,11 +928,11 @@ class LensModel:
             velocities_m_per_s=states[:, 1].copy(),
             currents_a=states[:, 2].copy(),
             tick_times_s=(np.arange(m) + 1) * units.TICK_S,
-            drive_duty=drive.astype(np.int64),
-            applied_duty=applied.astype(float),
-            sensor_positions=sensor.astype(np.int64),
-            sample_offsets_s=jitter.astype(float),
-            saturated=saturated.astype(bool),
+            drive_duty=drive.astype(np.int64, copy=False),
+            applied_duty=applied.astype(float, copy=False),
+            sensor_positions=sensor.astype(np.int64, copy=False),
+            sample_offsets_s=jitter.astype(float, copy=False),
+            saturated=saturated.astype(bool, copy=False),
             coulomb_friction_n=self.coulomb_friction_n.copy(),
             end_stop_hits=self._end_stop_hits.copy(),
         )

@@ -280,20 +280,15 @@ def exp_step(estimate, data, rates, weights, length, centre, *, rows=None, regio
     pitches = {_pitch(a) for a in (data, inverse_variance, factor, gradient) if a is not None}
     if len(pitches) != 1:
         raise ValueError("data, inverse_variance, factor and gradient must share one row pitch")
-    start, stop = (0, m) if rows is None else rows
-    region = np.asarray(region, dtype=np.int32)
+    planes, region, sums = _plane_arguments(estimate, rows, region, sums, data, inverse_variance, inverse_norm,
+                                            factor, gradient)
     support = np.asarray(support, dtype=np.int32)
     if region.shape != (4,) or support.shape != (2,):
         raise ValueError("region must be 4 integers and support 2")
-    sums = np.zeros(5) if sums is None else sums
-    if sums.shape != (5,) or sums.dtype != np.float64:
-        raise TypeError("sums must be a float64 array of 5 entries")
-    norm_pitch = 0 if inverse_norm is None or inverse_norm.ndim == 1 else _pitch(inverse_norm)
     status = lib.lensrl_exp_step(
-        _pointer(estimate), _pitch(estimate), _pointer(previous), float(alpha), _pointer(data),
-        _pointer(inverse_variance), _pointer(inverse_norm), norm_pitch, _pointer(factor), _pointer(gradient),
-        pitches.pop(), m, n, int(start), int(stop), count, rates.ctypes.data, weights.ctypes.data, int(length),
-        int(centre), region.ctypes.data, support.ctypes.data, float(eps), int(bool(sums_change)), sums.ctypes.data)
+        _pointer(estimate), _pitch(estimate), _pointer(previous), float(alpha), *planes, count, rates.ctypes.data,
+        weights.ctypes.data, int(length), int(centre), region.ctypes.data, support.ctypes.data, float(eps),
+        int(bool(sums_change)), sums.ctypes.data)
     if status != 0:
         raise ValueError(f"native exponential step refused its arguments: {_ERRORS.get(status, status)}")
     return sums

@@ -91,10 +91,6 @@ ENGINES = ("auto", "fft", "boxes", "exponentials")
 #: blur of a non-negative image is then within this relative error pixel by pixel; the float32 FFT path's RL result
 #: differs from the float64 reference by about 1e-5 on the suite's tile).
 EXPONENTIAL_TOLERANCE = _expsum.DEFAULT_TOLERANCE
-#: Most terms for which ``'auto'`` prefers the exponentials to FFTs. Measured on the 2-core development machine at
-#: 3248x4872 (float32, 2 threads, ms per iteration): 8 terms took about 43 ms, the FFT path 61-125 ms; each term
-#: costs about 5 ms (two recursions of 2-3 multiply-adds a pixel).
-_EXP_TERM_LIMIT = 12
 #: PSF lengths for which ``'auto'`` tries the fit (a fit of a longer PSF takes seconds; a short one is cheap by FFT).
 _EXP_AUTO_LENGTHS = (16, 512)
 #: Largest running-sum cost (reads per pixel per blur, :meth:`lensmotion.boxes.BoxKernel.cost_per_pixel`) for which
@@ -599,7 +595,14 @@ def _iterate(problem, num_iter, accelerate, tol, progress, tv_weight=None, discr
     return done, relative_change, fit
 
 
-def _box_bands(problem):
+def _over_bands(pool, task, bands):
+    """``task(*band)`` for every band, on the pool where there is one; the sum of the results (None if they are)."""
+    futures = [pool.submit(task, *band) for band in bands] if pool is not None else None
+    results = [f.result() for f in futures] if futures is not None else [task(*band) for band in bands]
+    return sum(results[1:], results[0]) if results and results[0] is not None else None
+
+
+def _row_bands(problem):
     """``(plane, start, stop)`` row bands of the estimate, about two per thread and plane."""
     planes = problem.estimate.reshape((1,) + problem.estimate.shape) if problem.one_d else problem.estimate
     rows = planes.shape[1]
@@ -627,12 +630,10 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
     factor = _as_planes(problem, regularized)
     variance = _as_planes(problem, problem.inverse_variance)
     region = problem.native_region(estimate.shape[1])
-    bands = _box_bands(problem)
+    bands = _row_bands(problem)
 
     def run(task):
-        futures = [pool.submit(task, *band) for band in bands] if pool is not None else None
-        results = [f.result() for f in futures] if futures is not None else [task(*band) for band in bands]
-        return sum(results[1:], results[0]) if results and results[0] is not None else None
+        return _over_bands(pool, task, bands)
 
     if previous is not None:
         def extrapolate(plane, start, stop):
@@ -663,26 +664,18 @@ def _exp_iteration(problem, alpha, want_change, regularized, pool):
     One fused native call per row band (two per thread): the extrapolation, ``H x``, the ratio, ``H^T(ratio)`` and
     the update with its sums, 8 rows at a time (:func:`lensmotion.native_rl.exp_step`).
     """
-    rows = problem.estimate.shape[0]
-    region = problem.native_region(rows)
+    region = problem.native_region(problem.estimate.shape[0])
     support = problem.axes[0].support
     terms = problem.exp_sum
-    count = max(1, min(rows, 2 * problem.workers))
-    edges = np.linspace(0, rows, count + 1).round().astype(int)
 
-    def step(start, stop):
+    def step(plane, start, stop):
         return native_rl.exp_step(
             problem.estimate, problem.data, terms.rates, terms.weights, terms.length, problem.exp_centre,
-            rows=(int(start), int(stop)), region=region, support=support, previous=problem.previous, alpha=alpha,
+            rows=(start, stop), region=region, support=support, previous=problem.previous, alpha=alpha,
             inverse_variance=problem.inverse_variance, inverse_norm=problem.inverse_norm, factor=regularized,
             gradient=problem.gradient, eps=_DIVISION_EPS, sums_change=want_change)
 
-    bands = [(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
-    if pool is None:
-        results = [step(a, b) for a, b in bands]
-    else:
-        results = [f.result() for f in [pool.submit(step, a, b) for a, b in bands]]
-    return sum(results[1:], results[0])
+    return _over_bands(pool, step, _row_bands(problem))
 
 
 def _tv_factor(problem, weight):
@@ -873,8 +866,6 @@ def choose_engine(psf, *, boundary="valid", dtype=np.float32, engine="auto", psf
     terms, fitted = _fit_exponentials(normalised, EXPONENTIAL_TOLERANCE)
     if terms is None:
         return "fft", None, f"{summary}; {fitted}"
-    if terms.terms > _EXP_TERM_LIMIT:
-        return "fft", None, f"{summary}; {fitted}: more than the FFT's {_EXP_TERM_LIMIT}"
     return "exponentials", terms, f"{summary}; {fitted}"
 
 
