@@ -84,6 +84,53 @@ def test_native_blur_equals_shifted_sums_and_scipy_same_mode(shape):
                                rtol=1e-5, atol=1e-4)
 
 
+def _mixed_kernel(rng):
+    """Random taps, a long one-row run, a tall one-column run and a wide block: every kind of native term."""
+    kernel = _random_kernel(rng, (9, 41))
+    kernel[4, 3:38] = 2.5
+    kernel[:, 30] = 1.5
+    kernel[6:9, 5:20] = 0.75
+    return kernel
+
+
+@needs_native
+@pytest.mark.parametrize("adjoint", [False, True])
+def test_native_blur_across_several_column_spans_equals_shifted_sums(adjoint):
+    # 1300 columns: the kernel adds its rectangles up span by span (512 columns), four row taps at a time
+    rng = np.random.default_rng(11 + adjoint)
+    image = rng.random((29, 1300)).astype(np.float32)
+    decomposition = boxes.decompose(_mixed_kernel(rng))
+    offsets, weights = decomposition.offsets(adjoint=adjoint), decomposition.weights.astype(np.float32)
+    out = np.zeros_like(image)
+    native_rl.box_step(native_rl.BLUR, image, out, offsets, weights)
+    np.testing.assert_allclose(out, boxes.box_blur_reference(image, offsets, weights), rtol=1e-5, atol=1e-4)
+
+
+@needs_native
+def test_native_ratio_and_update_across_several_column_spans_follow_their_formulas():
+    rng = np.random.default_rng(12)
+    estimate = (rng.random((31, 1111)) + 0.5).astype(np.float32)
+    data = (rng.random(estimate.shape) + 0.5).astype(np.float32)
+    inverse_norm = (rng.random(estimate.shape) + 0.5).astype(np.float32)
+    decomposition = boxes.decompose(_mixed_kernel(rng))
+    weights = decomposition.weights.astype(np.float32)
+    region = (3, 27, 40, 1050)
+    blurred = boxes.box_blur_reference(estimate, decomposition.offsets(), weights)
+    inside = np.zeros(estimate.shape, bool)
+    inside[region[0]:region[1], region[2]:region[3]] = True
+    expected_ratio = np.where(inside, data / np.maximum(blurred, 1e-12), 0.0)
+    ratio = np.zeros_like(estimate)
+    native_rl.box_step(native_rl.RATIO, estimate, ratio, decomposition.offsets(), weights, data=data, region=region,
+                       eps=1e-12)
+    np.testing.assert_allclose(ratio, expected_ratio, rtol=1e-4, atol=1e-7)
+    back = boxes.box_blur_reference(ratio, decomposition.offsets(adjoint=True), weights)
+    expected_update = np.maximum(estimate * back * inverse_norm, 0)
+    updated = estimate.copy()
+    native_rl.box_step(native_rl.UPDATE, ratio, updated, decomposition.offsets(adjoint=True), weights,
+                       inverse_norm=inverse_norm, region=region)
+    np.testing.assert_allclose(updated, expected_update, rtol=1e-4, atol=1e-6)
+
+
 @needs_native
 def test_native_adjoint_is_the_transpose_of_the_blur():
     rng = np.random.default_rng(5)

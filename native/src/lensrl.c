@@ -22,25 +22,54 @@
 
 int32_t lensrl_abi_version(void) { return LENSRL_ABI_VERSION; }
 
+/* Columns a pass adds up at a time: one span of the blur stays in L1 while every rectangle adds to it, and the
+ * pointwise step follows at once (a whole row went through L2 once a rectangle). */
+#define LENSRL_SPAN 512
+
 /* The rectangles sharing one vertical extent (dy0, dy1): they share a running column sum. */
 typedef struct {
     int32_t dy0;
     int32_t dy1;
-    int32_t first; /* index into the sorted rectangle order */
+    int32_t first;       /* index into the sorted rectangle order */
     int32_t count;
-    int32_t taps_only; /* one row high and every rectangle one pixel wide: no column sum, no running sum */
+    int32_t needs_prefix; /* a rectangle wider than one pixel: the row's running sum is needed */
+    int32_t prefix_slot; /* which prefix row it owns (when needs_prefix) */
 } lensrl_group;
+
+/* A rectangle one pixel wide of a one-row extent: taps read straight from an input row, valid for x in [lo, hi). */
+typedef struct {
+    const float *source;
+    float weight;
+    int32_t lo;
+    int32_t hi;
+} lensrl_row_tap;
+
+/* A rectangle one pixel wide of a taller extent: taps of its column sum (margins hold zeros). */
+typedef struct {
+    const double *source;
+    float weight;
+} lensrl_column_tap;
+
+/* A wider rectangle: the difference of two points of a running sum (flat on the margins). */
+typedef struct {
+    const double *high;
+    const double *low;
+    float weight;
+} lensrl_box;
 
 typedef struct {
     int32_t n_groups;
     lensrl_group *groups;
-    int32_t *order;     /* rectangle indices, grouped */
-    int32_t margin;     /* the largest |dx| a rectangle reaches, + 1 */
-    int64_t stride;     /* length of one margin-padded row buffer */
+    int32_t *order;      /* rectangle indices, grouped */
+    int32_t margin;      /* the largest |dx| a rectangle reaches, + 1 */
+    int64_t stride;      /* length of one margin-padded row buffer */
     double *column_sums; /* n_groups padded rows: sum over the group's dy of in[y + dy][x] */
-    double *prefix;      /* one padded row: running sum of a column-sum row */
+    double *prefix;      /* one padded row per group that needs it: running sum along the row */
     float *blurred;      /* one row: the blur b */
     float *correction;   /* one row: the multiplicative correction of the update */
+    lensrl_row_tap *row_taps; /* this row's terms, n_rects of each kind at most */
+    lensrl_column_tap *column_taps;
+    lensrl_box *boxes;
 } lensrl_work;
 
 static void work_free(lensrl_work *work) {
@@ -50,13 +79,21 @@ static void work_free(lensrl_work *work) {
     free(work->prefix);
     free(work->blurred);
     free(work->correction);
+    free(work->row_taps);
+    free(work->column_taps);
+    free(work->boxes);
 }
 
 static int32_t work_init(lensrl_work *work, int32_t cols, int32_t n_rects, const int32_t *rects) {
     memset(work, 0, sizeof *work);
     work->groups = calloc((size_t)n_rects, sizeof *work->groups);
     work->order = calloc((size_t)n_rects, sizeof *work->order);
-    if (work->groups == NULL || work->order == NULL) return LENSRL_NO_MEMORY;
+    work->row_taps = calloc((size_t)n_rects, sizeof *work->row_taps);
+    work->column_taps = calloc((size_t)n_rects, sizeof *work->column_taps);
+    work->boxes = calloc((size_t)n_rects, sizeof *work->boxes);
+    if (work->groups == NULL || work->order == NULL || work->row_taps == NULL || work->column_taps == NULL ||
+        work->boxes == NULL)
+        return LENSRL_NO_MEMORY;
     int32_t margin = 1;
     int32_t placed = 0;
     for (int32_t r = 0; r < n_rects; r++) {
@@ -74,24 +111,25 @@ static int32_t work_init(lensrl_work *work, int32_t cols, int32_t n_rects, const
         }
         work->groups[g].count++;
     }
+    int32_t prefix_rows = 0;
     for (int32_t g = 0; g < work->n_groups; g++) {
-        work->groups[g].first = placed;
+        lensrl_group *group = work->groups + g;
+        group->first = placed;
         int32_t k = placed;
         for (int32_t r = 0; r < n_rects; r++) {
-            if (rects[4 * r] == work->groups[g].dy0 && rects[4 * r + 1] == work->groups[g].dy1) work->order[k++] = r;
+            if (rects[4 * r] == group->dy0 && rects[4 * r + 1] == group->dy1) work->order[k++] = r;
         }
         placed = k;
-        int32_t taps_only = work->groups[g].dy1 - work->groups[g].dy0 == 1;
-        for (int32_t j = work->groups[g].first; j < placed; j++) {
+        for (int32_t j = group->first; j < placed; j++) {
             const int32_t *rect = rects + 4 * work->order[j];
-            if (rect[3] - rect[2] != 1) taps_only = 0;
+            if (rect[3] - rect[2] != 1) group->needs_prefix = 1;
         }
-        work->groups[g].taps_only = taps_only;
+        if (group->needs_prefix) group->prefix_slot = prefix_rows++;
     }
     work->margin = margin;
     work->stride = (int64_t)cols + 2 * (int64_t)margin + 8;
     work->column_sums = calloc((size_t)(work->stride * work->n_groups), sizeof(double));
-    work->prefix = calloc((size_t)work->stride, sizeof(double));
+    work->prefix = calloc((size_t)(work->stride * (prefix_rows > 0 ? prefix_rows : 1)), sizeof(double));
     work->blurred = calloc((size_t)cols + 8, sizeof(float));
     work->correction = calloc((size_t)cols + 8, sizeof(float));
     if (work->column_sums == NULL || work->prefix == NULL || work->blurred == NULL || work->correction == NULL)
@@ -99,7 +137,7 @@ static int32_t work_init(lensrl_work *work, int32_t cols, int32_t n_rects, const
     return LENSRL_OK;
 }
 
-/* sum += sign * in_row (one image row, float to double). */
+/* sum += row (one image row, float to double). */
 LENSRL_INLINE void add_row(double *restrict sum, const float *restrict row, int32_t cols) {
     for (int32_t x = 0; x < cols; x++) sum[x] += (double)row[x];
 }
@@ -108,14 +146,15 @@ LENSRL_INLINE void subtract_row(double *restrict sum, const float *restrict row,
     for (int32_t x = 0; x < cols; x++) sum[x] -= (double)row[x];
 }
 
+/* sum += entering - leaving: a running column sum moved down one row in one pass. */
+LENSRL_INLINE void move_column(double *restrict sum, const float *restrict entering, const float *restrict leaving,
+                               int32_t cols) {
+    for (int32_t x = 0; x < cols; x++) sum[x] += (double)entering[x] - (double)leaving[x];
+}
+
 /* The column sum of a group at row y from scratch: sum over dy0 <= dy < dy1 of in[y + dy] (rows inside only). */
 LENSRL_INLINE void column_sum_fresh(double *restrict sum, const float *in, int64_t in_pitch, int32_t rows,
                                     int32_t cols, int32_t y, const lensrl_group *group) {
-    if (group->dy1 - group->dy0 == 1 && y + group->dy0 >= 0 && y + group->dy0 < rows) {
-        const float *row = in + (int64_t)(y + group->dy0) * in_pitch;
-        for (int32_t x = 0; x < cols; x++) sum[x] = (double)row[x];
-        return;
-    }
     memset(sum, 0, (size_t)cols * sizeof *sum);
     for (int32_t dy = group->dy0; dy < group->dy1; dy++) {
         int32_t source = y + dy;
@@ -123,17 +162,20 @@ LENSRL_INLINE void column_sum_fresh(double *restrict sum, const float *in, int64
     }
 }
 
-/* prefix[i] = sum of row[0..i) for i in [0, cols], flat on both margins; four chains for instruction-level
- * parallelism (a single running sum would wait on each addition's latency). */
-LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict row, int32_t cols, int32_t margin) {
+/* prefix[i] = sum of row[0..i) for i in [0, cols], flat on both margins, from a float row (float_row) or a column
+ * sum (double_row); four chains for instruction-level parallelism (a single running sum would wait on each
+ * addition's latency). */
+LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict double_row,
+                               const float *restrict float_row, int32_t cols, int32_t margin) {
+#define LENSRL_VALUE(i) (float_row ? (double)float_row[i] : double_row[i])
     for (int32_t i = -margin; i <= 0; i++) prefix[i] = 0.0;
     int32_t quarter = cols / 4;
     double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
     for (int32_t i = 0; i < quarter; i++) {
-        a0 += row[i];
-        a1 += row[quarter + i];
-        a2 += row[2 * quarter + i];
-        a3 += row[3 * quarter + i];
+        a0 += LENSRL_VALUE(i);
+        a1 += LENSRL_VALUE(quarter + i);
+        a2 += LENSRL_VALUE(2 * quarter + i);
+        a3 += LENSRL_VALUE(3 * quarter + i);
         prefix[i + 1] = a0;
         prefix[quarter + i + 1] = a1;
         prefix[2 * quarter + i + 1] = a2;
@@ -141,27 +183,15 @@ LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict r
     }
     double tail = a3;
     for (int32_t i = 4 * quarter; i < cols; i++) {
-        tail += row[i];
+        tail += LENSRL_VALUE(i);
         prefix[i + 1] = tail;
     }
+#undef LENSRL_VALUE
     double base1 = a0, base2 = a0 + a1, base3 = a0 + a1 + a2;
     for (int32_t i = quarter + 1; i <= 2 * quarter; i++) prefix[i] += base1;
     for (int32_t i = 2 * quarter + 1; i <= 3 * quarter; i++) prefix[i] += base2;
     for (int32_t i = 3 * quarter + 1; i <= cols; i++) prefix[i] += base3;
     for (int32_t i = cols + 1; i <= cols + margin; i++) prefix[i] = prefix[cols];
-}
-
-LENSRL_INLINE void add_box(float *restrict blurred, const double *restrict high, const double *restrict low,
-                           int32_t cols, float weight) {
-    for (int32_t x = 0; x < cols; x++) blurred[x] += weight * (float)(high[x] - low[x]);
-}
-
-LENSRL_INLINE void add_column_tap(float *restrict blurred, const double *restrict tap, int32_t cols, float weight) {
-    for (int32_t x = 0; x < cols; x++) blurred[x] += weight * (float)tap[x];
-}
-
-LENSRL_INLINE void add_tap(float *restrict blurred, const float *restrict tap, int32_t cols, float weight) {
-    for (int32_t x = 0; x < cols; x++) blurred[x] += weight * tap[x];
 }
 
 /* Over one row of the data region: sum of (data - b)^2 * inverse_variance (the discrepancy's chi-square). */
@@ -176,15 +206,18 @@ LENSRL_INLINE double chi_square(const float *restrict blurred, const float *rest
     return total;
 }
 
-/* out = data / max(b, eps) on columns [col0, col1), 0 elsewhere (three loops, so that each vectorises). */
+/* out = data / max(b, eps) on columns [col0, col1), 0 elsewhere, for the span [x0, x1) (blurred, out and data point
+ * at column x0; three loops, so that each vectorises). */
 LENSRL_INLINE void write_ratio(float *restrict out, const float *restrict blurred, const float *restrict data,
-                               int32_t col0, int32_t col1, int32_t cols, float eps) {
-    for (int32_t x = 0; x < col0; x++) out[x] = 0.0f;
-    for (int32_t x = col0; x < col1; x++) {
-        float b = blurred[x];
-        out[x] = data[x] / (b > eps ? b : eps);
+                               int32_t x0, int32_t x1, int32_t col0, int32_t col1, float eps) {
+    int32_t lo = col0 > x0 ? (col0 < x1 ? col0 : x1) : x0;
+    int32_t hi = col1 < x1 ? (col1 > lo ? col1 : lo) : x1;
+    for (int32_t x = x0; x < lo; x++) out[x - x0] = 0.0f;
+    for (int32_t x = lo; x < hi; x++) {
+        float b = blurred[x - x0];
+        out[x - x0] = data[x - x0] / (b > eps ? b : eps);
     }
-    for (int32_t x = col1 > col0 ? col1 : col0; x < cols; x++) out[x] = 0.0f;
+    for (int32_t x = hi; x < x1; x++) out[x - x0] = 0.0f;
 }
 
 /* g = x (c - 1): <g, old g> and <old g, old g> accumulated, g stored. */
@@ -241,98 +274,192 @@ typedef struct {
     int32_t sums_change;
 } lensrl_step;
 
-/* What a pass writes for row y once its blur b (``blurred``) is known: b itself, the ratio with its chi-square, or the
- * update with its sums (added to sums[0..4]). */
-LENSRL_INLINE void finish_row(const lensrl_step *step, lensrl_work *work, int32_t y, const float *blurred,
-                              double *sums) {
-    const int32_t cols = step->cols;
-    float *out = step->out + (int64_t)y * step->out_pitch;
-    const int64_t aux = (int64_t)y * step->aux_pitch;
+/* What a pass writes for the columns [x0, x1) of row y once their blur b (``blurred``, pointing at column x0) is
+ * known: b itself, the ratio with its chi-square, or the update with its sums (added to sums[0..4]). */
+LENSRL_INLINE void finish_span(const lensrl_step *step, lensrl_work *work, int32_t y, int32_t x0, int32_t x1,
+                               const float *blurred, double *sums) {
+    const int32_t n = x1 - x0;
+    float *out = step->out + (int64_t)y * step->out_pitch + x0;
+    const int64_t aux = (int64_t)y * step->aux_pitch + x0;
     const int inside_rows = y >= step->region[0] && y < step->region[1];
-    const int32_t col0 = step->region[2], col1 = step->region[3];
+    const int32_t col0 = inside_rows ? step->region[2] : x1, col1 = inside_rows ? step->region[3] : x1;
     if (step->mode == LENSRL_BLUR) {
-        memcpy(out, blurred, (size_t)cols * sizeof *out);
+        memcpy(out, blurred, (size_t)n * sizeof *out);
     } else if (step->mode == LENSRL_RATIO) {
-        if (step->inverse_variance && inside_rows)
-            sums[4] += chi_square(blurred + col0, step->data + aux + col0, step->inverse_variance + aux + col0,
-                                  col1 - col0);
-        write_ratio(out, blurred, step->data + aux, inside_rows ? col0 : cols, inside_rows ? col1 : cols, cols,
-                    step->eps);
+        const int32_t lo = col0 > x0 ? col0 : x0, hi = col1 < x1 ? col1 : x1;
+        if (step->inverse_variance && hi > lo)
+            sums[4] += chi_square(blurred + (lo - x0), step->data + aux + (lo - x0),
+                                  step->inverse_variance + aux + (lo - x0), hi - lo);
+        write_ratio(out, blurred, step->data + aux, x0, x1, col0, col1, step->eps);
     } else {
-        const float *inverse_norm = step->inverse_norm ? step->inverse_norm + (int64_t)y * step->norm_pitch : NULL;
+        const float *inverse_norm =
+            step->inverse_norm ? step->inverse_norm + (int64_t)y * step->norm_pitch + x0 : NULL;
         const float *factor = step->factor ? step->factor + aux : NULL;
         float *gradient = step->gradient ? step->gradient + aux : NULL;
-        float *correction = work->correction;
-        memcpy(correction, blurred, (size_t)cols * sizeof *correction);
+        float *correction = work->correction + x0;
+        const int32_t lo = col0 > x0 ? col0 : x0, hi = col1 < x1 ? col1 : x1;
         if (inverse_norm)
-            for (int32_t x = 0; x < cols; x++) correction[x] *= inverse_norm[x];
+            for (int32_t x = 0; x < n; x++) correction[x] = blurred[x] * inverse_norm[x];
+        else
+            memcpy(correction, blurred, (size_t)n * sizeof *correction);
         if (factor)
-            for (int32_t x = 0; x < cols; x++) correction[x] *= factor[x];
-        if (gradient) gradient_sums(gradient, out, correction, cols, &sums[0], &sums[1]);
-        if (step->sums_change && inside_rows)
-            change_sums(out + col0, correction + col0, col1 - col0, &sums[2], &sums[3]);
-        for (int32_t x = 0; x < cols; x++) {
+            for (int32_t x = 0; x < n; x++) correction[x] *= factor[x];
+        if (gradient) gradient_sums(gradient, out, correction, n, &sums[0], &sums[1]);
+        if (step->sums_change && hi > lo)
+            change_sums(out + (lo - x0), correction + (lo - x0), hi - lo, &sums[2], &sums[3]);
+        for (int32_t x = 0; x < n; x++) {
             float updated = out[x] * correction[x];
             out[x] = updated > 0.0f ? updated : 0.0f;
         }
     }
 }
 
+/* Brings the column sum of a taller extent to row y: moved down one row, or from scratch every LENSRL_RESUM_ROWS
+ * rows of a band (which bounds its rounding drift) and at the band's first row. */
+LENSRL_INLINE void update_column(const lensrl_step *step, const lensrl_group *group, double *column, int32_t y,
+                                 int32_t fresh) {
+    const int32_t cols = step->cols;
+    if (fresh || group->dy1 - group->dy0 <= 2) {
+        column_sum_fresh(column, step->in, step->in_pitch, step->rows, cols, y, group);
+        return;
+    }
+    const int32_t entering = y + group->dy1 - 1, leaving = y - 1 + group->dy0;
+    const int enters = entering >= 0 && entering < step->rows, leaves = leaving >= 0 && leaving < step->rows;
+    const float *entering_row = step->in + (int64_t)entering * step->in_pitch;
+    const float *leaving_row = step->in + (int64_t)leaving * step->in_pitch;
+    if (enters && leaves)
+        move_column(column, entering_row, leaving_row, cols);
+    else if (enters)
+        add_row(column, entering_row, cols);
+    else if (leaves)
+        subtract_row(column, leaving_row, cols);
+}
+
+/* The terms of row y's blur: each group's column sum and running sum brought to y, then one term per rectangle
+ * (row taps, column taps or boxes). Returns the term counts in counts[0..2]. */
+LENSRL_INLINE void row_terms(const lensrl_step *step, lensrl_work *work, int32_t y, int32_t fresh, int32_t counts[3]) {
+    const int32_t cols = step->cols, margin = work->margin;
+    int32_t n_row = 0, n_column = 0, n_box = 0;
+    for (int32_t g = 0; g < work->n_groups; g++) {
+        const lensrl_group *group = work->groups + g;
+        const float *row = NULL;
+        const double *column = NULL;
+        if (group->dy1 - group->dy0 == 1) {
+            /* One row high: its taps and its running sum read the input row itself. */
+            int32_t source = y + group->dy0;
+            if (source < 0 || source >= step->rows) continue;
+            row = step->in + (int64_t)source * step->in_pitch;
+        } else {
+            double *sum = work->column_sums + (int64_t)g * work->stride + margin;
+            update_column(step, group, sum, y, fresh);
+            column = sum;
+        }
+        double *prefix = work->prefix + (int64_t)group->prefix_slot * work->stride + margin;
+        if (group->needs_prefix) running_sum(prefix, column, row, cols, margin);
+        for (int32_t k = 0; k < group->count; k++) {
+            int32_t r = work->order[group->first + k];
+            const int32_t *rect = step->rects + 4 * r;
+            float weight = step->weights[r];
+            if (rect[3] - rect[2] != 1) {
+                work->boxes[n_box++] = (lensrl_box){prefix + rect[3], prefix + rect[2], weight};
+            } else if (row != NULL) {
+                int32_t dx = rect[2];
+                int32_t lo = dx < 0 ? -dx : 0, hi = dx > 0 ? cols - dx : cols;
+                if (hi > lo) work->row_taps[n_row++] = (lensrl_row_tap){row + dx, weight, lo, hi};
+            } else {
+                work->column_taps[n_column++] = (lensrl_column_tap){column + rect[2], weight};
+            }
+        }
+    }
+    counts[0] = n_row;
+    counts[1] = n_column;
+    counts[2] = n_box;
+}
+
+/* blurred[x - x0] += tap's weight * its source[x] over [from, to) where the tap is valid (blurred points at x0). */
+LENSRL_INLINE void add_row_tap(float *restrict blurred, const lensrl_row_tap *tap, int32_t x0, int32_t from,
+                               int32_t to) {
+    const int32_t lo = tap->lo > from ? tap->lo : from, hi = tap->hi < to ? tap->hi : to;
+    const float *restrict source = tap->source;
+    const float weight = tap->weight;
+    for (int32_t x = lo; x < hi; x++) blurred[x - x0] += weight * source[x];
+}
+
+/* Four row taps over the span [x0, x1) in one pass where all are valid, each alone at the edges. */
+LENSRL_INLINE void add_row_taps4(float *restrict blurred, const lensrl_row_tap *taps, int32_t x0, int32_t x1) {
+    int32_t lo = x0, hi = x1;
+    for (int j = 0; j < 4; j++) {
+        if (taps[j].lo > lo) lo = taps[j].lo;
+        if (taps[j].hi < hi) hi = taps[j].hi;
+    }
+    if (hi < lo) hi = lo;
+    for (int j = 0; j < 4; j++) {
+        add_row_tap(blurred, taps + j, x0, x0, lo);
+        add_row_tap(blurred, taps + j, x0, hi, x1);
+    }
+    const float *restrict s0 = taps[0].source, *restrict s1 = taps[1].source;
+    const float *restrict s2 = taps[2].source, *restrict s3 = taps[3].source;
+    const float w0 = taps[0].weight, w1 = taps[1].weight, w2 = taps[2].weight, w3 = taps[3].weight;
+    for (int32_t x = lo; x < hi; x++) blurred[x - x0] += (w0 * s0[x] + w1 * s1[x]) + (w2 * s2[x] + w3 * s3[x]);
+}
+
+/* Asks for input row y (if inside) to be brought into the caches, a cache line at a time. */
+LENSRL_INLINE void prefetch_row(const lensrl_step *step, int32_t y) {
+#if defined(__GNUC__)
+    if (y < 0 || y >= step->rows) return;
+    const char *row = (const char *)(step->in + (int64_t)y * step->in_pitch);
+    const int64_t bytes = (int64_t)step->cols * (int64_t)sizeof(float);
+    for (int64_t offset = 0; offset < bytes; offset += 64) __builtin_prefetch(row + offset, 0, 2);
+#else
+    (void)step;
+    (void)y;
+#endif
+}
+
 LENSRL_CLONES
 static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row_start, int32_t row_stop,
                          double *sums) {
     const int32_t cols = step->cols;
-    const int32_t margin = work->margin;
-    float *blurred = work->blurred;
-    double *prefix = work->prefix + margin;
     double sums_local[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
+    int32_t reach_down = work->groups[0].dy1 - 1, reach_up = work->groups[0].dy0;
+    for (int32_t g = 1; g < work->n_groups; g++) {
+        if (work->groups[g].dy1 - 1 > reach_down) reach_down = work->groups[g].dy1 - 1;
+        if (work->groups[g].dy0 < reach_up) reach_up = work->groups[g].dy0;
+    }
     for (int32_t y = row_start; y < row_stop; y++) {
-        memset(blurred, 0, (size_t)cols * sizeof *blurred);
-        for (int32_t g = 0; g < work->n_groups; g++) {
-            const lensrl_group *group = work->groups + g;
-            if (group->taps_only) {
-                /* One row, one-pixel-wide rectangles: weighted taps read straight from the input row. */
-                int32_t source = y + group->dy0;
-                if (source < 0 || source >= step->rows) continue;
-                const float *row = step->in + (int64_t)source * step->in_pitch;
-                for (int32_t k = 0; k < group->count; k++) {
-                    int32_t r = work->order[group->first + k];
-                    int32_t dx = step->rects[4 * r + 2];
-                    int32_t lo = dx < 0 ? -dx : 0;
-                    int32_t hi = dx > 0 ? cols - dx : cols;
-                    if (hi > lo) add_tap(blurred + lo, row + lo + dx, hi - lo, step->weights[r]);
-                }
-                continue;
+        int32_t counts[3];
+        /* The input rows the next row reads first (from memory) and last (long ago, from L3): fetched now, while
+         * this row computes, so that the next row's spans do not wait on them. */
+        prefetch_row(step, y + 1 + reach_down);
+        prefetch_row(step, y + 1 + reach_up);
+        row_terms(step, work, y, (y - row_start) % LENSRL_RESUM_ROWS == 0, counts);
+        for (int32_t x0 = 0; x0 < cols; x0 += LENSRL_SPAN) {
+            const int32_t x1 = x0 + LENSRL_SPAN < cols ? x0 + LENSRL_SPAN : cols, n = x1 - x0;
+            float *restrict blurred = work->blurred + x0;
+            memset(blurred, 0, (size_t)n * sizeof *blurred);
+            int32_t k = 0;
+            for (; k + 4 <= counts[0]; k += 4) add_row_taps4(blurred, work->row_taps + k, x0, x1);
+            for (; k < counts[0]; k++) add_row_tap(blurred, work->row_taps + k, x0, x0, x1);
+            for (k = 0; k < counts[1]; k++) {
+                const double *restrict source = work->column_taps[k].source + x0;
+                const float weight = work->column_taps[k].weight;
+                for (int32_t x = 0; x < n; x++) blurred[x] += weight * (float)source[x];
             }
-            double *column = work->column_sums + (int64_t)g * work->stride + margin;
-            if (group->dy1 - group->dy0 <= 2 || (y - row_start) % LENSRL_RESUM_ROWS == 0) {
-                column_sum_fresh(column, step->in, step->in_pitch, step->rows, cols, y, group);
-            } else {
-                int32_t entering = y + group->dy1 - 1;
-                int32_t leaving = y - 1 + group->dy0;
-                if (entering >= 0 && entering < step->rows)
-                    add_row(column, step->in + (int64_t)entering * step->in_pitch, cols);
-                if (leaving >= 0 && leaving < step->rows)
-                    subtract_row(column, step->in + (int64_t)leaving * step->in_pitch, cols);
+            for (k = 0; k + 2 <= counts[2]; k += 2) {
+                const lensrl_box *box = work->boxes + k;
+                const double *restrict high0 = box[0].high + x0, *restrict low0 = box[0].low + x0;
+                const double *restrict high1 = box[1].high + x0, *restrict low1 = box[1].low + x0;
+                const float weight0 = box[0].weight, weight1 = box[1].weight;
+                for (int32_t x = 0; x < n; x++)
+                    blurred[x] += weight0 * (float)(high0[x] - low0[x]) + weight1 * (float)(high1[x] - low1[x]);
             }
-            int32_t need_prefix = 0;
-            for (int32_t k = 0; k < group->count; k++) {
-                const int32_t *rect = step->rects + 4 * work->order[group->first + k];
-                if (rect[3] - rect[2] != 1) need_prefix = 1;
+            for (; k < counts[2]; k++) {
+                const double *restrict high = work->boxes[k].high + x0, *restrict low = work->boxes[k].low + x0;
+                const float weight = work->boxes[k].weight;
+                for (int32_t x = 0; x < n; x++) blurred[x] += weight * (float)(high[x] - low[x]);
             }
-            if (need_prefix) running_sum(prefix, column, cols, margin);
-            for (int32_t k = 0; k < group->count; k++) {
-                int32_t r = work->order[group->first + k];
-                const int32_t *rect = step->rects + 4 * r;
-                float weight = step->weights[r];
-                if (rect[3] - rect[2] == 1) {
-                    add_column_tap(blurred, column + rect[2], cols, weight);
-                } else {
-                    add_box(blurred, prefix + rect[3], prefix + rect[2], cols, weight);
-                }
-            }
+            finish_span(step, work, y, x0, x1, blurred, sums_local);
         }
-        finish_row(step, work, y, blurred, sums_local);
     }
     for (int k = 0; k < 5; k++) sums[k] += sums_local[k];
 }
@@ -385,7 +512,7 @@ static void finish_rows(const lensrl_step *step, lensrl_work *work, const float 
     for (int32_t y = row_start; y < row_stop; y++) {
         /* a copy, so that the output may be the blurred plane itself (the ratio is written in place) */
         memcpy(work->blurred, blurred + (int64_t)y * blurred_pitch, (size_t)step->cols * sizeof *work->blurred);
-        finish_row(step, work, y, work->blurred, sums_local);
+        finish_span(step, work, y, 0, step->cols, work->blurred, sums_local);
     }
     for (int k = 0; k < 5; k++) sums[k] += sums_local[k];
 }
