@@ -34,11 +34,15 @@ if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
 endif()
 
 # lenssim: the lens model's tick and the firmware-in-the-loop tick loop (src/lensmotion/native_lens.py binds it). No
-# FMA contraction and no -ffast-math: it computes the Python sub-step loop's operations in the same order.
-add_library(lenssim SHARED src/lenssim.c)
+# FMA contraction and no -ffast-math: it computes the Python sub-step loop's operations in the same order. It also
+# holds the CCD sensor kernel (src/lenssensor.c).
+add_library(lenssim SHARED src/lenssim.c src/lenssensor.c)
 native_library(lenssim)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(lenssim PRIVATE -O2 -ffp-contract=off ${NATIVE_WARNINGS})
+  # The sensor kernel (src/lensmotion/native_sensor.py binds it) is not bound to the Python lens model's operation
+  # order: -O3 for it, still no -ffast-math (its rounding and rejection tests rely on IEEE semantics).
+  set_source_files_properties(src/lenssensor.c PROPERTIES COMPILE_OPTIONS "-O3;-fno-math-errno")
 endif()
 find_library(LENSSIM_MATH m)
 if(LENSSIM_MATH)

@@ -403,35 +403,13 @@ LENSRL_INLINE void add_row_taps4(float *restrict blurred, const lensrl_row_tap *
     for (int32_t x = lo; x < hi; x++) blurred[x - x0] += (w0 * s0[x] + w1 * s1[x]) + (w2 * s2[x] + w3 * s3[x]);
 }
 
-/* Asks for input row y (if inside) to be brought into the caches, a cache line at a time. */
-LENSRL_INLINE void prefetch_row(const lensrl_step *step, int32_t y) {
-#if defined(__GNUC__)
-    if (y < 0 || y >= step->rows) return;
-    const char *row = (const char *)(step->in + (int64_t)y * step->in_pitch);
-    const int64_t bytes = (int64_t)step->cols * (int64_t)sizeof(float);
-    for (int64_t offset = 0; offset < bytes; offset += 64) __builtin_prefetch(row + offset, 0, 2);
-#else
-    (void)step;
-    (void)y;
-#endif
-}
-
 LENSRL_CLONES
 static void process_rows(const lensrl_step *step, lensrl_work *work, int32_t row_start, int32_t row_stop,
                          double *sums) {
     const int32_t cols = step->cols;
     double sums_local[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
-    int32_t reach_down = work->groups[0].dy1 - 1, reach_up = work->groups[0].dy0;
-    for (int32_t g = 1; g < work->n_groups; g++) {
-        if (work->groups[g].dy1 - 1 > reach_down) reach_down = work->groups[g].dy1 - 1;
-        if (work->groups[g].dy0 < reach_up) reach_up = work->groups[g].dy0;
-    }
     for (int32_t y = row_start; y < row_stop; y++) {
         int32_t counts[3];
-        /* The input rows the next row reads first (from memory) and last (long ago, from L3): fetched now, while
-         * this row computes, so that the next row's spans do not wait on them. */
-        prefetch_row(step, y + 1 + reach_down);
-        prefetch_row(step, y + 1 + reach_up);
         row_terms(step, work, y, (y - row_start) % LENSRL_RESUM_ROWS == 0, counts);
         for (int32_t x0 = 0; x0 < cols; x0 += LENSRL_SPAN) {
             const int32_t x1 = x0 + LENSRL_SPAN < cols ? x0 + LENSRL_SPAN : cols, n = x1 - x0;
