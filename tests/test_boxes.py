@@ -131,6 +131,42 @@ def test_native_ratio_and_update_across_several_column_spans_follow_their_formul
     np.testing.assert_allclose(updated, expected_update, rtol=1e-4, atol=1e-6)
 
 
+_PORTABLE_SCRIPT = """
+import sys
+import numpy as np
+from lensmotion import native_rl
+image, offsets, weights = (np.load(sys.argv[k]) for k in (1, 2, 3))
+out = np.zeros_like(image)
+native_rl.box_step(native_rl.BLUR, image, out, offsets, weights)
+np.save(sys.argv[4], out)
+"""
+
+
+@needs_native
+def test_the_portable_running_sum_agrees_with_the_vector_one(tmp_path):
+    # LENSRL_PORTABLE=1 selects the plain C running sum (what runs without AVX2), in a fresh process each
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(13)
+    decomposition = boxes.decompose(_mixed_kernel(rng))
+    np.save(tmp_path / "image.npy", (rng.random((19, 1213)) * 1e3).astype(np.float32))
+    np.save(tmp_path / "offsets.npy", decomposition.offsets())
+    np.save(tmp_path / "weights.npy", decomposition.weights.astype(np.float32))
+    results = {}
+    for portable in ("", "1"):
+        target = tmp_path / f"out{portable}.npy"
+        subprocess.run([sys.executable, "-c", _PORTABLE_SCRIPT, *(str(tmp_path / f"{name}.npy")
+                        for name in ("image", "offsets", "weights")), str(target)],
+                       check=True, env=dict(os.environ, LENSRL_PORTABLE=portable))
+        results[portable] = np.load(target)
+    np.testing.assert_allclose(results["1"], results[""], rtol=1e-6, atol=1e-6 * np.abs(results[""]).max())
+    reference = boxes.box_blur_reference(np.load(tmp_path / "image.npy"), decomposition.offsets(),
+                                         decomposition.weights.astype(np.float32))
+    np.testing.assert_allclose(results["1"], reference, rtol=1e-5, atol=1e-4)
+
+
 @needs_native
 def test_native_adjoint_is_the_transpose_of_the_blur():
     rng = np.random.default_rng(5)

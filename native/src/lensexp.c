@@ -18,10 +18,10 @@
 #define LENSEXP_INLINE static inline
 #endif
 
-#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__)
-/* One build that runs everywhere: the kernel is compiled twice, with AVX2+FMA and plain, and picked at run time. */
+#include "lensrl_cpu.h"
+#if defined(LENSRL_DISPATCH)
 #define LENSEXP_DISPATCH 1
-#define LENSEXP_V3 __attribute__((target("arch=x86-64-v3")))
+#define LENSEXP_V3 LENSRL_V3
 #endif
 
 /* Rows filtered together, one per lane: the recursion is serial along a row, so the vectors run across rows (8 float
@@ -223,17 +223,6 @@ static void recursion_fma(const lensexp_terms *terms, int32_t tailed, int32_t un
 typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, int32_t, const float *, ptrdiff_t, int32_t,
                                float *, int32_t);
 
-#ifdef LENSEXP_DISPATCH
-/* Whether the AVX2+FMA kernels run: where the CPU has them and LENSRL_PORTABLE is not set in the environment (the
- * portable kernels, for comparisons). */
-static int use_v3(void) {
-    const char *portable = getenv("LENSRL_PORTABLE");
-    if (portable != NULL && portable[0] != '\0' && portable[0] != '0') return 0;
-    __builtin_cpu_init();
-    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-}
-#endif
-
 /* A filter with its per-call scratch, allocated once a call (not a row block): interleaved float buffers of `span`
  * columns for the recursion's input and output, and LANES rows of cols in row layout. */
 typedef struct {
@@ -243,7 +232,7 @@ typedef struct {
     int32_t wide;     /* float64 terms [0, wide) */
     int32_t length;
     int32_t centre;
-    int v3;         /* the AVX2+FMA kernels run (use_v3(), decided once a call) */
+    int v3;         /* the AVX2+FMA kernels run (lensrl_use_v3(), decided once a call) */
     lensexp_kernel kernel;
     int64_t span;   /* columns of the interleaved buffers */
     float *input;   /* LANES * span: the estimate, then the ratio */
@@ -307,7 +296,7 @@ static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double
     filter->length = length;
     filter->centre = centre;
 #ifdef LENSEXP_DISPATCH
-    filter->v3 = use_v3();
+    filter->v3 = lensrl_use_v3();
     filter->kernel = filter->v3 ? recursion_fma : recursion_plain;
 #else
     filter->kernel = recursion_plain;

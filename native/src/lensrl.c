@@ -1,5 +1,6 @@
 /* lensrl: Richardson-Lucy steps for blur kernels that are sums of weighted rectangles, by running sums. */
 #include "lensrl.h"
+#include "lensrl_cpu.h"
 
 #include <stdlib.h>
 #include <string.h>
@@ -50,6 +51,9 @@ typedef struct {
     float weight;
 } lensrl_column_tap;
 
+/* A row's running sum (prefix, double_row or float_row, cols, margin): plain C or AVX2. */
+typedef void (*lensrl_running_sum)(double *, const double *, const float *, int32_t, int32_t);
+
 /* A wider rectangle: the difference of two points of a running sum (flat on the margins). */
 typedef struct {
     const double *high;
@@ -70,6 +74,7 @@ typedef struct {
     lensrl_row_tap *row_taps; /* this row's terms, n_rects of each kind at most */
     lensrl_column_tap *column_taps;
     lensrl_box *boxes;
+    lensrl_running_sum running_sum; /* plain or AVX2 (pick_running_sum) */
 } lensrl_work;
 
 static void work_free(lensrl_work *work) {
@@ -152,21 +157,30 @@ LENSRL_INLINE void move_column(double *restrict sum, const float *restrict enter
     for (int32_t x = 0; x < cols; x++) sum[x] += (double)entering[x] - (double)leaving[x];
 }
 
-/* The column sum of a group at row y from scratch: sum over dy0 <= dy < dy1 of in[y + dy] (rows inside only). */
+/* The column sum of a group at row y from scratch: sum over dy0 <= dy < dy1 of in[y + dy] (rows inside only); the
+ * first row inside is converted, the others added. */
 LENSRL_INLINE void column_sum_fresh(double *restrict sum, const float *in, int64_t in_pitch, int32_t rows,
                                     int32_t cols, int32_t y, const lensrl_group *group) {
-    memset(sum, 0, (size_t)cols * sizeof *sum);
+    int32_t started = 0;
     for (int32_t dy = group->dy0; dy < group->dy1; dy++) {
         int32_t source = y + dy;
-        if (source >= 0 && source < rows) add_row(sum, in + (int64_t)source * in_pitch, cols);
+        if (source < 0 || source >= rows) continue;
+        const float *restrict row = in + (int64_t)source * in_pitch;
+        if (started) {
+            add_row(sum, row, cols);
+        } else {
+            for (int32_t x = 0; x < cols; x++) sum[x] = (double)row[x];
+            started = 1;
+        }
     }
+    if (!started) memset(sum, 0, (size_t)cols * sizeof *sum);
 }
 
 /* prefix[i] = sum of row[0..i) for i in [0, cols], flat on both margins, from a float row (float_row) or a column
  * sum (double_row); four chains for instruction-level parallelism (a single running sum would wait on each
  * addition's latency). */
-LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict double_row,
-                               const float *restrict float_row, int32_t cols, int32_t margin) {
+static void running_sum(double *restrict prefix, const double *restrict double_row, const float *restrict float_row,
+                        int32_t cols, int32_t margin) {
 #define LENSRL_VALUE(i) (float_row ? (double)float_row[i] : double_row[i])
     for (int32_t i = -margin; i <= 0; i++) prefix[i] = 0.0;
     int32_t quarter = cols / 4;
@@ -192,6 +206,59 @@ LENSRL_INLINE void running_sum(double *restrict prefix, const double *restrict d
     for (int32_t i = 2 * quarter + 1; i <= 3 * quarter; i++) prefix[i] += base2;
     for (int32_t i = 3 * quarter + 1; i <= cols; i++) prefix[i] += base3;
     for (int32_t i = cols + 1; i <= cols + margin; i++) prefix[i] = prefix[cols];
+}
+
+#if defined(LENSRL_DISPATCH)
+#include <immintrin.h>
+
+/* Four values of a row as float64 (a float row converted). */
+LENSRL_V3 LENSRL_INLINE __m256d load4(const double *double_row, const float *float_row, int32_t i) {
+    return float_row ? _mm256_cvtps_pd(_mm_loadu_ps(float_row + i)) : _mm256_loadu_pd(double_row + i);
+}
+
+/* running_sum() in AVX2: each quarter of the row a chain of four-value steps (an in-register scan, then the carry
+ * added and broadcast), the four chains interleaved; each quarter starts from the sum of the ones before it, summed
+ * first, so no pass adds them afterwards. */
+LENSRL_V3 static void running_sum_v3(double *restrict prefix, const double *restrict double_row,
+                                     const float *restrict float_row, int32_t cols, int32_t margin) {
+    for (int32_t i = -margin; i <= 0; i++) prefix[i] = 0.0;
+    const int32_t quarter = (cols / 16) * 4;
+    __m256d carry[4];
+    __m256d base = _mm256_setzero_pd();
+    for (int k = 0; k < 4; k++) {
+        carry[k] = base;
+        __m256d total = _mm256_setzero_pd();
+        for (int32_t i = 0; k < 3 && i < quarter; i += 4)
+            total = _mm256_add_pd(total, load4(double_row, float_row, k * quarter + i));
+        __m128d pair = _mm_add_pd(_mm256_castpd256_pd128(total), _mm256_extractf128_pd(total, 1));
+        base = _mm256_add_pd(base, _mm256_broadcastsd_pd(_mm_add_sd(pair, _mm_unpackhi_pd(pair, pair))));
+    }
+    const __m256d zero = _mm256_setzero_pd();
+    for (int32_t i = 0; i < quarter; i += 4) {
+        for (int k = 0; k < 4; k++) {
+            __m256d v = load4(double_row, float_row, k * quarter + i);
+            v = _mm256_add_pd(v, _mm256_blend_pd(_mm256_permute4x64_pd(v, _MM_SHUFFLE(2, 1, 0, 0)), zero, 1));
+            v = _mm256_add_pd(v, _mm256_permute2f128_pd(v, v, 0x08));
+            v = _mm256_add_pd(v, carry[k]);
+            _mm256_storeu_pd(prefix + k * quarter + i + 1, v);
+            carry[k] = _mm256_permute4x64_pd(v, _MM_SHUFFLE(3, 3, 3, 3));
+        }
+    }
+    double tail = prefix[4 * quarter];
+    for (int32_t i = 4 * quarter; i < cols; i++) {
+        tail += float_row ? (double)float_row[i] : double_row[i];
+        prefix[i + 1] = tail;
+    }
+    for (int32_t i = cols + 1; i <= cols + margin; i++) prefix[i] = prefix[cols];
+}
+#endif
+
+/* The running sum this processor runs (decided once a call). */
+static lensrl_running_sum pick_running_sum(void) {
+#if defined(LENSRL_DISPATCH)
+    if (lensrl_use_v3()) return running_sum_v3;
+#endif
+    return running_sum;
 }
 
 /* Over one row of the data region: sum of (data - b)^2 * inverse_variance (the discrepancy's chi-square). */
@@ -355,7 +422,7 @@ LENSRL_INLINE void row_terms(const lensrl_step *step, lensrl_work *work, int32_t
             column = sum;
         }
         double *prefix = work->prefix + (int64_t)group->prefix_slot * work->stride + margin;
-        if (group->needs_prefix) running_sum(prefix, column, row, cols, margin);
+        if (group->needs_prefix) work->running_sum(prefix, column, row, cols, margin);
         for (int32_t k = 0; k < group->count; k++) {
             int32_t r = work->order[group->first + k];
             const int32_t *rect = step->rects + 4 * r;
@@ -478,6 +545,7 @@ int32_t lensrl_box_step(int32_t mode, const float *in, int64_t in_pitch, float *
     }
     lensrl_work work;
     int32_t status = work_init(&work, cols, n_rects, rects);
+    work.running_sum = pick_running_sum();
     if (status == LENSRL_OK) process_rows(&step, &work, row_start, row_stop, sums);
     work_free(&work);
     return status;
