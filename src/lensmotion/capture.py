@@ -22,7 +22,9 @@ only over the bounding box of their matte grown by the kernel.
 from __future__ import annotations
 
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,7 +36,7 @@ from scipy.special import ndtr
 from lensmotion import units
 from lensmotion.psf import PathPSF, path_psf
 from lensmotion.seeding import recordable_seed, resolve_seed
-from lensmotion.sensor import SensorParams, expose, prnu_pattern
+from lensmotion.sensor import SensorParams, electrons_to_dn, expose, noise_engine, prnu_pattern
 
 __all__ = [
     "DEFAULT_FULL_SCALE_PHOTONS_PER_S",
@@ -221,58 +223,144 @@ def _integer_origin(psf):
     return int(np.rint(origin[0])), int(np.rint(origin[1]))
 
 
-def _window(array, rows, cols, mode):
-    """``array[rows[0]:rows[1], cols[0]:cols[1]]`` with out-of-frame pixels filled by ``mode``."""
-    n_rows, n_cols = array.shape
-    inner = array[max(0, rows[0]):min(n_rows, rows[1]), max(0, cols[0]):min(n_cols, cols[1])]
-    pads = ((max(0, -rows[0]), max(0, rows[1] - n_rows)), (max(0, -cols[0]), max(0, cols[1] - n_cols)))
-    if inner.size == 0:
-        if mode == "constant":
-            return np.zeros((rows[1] - rows[0], cols[1] - cols[0]), dtype=array.dtype)
-        raise ValueError("the kernel shifts the output window entirely outside the frame")
-    if any(p for pair in pads for p in pair):
-        return np.pad(inner, pads, mode="constant" if mode == "constant" else "symmetric")
-    return inner
+def _source_index(start, stop, size, mode):
+    """Indices into an axis of ``size`` samples for the window positions ``start..stop - 1``.
+
+    'reflect' mirrors with the edge sample repeated (``numpy.pad``'s 'symmetric', periodic beyond one reflection);
+    'constant' marks positions outside the axis with -1 (zero).
+    """
+    positions = np.arange(start, stop)
+    if mode == "constant":
+        return np.where((positions >= 0) & (positions < size), positions, -1)
+    folded = np.mod(positions, 2 * size)
+    return np.where(folded >= size, 2 * size - 1 - folded, folded)
 
 
-def _valid_lines(window, kernel, workers):
-    """Valid convolution for a kernel of few rows: FFTs along axis 1 only, summed spectra, one inverse."""
+def _inner_run(index):
+    """``(first, count)`` of the longest stretch where ``index`` counts up by one, or ``(0, 0)``."""
+    steps = np.flatnonzero(np.diff(index) != 1) + 1
+    bounds = np.concatenate([[0], steps, [index.size]])
+    lengths = np.diff(bounds)
+    best = int(np.argmax(lengths))
+    if index[bounds[best]] < 0:
+        return 0, 0
+    return int(bounds[best]), int(lengths[best])
+
+
+class _Window:
+    """The window ``array[rows[0]:rows[1], cols[0]:cols[1]]``, pixels outside the frame filled by ``mode``.
+
+    Rows of it are copied on demand (:meth:`copy_rows`), converted to the buffer's dtype on the way, so a window
+    of a large frame never exists as a whole padded copy.
+    """
+
+    def __init__(self, array, rows, cols, mode):
+        self.array, self.mode = array, mode
+        self.shape = (rows[1] - rows[0], cols[1] - cols[0])
+        self.row_index = _source_index(rows[0], rows[1], array.shape[0], mode)
+        self.col_index = _source_index(cols[0], cols[1], array.shape[1], mode)
+        if mode != "constant" and (rows[1] <= 0 or rows[0] >= array.shape[0] or cols[1] <= 0
+                                   or cols[0] >= array.shape[1]):
+            raise ValueError("the kernel shifts the output window entirely outside the frame")
+        first, count = _inner_run(self.col_index)
+        self.inner = (first, first + count, int(self.col_index[first]) if count else 0)
+        self.edges = np.concatenate([np.arange(first), np.arange(first + count, self.shape[1])]).astype(np.intp)
+
+    def copy_rows(self, start, stop, out):
+        """Write window rows ``start..stop - 1`` into ``out[:, :cols]`` (``out`` zeroed beyond them by the caller)."""
+        index = self.row_index[start:stop]
+        valid = index >= 0
+        if not np.any(valid):
+            out[:, :self.shape[1]] = 0
+            return
+        run_first, run_count = _inner_run(index)
+        if run_count == index.size:
+            source = self.array[index[0]:index[0] + run_count]
+        else:
+            source = self.array[np.where(valid, index, 0)]
+        first, stop_col, source_col = self.inner
+        out[:, first:stop_col] = source[:, source_col:source_col + stop_col - first]
+        if self.edges.size:
+            columns = self.col_index[self.edges]
+            inside = columns >= 0
+            out[:, self.edges[inside]] = source[:, columns[inside]]
+            out[:, self.edges[~inside]] = 0
+        if not np.all(valid):
+            out[~valid, :self.shape[1]] = 0
+
+    def materialise(self, dtype):
+        """The whole window as one array of ``dtype``."""
+        out = np.empty(self.shape, dtype=dtype)
+        self.copy_rows(0, self.shape[0], out)
+        return out
+
+
+def _run_blocks(function, count, workers):
+    """``function(i)`` for i in range(count), on ``workers`` threads (numpy, scipy.fft and ctypes release the GIL)."""
+    if workers <= 1 or count <= 1:
+        for index in range(count):
+            function(index)
+        return
+    with ThreadPoolExecutor(max_workers=min(workers, count)) as pool:
+        list(pool.map(function, range(count)))
+
+
+def _valid_lines(window, kernel, dtype, workers, finish=None):
+    """Valid convolution of a :class:`_Window` with a kernel of few rows: per block of output lines, real FFTs along
+    axis 1 only, the rows' spectra times the kernel rows' spectra summed, one inverse; blocks run on threads.
+
+    ``finish(start, stop, lines)``, when given, is called in the worker with each finished block of output lines
+    (already stored in the result) so further row-local work happens while the block is in cache.
+    """
     kernel_rows, kernel_cols = kernel.shape
     out_rows = window.shape[0] - kernel_rows + 1
     out_cols = window.shape[1] - kernel_cols + 1
     length = scipy.fft.next_fast_len(window.shape[1], real=True)
-    spectra = scipy.fft.rfft(kernel.astype(window.dtype), n=length, axis=1, workers=workers)
-    out = np.empty((out_rows, out_cols), dtype=window.dtype)
-    for start in range(0, out_rows, _BLOCK_LINES):
+    spectra = scipy.fft.rfft(kernel.astype(dtype), n=length, axis=1)
+    out = np.empty((out_rows, out_cols), dtype=dtype)
+    starts = range(0, out_rows, _BLOCK_LINES)
+
+    def block(index):
+        start = starts[index]
         stop = min(out_rows, start + _BLOCK_LINES)
-        source = scipy.fft.rfft(window[start:stop + kernel_rows - 1], n=length, axis=1, workers=workers)
+        lines = np.zeros((stop - start + kernel_rows - 1, length), dtype=dtype)
+        window.copy_rows(start, stop + kernel_rows - 1, lines)
+        source = scipy.fft.rfft(lines, axis=1, workers=1)
         total = source[kernel_rows - 1:kernel_rows - 1 + stop - start] * spectra[0]
         for j in range(1, kernel_rows):
             total += source[kernel_rows - 1 - j:kernel_rows - 1 - j + stop - start] * spectra[j]
-        out[start:stop] = scipy.fft.irfft(total, n=length, axis=1, workers=workers)[:, kernel_cols - 1:window.shape[1]]
+        out[start:stop] = scipy.fft.irfft(total, n=length, axis=1, workers=1)[:, kernel_cols - 1:window.shape[1]]
+        if finish is not None:
+            finish(start, stop, out[start:stop])
+
+    _run_blocks(block, len(starts), workers)
     return out
 
 
-def _valid_convolve(window, kernel, workers):
-    """Valid-mode 2D convolution of ``window`` with ``kernel``, choosing the fastest route."""
-    kernel_rows, kernel_cols = kernel.shape
-    if kernel_rows == 1 and kernel_cols == 1:
-        return window * window.dtype.type(kernel[0, 0])
-    if kernel_rows <= _FEW_LINES and kernel_rows <= kernel_cols:
-        return _valid_lines(window, kernel, workers)
-    if kernel_cols <= _FEW_LINES:
-        return np.ascontiguousarray(_valid_lines(np.ascontiguousarray(window.T), kernel.T, workers).T)
-    return scipy.signal.fftconvolve(window, kernel.astype(window.dtype), mode="valid")
+def _blur_region(array, psf, rows, cols, boundary, workers, dtype=np.float32, finish=None):
+    """The blurred image over output ``rows`` x ``cols``: ``out[p] = sum_j k[j] array[p + origin - j]``, in ``dtype``.
 
-
-def _blur_region(array, psf, rows, cols, boundary, workers):
-    """The blurred image over output ``rows`` x ``cols``: ``out[p] = sum_j k[j] array[p + origin - j]``."""
+    ``finish`` (kernels of few rows only; see :func:`_valid_lines`) sees each block of output rows as it is done.
+    """
     origin_r, origin_c = _integer_origin(psf)
     kernel = psf.kernel
-    base_r = rows[0] + origin_r - (kernel.shape[0] - 1)
-    base_c = cols[0] + origin_c - (kernel.shape[1] - 1)
-    window = _window(array, (base_r, rows[1] + origin_r), (base_c, cols[1] + origin_c), boundary)
-    return _valid_convolve(window, kernel, workers)
+    kernel_rows, kernel_cols = kernel.shape
+    window_rows = (rows[0] + origin_r - (kernel_rows - 1), rows[1] + origin_r)
+    window_cols = (cols[0] + origin_c - (kernel_cols - 1), cols[1] + origin_c)
+    if kernel_rows <= _FEW_LINES and kernel_rows <= kernel_cols and kernel_cols > 1:
+        return _valid_lines(_Window(array, window_rows, window_cols, boundary), kernel, dtype, workers, finish)
+    if kernel_rows > 1 and kernel_cols <= _FEW_LINES:
+        lines = _valid_lines(_Window(array.T, window_cols, window_rows, boundary), kernel.T, dtype, workers)
+        out = np.ascontiguousarray(lines.T)
+    else:
+        window = _Window(array, window_rows, window_cols, boundary).materialise(dtype)
+        if kernel_rows == 1 and kernel_cols == 1:
+            out = window * window.dtype.type(kernel[0, 0])
+        else:
+            out = scipy.signal.fftconvolve(window, kernel.astype(dtype), mode="valid")
+    if finish is not None:
+        finish(0, out.shape[0], out)
+    return out
 
 
 def apply_psf(image, psf, *, boundary="reflect", workers=None):
@@ -287,7 +375,7 @@ def apply_psf(image, psf, *, boundary="reflect", workers=None):
     boundary : {'reflect', 'constant'}, optional
         Content outside the frame: mirrored (default; edge pixel repeated) or zero.
     workers : int, optional
-        FFT threads (default all cores).
+        Threads (default all cores): blocks of output rows are blurred in parallel.
 
     Returns
     -------
@@ -301,14 +389,117 @@ def apply_psf(image, psf, *, boundary="reflect", workers=None):
         raise ValueError(f"image must be a non-empty 2D array, got shape {image.shape}")
     dtype = np.float32 if image.dtype == np.float32 else np.float64
     workers = workers or _default_workers()
-    return _blur_region(image.astype(dtype, copy=False), psf, (0, image.shape[0]), (0, image.shape[1]), boundary,
-                        workers)
+    return _blur_region(image, psf, (0, image.shape[0]), (0, image.shape[1]), boundary, workers, dtype)
 
 
 def _default_workers():
-    import os
-
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def _symmetric_taps(taps):
+    taps = np.asarray(taps, dtype=np.float64)
+    if taps.ndim != 1 or taps.size % 2 != 1 or not np.allclose(taps, taps[::-1], rtol=0, atol=1e-15):
+        raise ValueError(f"a symmetric filter needs an odd, symmetric set of taps, got {taps!r}")
+    return taps
+
+
+def _filter_rows_block(source, taps, out):
+    """``out = source`` filtered along axis 1 with symmetric ``taps`` (mirrored edges, scipy.ndimage 'reflect').
+
+    Sums of mirrored pairs of shifted slices; ``out`` must not overlap ``source``.
+    """
+    half = taps.size // 2
+    cols = source.shape[1]
+    if cols <= half:
+        scipy.ndimage.convolve1d(source, taps.astype(out.dtype), axis=1, mode="reflect", output=out)
+        return
+    padded = np.empty((source.shape[0], cols + 2 * half), dtype=out.dtype)
+    padded[:, half:half + cols] = source
+    padded[:, :half] = source[:, half - 1::-1]
+    padded[:, half + cols:] = source[:, :cols - half - 1:-1]
+    _filter_shifted(padded, taps, out, axis=1)
+
+
+def _filter_shifted(padded, taps, out, axis):
+    """``out[i] = sum_j taps[j] padded[i + j]`` along ``axis`` for symmetric taps, as slices (no data gathered)."""
+    half = taps.size // 2
+    length = out.shape[axis]
+
+    def part(offset):
+        return padded[:, offset:offset + length] if axis == 1 else padded[offset:offset + length]
+
+    dtype = out.dtype.type
+    np.multiply(part(half), dtype(taps[half]), out=out)
+    pair = np.empty_like(out)
+    for j in range(1, half + 1):
+        np.add(part(half - j), part(half + j), out=pair)
+        pair *= dtype(taps[half + j])
+        out += pair
+
+
+def _filter_columns_block(source, start, stop, taps, out):
+    """Rows ``start..stop - 1`` of ``source`` filtered along axis 0 with symmetric ``taps`` (mirrored edges)."""
+    half = taps.size // 2
+    rows = source.shape[0]
+    if start - half >= 0 and stop + half <= rows:
+        _filter_shifted(source[start - half:stop + half], taps, out, axis=0)
+        return
+    index = np.arange(start - half, stop + half)
+    folded = np.mod(index, 2 * rows)
+    index = np.where(folded >= rows, 2 * rows - 1 - folded, folded)
+    _filter_shifted(source[index], taps, out, axis=0)
+
+
+def _filter_rows(image, taps, *, out=None, workers=1, block_rows=64):
+    """Filter along axis 1 with symmetric ``taps``, mirrored edges (scipy.ndimage's 'reflect' mode), on threads.
+
+    Parameters
+    ----------
+    image : ndarray, shape (rows, cols)
+        Float image (not modified).
+    taps : ndarray, shape (2 r + 1,)
+        Symmetric taps.
+    out : ndarray, shape (rows, cols), optional
+        Result (default a new array of ``image``'s dtype); must not overlap ``image``.
+    workers : int, optional
+        Threads over blocks of rows.
+    block_rows : int, optional
+        Rows per block (a block and its temporaries stay in cache).
+
+    Returns
+    -------
+    ndarray, shape (rows, cols)
+        ``scipy.ndimage.convolve1d(image, taps, axis=1, mode='reflect')`` up to rounding.
+    """
+    taps = _symmetric_taps(taps)
+    out = np.empty_like(image) if out is None else out
+    starts = range(0, image.shape[0], block_rows)
+
+    def block(index):
+        rows = slice(starts[index], starts[index] + block_rows)
+        _filter_rows_block(image[rows], taps, out[rows])
+
+    _run_blocks(block, len(starts), workers)
+    return out
+
+
+def _filter_columns(image, taps, *, out=None, workers=1, block_rows=64):
+    """Filter along axis 0 with symmetric ``taps``, mirrored edges (scipy.ndimage's 'reflect' mode), on threads.
+
+    Parameters and result as for :func:`_filter_rows` (``scipy.ndimage.convolve1d(..., axis=0)`` up to rounding);
+    blocks of output rows read their neighbours' rows, so ``out`` must not overlap ``image``.
+    """
+    taps = _symmetric_taps(taps)
+    out = np.empty_like(image) if out is None else out
+    starts = range(0, image.shape[0], block_rows)
+
+    def block(index):
+        start = starts[index]
+        stop = min(image.shape[0], start + block_rows)
+        _filter_columns_block(image, start, stop, taps, out[start:stop])
+
+    _run_blocks(block, len(starts), workers)
+    return out
 
 
 def optics_kernel(sigma_px=0.5, fill_factor=1.0):
@@ -411,6 +602,34 @@ def _layer_region(bbox, psf, shape):
     return rows, cols
 
 
+def _blur_layer(layer, psf, region, workers):
+    """The layer's blurred premultiplied colour and blurred matte (clipped to [0, 1]) over output ``region``.
+
+    Only the window the kernel reads is touched: the premultiplied colour is formed there (in float64, stored as
+    float32), the matte is converted block by block as it is read.
+    """
+    rows, cols = region
+    origin_r, origin_c = _integer_origin(psf)
+    kernel_rows, kernel_cols = psf.kernel.shape
+    window_rows = (rows[0] + origin_r - (kernel_rows - 1), rows[1] + origin_r)
+    window_cols = (cols[0] + origin_c - (kernel_cols - 1), cols[1] + origin_c)
+    top, bottom = max(0, window_rows[0]), min(layer.alpha.shape[0], window_rows[1])
+    left, right = max(0, window_cols[0]), min(layer.alpha.shape[1], window_cols[1])
+    if top >= bottom or left >= right:
+        empty = np.zeros((rows[1] - rows[0], cols[1] - cols[0]), dtype=np.float32)
+        return empty, empty
+    # Zero outside the frame is zero outside this crop of it: blurring the crop, output region shifted alike, is
+    # blurring the frame.
+    premultiplied = np.empty((bottom - top, right - left), dtype=np.float32)
+    np.multiply(layer.alpha[top:bottom, left:right], layer.image[top:bottom, left:right], out=premultiplied,
+                casting="same_kind")
+    shifted = ((rows[0] - top, rows[1] - top), (cols[0] - left, cols[1] - left))
+    colour = _blur_region(premultiplied, psf, *shifted, "constant", workers)
+    alpha = _blur_region(layer.alpha, psf, rows, cols, "constant", workers)
+    np.clip(alpha, 0, 1, out=alpha)
+    return colour, alpha
+
+
 def _kernel_summary(psf):
     return {"shape": list(psf.kernel.shape), "origin_rc": list(psf.origin_rc), "centroid_shift_px": list(psf.shift_px)}
 
@@ -444,7 +663,8 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
     rng : int or numpy.random.Generator, optional
         Randomness of the sensor noise.
     workers : int, optional
-        FFT threads (default all cores).
+        Threads (default all cores): the blurs, the optics and the sensor noise work on blocks of rows in
+        parallel. The result does not depend on it.
     progress : bool, optional
         Show a tqdm progress bar on stderr.
 
@@ -481,43 +701,48 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         return path_psf(times_s, positions, velocity, optics=optics, reference_positions=reference_positions)
 
     kernels = {"background": kernel_for((0.0, 0.0))}
-    image = apply_psf(scene.background.astype(np.float32), kernels["background"], workers=workers)
-    if bar:
-        bar.update()
+    shape = scene.shape
+    # The moving layers first, each blurred over its matte's bounding box grown by its kernel only (premultiplied
+    # colour and matte, float32); they are composited into each block of background rows as soon as it is blurred.
+    overlays = []
     for layer in scene.layers:
         psf = kernel_for(layer.velocity_px_per_s)
         kernels[layer.name] = psf
         bbox = layer.bounding_box
-        region = _layer_region(bbox, psf, scene.shape) if bbox is not None else None
+        region = _layer_region(bbox, psf, shape) if bbox is not None else None
         if region is not None:
-            rows, cols = region
-            alpha = layer.alpha.astype(np.float32)
-            premultiplied = (layer.alpha * layer.image).astype(np.float32)
-            blurred_colour = _blur_region(premultiplied, psf, rows, cols, "constant", workers)
-            blurred_alpha = _blur_region(alpha, psf, rows, cols, "constant", workers)
-            np.clip(blurred_alpha, 0, 1, out=blurred_alpha)
-            target = image[rows[0]:rows[1], cols[0]:cols[1]]
-            target *= 1 - blurred_alpha
-            target += np.maximum(blurred_colour, 0)
+            overlays.append((region, *_blur_layer(layer, psf, region, workers)))
         if bar:
             bar.update()
-    np.maximum(image, 0, out=image)
     taps = optics_kernel(optics_sigma_px, fill_factor)
+
+    def composite_rows(start, stop, lines):
+        """Layers over the blurred background in rows ``start..stop - 1``, clipped at 0, then optics along x."""
+        for (rows, cols), colour, alpha in overlays:
+            top, bottom = max(start, rows[0]), min(stop, rows[1])
+            if top < bottom:
+                target = lines[top - start:bottom - start, cols[0]:cols[1]]
+                target *= 1 - alpha[top - rows[0]:bottom - rows[0]]
+                target += np.maximum(colour[top - rows[0]:bottom - rows[0]], 0)
+        np.maximum(lines, 0, out=lines)
+        if taps.size > 1:
+            _filter_rows_block(lines.copy(), taps, lines)
+
+    image = _blur_region(scene.background, kernels["background"], (0, shape[0]), (0, shape[1]), "reflect", workers,
+                         np.float32, composite_rows)
+    if bar:
+        bar.update()
     if taps.size > 1:
-        taps32 = taps.astype(np.float32)
-        scipy.ndimage.convolve1d(image, taps32, axis=0, mode="reflect", output=image)
-        scipy.ndimage.convolve1d(image, taps32, axis=1, mode="reflect", output=image)
+        image = _filter_columns(image, taps, workers=workers)
     if bar:
         bar.update()
     photons_per_unit = full_scale_photons_per_s * lens_path.exposure_s
-    photons = image * np.float32(photons_per_unit)
     if noise:
-        dn = expose(photons, lens_path.exposure_s, sensor, rng=generator, prnu=prnu_pattern(image.shape, sensor))
+        dn = expose(image, lens_path.exposure_s, sensor, rng=generator, prnu=prnu_pattern(shape, sensor),
+                    workers=workers, photons_per_unit=photons_per_unit)
     else:
-        electrons = photons * np.float32(sensor.quantum_efficiency)
+        electrons = image * np.float32(photons_per_unit * sensor.quantum_efficiency)
         electrons += np.float32(sensor.dark_current_e_per_s * lens_path.exposure_s)
-        from lensmotion.sensor import electrons_to_dn
-
         dn = electrons_to_dn(electrons, sensor)
     if bar:
         bar.update()
@@ -535,6 +760,7 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         "photons_per_unit": photons_per_unit,
         "reference_positions": list(reference_positions or (units.CENTRE_POSITION, units.CENTRE_POSITION)),
         "noise": bool(noise),
+        "sensor_engine": noise_engine() if noise else None,
         "seed": seed_info if not isinstance(seed_info, np.integer) else int(seed_info),
         "kernels": {name: _kernel_summary(psf) for name, psf in kernels.items()},
         "shape": list(scene.shape),

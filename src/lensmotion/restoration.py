@@ -212,10 +212,33 @@ def _workers(workers):
     return workers
 
 
-class _Axis:
-    """Geometry of one blurred axis: image length, grid length, data region and estimate support."""
+def native_length(minimum):
+    """The row length of a native engine's grid: ``minimum`` rounded up to whole 64-byte lines of float32.
 
-    def __init__(self, length, taps, boundary):
+    A multiple of 1024 floats (4 KiB) is skipped: rows that far apart would alias in the cache.
+
+    Parameters
+    ----------
+    minimum : int
+        Required length (pixels).
+
+    Returns
+    -------
+    int
+    """
+    n = -(-int(minimum) // 16) * 16
+    return n + 16 if n % 1024 == 0 else n
+
+
+class _Axis:
+    """Geometry of one blurred axis: image length, grid length, data region and estimate support.
+
+    With ``tight`` (the native engines, which need no FFT and read zeros beyond the grid), a 'valid' or 'zero'
+    problem's grid is the estimate's support and no more (``length + taps - 1`` pixels, rounded up by
+    :func:`native_length`): the pixels an FFT grid adds beyond it never reach the data and stay zero.
+    """
+
+    def __init__(self, length, taps, boundary, tight=False):
         self.length = length
         self.taps = taps
         self.centre = (taps - 1) // 2
@@ -223,6 +246,10 @@ class _Axis:
             self.grid = length
             self.offset = 0
             self.support = (0, length)
+        elif tight and boundary in ("valid", "zero"):
+            self.offset = taps - 1 - self.centre
+            self.grid = native_length(length + taps - 1)
+            self.support = ((0, length + taps - 1) if boundary == "valid" else (self.offset, self.offset + length))
         else:
             self.grid = fft_length(length + 2 * taps)
             self.offset = taps
@@ -898,7 +925,7 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="au
         oriented = np.swapaxes(planes, 1, 2) if vertical else planes
         count, rows, cols = oriented.shape
         stack = np.ascontiguousarray(oriented).reshape(count * rows, cols)
-        axis = _Axis(cols, kernel.size, boundary)
+        axis = _Axis(cols, kernel.size, boundary, tight=structured is not None)
         problem = _Problem(stack, [axis], kernel, boundary, flux_preserving, float_type, workers, initial,
                            box_kernel=box_kernel, noise=noise, exp_sum=exp_sum)
 
@@ -917,7 +944,8 @@ def _prepare(image, psf, boundary, flux_preserving, workers, initial, engine="au
             result = np.ascontiguousarray(to_planes(stacked[:, axis.data]))
             return result[0] if squeeze else result
     else:
-        axes = [_Axis(planes.shape[1], psf.shape[0], boundary), _Axis(planes.shape[2], psf.shape[1], boundary)]
+        axes = [_Axis(planes.shape[1], psf.shape[0], boundary, tight=structured is not None),
+                _Axis(planes.shape[2], psf.shape[1], boundary, tight=structured is not None)]
         problem = _Problem(planes, axes, psf, boundary, flux_preserving, float_type, workers, initial,
                            box_kernel=box_kernel, noise=noise)
         problem.image_view = lambda stacked: stacked[(slice(None),) + problem.data_region]

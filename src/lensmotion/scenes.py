@@ -18,6 +18,9 @@ Built-ins (each takes a ``shape`` so tests can use small frames and the demo the
 
 from __future__ import annotations
 
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,6 +66,29 @@ def _as_velocity(velocity_px_per_s):
     return float(velocity[0]), float(velocity[1])
 
 
+#: Rows per block of the whole-frame passes below (reductions, scaling), run on threads (numpy releases the GIL).
+_BLOCK_ROWS = 256
+
+
+def _workers():
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def _row_blocks(function, array):
+    """``function(block)`` for blocks of rows of ``array`` on threads, results concatenated along axis 0."""
+    starts = range(0, array.shape[0], _BLOCK_ROWS)
+    if len(starts) == 1 or _workers() == 1:
+        return np.concatenate([function(array[start:start + _BLOCK_ROWS]) for start in starts])
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        return np.concatenate(list(pool.map(lambda start: function(array[start:start + _BLOCK_ROWS]), starts)))
+
+
+def _value_range(array):
+    """``(min, max)`` of a float array, NaN when it holds a NaN (so NaN fails every range check)."""
+    ranges = _row_blocks(lambda block: np.array([[block.min(), block.max()]]), array)
+    return float(ranges[:, 0].min()), float(ranges[:, 1].max())
+
+
 @dataclass(frozen=True)
 class Layer:
     """A moving scene layer: radiance, alpha matte and constant image velocity.
@@ -91,9 +117,11 @@ class Layer:
             raise ValueError(f"layer {self.name!r}: image must be a non-empty 2D array, got shape {image.shape}")
         if alpha.shape != image.shape:
             raise ValueError(f"layer {self.name!r}: alpha has shape {alpha.shape}, the image {image.shape}")
-        if not (np.all(np.isfinite(image)) and np.all(image >= 0)):
+        low, high = _value_range(image)
+        if not (low >= 0 and math.isfinite(high)):
             raise ValueError(f"layer {self.name!r}: image must be finite and non-negative")
-        if not (np.all(np.isfinite(alpha)) and alpha.min() >= 0 and alpha.max() <= 1):
+        low, high = _value_range(alpha)
+        if not (low >= 0 and high <= 1):
             raise ValueError(f"layer {self.name!r}: alpha must lie in [0, 1]")
         object.__setattr__(self, "image", image)
         object.__setattr__(self, "alpha", alpha)
@@ -120,10 +148,11 @@ class Layer:
     @property
     def bounding_box(self):
         """``(row_start, row_stop, col_start, col_stop)`` of the non-zero matte, or None when it is empty."""
-        rows = np.flatnonzero(self.alpha.any(axis=1))
+        rows = np.flatnonzero(_row_blocks(lambda block: block.any(axis=1), self.alpha))
         if rows.size == 0:
             return None
-        cols = np.flatnonzero(self.alpha.any(axis=0))
+        covered = self.alpha[rows[0]:rows[-1] + 1]
+        cols = np.flatnonzero(np.logical_or.reduce(_row_blocks(lambda block: block.any(axis=0)[np.newaxis], covered)))
         return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
     def describe(self):
@@ -156,7 +185,8 @@ class Scene:
         background = np.asarray(self.background, dtype=np.float64)
         if background.ndim != 2 or background.size == 0:
             raise ValueError(f"scene background must be a non-empty 2D array, got shape {background.shape}")
-        if not (np.all(np.isfinite(background)) and np.all(background >= 0)):
+        low, high = _value_range(background)
+        if not (low >= 0 and math.isfinite(high)):
             raise ValueError("scene background must be finite and non-negative")
         layers = tuple(self.layers)
         for layer in layers:
@@ -191,9 +221,44 @@ class Scene:
 
 
 def _resize(image, shape):
-    from skimage.transform import resize
+    """``skimage.transform.resize(image, shape, order=1, mode='reflect', anti_aliasing=True)`` in float64.
 
-    return resize(np.asarray(image, dtype=np.float64), shape, order=1, mode="reflect", anti_aliasing=True)
+    Enlarging along both axes it is bilinear interpolation at ``(i + 0.5) in / out - 0.5`` with mirrored edges (no
+    anti-aliasing filter then), done here as two 1D passes (same values up to rounding, several times faster);
+    shrinking goes to scikit-image.
+    """
+    image = np.asarray(image, dtype=np.float64)
+    if any(new < old for new, old in zip(shape, image.shape)):
+        from skimage.transform import resize
+
+        return resize(image, shape, order=1, mode="reflect", anti_aliasing=True)
+    rows_index, rows_weight = _linear_taps(image.shape[0], shape[0])
+    cols_index, cols_weight = _linear_taps(image.shape[1], shape[1])
+    across = image[:, cols_index[0]] * (1.0 - cols_weight) + image[:, cols_index[1]] * cols_weight
+    out = across[rows_index[0]]
+    out *= (1.0 - rows_weight)[:, np.newaxis]
+    below = across[rows_index[1]]
+    below *= rows_weight[:, np.newaxis]
+    out += below
+    return out
+
+
+def _linear_taps(size_in, size_out):
+    """Neighbour indices ``(i0, i1)`` and weights of ``i1`` for linear interpolation from ``size_in`` samples to
+    ``size_out`` at ``x = (j + 0.5) size_in / size_out - 0.5``, mirrored about the edge samples (ndimage 'mirror')."""
+    position = (np.arange(size_out) + 0.5) * (size_in / size_out) - 0.5
+    below = np.floor(position)
+    weight = position - below
+    below = below.astype(np.intp)
+
+    def mirror(index):
+        if size_in == 1:
+            return np.zeros_like(index)
+        period = 2 * (size_in - 1)
+        folded = np.mod(index, period)
+        return np.where(folded >= size_in, period - folded, folded)
+
+    return (mirror(below), mirror(below + 1)), weight
 
 
 def _grey(image):
@@ -337,12 +402,28 @@ def brick_wall(shape, *, seed=BRICK_WALL_SEED):
     Returns
     -------
     ndarray, shape (rows, cols), float64
-        Relative radiance (positive, mean about 1).
+        Relative radiance (positive, mean about 1). Rendered and filtered in float32 (the values are float32
+        numbers, within 2e-7 relative of a float64 rendering).
     """
-    from scipy.ndimage import gaussian_filter
+    return _brick_wall32(_check_shape(shape), seed).astype(np.float64)
+
+
+def _gaussian_taps(sigma_px):
+    """The taps of ``scipy.ndimage.gaussian_filter`` (radius ``int(4 sigma + 0.5)``, unit sum), float64."""
+    radius = int(4.0 * sigma_px + 0.5)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    taps = np.exp(-0.5 / sigma_px**2 * x**2)
+    return taps / taps.sum()
+
+
+def _brick_wall32(shape, seed):
+    """:func:`brick_wall` as float32: rendered brick by brick (slices of the grain, no gathers) on threads, then the
+    anti-aliasing Gaussian as two 1D passes of shifted float32 slices (scipy.ndimage's 'reflect' edges)."""
     from skimage import data
 
-    rows, cols = _check_shape(shape)
+    from lensmotion.capture import _filter_columns, _filter_rows
+
+    rows, cols = shape
     rng = np.random.default_rng(seed)
     brick_length_px = int(np.clip(round(cols / BRICKS_PER_WIDTH), 6, 1024))
     course_height_px = max(3, round(brick_length_px / 3))
@@ -351,22 +432,42 @@ def brick_wall(shape, *, seed=BRICK_WALL_SEED):
     grain_size_px = max(brick_length_px, round(grain.shape[0] * brick_length_px / 120))
     grain = _resize(grain, (grain_size_px, grain_size_px))
     grain /= grain.mean()
-    wall = np.empty((rows, cols))
-    columns = np.arange(cols)
+    # Every course's random numbers first, in the order of a course-by-course loop: the wall does not depend on
+    # how the courses are then shared out.
+    courses = []
     for course, top in enumerate(range(0, rows, course_height_px)):
-        local_rows = np.arange(min(course_height_px, rows - top))
-        along = columns + (brick_length_px // 2 if course % 2 else 0)
-        brick = along // brick_length_px
-        local_cols = along % brick_length_px
-        count = int(brick[-1]) + 1
+        offset = brick_length_px // 2 if course % 2 else 0
+        count = (cols - 1 + offset) // brick_length_px + 1
         crop_rows = rng.integers(0, grain_size_px - course_height_px + 1, count)
         crop_cols = rng.integers(0, grain_size_px - brick_length_px + 1, count)
         albedo = rng.uniform(0.4, 1.4, count)
-        face = grain[crop_rows[brick][None, :] + local_rows[:, None], crop_cols[brick][None, :] + local_cols[None, :]]
-        face = albedo[brick][None, :] * (1.0 + 0.6 * (face - 1.0))
-        mortar = (local_rows[:, None] < mortar_px) | (local_cols[None, :] < mortar_px)
-        wall[top:top + local_rows.size] = np.where(mortar, 1.5, face)
-    return gaussian_filter(wall, WALL_ANTIALIAS_SIGMA_PX, mode="reflect")
+        courses.append((top, offset, crop_rows, crop_cols, albedo))
+    wall = np.empty((rows, cols), dtype=np.float32)
+
+    def render(index):
+        top, offset, crop_rows, crop_cols, albedo = courses[index]
+        band = wall[top:top + course_height_px]
+        height = band.shape[0]
+        for brick in range(albedo.size):
+            start = brick * brick_length_px - offset
+            first, stop = max(0, start), min(cols, start + brick_length_px)
+            local = first - start
+            face = grain[crop_rows[brick]:crop_rows[brick] + height,
+                         crop_cols[brick] + local:crop_cols[brick] + local + stop - first]
+            band[:, first:stop] = albedo[brick] * (1.0 + 0.6 * (face - 1.0))
+            band[:, first:max(first, min(stop, start + mortar_px))] = 1.5
+        band[:mortar_px] = 1.5
+
+    starts = range(len(courses))
+    if _workers() > 1 and len(courses) > 1:
+        with ThreadPoolExecutor(max_workers=_workers()) as pool:
+            list(pool.map(render, starts))
+    else:
+        for index in starts:
+            render(index)
+    taps = _gaussian_taps(WALL_ANTIALIAS_SIGMA_PX)
+    across = _filter_rows(wall, taps, workers=_workers())
+    return _filter_columns(across, taps, out=wall, workers=_workers())
 
 
 def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=None, optics=None,

@@ -23,11 +23,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from lensmotion import native_sensor
+
 __all__ = [
     "SensorParams",
     "prnu_pattern",
     "electrons_to_dn",
     "expose",
+    "noise_engine",
     "flat_field_dn_mean",
     "flat_field_dn_variance",
 ]
@@ -153,13 +156,35 @@ def electrons_to_dn(electrons, params=None):
     return np.clip(dn, 0, params.max_dn).astype(np.uint16)
 
 
-def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=None):
+def noise_engine():
+    """Which code draws the temporal noise of :func:`expose`: ``'native'`` (the C kernel of
+    :mod:`lensmotion.native_sensor`) or ``'numpy'`` (the fallback when that library is missing).
+
+    The two draw different random streams, so the same seed gives different (equally distributed) frames.
+    """
+    return "native" if native_sensor.available() else "numpy"
+
+
+def _default_workers():
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def _native_plane(block):
+    """A block of rows as the native kernel reads it: float32 or float64 with contiguous rows (copied otherwise)."""
+    if block.dtype not in (np.float32, np.float64):
+        return np.ascontiguousarray(block, dtype=np.float64)
+    if block.shape[1] > 1 and block.strides[1] != block.itemsize:
+        return np.ascontiguousarray(block)
+    return block
+
+
+def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=None, photons_per_unit=1.0):
     """Turn the mean photon count per pixel of one exposure into a noisy DN frame.
 
     Parameters
     ----------
     photons : ndarray, shape (rows, cols)
-        Mean number of photons reaching each pixel during the exposure (>= 0).
+        Mean number of photons reaching each pixel during the exposure (>= 0), in units of ``photons_per_unit``.
     exposure_s : float
         Exposure time T (s), for the dark current.
     params : SensorParams, optional
@@ -171,32 +196,63 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=Non
     workers : int, optional
         Threads drawing the noise (default all cores). Each block of 512 rows has its own child generator
         spawned from ``rng``, so the frame depends on ``rng`` and the shape only, not on ``workers``.
+    photons_per_unit : float, optional
+        Photons per unit of ``photons`` (default 1): an irradiance image and its photon scale can be passed
+        without forming the scaled copy.
 
     Returns
     -------
     ndarray of uint16, shape (rows, cols)
         The digitised frame (DN).
+
+    Notes
+    -----
+    With the native kernel (:func:`noise_engine` ``'native'``) each block draws exact Poisson shot noise and
+    ziggurat read noise in C from a xoshiro256** generator seeded by four words of the block's child generator;
+    the charge is computed in double precision from the float32 or float64 input. Without it numpy draws them
+    (``Generator.poisson`` and ``Generator.normal``). Both follow the model of this module; their random streams
+    differ.
     """
     params = params or SensorParams()
     photons = np.asarray(photons)
     if photons.ndim != 2 or photons.size == 0:
         raise ValueError(f"photons must be a non-empty 2D array, got shape {photons.shape}")
-    if not (math.isfinite(exposure_s) and exposure_s > 0):
+    if photons.dtype.kind not in "biuf":
+        raise ValueError(f"photons must be a real number array, got dtype {photons.dtype}")
+    if not (isinstance(exposure_s, (int, float, np.integer, np.floating)) and math.isfinite(exposure_s)
+            and exposure_s > 0):
         raise ValueError(f"exposure_s must be positive, got {exposure_s!r}")
+    if not (isinstance(photons_per_unit, (int, float, np.integer, np.floating)) and math.isfinite(photons_per_unit)
+            and photons_per_unit > 0):
+        raise ValueError(f"photons_per_unit must be a positive number, got {photons_per_unit!r}")
     if prnu is None:
         prnu = prnu_pattern(photons.shape, params)
     elif np.shape(prnu) != photons.shape:
         raise ValueError(f"prnu has shape {np.shape(prnu)}, the frame {photons.shape}")
+    prnu = np.asarray(prnu)
+    if prnu.dtype.kind not in "biuf":
+        raise ValueError(f"prnu must be a real number array, got dtype {prnu.dtype}")
     generator = np.random.default_rng(rng)
     dark_e = params.dark_current_e_per_s * exposure_s
     out = np.empty(photons.shape, dtype=np.uint16)
     starts = range(0, photons.shape[0], _BLOCK_ROWS)
     children = generator.spawn(len(starts))
+    native = native_sensor.available()
 
-    def block(index):
+    def native_block(index):
+        rows = slice(starts[index], starts[index] + _BLOCK_ROWS)
+        seed = children[index].bit_generator.random_raw(4)
+        native_sensor.expose_rows(_native_plane(photons[rows]), _native_plane(prnu[rows]), out[rows], params, seed,
+                                  photons_scale=photons_per_unit, dark_e=dark_e)
+
+    def numpy_block(index):
         rows = slice(starts[index], starts[index] + _BLOCK_ROWS)
         local = children[index]
-        signal_e = photons[rows].astype(np.float64) * params.quantum_efficiency * prnu[rows]
+        signal_e = photons[rows].astype(np.float64)
+        if photons_per_unit != 1:
+            signal_e *= photons_per_unit
+        signal_e *= params.quantum_efficiency
+        signal_e *= prnu[rows]
         if np.any(signal_e < 0) or not np.all(np.isfinite(signal_e)):
             raise ValueError("photons must be finite and non-negative")
         # Shot noise of the signal and of the dark current in one draw: a sum of independent Poisson variables is
@@ -208,9 +264,11 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=Non
             electrons += local.normal(0.0, params.read_noise_e, size=electrons.shape)
         out[rows] = electrons_to_dn(electrons, params)
 
+    block = native_block if native else numpy_block
     if workers is None:
-        workers = min(len(starts), os.cpu_count() or 1)
-    if workers <= 1 or len(starts) == 1:
+        workers = _default_workers()
+    workers = min(int(workers), len(starts))
+    if workers <= 1:
         for index in range(len(starts)):
             block(index)
     else:
