@@ -239,6 +239,29 @@ def test_rl_on_rectangles_matches_the_fft_path_with_every_option(options):
         assert native.relative_change == pytest.approx(fft.relative_change, rel=1e-3)
 
 
+def test_uniform_rows_of_the_sensitivity_are_found_and_nothing_else():
+    from lensmotion.restoration import _uniform_rows
+
+    plane = np.ones((12, 5))
+    plane[:3] = 2.0
+    plane[10:] = 0.5
+    assert _uniform_rows(plane) == (3, 10)
+    assert _uniform_rows(np.ones((12, 5))) == (0, 12)
+    assert _uniform_rows(np.arange(60.0).reshape(12, 5)) is None
+    assert _uniform_rows(np.ones(12)) is None
+
+
+@needs_native
+@pytest.mark.parametrize("workers", [1, 3])
+def test_rl_on_rectangles_in_bands_that_cross_the_uniform_rows_matches_the_reference(workers):
+    # bands of the update start and end inside the border rows, where 1 / H^T 1 is read from the plane
+    kernel = cross_kernel(5)
+    blurred = _blurred_scene(kernel, seed=3)
+    reference = richardson_lucy_reference(blurred, kernel, 8)
+    result = richardson_lucy(blurred, kernel, 8, engine="boxes", workers=workers)
+    np.testing.assert_allclose(result, reference, rtol=0, atol=2e-5 * reference.max())
+
+
 @needs_native
 def test_rl_on_stacks_and_with_one_worker():
     kernel = np.ones((3, 5))

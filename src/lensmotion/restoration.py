@@ -355,6 +355,7 @@ class _Problem:
             inside = norm[support]
             np.divide(1, inside, out=inverse[support], where=inside > 1e-6)
             self.inverse_norm = inverse
+        self.uniform_norm_rows = _uniform_rows(self.inverse_norm) if box_kernel is not None else None
 
         if initial is None:
             level = float(np.mean(stack, dtype=np.float64))
@@ -457,6 +458,21 @@ class _Problem:
         if self.inverse_norm is not None:
             out *= self.inverse_norm
         return chi_square
+
+
+def _uniform_rows(plane):
+    """The longest run of rows ``[r0, r1)`` of a 2D plane around its middle row that all equal that row, or None.
+
+    ``1 / H^T 1`` of a 2D problem is the same on every row whose kernel rows all land on data rows (it depends on
+    the column only there): the update passes over those rows read one row of it instead of the plane.
+    """
+    if plane is None or plane.ndim != 2 or plane.shape[0] < 3:
+        return None
+    middle = plane.shape[0] // 2
+    same = np.all(plane == plane[middle], axis=1)
+    r0 = middle - int(np.argmin(same[middle::-1])) + 1 if not same[:middle + 1].all() else 0
+    r1 = middle + int(np.argmin(same[middle:])) if not same[middle:].all() else plane.shape[0]
+    return (r0, r1) if r1 - r0 > 2 else None
 
 
 def _zero_outside(array, region):
@@ -674,12 +690,22 @@ def _box_iteration(problem, alpha, want_change, regularized, pool):
                                   eps=_DIVISION_EPS)
     fit = run(ratio_pass)
 
-    def update_pass(plane, start, stop):
+    def update_rows(plane, start, stop, inverse_norm):
         return native_rl.box_step(
             native_rl.UPDATE, ratio[plane], estimate[plane], problem.box_adjoint, problem.box_weights,
-            rows=(start, stop), inverse_norm=problem.inverse_norm,
+            rows=(start, stop), inverse_norm=inverse_norm,
             factor=None if factor is None else factor[plane], gradient=None if gradient is None else gradient[plane],
             region=region, sums_change=want_change)
+
+    def update_pass(plane, start, stop):
+        uniform = problem.uniform_norm_rows
+        if uniform is None:
+            return update_rows(plane, start, stop, problem.inverse_norm)
+        # the rows where 1 / H^T 1 is one row repeated read that row (in cache), the others the plane
+        r0, r1 = max(start, min(stop, uniform[0])), min(stop, max(start, uniform[1]))
+        pieces = [(start, r0, problem.inverse_norm), (r0, r1, problem.inverse_norm[uniform[0]]),
+                  (r1, stop, problem.inverse_norm)]
+        return sum(update_rows(plane, a, b, norm) for a, b, norm in pieces if b > a)
     sums = run(update_pass)
     sums[4] = fit[4]
     return sums
