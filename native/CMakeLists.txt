@@ -41,8 +41,9 @@ native_library(lenssim)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(lenssim PRIVATE -O2 -ffp-contract=off ${NATIVE_WARNINGS})
   # The sensor kernel (src/lensmotion/native_sensor.py binds it) is not bound to the Python lens model's operation
-  # order: -O3 for it, still no -ffast-math (its rounding and rejection tests rely on IEEE semantics).
-  set_source_files_properties(src/lenssensor.c PROPERTIES COMPILE_OPTIONS "-O3;-fno-math-errno")
+  # order: -O3 for it, still no -ffast-math (its rounding and rejection tests rely on IEEE semantics);
+  # -fno-trapping-math (no value changes: it reads no floating-point exception flags) lets floor() vectorise.
+  set_source_files_properties(src/lenssensor.c PROPERTIES COMPILE_OPTIONS "-O3;-fno-math-errno;-fno-trapping-math")
 endif()
 find_library(LENSSIM_MATH m)
 if(LENSSIM_MATH)

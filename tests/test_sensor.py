@@ -1,12 +1,26 @@
-"""Tests of the CCD noise model against its closed-form flat-field mean and variance (theory 3.11 item 9)."""
+"""Tests of the CCD noise model against its closed-form flat-field mean and variance (theory 3.11 item 9), with the
+native noise kernel and with the numpy fallback."""
 
 import numpy as np
 import pytest
 
+from lensmotion import native_sensor
 from lensmotion.sensor import (SensorParams, electrons_to_dn, expose, flat_field_dn_mean, flat_field_dn_variance,
-                               prnu_pattern)
+                               noise_engine, prnu_pattern)
 
 EXPOSURE_S = 0.3
+
+
+@pytest.fixture(autouse=True, params=["native", "numpy"])
+def engine(request, monkeypatch):
+    """Every test once with the C kernel drawing the noise and once with numpy (the fallback without it)."""
+    if request.param == "native":
+        if not native_sensor.available():
+            pytest.skip(f"native sensor kernel not built: {native_sensor.load_error()}")
+    else:
+        monkeypatch.setattr(native_sensor, "available", lambda: False)
+    assert noise_engine() == request.param
+    return request.param
 
 
 @pytest.mark.parametrize("mean_signal_e", [500.0, 9000.0, 20000.0])
@@ -70,3 +84,17 @@ def test_same_seed_same_frame_and_bad_input():
 def test_frame_does_not_depend_on_thread_count():
     photons = np.full((1100, 40), 2000.0)
     np.testing.assert_array_equal(expose(photons, 0.1, rng=9, workers=1), expose(photons, 0.1, rng=9, workers=2))
+
+
+def test_photons_per_unit_scales_the_input_like_a_scaled_copy():
+    """An irradiance image and its photon scale give the frame statistics of the scaled photon image."""
+    params = SensorParams()
+    irradiance = np.full((300, 400), 0.25, dtype=np.float32)
+    scaled = expose(irradiance, EXPOSURE_S, params, rng=4, photons_per_unit=40000.0).astype(float)
+    mean_signal_e = 0.25 * 40000.0 * params.quantum_efficiency
+    assert scaled.mean() == pytest.approx(flat_field_dn_mean(mean_signal_e, EXPOSURE_S, params), rel=2e-3)
+    assert scaled.var() == pytest.approx(flat_field_dn_variance(mean_signal_e, EXPOSURE_S, params), rel=0.05)
+    for bad in (0.0, -1.0, float("nan"), "2"):
+        with pytest.raises(ValueError, match="photons_per_unit"):
+            expose(irradiance, EXPOSURE_S, params, photons_per_unit=bad)
+

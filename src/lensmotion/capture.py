@@ -410,6 +410,9 @@ def _filter_rows_block(source, taps, out):
     """
     half = taps.size // 2
     cols = source.shape[1]
+    if half == 0:
+        np.multiply(source, out.dtype.type(taps[0]), out=out)
+        return
     if cols <= half:
         scipy.ndimage.convolve1d(source, taps.astype(out.dtype), axis=1, mode="reflect", output=out)
         return

@@ -83,6 +83,17 @@ def _row_blocks(function, array):
         return np.concatenate(list(pool.map(lambda start: function(array[start:start + _BLOCK_ROWS]), starts)))
 
 
+def _row_blocks_at(function, rows):
+    """``function(start)`` for the first rows ``start`` of blocks of ``rows`` rows, on threads."""
+    starts = range(0, rows, _BLOCK_ROWS)
+    if len(starts) == 1 or _workers() == 1:
+        for start in starts:
+            function(start)
+        return
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        list(pool.map(function, starts))
+
+
 def _value_range(array):
     """``(min, max)`` of a float array, NaN when it holds a NaN (so NaN fails every range check)."""
     ranges = _row_blocks(lambda block: np.array([[block.min(), block.max()]]), array)
@@ -235,11 +246,18 @@ def _resize(image, shape):
     rows_index, rows_weight = _linear_taps(image.shape[0], shape[0])
     cols_index, cols_weight = _linear_taps(image.shape[1], shape[1])
     across = image[:, cols_index[0]] * (1.0 - cols_weight) + image[:, cols_index[1]] * cols_weight
-    out = across[rows_index[0]]
-    out *= (1.0 - rows_weight)[:, np.newaxis]
-    below = across[rows_index[1]]
-    below *= rows_weight[:, np.newaxis]
-    out += below
+    out = np.empty(shape)
+
+    def output_rows(start):
+        rows = slice(start, start + _BLOCK_ROWS)
+        block = out[rows]
+        np.take(across, rows_index[0][rows], axis=0, out=block)
+        block *= (1.0 - rows_weight[rows])[:, np.newaxis]
+        below = across[rows_index[1][rows]]
+        below *= rows_weight[rows][:, np.newaxis]
+        block += below
+
+    _row_blocks_at(output_rows, shape[0])
     return out
 
 
@@ -350,24 +368,46 @@ def bar_scene(shape=(256, 512), *, bar_width_px=None, bar_height_fraction=0.6, b
 def _ellipse_matte(shape, centre_rc, semi_axes_rc, edge_px=1.5):
     """Soft elliptical matte: 1 inside, 0 outside, a linear edge ``2 edge_px`` wide (float64, ``shape``).
 
-    Evaluated only on the ellipse's bounding box grown by the edge (outside it the matte is exactly 0), on open
-    grids, so a full-sensor matte costs the head's area, not the frame's.
+    The value is ``clip(0.5 + (1 - radius) min(semi_axes) / (2 edge_px), 0, 1)`` with ``radius`` the ellipse's
+    normalised radius. It is evaluated only near the edge: per block of rows, over the columns where some row of the
+    block may cross the edge (found from the rows' chords, with half a pixel to spare); the columns every row of
+    the block has well inside are set to 1, the rest stays 0. A full-sensor matte costs the head's outline, not its
+    area (the same values as the formula on the whole grid).
     """
     matte = np.zeros(shape)
-    reach = 1.0 + edge_px / min(semi_axes_rc)
-    box = []
-    for axis in range(2):
-        low = max(0, int(np.floor(centre_rc[axis] - semi_axes_rc[axis] * reach)) - 1)
-        high = min(shape[axis], int(np.ceil(centre_rc[axis] + semi_axes_rc[axis] * reach)) + 2)
-        box.append((low, high))
-    (r0, r1), (c0, c1) = box
-    if r0 >= r1 or c0 >= c1:
-        return matte
-    rows = np.arange(r0, r1, dtype=np.float64)[:, np.newaxis]
-    cols = np.arange(c0, c1, dtype=np.float64)[np.newaxis, :]
-    radius = np.hypot((rows - centre_rc[0]) / semi_axes_rc[0], (cols - centre_rc[1]) / semi_axes_rc[1])
-    distance_px = (1.0 - radius) * min(semi_axes_rc)
-    matte[r0:r1, c0:c1] = np.clip(0.5 + distance_px / (2.0 * edge_px), 0.0, 1.0)
+    smaller = min(semi_axes_rc)
+    reach = 1.0 + edge_px / smaller
+    inner = 1.0 - edge_px / smaller
+    low_row = max(0, int(np.floor(centre_rc[0] - semi_axes_rc[0] * reach)) - 1)
+    high_row = min(shape[0], int(np.ceil(centre_rc[0] + semi_axes_rc[0] * reach)) + 2)
+
+    def evaluate(rows, c0, c1):
+        c0, c1 = max(0, c0), min(shape[1], c1)
+        if c0 >= c1:
+            return
+        grid_r = np.arange(rows.start, rows.stop, dtype=np.float64)[:, np.newaxis]
+        grid_c = np.arange(c0, c1, dtype=np.float64)[np.newaxis, :]
+        radius = np.hypot((grid_r - centre_rc[0]) / semi_axes_rc[0], (grid_c - centre_rc[1]) / semi_axes_rc[1])
+        distance_px = (1.0 - radius) * smaller
+        matte[rows, c0:c1] = np.clip(0.5 + distance_px / (2.0 * edge_px), 0.0, 1.0)
+
+    block_rows = 16
+    for start in range(low_row, high_row, block_rows):
+        rows = slice(start, min(high_row, start + block_rows))
+        offset = (np.arange(rows.start, rows.stop, dtype=np.float64) - centre_rc[0]) / semi_axes_rc[0]
+        # Half chords (columns from the centre) of the outer and inner edge of the ramp, per row.
+        outer = semi_axes_rc[1] * np.sqrt(np.maximum(reach**2 - offset**2, 0.0))
+        chord = semi_axes_rc[1] * np.sqrt(np.maximum(inner**2 - offset**2, 0.0)).min() if inner > 0 else 0.0
+        left = int(np.floor(centre_rc[1] - outer.max())) - 1
+        right = int(np.ceil(centre_rc[1] + outer.max())) + 2
+        full_left = max(0, int(np.ceil(centre_rc[1] - chord + 0.5)))
+        full_right = min(shape[1], int(np.floor(centre_rc[1] + chord - 0.5)) + 1)
+        if chord <= 1.0 or full_left >= full_right:
+            evaluate(rows, left, right)
+            continue
+        evaluate(rows, left, full_left)
+        evaluate(rows, full_right, right)
+        matte[rows, full_left:full_right] = 1.0
     return matte
 
 
@@ -432,6 +472,8 @@ def _brick_wall32(shape, seed):
     grain_size_px = max(brick_length_px, round(grain.shape[0] * brick_length_px / 120))
     grain = _resize(grain, (grain_size_px, grain_size_px))
     grain /= grain.mean()
+    # The faces' texture, albedo aside, in float32 like the wall (a brick face is its crop times the albedo).
+    texture = (1.0 + 0.6 * (grain - 1.0)).astype(np.float32)
     # Every course's random numbers first, in the order of a course-by-course loop: the wall does not depend on
     # how the courses are then shared out.
     courses = []
@@ -452,9 +494,9 @@ def _brick_wall32(shape, seed):
             start = brick * brick_length_px - offset
             first, stop = max(0, start), min(cols, start + brick_length_px)
             local = first - start
-            face = grain[crop_rows[brick]:crop_rows[brick] + height,
-                         crop_cols[brick] + local:crop_cols[brick] + local + stop - first]
-            band[:, first:stop] = albedo[brick] * (1.0 + 0.6 * (face - 1.0))
+            face = texture[crop_rows[brick]:crop_rows[brick] + height,
+                           crop_cols[brick] + local:crop_cols[brick] + local + stop - first]
+            np.multiply(face, np.float32(albedo[brick]), out=band[:, first:stop])
             band[:, first:max(first, min(stop, start + mortar_px))] = 1.5
         band[:mortar_px] = 1.5
 
@@ -506,9 +548,17 @@ def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=
     rows, cols = _check_shape(shape)
     if velocity_px_per_s is not None and velocity_m_per_s is not None:
         raise ValueError("give velocity_px_per_s or velocity_m_per_s, not both")
-    background = brick_wall((rows, cols))
-    background *= background_level / background.mean()
-    np.minimum(background, 1.0, out=background)
+    wall = _brick_wall32((rows, cols), BRICK_WALL_SEED)
+    scale = background_level / float(np.mean(wall, dtype=np.float64))
+    background = np.empty((rows, cols))
+
+    def level_rows(block):
+        """The wall scaled to the background level and clipped at 1, in float64, for one block of rows."""
+        out = background[block:block + _BLOCK_ROWS]
+        np.multiply(wall[block:block + _BLOCK_ROWS], scale, out=out, dtype=np.float64)
+        np.minimum(out, 1.0, out=out)
+
+    _row_blocks_at(level_rows, rows)
     bar_width = max(2, cols // 60)
     bar_height = max(4, rows // 6)
     margin_r, margin_c = max(2, rows // 20), max(2, cols // 20)
