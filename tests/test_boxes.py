@@ -252,6 +252,36 @@ def test_uniform_rows_of_the_sensitivity_are_found_and_nothing_else():
 
 
 @needs_native
+@pytest.mark.parametrize("boundary", ["valid", "zero"])
+@pytest.mark.parametrize("kernel_name", ["cross", "offset", "row", "column", "box"])
+def test_the_separable_sensitivity_is_the_native_blur_of_the_data_indicator(boundary, kernel_name):
+    """``1 / H^T 1_D`` from the row and column counts of each rectangle equals one inverted through the native
+    adjoint blur of the indicator plane, and its uniform rows are the ones the plane comparison finds."""
+    from lensmotion.restoration import _prepare, _uniform_rows
+
+    kernels = {"cross": cross_kernel(7), "offset": np.pad(np.ones((3, 4)), ((0, 4), (2, 0))),
+               "row": np.ones((1, 9)), "column": np.linspace(1, 2, 6)[:, np.newaxis], "box": np.ones((5, 5))}
+    kernel = kernels[kernel_name]
+    image = np.random.default_rng(1).random((61, 47)).astype(np.float32) + 0.1
+    problem, _ = _prepare(image, kernel, boundary, True, 2, None, engine="boxes")
+    indicator = np.zeros(problem.grid_shape, dtype=np.float32)
+    indicator[problem.data_region] = 1
+    plane = indicator.reshape(1, -1) if problem.one_d else indicator
+    blurred = np.empty_like(plane)
+    native_rl.box_step(native_rl.BLUR, plane, blurred, problem.box_adjoint, problem.box_weights)
+    support = tuple(slice(*axis.support) for axis in problem.axes)
+    expected = np.zeros(problem.grid_shape, dtype=np.float32)
+    norm = blurred.reshape(problem.grid_shape)[support]
+    np.divide(1, norm, out=expected[support], where=norm > 1e-6)
+    assert problem.inverse_norm.shape == expected.shape and problem.inverse_norm.dtype == np.float32
+    np.testing.assert_allclose(problem.inverse_norm, expected, rtol=2e-6, atol=0)
+    assert problem.uniform_norm_rows == _uniform_rows(problem.inverse_norm)
+    if not problem.one_d:
+        r0, r1 = problem.uniform_norm_rows
+        assert r1 - r0 >= image.shape[0] - 2 * kernel.shape[0]
+
+
+@needs_native
 @pytest.mark.parametrize("workers", [1, 3])
 def test_rl_on_rectangles_in_bands_that_cross_the_uniform_rows_matches_the_reference(workers):
     # bands of the update start and end inside the border rows, where 1 / H^T 1 is read from the plane
@@ -336,3 +366,18 @@ def test_fft_engine_pointwise_steps_native_and_numpy_agree(kernel, options, monk
             assert native.parameters[key] == pytest.approx(plain.parameters[key], rel=1e-4)
     if plain.relative_change is not None:
         assert native.relative_change == pytest.approx(plain.relative_change, rel=1e-3)
+
+
+def test_a_decomposition_is_cached_per_kernel_and_tolerance_and_cannot_be_altered():
+    kernel = np.zeros((9, 9))
+    kernel[4, :] = np.linspace(1.0, 1.3, 9)
+    kernel[:, 4] += 0.7
+    first = boxes.decompose(kernel, tolerance=0.01)
+    assert boxes.decompose(kernel.copy(), tolerance=0.01) is first
+    assert boxes.decompose(kernel, tolerance=0.0) is not first
+    np.testing.assert_allclose(boxes.decompose(kernel, tolerance=0.0).to_array(), kernel, rtol=0, atol=1e-12)
+    changed = kernel.copy()
+    changed[0, 0] = 0.5
+    assert boxes.decompose(changed, tolerance=0.01).to_array()[0, 0] > 0
+    with pytest.raises(ValueError):
+        first.weights[0] = 2.0

@@ -10,6 +10,7 @@ fewest constant pieces per row whose L1 error stays within the budget, with the 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,6 +179,15 @@ def decompose(kernel, *, tolerance=0.0):
         raise ValueError("kernel sums to zero")
     if not (0 <= tolerance < 1):
         raise ValueError(f"tolerance must be in [0, 1), got {tolerance!r}")
+    return _decompose_cached(kernel.tobytes(), kernel.shape, float(tolerance))
+
+
+@functools.lru_cache(maxsize=32)
+def _decompose_cached(kernel_bytes, shape, tolerance):
+    """:func:`decompose` of a checked float64 kernel given as bytes (a deblurring series reuses one PSF's
+    decomposition: the '+' kernel's within 1 % takes about 0.2 s). The result's arrays are read-only."""
+    kernel = np.frombuffer(kernel_bytes, dtype=np.float64).reshape(shape)
+    mass = float(kernel.sum())
     shares = (0.0,) if tolerance == 0 else (0.25, 0.5, 0.75)
     spreads = (0.0,) if tolerance == 0 else tuple(tolerance * f for f in (0.25, 0.5, 1.0, 2.0, 4.0))
     best = None
@@ -195,6 +205,8 @@ def decompose(kernel, *, tolerance=0.0):
                 best = candidate
     if best is None:
         raise AssertionError("unreachable: the exact runs meet any tolerance")
+    best.rects.setflags(write=False)
+    best.weights.setflags(write=False)
     return best
 
 

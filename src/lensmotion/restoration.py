@@ -349,13 +349,13 @@ class _Problem:
         support = tuple(slice(*axis.support) for axis in self.axes)
 
         self.inverse_norm = None
-        if self.masked:
+        self.uniform_norm_rows = None
+        if self.masked and flux_preserving and box_kernel is not None:
+            self.inverse_norm, self.uniform_norm_rows = self._box_inverse_sensitivity(support)
+        elif self.masked:
             norm = self._sensitivity() if flux_preserving else np.ones(self.grid_shape, dtype=float_type)
-            inverse = np.zeros(self.grid_shape, dtype=float_type)
-            inside = norm[support]
-            np.divide(1, inside, out=inverse[support], where=inside > 1e-6)
-            self.inverse_norm = inverse
-        self.uniform_norm_rows = _uniform_rows(self.inverse_norm) if box_kernel is not None else None
+            self.inverse_norm = _inverse_inside(norm, support, float_type)
+            self.uniform_norm_rows = _uniform_rows(self.inverse_norm) if box_kernel is not None else None
 
         if initial is None:
             level = float(np.mean(stack, dtype=np.float64))
@@ -387,22 +387,54 @@ class _Problem:
             native_rl.exp_blur(indicator.reshape(1, -1), out.reshape(1, -1), self.exp_sum.rates, self.exp_sum.weights,
                                self.exp_sum.length, self.exp_centre, adjoint=True)
             return out
-        if self.box_kernel is not None:
-            plane = indicator.reshape(1, -1) if self.one_d else indicator
-            out = np.empty_like(plane)
-            edges = np.linspace(0, plane.shape[0], min(plane.shape[0], self.workers) + 1).round().astype(int)
-
-            def blur(start, stop):
-                native_rl.box_step(native_rl.BLUR, plane, out, self.box_adjoint, self.box_weights, rows=(start, stop))
-            with ThreadPoolExecutor(len(edges) - 1) as pool:
-                list(pool.map(blur, edges[:-1], edges[1:]))
-            return out.reshape(self.grid_shape)
         spectrum = np.empty(self.fft.spectrum_shape(()), dtype=self.complex_type)
         self.fft.forward(indicator, spectrum)
         spectrum *= self.transfer_conj
         out = np.empty_like(indicator)
         self.fft.inverse(spectrum, out)
         return out
+
+    def _box_inverse_sensitivity(self, support):
+        """``1 / H^T 1_D`` on the support (0 elsewhere) for a kernel of rectangles, and its uniform rows.
+
+        The data indicator is separable, ``1_D = a b^T``, so each rectangle's blur of it is the outer product of
+        the row counts and the column counts its window sees (prefix sums of ``a`` and ``b``): ``H^T 1_D = sum_r
+        w_r u_r v_r^T``. Rows with the same counts (every interior row) are one row of the plane, computed once in
+        float64 with its inverse and copied: the set-up costs about the copy instead of a blur of the whole grid,
+        and the rows that share a value are known exactly (:func:`_uniform_rows` without comparing the plane).
+
+        Returns
+        -------
+        inverse : ndarray, shape ``grid_shape``, float_type
+        uniform_rows : (int, int) or None
+            As :func:`_uniform_rows`.
+        """
+        shape = (1,) + self.grid_shape if self.one_d else self.grid_shape
+        data = ((slice(0, 1),) + self.data_region) if self.one_d else self.data_region
+        inside = ((slice(0, 1),) + support) if self.one_d else support
+        offsets = self.box_adjoint.astype(np.int64)
+        counts = []
+        for axis in range(2):
+            indicator = np.zeros(shape[axis] + 1)
+            indicator[data[axis].start + 1:data[axis].stop + 1] = 1
+            prefix = np.cumsum(indicator)
+            position = np.arange(shape[axis])[:, np.newaxis]
+            start = np.clip(position + offsets[:, 2 * axis], 0, shape[axis])
+            stop = np.clip(position + offsets[:, 2 * axis + 1], 0, shape[axis])
+            counts.append(prefix[stop] - prefix[start])
+        row_counts, column_counts = counts
+        # rows outside the support see nothing (their inverse is 0 like the columns' outside it)
+        row_counts[:inside[0].start] = 0
+        row_counts[inside[0].stop:] = 0
+        distinct, index = np.unique(row_counts, axis=0, return_inverse=True)
+        index = index.reshape(-1)
+        rows = (distinct * self.box_weights.astype(np.float64)) @ column_counts.T
+        inverse_rows = np.zeros(rows.shape, dtype=self.float_type)
+        columns = inside[1]
+        np.divide(1, rows[:, columns], out=inverse_rows[:, columns], where=rows[:, columns] > 1e-6)
+        inverse = inverse_rows[index]
+        uniform = _uniform_runs(index) if not self.one_d else None
+        return inverse.reshape(self.grid_shape), uniform
 
     def native_region(self, rows):
         """The data region ``(row0, row1, col0, col1)`` of a plane as the native kernel sees it.
@@ -460,6 +492,26 @@ class _Problem:
         return chi_square
 
 
+def _inverse_inside(norm, support, float_type):
+    """``1 / norm`` on ``support`` where ``norm > 1e-6``, 0 elsewhere (``float_type``, the shape of ``norm``)."""
+    inverse = np.zeros(norm.shape, dtype=float_type)
+    inside = norm[support]
+    np.divide(1, inside, out=inverse[support], where=inside > 1e-6)
+    return inverse
+
+
+def _uniform_runs(labels):
+    """The longest run ``[r0, r1)`` around the middle of ``labels`` (one per row) with the middle row's label, or
+    None when it is shorter than 3 rows (the rule of :func:`_uniform_rows`)."""
+    if labels.size < 3:
+        return None
+    middle = labels.size // 2
+    same = labels == labels[middle]
+    r0 = middle - int(np.argmin(same[middle::-1])) + 1 if not same[:middle + 1].all() else 0
+    r1 = middle + int(np.argmin(same[middle:])) if not same[middle:].all() else labels.size
+    return (r0, r1) if r1 - r0 > 2 else None
+
+
 def _uniform_rows(plane):
     """The longest run of rows ``[r0, r1)`` of a 2D plane around its middle row that all equal that row, or None.
 
@@ -470,9 +522,7 @@ def _uniform_rows(plane):
         return None
     middle = plane.shape[0] // 2
     same = np.all(plane == plane[middle], axis=1)
-    r0 = middle - int(np.argmin(same[middle::-1])) + 1 if not same[:middle + 1].all() else 0
-    r1 = middle + int(np.argmin(same[middle:])) if not same[middle:].all() else plane.shape[0]
-    return (r0, r1) if r1 - r0 > 2 else None
+    return _uniform_runs(np.where(same, 0, 1 + np.arange(plane.shape[0])))
 
 
 def _zero_outside(array, region):
