@@ -29,6 +29,9 @@ Cases (``--cases`` picks some):
 - ``rl_gpu``: plain RL of the ``rl_1d`` case on a CUDA device (``richardson_lucy(..., device='cuda')``, CuPy, set-up
   and transfers included); baseline the CPU engines (``device=None``) in the same run. Where no GPU is usable the
   row says why (``skipped`` in the JSON) instead of timing anything.
+- ``capture_gpu``: the ``capture`` case with ``device='cuda'`` (blur, compositing, optics and noise through CuPy;
+  the scene built on the host, transfers included); baseline the CPU capture in the same run; skipped, saying why,
+  without a GPU.
 - ``calibrate``: fit N and the shift on a 16 Mpixel stationary/moving pair (made by blurring a texture with
   ``sqrt_psf(178)`` shifted by 3 px, with noise); baseline an exhaustive least-squares search over integer N in
   [2, 400] (250 at ``--size small``) at the true shift, on the same rows; lensmotion searches the same N.
@@ -57,7 +60,7 @@ import tracemalloc
 import numpy as np
 
 CASES = ("rl_1d", "rl_2d_box", "rl_2d_cross", "rl_time_to_psnr", "capture", "hil", "hil_batch", "calibrate",
-         "batch_deblur", "batch_calibrate", "rl_gpu")
+         "batch_deblur", "batch_calibrate", "rl_gpu", "capture_gpu")
 SIZES = {"full": (3248, 4872), "small": (406, 609)}
 TILE = SIZES["small"]
 ITERATIONS = 20
@@ -439,6 +442,26 @@ def rl_gpu_case(shape, repeat):
             "note": "CuPy on the current CUDA device; peak host memory not traced"}
 
 
+def capture_gpu_case(shape, repeat):
+    """The capture case on the GPU against the CPU capture, or a skipped row saying why there is no GPU."""
+    from lensmotion import designers, gpu
+    from lensmotion.capture import capture, lens_path_from_program
+    from lensmotion.scenes import head_scene
+
+    reason = gpu.device_error("cuda")
+    if reason is not None:
+        return {"case": "capture_gpu", "skipped": reason}
+    lens_path = lens_path_from_program(designers.parabolic(0.3, 1000, 20), rng=1)
+    ours_s, ours = median_time(lambda: capture(head_scene(shape), lens_path, rng=0, device="cuda"), repeat)
+    baseline_s, _ = median_time(lambda: capture(head_scene(shape), lens_path, rng=0), repeat)
+    scene = head_scene(shape)
+    reference = capture(scene, lens_path, noise=False).irradiance
+    error = relative_difference(capture(scene, lens_path, noise=False, device="cuda").irradiance, reference)
+    return {"case": "capture_gpu", "lensmotion_s": ours_s, "baseline_s": baseline_s,
+            "baseline": "the CPU capture (device=None)", "peak_memory_mb": None, "error": error,
+            "note": "CuPy on the current CUDA device, scene on the host; error: noise-free irradiance vs the CPU's"}
+
+
 def run_case(name, shape, repeat):
     if name == "rl_1d":
         return rl_case(name, shape, sqrt_kernel(), repeat)
@@ -460,6 +483,8 @@ def run_case(name, shape, repeat):
         return batch_calibrate_case(shape, repeat)
     if name == "rl_gpu":
         return rl_gpu_case(shape, repeat)
+    if name == "capture_gpu":
+        return capture_gpu_case(shape, repeat)
     return calibrate_case(shape, repeat)
 
 

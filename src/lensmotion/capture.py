@@ -639,7 +639,7 @@ def _kernel_summary(psf):
 
 def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, fill_factor=1.0,
             full_scale_photons_per_s=DEFAULT_FULL_SCALE_PHOTONS_PER_S, reference_positions=None, noise=True,
-            rng=None, workers=None, progress=False):
+            rng=None, workers=None, progress=False, device=None):
     """Simulate a capture of a layered scene through a lens path.
 
     Parameters
@@ -670,10 +670,19 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         parallel. The result does not depend on it.
     progress : bool, optional
         Show a tqdm progress bar on stderr.
+    device : {None, 'cpu', 'cuda'}, optional
+        ``'cuda'``: blur, compositing, optics and noise on a CUDA device through CuPy
+        (:mod:`lensmotion.gpu_capture`; optional, never required). Its noise comes from CuPy's generator, so a
+        seed gives other frames than on the CPU (default, ``None`` or ``'cpu'``), with the same statistics.
 
     Returns
     -------
     CaptureResult
+
+    Raises
+    ------
+    RuntimeError
+        ``device='cuda'`` without CuPy or a CUDA device (the message says which).
     """
     from lensmotion.scenes import Scene
 
@@ -685,6 +694,13 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         raise ValueError(f"full_scale_photons_per_s must be positive, got {full_scale_photons_per_s!r}")
     if not (math.isfinite(optics_sigma_px) and optics_sigma_px >= 0):
         raise ValueError(f"optics_sigma_px must be a finite number >= 0, got {optics_sigma_px!r}")
+    if device not in (None, "cpu", "cuda"):
+        raise ValueError(f"unknown device {device!r}; choose None, 'cpu' or 'cuda'")
+    on_device = device == "cuda"
+    if on_device:
+        from lensmotion import gpu
+
+        gpu.array_module(device)  # fails now, saying why, rather than after the kernels
     optics = optics or units.Optics()
     sensor = sensor or SensorParams()
     workers = workers or _default_workers()
@@ -705,6 +721,10 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
 
     kernels = {"background": kernel_for((0.0, 0.0))}
     shape = scene.shape
+    if on_device:
+        return _capture_on_device(scene, lens_path, kernels, kernel_for, optics, sensor, optics_sigma_px,
+                                  fill_factor, full_scale_photons_per_s, reference_positions, noise, generator,
+                                  seed_info, started, bar)
     # The moving layers first, each blurred over its matte's bounding box grown by its kernel only (premultiplied
     # colour and matte, float32); they are composited into each block of background rows as soon as it is blurred.
     overlays = []
@@ -750,7 +770,17 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
     if bar:
         bar.update()
         bar.close()
-    metadata = {
+    metadata = _capture_metadata(scene, lens_path, kernels, optics, sensor, optics_sigma_px, fill_factor,
+                                 full_scale_photons_per_s, photons_per_unit, reference_positions, noise,
+                                 noise_engine() if noise else None, seed_info, started)
+    return CaptureResult(dn, image, kernels, float(photons_per_unit), metadata)
+
+
+def _capture_metadata(scene, lens_path, kernels, optics, sensor, optics_sigma_px, fill_factor,
+                      full_scale_photons_per_s, photons_per_unit, reference_positions, noise, engine, seed_info,
+                      started):
+    """The JSON-ready record of a capture (what :class:`CaptureResult` carries into its sidecar)."""
+    return {
         "kind": "lensmotion-capture",
         "scene": scene.describe(),
         "lens_path": lens_path.summary(),
@@ -763,12 +793,40 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         "photons_per_unit": photons_per_unit,
         "reference_positions": list(reference_positions or (units.CENTRE_POSITION, units.CENTRE_POSITION)),
         "noise": bool(noise),
-        "sensor_engine": noise_engine() if noise else None,
+        "sensor_engine": engine,
         "seed": seed_info if not isinstance(seed_info, np.integer) else int(seed_info),
         "kernels": {name: _kernel_summary(psf) for name, psf in kernels.items()},
         "shape": list(scene.shape),
         "elapsed_s": time.perf_counter() - started,
     }
+
+
+def _capture_on_device(scene, lens_path, kernels, kernel_for, optics, sensor, optics_sigma_px, fill_factor,
+                       full_scale_photons_per_s, reference_positions, noise, generator, seed_info, started, bar):
+    """:func:`capture` with ``device='cuda'``: the kernels made here, the rest in :mod:`lensmotion.gpu_capture`."""
+    from lensmotion import gpu_capture
+
+    for layer in scene.layers:
+        kernels[layer.name] = kernel_for(layer.velocity_px_per_s)
+    taps = optics_kernel(optics_sigma_px, fill_factor)
+    on_device = gpu_capture.render_on_device(scene, kernels, taps, device="cuda")
+    image = on_device.get().astype(np.float32, copy=False)
+    photons_per_unit = full_scale_photons_per_s * lens_path.exposure_s
+    if noise:
+        seed = int(generator.integers(0, 2**32))
+        dn = gpu_capture.expose_on_device(on_device, lens_path.exposure_s, sensor, photons_per_unit,
+                                          prnu_pattern(scene.shape, sensor), seed, device="cuda")
+    else:
+        electrons = image * np.float32(photons_per_unit * sensor.quantum_efficiency)
+        electrons += np.float32(sensor.dark_current_e_per_s * lens_path.exposure_s)
+        dn = electrons_to_dn(electrons, sensor)
+    if bar:
+        bar.update(bar.total - bar.n)
+        bar.close()
+    metadata = _capture_metadata(scene, lens_path, kernels, optics, sensor, optics_sigma_px, fill_factor,
+                                 full_scale_photons_per_s, photons_per_unit, reference_positions, noise,
+                                 "cuda (CuPy RandomState)" if noise else None, seed_info, started)
+    metadata["device"] = "cuda"
     return CaptureResult(dn, image, kernels, float(photons_per_unit), metadata)
 
 

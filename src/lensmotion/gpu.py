@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-__all__ = ["DEVICES", "device_error", "richardson_lucy_on_device"]
+__all__ = ["DEVICES", "array_module", "device_error", "richardson_lucy_on_device"]
 
 #: Devices :func:`richardson_lucy_on_device` runs on.
 DEVICES = ("cpu", "cuda")
@@ -20,7 +20,7 @@ DEVICES = ("cpu", "cuda")
 _DIVISION_EPS = 1e-12
 
 
-def _array_module(device):
+def array_module(device):
     """numpy, or cupy with a CUDA device present; raise ``RuntimeError`` saying why not."""
     if device not in DEVICES:
         raise ValueError(f"unknown device {device!r}; choose one of {', '.join(DEVICES)}")
@@ -47,7 +47,7 @@ def device_error(device):
     device : {'cpu', 'cuda'}
     """
     try:
-        _array_module(device)
+        array_module(device)
     except (RuntimeError, ValueError) as error:
         return str(error)
     return None
@@ -84,7 +84,7 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
     RuntimeError
         ``device='cuda'`` without CuPy or without a CUDA device (the message says which).
     """
-    xp = _array_module(device)
+    xp = array_module(device)
     dtype = np.dtype(dtype)
     if dtype not in (np.float32, np.float64):
         raise ValueError(f"dtype must be float32 or float64, got {dtype}")

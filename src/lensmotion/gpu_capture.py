@@ -1,0 +1,157 @@
+"""Capture simulation on a GPU through CuPy (optional): blur, compositing, optics and CCD noise on the device.
+
+The model is :func:`lensmotion.capture.capture`'s, written once against an array module: CuPy for
+``device='cuda'``, numpy for ``device='cpu'`` (which is how the tests check this code on machines without a GPU).
+Each layer is blurred over the whole frame by 2D real FFTs (no bounding boxes: the device has the throughput), the
+background with mirrored edges and the layers with zeros outside the frame; then the over operator, the clip at
+0, the optics along x and along y (mirrored edges), and the sensor: Poisson shot noise of signal and dark charge,
+Gaussian read noise, full well, gain, bias and the ADC. The noise comes from the array module's ``RandomState``
+(CuPy's or numpy's), so a seed gives other frames than the CPU path's generators, with the same statistics.
+CuPy is not a dependency: install ``cupy-cuda12x`` (or the build for your CUDA) to use it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft
+
+from lensmotion.gpu import array_module
+
+__all__ = ["render_on_device", "expose_on_device"]
+
+
+def _source_index(start, stop, size, mode):
+    """Indices into an axis of ``size`` samples for positions ``start..stop - 1`` and which are inside.
+
+    'reflect' mirrors with the edge sample repeated (periodic beyond one reflection); 'constant' marks the positions
+    outside the axis (they read index 0 and are zeroed by the caller).
+    """
+    positions = np.arange(start, stop)
+    if mode == "constant":
+        inside = (positions >= 0) & (positions < size)
+        return np.where(inside, positions, 0), inside
+    folded = np.mod(positions, 2 * size)
+    return np.where(folded >= size, 2 * size - 1 - folded, folded), np.ones(positions.size, dtype=bool)
+
+
+def _blur(xp, frame, psf, mode, dtype):
+    """``out[p] = sum_j k[j] frame[p + origin - j]`` over the whole frame, outside it mirrored or zero (2D FFTs).
+
+    Parameters
+    ----------
+    xp : module
+        numpy or cupy.
+    frame : array, shape (rows, cols), on the device
+    psf : PathPSF
+        Kernel and its integer origin ``origin_rc``.
+    mode : {'reflect', 'constant'}
+    dtype : numpy dtype
+
+    Returns
+    -------
+    array, shape (rows, cols), ``dtype``, on the device
+    """
+    kernel = np.asarray(psf.kernel, dtype=np.float64)
+    origin = [int(np.rint(value)) for value in psf.origin_rc]
+    rows, cols = frame.shape
+    k_rows, k_cols = kernel.shape
+    row_index, row_inside = _source_index(origin[0] - (k_rows - 1), rows + origin[0], rows, mode)
+    col_index, col_inside = _source_index(origin[1] - (k_cols - 1), cols + origin[1], cols, mode)
+    window = frame[xp.asarray(row_index)][:, xp.asarray(col_index)]
+    if not (row_inside.all() and col_inside.all()):
+        window *= xp.asarray(row_inside[:, np.newaxis] & col_inside[np.newaxis, :], dtype=dtype)
+    grid = tuple(scipy.fft.next_fast_len(n, real=True) for n in window.shape)
+    spectrum = xp.fft.rfftn(window, s=grid, axes=(0, 1))
+    spectrum *= xp.fft.rfftn(xp.asarray(kernel.astype(dtype)), s=grid, axes=(0, 1))
+    full = xp.fft.irfftn(spectrum, s=grid, axes=(0, 1))
+    return full[k_rows - 1:k_rows - 1 + rows, k_cols - 1:k_cols - 1 + cols].astype(dtype, copy=False)
+
+
+def _filter_axis(xp, image, taps, axis):
+    """``image`` filtered along ``axis`` with symmetric odd ``taps`` (mirrored edges, scipy.ndimage 'reflect')."""
+    half = taps.size // 2
+    if half == 0:
+        return image * image.dtype.type(taps[0])
+    size = image.shape[axis]
+    index, _ = _source_index(-half, size + half, size, "reflect")
+    padded = xp.take(image, xp.asarray(index), axis=axis)
+    out = xp.zeros_like(image)
+    for j, tap in enumerate(taps):
+        part = padded[:, j:j + size] if axis == 1 else padded[j:j + size]
+        out += image.dtype.type(tap) * part
+    return out
+
+
+def render_on_device(scene, kernels, optics_taps, *, device="cuda"):
+    """The irradiance of a capture: layers blurred by their kernels and composited, then the optics (float32).
+
+    Parameters
+    ----------
+    scene : Scene
+        Background and moving layers.
+    kernels : dict of str to PathPSF
+        The kernel of ``'background'`` and of every layer by name (as :func:`lensmotion.capture.capture` makes
+        them).
+    optics_taps : ndarray, shape (2 r + 1,)
+        Symmetric taps of the optics and pixel aperture per axis (:func:`lensmotion.capture.optics_kernel`).
+    device : {'cuda', 'cpu'}, optional
+        CuPy on the current CUDA device (default), or numpy.
+
+    Returns
+    -------
+    array, shape ``scene.shape``, float32, on the device (``cupy.asnumpy`` or ``numpy.asarray`` brings it back)
+
+    Raises
+    ------
+    RuntimeError
+        ``device='cuda'`` without CuPy or without a CUDA device (the message says which).
+    """
+    xp = array_module(device)
+    dtype = np.float32
+    image = _blur(xp, xp.asarray(scene.background, dtype=dtype), kernels["background"], "reflect", dtype)
+    for layer in scene.layers:
+        alpha = xp.asarray(layer.alpha, dtype=dtype)
+        colour = _blur(xp, alpha * xp.asarray(layer.image, dtype=dtype), kernels[layer.name], "constant", dtype)
+        coverage = xp.clip(_blur(xp, alpha, kernels[layer.name], "constant", dtype), 0, 1)
+        image *= 1 - coverage
+        image += xp.maximum(colour, 0)
+    xp.maximum(image, 0, out=image)
+    taps = np.asarray(optics_taps, dtype=np.float64)
+    if taps.size > 1:
+        image = _filter_axis(xp, _filter_axis(xp, image, taps, axis=1), taps, axis=0)
+    return image
+
+
+def expose_on_device(image, exposure_s, sensor, photons_per_unit, prnu, seed, *, device="cuda"):
+    """The CCD model of :func:`lensmotion.sensor.expose` on the device: a DN frame from an irradiance image.
+
+    Parameters
+    ----------
+    image : array, shape (rows, cols)
+        Irradiance (relative to full scale), on the device or the host.
+    exposure_s : float
+        Exposure time (s), for the dark charge.
+    sensor : SensorParams
+    photons_per_unit : float
+        Photons per pixel per unit of ``image`` over the exposure.
+    prnu : ndarray, shape (rows, cols)
+        The sensor's relative gain ``1 + PRNU`` (:func:`lensmotion.sensor.prnu_pattern`).
+    seed : int
+        Seed of the array module's ``RandomState`` (below 2**32).
+    device : {'cuda', 'cpu'}, optional
+
+    Returns
+    -------
+    ndarray of uint16, shape (rows, cols), on the host
+    """
+    xp = array_module(device)
+    random = xp.random.RandomState(int(seed) % 2**32)
+    mean_e = xp.asarray(image, dtype=np.float64) * (photons_per_unit * sensor.quantum_efficiency)
+    mean_e *= xp.asarray(prnu, dtype=np.float64)
+    mean_e += sensor.dark_current_e_per_s * exposure_s
+    electrons = random.poisson(mean_e).astype(np.float64)
+    if sensor.read_noise_e > 0:
+        electrons += random.normal(0.0, sensor.read_noise_e, size=electrons.shape)
+    level = xp.minimum(electrons, sensor.full_well_e) / sensor.gain_e_per_dn + sensor.bias_dn
+    dn = xp.clip(xp.rint(level), 0, sensor.max_dn).astype(np.uint16)
+    return dn.get() if hasattr(dn, "get") else dn
