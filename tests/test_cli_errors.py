@@ -245,3 +245,14 @@ def test_deblur_refuses_a_malformed_sidecar_of_its_input(capture_pair, tmp_path,
     fails(capsys, ["deblur", tmp_path / "cap.tif", "--calibration", "auto", "--db", tmp_path / "cal.sqlite",
                    "--out", tmp_path / "out.tif"], "cap.tif.json: 'optics' has an unknown field 'bogus'")
     assert not (tmp_path / "out.tif").exists()
+
+
+def test_capture_on_a_missing_gpu_says_why_and_writes_nothing(tmp_path, program_file, capsys):
+    from lensmotion import gpu
+
+    if gpu.device_error("cuda") is None:
+        pytest.skip("a CUDA device is present: the refusal cannot be seen here")
+    out = tmp_path / "x.tif"
+    fails(capsys, ["capture", "--scene", "bar", "--shape", "32,64", "--program", program_file, "--device", "cuda",
+                   "--out", out], "--device cuda: device='cuda'")
+    assert not out.exists() and not out.with_suffix(".json").exists()

@@ -66,6 +66,8 @@ def register(subparsers):
     parser.add_argument("--optics-sigma-px", type=float, default=0.5, help="Gaussian optics blur (px)")
     parser.add_argument("--fill-factor", type=float, default=1.0, help="pixel aperture width (px)")
     parser.add_argument("--no-noise", action="store_true", help="quantise the expected image without noise")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where to simulate: the CPU (default) or a CUDA GPU through CuPy (optional)")
     parser.add_argument("--out", type=Path, required=True, help="output 16-bit TIFF or PNG (plus .json sidecar)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     add_optics_arguments(parser)
@@ -129,9 +131,12 @@ def run(args):
         raise CliError(f"--out must end in .tif, .tiff or .png, got {args.out}")
     program = MotionProgram.load(args.program)
     scene = _scene(args)
-    result = capture_program(scene, program, path_source=args.path, rng=args.seed, optics=optics_from_args(args),
-                             optics_sigma_px=args.optics_sigma_px, fill_factor=args.fill_factor,
-                             noise=not args.no_noise, progress=sys.stderr.isatty())
+    try:
+        result = capture_program(scene, program, path_source=args.path, rng=args.seed, optics=optics_from_args(args),
+                                 optics_sigma_px=args.optics_sigma_px, fill_factor=args.fill_factor,
+                                 noise=not args.no_noise, progress=sys.stderr.isatty(), device=args.device)
+    except RuntimeError as error:
+        raise CliError(f"--device {args.device}: {error}") from error
     metadata = dict(result.metadata, program_file=str(args.program), program=program.to_dict())
     write_image(args.out, result.dn, metadata=metadata)
     summary = {"out": str(args.out), "shape": list(result.dn.shape), "dn_mean": float(result.dn.mean()),
