@@ -41,9 +41,10 @@ def test_the_device_sensor_run_with_numpy_has_the_closed_form_mean_and_variance(
     shape = (400, 500)
     photons_per_unit = 20000.0
     image = np.full(shape, mean_signal_e / (sensor.quantum_efficiency * photons_per_unit), dtype=np.float32)
-    frame = gpu_capture.expose_on_device(image, 0.3, sensor, photons_per_unit, prnu_pattern(shape, sensor), 7,
-                                         device="cpu").astype(float)
-    assert frame.dtype == float
+    frame_dn = gpu_capture.expose_on_device(image, 0.3, sensor, photons_per_unit, prnu_pattern(shape, sensor), 7,
+                                            device="cpu")
+    assert frame_dn.dtype == np.uint16 and frame_dn.shape == shape
+    frame = frame_dn.astype(float)
     assert frame.mean() == pytest.approx(flat_field_dn_mean(mean_signal_e, 0.3, sensor), rel=2e-3)
     assert frame.var() == pytest.approx(flat_field_dn_variance(mean_signal_e, 0.3, sensor), rel=0.05)
     saturated = gpu_capture.expose_on_device(np.full(shape, 1e3, dtype=np.float32), 0.3, sensor, photons_per_unit,

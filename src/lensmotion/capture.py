@@ -22,9 +22,7 @@ only over the bounding box of their matte grown by the kernel.
 from __future__ import annotations
 
 import math
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +35,7 @@ from lensmotion import units
 from lensmotion.psf import PathPSF, path_psf
 from lensmotion.seeding import recordable_seed, resolve_seed
 from lensmotion.sensor import SensorParams, electrons_to_dn, expose, noise_engine, prnu_pattern
+from lensmotion.threads import cpu_count, run_blocks
 
 __all__ = [
     "DEFAULT_FULL_SCALE_PHOTONS_PER_S",
@@ -295,16 +294,6 @@ class _Window:
         return out
 
 
-def _run_blocks(function, count, workers):
-    """``function(i)`` for i in range(count), on ``workers`` threads (numpy, scipy.fft and ctypes release the GIL)."""
-    if workers <= 1 or count <= 1:
-        for index in range(count):
-            function(index)
-        return
-    with ThreadPoolExecutor(max_workers=min(workers, count)) as pool:
-        list(pool.map(function, range(count)))
-
-
 def _valid_lines(window, kernel, dtype, workers, finish=None):
     """Valid convolution of a :class:`_Window` with a kernel of few rows: per block of output lines, real FFTs along
     axis 1 only, the rows' spectra times the kernel rows' spectra summed, one inverse; blocks run on threads.
@@ -333,7 +322,7 @@ def _valid_lines(window, kernel, dtype, workers, finish=None):
         if finish is not None:
             finish(start, stop, out[start:stop])
 
-    _run_blocks(block, len(starts), workers)
+    run_blocks(block, len(starts), workers)
     return out
 
 
@@ -388,12 +377,8 @@ def apply_psf(image, psf, *, boundary="reflect", workers=None):
     if image.ndim != 2 or image.size == 0:
         raise ValueError(f"image must be a non-empty 2D array, got shape {image.shape}")
     dtype = np.float32 if image.dtype == np.float32 else np.float64
-    workers = workers or _default_workers()
+    workers = workers or cpu_count()
     return _blur_region(image, psf, (0, image.shape[0]), (0, image.shape[1]), boundary, workers, dtype)
-
-
-def _default_workers():
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def _symmetric_taps(taps):
@@ -482,7 +467,7 @@ def _filter_rows(image, taps, *, out=None, workers=1, block_rows=64):
         rows = slice(starts[index], starts[index] + block_rows)
         _filter_rows_block(image[rows], taps, out[rows])
 
-    _run_blocks(block, len(starts), workers)
+    run_blocks(block, len(starts), workers)
     return out
 
 
@@ -501,7 +486,7 @@ def _filter_columns(image, taps, *, out=None, workers=1, block_rows=64):
         stop = min(image.shape[0], start + block_rows)
         _filter_columns_block(image, start, stop, taps, out[start:stop])
 
-    _run_blocks(block, len(starts), workers)
+    run_blocks(block, len(starts), workers)
     return out
 
 
@@ -703,7 +688,7 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         gpu.array_module(device)  # fails now, saying why, rather than after the kernels
     optics = optics or units.Optics()
     sensor = sensor or SensorParams()
-    workers = workers or _default_workers()
+    workers = workers or cpu_count()
     rng = resolve_seed(rng)
     seed_info = recordable_seed(rng) if recordable_seed(rng) is not None else "Generator"
     generator = np.random.default_rng(rng)
@@ -720,24 +705,74 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         return path_psf(times_s, positions, velocity, optics=optics, reference_positions=reference_positions)
 
     kernels = {"background": kernel_for((0.0, 0.0))}
-    shape = scene.shape
+    for layer in scene.layers:
+        kernels[layer.name] = kernel_for(layer.velocity_px_per_s)
+    taps = optics_kernel(optics_sigma_px, fill_factor)
+    photons_per_unit = full_scale_photons_per_s * lens_path.exposure_s
     if on_device:
-        return _capture_on_device(scene, lens_path, kernels, kernel_for, optics, sensor, optics_sigma_px,
-                                  fill_factor, full_scale_photons_per_s, reference_positions, noise, generator,
-                                  seed_info, started, bar)
+        from lensmotion import gpu_capture
+
+        on_gpu = gpu_capture.render_on_device(scene, kernels, taps, device="cuda")
+        image = on_gpu.get()
+        if bar:
+            bar.update(len(steps) - 1)
+    else:
+        image = _render(scene, kernels, taps, workers, bar)
+    if not noise:
+        electrons = image * np.float32(photons_per_unit * sensor.quantum_efficiency)
+        electrons += np.float32(sensor.dark_current_e_per_s * lens_path.exposure_s)
+        dn, engine = electrons_to_dn(electrons, sensor), None
+    elif on_device:
+        dn = gpu_capture.expose_on_device(on_gpu, lens_path.exposure_s, sensor, photons_per_unit,
+                                          prnu_pattern(scene.shape, sensor), int(generator.integers(0, 2**32)),
+                                          device="cuda")
+        engine = "cuda (CuPy RandomState)"
+    else:
+        dn = expose(image, lens_path.exposure_s, sensor, rng=generator, prnu=prnu_pattern(scene.shape, sensor),
+                    workers=workers, photons_per_unit=photons_per_unit)
+        engine = noise_engine()
+    if bar:
+        bar.update()
+        bar.close()
+    metadata = {
+        "kind": "lensmotion-capture",
+        "scene": scene.describe(),
+        "lens_path": lens_path.summary(),
+        "exposure_s": lens_path.exposure_s,
+        "optics": optics.to_dict(),
+        "sensor": sensor.to_dict(),
+        "optics_sigma_px": optics_sigma_px,
+        "fill_factor": fill_factor,
+        "full_scale_photons_per_s": full_scale_photons_per_s,
+        "photons_per_unit": photons_per_unit,
+        "reference_positions": list(reference_positions or (units.CENTRE_POSITION, units.CENTRE_POSITION)),
+        "noise": bool(noise),
+        "sensor_engine": engine,
+        "seed": seed_info if not isinstance(seed_info, np.integer) else int(seed_info),
+        "kernels": {name: _kernel_summary(psf) for name, psf in kernels.items()},
+        "shape": list(scene.shape),
+        "elapsed_s": time.perf_counter() - started,
+    }
+    if on_device:
+        metadata["device"] = "cuda"
+    return CaptureResult(dn, image, kernels, float(photons_per_unit), metadata)
+
+
+def _render(scene, kernels, taps, workers, bar):
+    """The irradiance on the CPU (float32): layers blurred over their region, composited into the blurred
+    background block by block of rows, clipped at 0, then the optics (x within the blocks, y after)."""
+    shape = scene.shape
     # The moving layers first, each blurred over its matte's bounding box grown by its kernel only (premultiplied
     # colour and matte, float32); they are composited into each block of background rows as soon as it is blurred.
     overlays = []
     for layer in scene.layers:
-        psf = kernel_for(layer.velocity_px_per_s)
-        kernels[layer.name] = psf
+        psf = kernels[layer.name]
         bbox = layer.bounding_box
         region = _layer_region(bbox, psf, shape) if bbox is not None else None
         if region is not None:
             overlays.append((region, *_blur_layer(layer, psf, region, workers)))
         if bar:
             bar.update()
-    taps = optics_kernel(optics_sigma_px, fill_factor)
 
     def composite_rows(start, stop, lines):
         """Layers over the blurred background in rows ``start..stop - 1``, clipped at 0, then optics along x."""
@@ -759,75 +794,7 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         image = _filter_columns(image, taps, workers=workers)
     if bar:
         bar.update()
-    photons_per_unit = full_scale_photons_per_s * lens_path.exposure_s
-    if noise:
-        dn = expose(image, lens_path.exposure_s, sensor, rng=generator, prnu=prnu_pattern(shape, sensor),
-                    workers=workers, photons_per_unit=photons_per_unit)
-    else:
-        electrons = image * np.float32(photons_per_unit * sensor.quantum_efficiency)
-        electrons += np.float32(sensor.dark_current_e_per_s * lens_path.exposure_s)
-        dn = electrons_to_dn(electrons, sensor)
-    if bar:
-        bar.update()
-        bar.close()
-    metadata = _capture_metadata(scene, lens_path, kernels, optics, sensor, optics_sigma_px, fill_factor,
-                                 full_scale_photons_per_s, photons_per_unit, reference_positions, noise,
-                                 noise_engine() if noise else None, seed_info, started)
-    return CaptureResult(dn, image, kernels, float(photons_per_unit), metadata)
-
-
-def _capture_metadata(scene, lens_path, kernels, optics, sensor, optics_sigma_px, fill_factor,
-                      full_scale_photons_per_s, photons_per_unit, reference_positions, noise, engine, seed_info,
-                      started):
-    """The JSON-ready record of a capture (what :class:`CaptureResult` carries into its sidecar)."""
-    return {
-        "kind": "lensmotion-capture",
-        "scene": scene.describe(),
-        "lens_path": lens_path.summary(),
-        "exposure_s": lens_path.exposure_s,
-        "optics": optics.to_dict(),
-        "sensor": sensor.to_dict(),
-        "optics_sigma_px": optics_sigma_px,
-        "fill_factor": fill_factor,
-        "full_scale_photons_per_s": full_scale_photons_per_s,
-        "photons_per_unit": photons_per_unit,
-        "reference_positions": list(reference_positions or (units.CENTRE_POSITION, units.CENTRE_POSITION)),
-        "noise": bool(noise),
-        "sensor_engine": engine,
-        "seed": seed_info if not isinstance(seed_info, np.integer) else int(seed_info),
-        "kernels": {name: _kernel_summary(psf) for name, psf in kernels.items()},
-        "shape": list(scene.shape),
-        "elapsed_s": time.perf_counter() - started,
-    }
-
-
-def _capture_on_device(scene, lens_path, kernels, kernel_for, optics, sensor, optics_sigma_px, fill_factor,
-                       full_scale_photons_per_s, reference_positions, noise, generator, seed_info, started, bar):
-    """:func:`capture` with ``device='cuda'``: the kernels made here, the rest in :mod:`lensmotion.gpu_capture`."""
-    from lensmotion import gpu_capture
-
-    for layer in scene.layers:
-        kernels[layer.name] = kernel_for(layer.velocity_px_per_s)
-    taps = optics_kernel(optics_sigma_px, fill_factor)
-    on_device = gpu_capture.render_on_device(scene, kernels, taps, device="cuda")
-    image = on_device.get().astype(np.float32, copy=False)
-    photons_per_unit = full_scale_photons_per_s * lens_path.exposure_s
-    if noise:
-        seed = int(generator.integers(0, 2**32))
-        dn = gpu_capture.expose_on_device(on_device, lens_path.exposure_s, sensor, photons_per_unit,
-                                          prnu_pattern(scene.shape, sensor), seed, device="cuda")
-    else:
-        electrons = image * np.float32(photons_per_unit * sensor.quantum_efficiency)
-        electrons += np.float32(sensor.dark_current_e_per_s * lens_path.exposure_s)
-        dn = electrons_to_dn(electrons, sensor)
-    if bar:
-        bar.update(bar.total - bar.n)
-        bar.close()
-    metadata = _capture_metadata(scene, lens_path, kernels, optics, sensor, optics_sigma_px, fill_factor,
-                                 full_scale_photons_per_s, photons_per_unit, reference_positions, noise,
-                                 "cuda (CuPy RandomState)" if noise else None, seed_info, started)
-    metadata["device"] = "cuda"
-    return CaptureResult(dn, image, kernels, float(photons_per_unit), metadata)
+    return image
 
 
 def capture_program(scene, program, *, path_source="ideal", rng=None, rate_hz=20_000, **kwargs):

@@ -15,23 +15,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
+from lensmotion.capture import _filter_shifted, _source_index
 from lensmotion.gpu import array_module
+from lensmotion.sensor import electrons_to_dn
 
 __all__ = ["render_on_device", "expose_on_device"]
-
-
-def _source_index(start, stop, size, mode):
-    """Indices into an axis of ``size`` samples for positions ``start..stop - 1`` and which are inside.
-
-    'reflect' mirrors with the edge sample repeated (periodic beyond one reflection); 'constant' marks the positions
-    outside the axis (they read index 0 and are zeroed by the caller).
-    """
-    positions = np.arange(start, stop)
-    if mode == "constant":
-        inside = (positions >= 0) & (positions < size)
-        return np.where(inside, positions, 0), inside
-    folded = np.mod(positions, 2 * size)
-    return np.where(folded >= size, 2 * size - 1 - folded, folded), np.ones(positions.size, dtype=bool)
 
 
 def _blur(xp, frame, psf, mode, dtype):
@@ -55,11 +43,11 @@ def _blur(xp, frame, psf, mode, dtype):
     origin = [int(np.rint(value)) for value in psf.origin_rc]
     rows, cols = frame.shape
     k_rows, k_cols = kernel.shape
-    row_index, row_inside = _source_index(origin[0] - (k_rows - 1), rows + origin[0], rows, mode)
-    col_index, col_inside = _source_index(origin[1] - (k_cols - 1), cols + origin[1], cols, mode)
-    window = frame[xp.asarray(row_index)][:, xp.asarray(col_index)]
-    if not (row_inside.all() and col_inside.all()):
-        window *= xp.asarray(row_inside[:, np.newaxis] & col_inside[np.newaxis, :], dtype=dtype)
+    row_index = _source_index(origin[0] - (k_rows - 1), rows + origin[0], rows, mode)
+    col_index = _source_index(origin[1] - (k_cols - 1), cols + origin[1], cols, mode)
+    window = frame[xp.asarray(np.maximum(row_index, 0))][:, xp.asarray(np.maximum(col_index, 0))]
+    if np.any(row_index < 0) or np.any(col_index < 0):  # 'constant': positions outside the frame are zero
+        window *= xp.asarray((row_index >= 0)[:, np.newaxis] & (col_index >= 0)[np.newaxis, :], dtype=dtype)
     grid = tuple(scipy.fft.next_fast_len(n, real=True) for n in window.shape)
     spectrum = xp.fft.rfftn(window, s=grid, axes=(0, 1))
     spectrum *= xp.fft.rfftn(xp.asarray(kernel.astype(dtype)), s=grid, axes=(0, 1))
@@ -68,17 +56,13 @@ def _blur(xp, frame, psf, mode, dtype):
 
 
 def _filter_axis(xp, image, taps, axis):
-    """``image`` filtered along ``axis`` with symmetric odd ``taps`` (mirrored edges, scipy.ndimage 'reflect')."""
+    """``image`` filtered along ``axis`` with symmetric odd ``taps`` (mirrored edges, scipy.ndimage 'reflect'): the
+    CPU capture's sums of shifted slices (:func:`lensmotion.capture._filter_shifted`, whose numpy calls dispatch to
+    CuPy for device arrays) over the image extended by mirrored indices."""
     half = taps.size // 2
-    if half == 0:
-        return image * image.dtype.type(taps[0])
-    size = image.shape[axis]
-    index, _ = _source_index(-half, size + half, size, "reflect")
-    padded = xp.take(image, xp.asarray(index), axis=axis)
-    out = xp.zeros_like(image)
-    for j, tap in enumerate(taps):
-        part = padded[:, j:j + size] if axis == 1 else padded[j:j + size]
-        out += image.dtype.type(tap) * part
+    index = _source_index(-half, image.shape[axis] + half, image.shape[axis], "reflect")
+    out = xp.empty_like(image)
+    _filter_shifted(xp.take(image, xp.asarray(index), axis=axis), taps, out, axis)
     return out
 
 
@@ -152,6 +136,5 @@ def expose_on_device(image, exposure_s, sensor, photons_per_unit, prnu, seed, *,
     electrons = random.poisson(mean_e).astype(np.float64)
     if sensor.read_noise_e > 0:
         electrons += random.normal(0.0, sensor.read_noise_e, size=electrons.shape)
-    level = xp.minimum(electrons, sensor.full_well_e) / sensor.gain_e_per_dn + sensor.bias_dn
-    dn = xp.clip(xp.rint(level), 0, sensor.max_dn).astype(np.uint16)
+    dn = electrons_to_dn(electrons, sensor, xp=xp)
     return dn.get() if hasattr(dn, "get") else dn

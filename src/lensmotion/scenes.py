@@ -19,14 +19,13 @@ Built-ins (each takes a ``shape`` so tests can use small frames and the demo the
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from lensmotion import units
+from lensmotion.threads import cpu_count, run_blocks
 
 __all__ = [
     "Layer",
@@ -70,28 +69,17 @@ def _as_velocity(velocity_px_per_s):
 _BLOCK_ROWS = 256
 
 
-def _workers():
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-
-
 def _row_blocks(function, array):
     """``function(block)`` for blocks of rows of ``array`` on threads, results concatenated along axis 0."""
     starts = range(0, array.shape[0], _BLOCK_ROWS)
-    if len(starts) == 1 or _workers() == 1:
-        return np.concatenate([function(array[start:start + _BLOCK_ROWS]) for start in starts])
-    with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        return np.concatenate(list(pool.map(lambda start: function(array[start:start + _BLOCK_ROWS]), starts)))
+    return np.concatenate(run_blocks(lambda index: function(array[starts[index]:starts[index] + _BLOCK_ROWS]),
+                                     len(starts), cpu_count()))
 
 
 def _row_blocks_at(function, rows):
     """``function(start)`` for the first rows ``start`` of blocks of ``rows`` rows, on threads."""
     starts = range(0, rows, _BLOCK_ROWS)
-    if len(starts) == 1 or _workers() == 1:
-        for start in starts:
-            function(start)
-        return
-    with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        list(pool.map(function, starts))
+    run_blocks(lambda index: function(starts[index]), len(starts), cpu_count())
 
 
 def _value_range(array):
@@ -500,16 +488,10 @@ def _brick_wall32(shape, seed):
             band[:, first:max(first, min(stop, start + mortar_px))] = 1.5
         band[:mortar_px] = 1.5
 
-    starts = range(len(courses))
-    if _workers() > 1 and len(courses) > 1:
-        with ThreadPoolExecutor(max_workers=_workers()) as pool:
-            list(pool.map(render, starts))
-    else:
-        for index in starts:
-            render(index)
+    run_blocks(render, len(courses), cpu_count())
     taps = _gaussian_taps(WALL_ANTIALIAS_SIGMA_PX)
-    across = _filter_rows(wall, taps, workers=_workers())
-    return _filter_columns(across, taps, out=wall, workers=_workers())
+    across = _filter_rows(wall, taps, workers=cpu_count())
+    return _filter_columns(across, taps, out=wall, workers=cpu_count())
 
 
 def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=None, optics=None,

@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import functools
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from lensmotion import native_sensor
+from lensmotion.threads import cpu_count, run_blocks
 
 __all__ = [
     "SensorParams",
@@ -137,7 +136,7 @@ def _prnu_pattern(shape, seed, sigma):
     return pattern
 
 
-def electrons_to_dn(electrons, params=None):
+def electrons_to_dn(electrons, params=None, *, xp=np):
     """Clip charge at full well, convert with the gain, add the bias and quantise to ``bits`` (uint16).
 
     Parameters
@@ -145,15 +144,17 @@ def electrons_to_dn(electrons, params=None):
     electrons : ndarray
         Collected charge per pixel (electrons, may be negative through read noise).
     params : SensorParams, optional
+    xp : module, optional
+        Array module of ``electrons`` (numpy, or cupy for a frame on a GPU).
 
     Returns
     -------
-    ndarray of uint16, same shape
+    ndarray of uint16, same shape (of ``xp``)
     """
     params = params or SensorParams()
-    electrons = np.minimum(np.asarray(electrons, dtype=np.float64), params.full_well_e)
-    dn = np.rint(electrons / params.gain_e_per_dn + params.bias_dn)
-    return np.clip(dn, 0, params.max_dn).astype(np.uint16)
+    electrons = xp.minimum(xp.asarray(electrons, dtype=np.float64), params.full_well_e)
+    dn = xp.rint(electrons / params.gain_e_per_dn + params.bias_dn)
+    return xp.clip(dn, 0, params.max_dn).astype(np.uint16)
 
 
 def noise_engine():
@@ -163,10 +164,6 @@ def noise_engine():
     The two draw different random streams, so the same seed gives different (equally distributed) frames.
     """
     return "native" if native_sensor.available() else "numpy"
-
-
-def _default_workers():
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def _native_plane(block):
@@ -264,16 +261,7 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=Non
             electrons += local.normal(0.0, params.read_noise_e, size=electrons.shape)
         out[rows] = electrons_to_dn(electrons, params)
 
-    block = native_block if native else numpy_block
-    if workers is None:
-        workers = _default_workers()
-    workers = min(int(workers), len(starts))
-    if workers <= 1:
-        for index in range(len(starts)):
-            block(index)
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            list(pool.map(block, range(len(starts))))
+    run_blocks(native_block if native else numpy_block, len(starts), cpu_count() if workers is None else int(workers))
     return out
 
 
