@@ -77,7 +77,8 @@ def test_native_blur_matches_scipy_within_the_fit_error(length, centre, adjoint)
 def test_a_dark_region_beside_a_bright_one_keeps_its_relative_precision(adjoint):
     # A value leaves the recursion's window by subtraction: in a float32 state, the rounding of a bright band stays
     # behind for as long as a term remembers (measured: 5 % of a region 60000 times darker, with every term in
-    # float32). The slow terms run in float64, so the dark region after the band keeps about 1e-5.
+    # float32). The slow terms are split into blocks and subtract nothing, so the dark region after the band keeps
+    # about 1e-6.
     rng = np.random.default_rng(1)
     image = (rng.random((16, 3000)) * 1000 + 10).astype(np.float32)
     image[:, 1000:1300] = 60000
@@ -89,7 +90,22 @@ def test_a_dark_region_beside_a_bright_one_keeps_its_relative_precision(adjoint)
     native_rl.exp_blur(image, out, terms.rates, terms.weights, 178, 88, adjoint=adjoint)
     approximant = expsum.blur_reference(image, terms.taps(), 88, adjoint=adjoint)
     dark = (slice(None), slice(1300 + 178, None)) if not adjoint else (slice(None), slice(0, 3000 - 1300 - 178))
-    assert np.max(np.abs(out[dark] - approximant[dark]) / approximant[dark]) < 1e-4
+    assert np.max(np.abs(out[dark] - approximant[dark]) / approximant[dark]) < 1e-5
+
+
+@needs_native
+@pytest.mark.parametrize("adjoint", [False, True])
+@pytest.mark.parametrize("cols", [1, 50, 89, 90, 177, 178, 179, 267, 356, 357, 1000])
+def test_the_split_slow_terms_are_exact_across_block_boundaries(cols, adjoint):
+    # the slow terms restart every 178 columns of the recursion (which starts centre columns beyond the row for the
+    # blur): rows shorter than a block, ending on a boundary or just past it
+    image = np.random.default_rng(cols).random((9, cols)).astype(np.float32) + 0.01
+    terms = expsum.fit(closed_form(178))
+    assert np.any(1 / (1 - terms.rates) > 32)  # the fit has slow terms, which the kernel splits
+    out = np.empty_like(image)
+    native_rl.exp_blur(image, out, terms.rates, terms.weights, 178, 88, adjoint=adjoint)
+    approximant = expsum.blur_reference(image, terms.taps(), 88, adjoint=adjoint)
+    np.testing.assert_allclose(out, approximant, rtol=3e-6)
 
 
 _KERNELS_SCRIPT = """
@@ -168,8 +184,8 @@ def test_native_exponential_adjoint_is_the_transpose_of_the_blur():
 @needs_native
 @pytest.mark.parametrize("adjoint", [False, True])
 def test_native_exponential_blur_has_no_drift_after_a_bright_value_leaves(adjoint):
-    # a float32 state would keep about 1e6 * 6e-8 = 0.06 of the bright pixel once it has left the window, 60 times
-    # the background; the float64 state keeps nothing measurable
+    # a subtracting float32 state would keep about 1e6 * 6e-8 = 0.06 of the bright pixel once it has left the window,
+    # 60 times the background; the split slow terms keep nothing measurable
     image = np.full((5, 2000), 1e-3, dtype=np.float32)
     image[:, -1 if adjoint else 0] = 1e6
     terms = expsum.fit(closed_form(178))

@@ -28,11 +28,14 @@
  * lanes: one AVX register; the transposes work on 4x4 tiles). */
 #define LANES 8
 
-/* A term whose memory 1 / (1 - rate) is longer than this many taps keeps a float64 state; the others run in float32.
- * A value leaves the window by subtraction, so a state's rounding error (about 2^-24 of its magnitude) stays behind
- * for as long as the term remembers; for the slow terms near a bright region that residue would be large against a
- * dark one (measured: 5 % of a value 60000 times darker than its neighbour with every term in float32, 1e-5 with
- * the slow ones in float64). */
+/*
+ * A term whose memory 1 / (1 - rate) is longer than this many taps is split at block boundaries instead of dropping
+ * its tail by subtraction. A value leaving the window by subtraction leaves its rounding (about 2^-24 of the state)
+ * behind for as long as the term remembers; for the slow terms beside a bright region that residue would be large
+ * against a dark one (measured: 5 % of a value 60000 times darker than its neighbour with every term subtracting in
+ * float32). A split term adds only non-negative parts for a non-negative input (below), so it keeps float32's
+ * relative precision; the faster terms forget their residue within a few dozen taps.
+ */
 #define LENSEXP_FLOAT_MEMORY_TAPS 32.0
 
 /* A float32 term's tail is dropped when the mass it would remove, weight rate^L / (1 - rate), is under this fraction
@@ -40,18 +43,29 @@
 #define LENSEXP_NEGLIGIBLE_MASS 1.4901161193847656e-08
 
 /*
- * The terms of one filter: z_k[t] = rate_k z_k[t-1] + x[t] - tail_k x[t-L] and out[t] = sum_k weight_k z_k[t], with
- * tail_k = rate_k^L; exact for the truncated exponentials sum_{i<L} weight_k rate_k^i. Each constant is stored once
- * per lane, so that the vector operations read it straight from memory. The float32 terms: [0, tailed) with their
- * tails, then [tailed, tailed + untailed) without; the float64 terms (all with tails) apart.
+ * The terms of one filter. A subtracting term: z_k[t] = rate_k z_k[t-1] + x[t] - tail_k x[t-L] and out[t] +=
+ * weight_k z_k[t], with tail_k = rate_k^L: exact for the truncated exponential sum_{i<L} weight_k rate_k^i. The float32
+ * terms: [0, tailed) with their tails, then [tailed, tailed + untailed) without.
+ *
+ * A split term [0, split): the recursion's columns are cut into blocks of L, and for t in the block that starts at s,
+ * sum_{i<L} r^i x[t-i] = p[t] + r^(t-s+1) q[t-L+1], where p[t] = sum_{s<=j<=t} r^(t-j) x[j] restarts at 0 on each
+ * block (a recursion with no tail) and q[m] = sum_{m<=j<s} r^(s-1-j) x[j] sums the previous block backwards from its
+ * end. With the block positions i = m - (s - L) of m, q accumulates gather_k[i] = r_k^(L-1-i) and the output adds
+ * carry[i] = sum_k spread_k[i] q_k[m] with spread_k[i] = weight_k r_k^i (i in [1, L); carry[L] = 0: a window inside
+ * one block). Every part is a sum of non-negative values for a non-negative input: no cancellation.
+ *
+ * The per-lane constants are stored once per lane, so that the vector operations read them straight from memory;
+ * gather and spread (length + 1 floats a split term) and carry (LANES (length + 1) floats) are the filter's.
  */
 typedef struct {
     float rate[LENSRL_EXP_MAX_TERMS][LANES];
     float tail[LENSRL_EXP_MAX_TERMS][LANES];
     float weight[LENSRL_EXP_MAX_TERMS][LANES];
-    double wide_rate[LENSRL_EXP_MAX_TERMS][LANES];
-    double wide_tail[LENSRL_EXP_MAX_TERMS][LANES];
-    double wide_weight[LENSRL_EXP_MAX_TERMS][LANES];
+    float split_rate[LENSRL_EXP_MAX_TERMS][LANES];
+    float split_weight[LENSRL_EXP_MAX_TERMS][LANES];
+    float *gather; /* gather[k (length + 1) + i] = r_k^(length - 1 - i) */
+    float *spread; /* spread[k (length + 1) + i] = weight_k r_k^i */
+    float *carry;  /* carry[LANES i + j]: what the previous block adds at position i of the current one */
 } lensexp_terms;
 
 #if defined(__GNUC__) && !defined(__clang__)
@@ -62,116 +76,157 @@ typedef struct {
 #define LENSEXP_UNROLL
 #endif
 
+/* The carry of the split terms into the block that starts at column `start` (start >= length): q_k summed backwards
+ * over the previous block's columns [start - length, start), each position's sum_k spread_k[i] q_k stored. */
+LENSEXP_INLINE void carry_plain(const lensexp_terms *terms, int32_t split, const float *x, ptrdiff_t step,
+                                int32_t length, int32_t start) {
+    float q[LENSRL_EXP_MAX_TERMS][LANES] = {{0.0f}};
+    for (int32_t i = length - 1; i >= 1; i--) {
+        const float *value = x + (ptrdiff_t)(start - length + i) * step;
+        float total[LANES];
+        for (int j = 0; j < LANES; j++) total[j] = 0.0f;
+        LENSEXP_UNROLL
+        for (int32_t k = 0; k < split; k++) {
+            const float gather = terms->gather[(int64_t)k * (length + 1) + i];
+            const float spread = terms->spread[(int64_t)k * (length + 1) + i];
+            for (int j = 0; j < LANES; j++) {
+                q[k][j] = gather * value[j] + q[k][j];
+                total[j] = spread * q[k][j] + total[j];
+            }
+        }
+        for (int j = 0; j < LANES; j++) terms->carry[LANES * (int64_t)i + j] = total[j];
+    }
+}
+
 /*
  * The recursion over count columns of LANES interleaved rows. x points at column 0 of a float buffer of LANES values a
- * column, x - step * length is readable (the lagged input) and step is +LANES (along the row) or -LANES (backwards,
- * the adjoint). out (same layout and step) gets the filter's output. The float32 terms: [0, tailed) with tails, then
- * [tailed, tailed + untailed) without; the float64 terms [0, wide). The weighted sum is split over two accumulators
- * (even and odd terms), so that its dependency chain is half as long. With the counts constant (the callers below),
- * the term loops unroll, the state stays in registers and the lane loops vectorise.
+ * column, x - step * length is readable (the lagged input; the input is zero before column 0) and step is +LANES
+ * (along the row) or -LANES (backwards, the adjoint). out (same layout and step) gets the filter's output. The
+ * subtracting terms: [0, tailed) with tails, then [tailed, tailed + untailed) without; the split terms [0, split).
+ * The weighted sum is split over two accumulators (even and odd terms), so that its dependency chain is half as long.
+ * With the counts constant (the callers below), the term loops unroll, the state stays in registers and the lane
+ * loops vectorise.
  */
-LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t wide,
+LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t split,
                               const float *x, ptrdiff_t step, int32_t length, float *out, int32_t count) {
-    float z[LENSRL_EXP_MAX_TERMS][LANES];
-    double w[LENSRL_EXP_MAX_TERMS][LANES];
+    float z[LENSRL_EXP_MAX_TERMS][LANES] = {{0.0f}};
+    float p[LENSRL_EXP_MAX_TERMS][LANES] = {{0.0f}};
     const int32_t n_terms = tailed + untailed;
-    LENSEXP_UNROLL
-    for (int32_t k = 0; k < n_terms; k++)
-        for (int j = 0; j < LANES; j++) z[k][j] = 0.0f;
-    LENSEXP_UNROLL
-    for (int32_t k = 0; k < wide; k++)
-        for (int j = 0; j < LANES; j++) w[k][j] = 0.0;
     const ptrdiff_t lag = step * (ptrdiff_t)length;
-    for (int32_t t = 0; t < count; t++) {
-        const float *now = x + (ptrdiff_t)t * step;
-        const float *gone = now - lag;
-        float even[LANES], odd[LANES];
-        double sum[LANES];
-        for (int j = 0; j < LANES; j++) {
-            even[j] = odd[j] = 0.0f;
-            sum[j] = 0.0;
+    for (int32_t start = 0; start < count; start += length) {
+        const int32_t stop = count - start < length ? count : start + length;
+        if (split) {
+            LENSEXP_UNROLL
+            for (int32_t k = 0; k < split; k++)
+                for (int j = 0; j < LANES; j++) p[k][j] = 0.0f;
+            if (start == 0)
+                memset(terms->carry, 0, (size_t)(LANES * ((int64_t)length + 1)) * sizeof(float));
+            else
+                carry_plain(terms, split, x, step, length, start);
         }
-        LENSEXP_UNROLL
-        for (int32_t k = 0; k < n_terms; k++) {
-            float *part = (k & 1) ? odd : even;
+        for (int32_t t = start; t < stop; t++) {
+            const float *now = x + (ptrdiff_t)t * step;
+            const float *gone = now - lag;
+            const float *carried = terms->carry + LANES * (int64_t)(t - start + 1);
+            float even[LANES], odd[LANES], rest[LANES];
             for (int j = 0; j < LANES; j++) {
-                float input = k < tailed ? now[j] - terms->tail[k][j] * gone[j] : now[j];
-                z[k][j] = terms->rate[k][j] * z[k][j] + input;
-                part[j] += terms->weight[k][j] * z[k][j];
+                even[j] = odd[j] = 0.0f;
+                rest[j] = split ? carried[j] : 0.0f;
             }
+            LENSEXP_UNROLL
+            for (int32_t k = 0; k < n_terms; k++) {
+                float *part = (k & 1) ? odd : even;
+                for (int j = 0; j < LANES; j++) {
+                    float input = k < tailed ? now[j] - terms->tail[k][j] * gone[j] : now[j];
+                    z[k][j] = terms->rate[k][j] * z[k][j] + input;
+                    part[j] += terms->weight[k][j] * z[k][j];
+                }
+            }
+            LENSEXP_UNROLL
+            for (int32_t k = 0; k < split; k++)
+                for (int j = 0; j < LANES; j++) {
+                    p[k][j] = terms->split_rate[k][j] * p[k][j] + now[j];
+                    rest[j] += terms->split_weight[k][j] * p[k][j];
+                }
+            float *written = out + (ptrdiff_t)t * step;
+            for (int j = 0; j < LANES; j++) written[j] = (even[j] + odd[j]) + rest[j];
         }
-        LENSEXP_UNROLL
-        for (int32_t k = 0; k < wide; k++)
-            for (int j = 0; j < LANES; j++) {
-                double input = (double)now[j] - terms->wide_tail[k][j] * (double)gone[j];
-                w[k][j] = terms->wide_rate[k][j] * w[k][j] + input;
-                sum[j] += terms->wide_weight[k][j] * w[k][j];
-            }
-        float *written = out + (ptrdiff_t)t * step;
-        for (int j = 0; j < LANES; j++) written[j] = (even[j] + odd[j]) + (float)sum[j];
     }
 }
 
 #if defined(LENSEXP_DISPATCH)
 #include <immintrin.h>
 
-/* recursion() in AVX2 and FMA intrinsics: one register a float32 term's state, two a float64 one's, the constants
- * read from memory by the FMAs (compilers left to vectorise the plain loops keep part of the state in scalar
- * registers). */
+/* carry_plain() in AVX2 and FMA intrinsics. */
+LENSEXP_V3 LENSEXP_INLINE void carry_v3(const lensexp_terms *terms, int32_t split, const float *x, ptrdiff_t step,
+                                        int32_t length, int32_t start) {
+    __m256 q[LENSRL_EXP_MAX_TERMS];
+    LENSEXP_UNROLL
+    for (int32_t k = 0; k < LENSRL_EXP_MAX_TERMS; k++) q[k] = _mm256_setzero_ps();
+    for (int32_t i = length - 1; i >= 1; i--) {
+        const __m256 value = _mm256_loadu_ps(x + (ptrdiff_t)(start - length + i) * step);
+        __m256 total = _mm256_setzero_ps();
+        LENSEXP_UNROLL
+        for (int32_t k = 0; k < split; k++) {
+            const int64_t at = (int64_t)k * (length + 1) + i;
+            q[k] = _mm256_fmadd_ps(_mm256_broadcast_ss(terms->gather + at), value, q[k]);
+            total = _mm256_fmadd_ps(_mm256_broadcast_ss(terms->spread + at), q[k], total);
+        }
+        _mm256_storeu_ps(terms->carry + LANES * (int64_t)i, total);
+    }
+}
+
+/* recursion() in AVX2 and FMA intrinsics: one register a term's state, the constants read from memory by the FMAs
+ * (compilers left to vectorise the plain loops keep part of the state in scalar registers). */
 LENSEXP_V3 LENSEXP_INLINE void recursion_v3(const lensexp_terms *terms, int32_t tailed, int32_t untailed,
-                                            int32_t wide, const float *x, ptrdiff_t step, int32_t length, float *out,
+                                            int32_t split, const float *x, ptrdiff_t step, int32_t length, float *out,
                                             int32_t count) {
-    __m256 z[LENSRL_EXP_MAX_TERMS];
-    __m256d low[LENSRL_EXP_MAX_TERMS], high[LENSRL_EXP_MAX_TERMS];
+    __m256 z[LENSRL_EXP_MAX_TERMS], p[LENSRL_EXP_MAX_TERMS];
     const int32_t n_terms = tailed + untailed;
     LENSEXP_UNROLL
-    for (int32_t k = 0; k < n_terms; k++) z[k] = _mm256_setzero_ps();
-    LENSEXP_UNROLL
-    for (int32_t k = 0; k < wide; k++) low[k] = high[k] = _mm256_setzero_pd();
+    for (int32_t k = 0; k < LENSRL_EXP_MAX_TERMS; k++) z[k] = p[k] = _mm256_setzero_ps();
     const ptrdiff_t lag = step * (ptrdiff_t)length;
-    for (int32_t t = 0; t < count; t++) {
-        const float *now = x + (ptrdiff_t)t * step;
-        const __m256 entering = _mm256_loadu_ps(now);
-        const __m256 leaving = (tailed || wide) ? _mm256_loadu_ps(now - lag) : _mm256_setzero_ps();
-        __m256 even = _mm256_setzero_ps(), odd = _mm256_setzero_ps();
-        LENSEXP_UNROLL
-        for (int32_t k = 0; k < n_terms; k++) {
-            __m256 input = k < tailed ? _mm256_fnmadd_ps(_mm256_loadu_ps(terms->tail[k]), leaving, entering) : entering;
-            z[k] = _mm256_fmadd_ps(_mm256_loadu_ps(terms->rate[k]), z[k], input);
-            if (k & 1)
-                odd = _mm256_fmadd_ps(_mm256_loadu_ps(terms->weight[k]), z[k], odd);
-            else
-                even = _mm256_fmadd_ps(_mm256_loadu_ps(terms->weight[k]), z[k], even);
-        }
-        __m256 total = _mm256_add_ps(even, odd);
-        if (wide) {
-            const __m256d in_low = _mm256_cvtps_pd(_mm256_castps256_ps128(entering));
-            const __m256d in_high = _mm256_cvtps_pd(_mm256_extractf128_ps(entering, 1));
-            const __m256d gone_low = _mm256_cvtps_pd(_mm256_castps256_ps128(leaving));
-            const __m256d gone_high = _mm256_cvtps_pd(_mm256_extractf128_ps(leaving, 1));
-            __m256d sum_low = _mm256_setzero_pd(), sum_high = _mm256_setzero_pd();
+    for (int32_t start = 0; start < count; start += length) {
+        const int32_t stop = count - start < length ? count : start + length;
+        if (split) {
             LENSEXP_UNROLL
-            for (int32_t k = 0; k < wide; k++) {
-                const double *rate = terms->wide_rate[k], *tail = terms->wide_tail[k], *weight = terms->wide_weight[k];
-                low[k] = _mm256_fmadd_pd(_mm256_loadu_pd(rate), low[k],
-                                         _mm256_fnmadd_pd(_mm256_loadu_pd(tail), gone_low, in_low));
-                high[k] = _mm256_fmadd_pd(_mm256_loadu_pd(rate + 4), high[k],
-                                          _mm256_fnmadd_pd(_mm256_loadu_pd(tail + 4), gone_high, in_high));
-                sum_low = _mm256_fmadd_pd(_mm256_loadu_pd(weight), low[k], sum_low);
-                sum_high = _mm256_fmadd_pd(_mm256_loadu_pd(weight + 4), high[k], sum_high);
-            }
-            const __m256 wide_sum = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm256_cvtpd_ps(sum_low)),
-                                                         _mm256_cvtpd_ps(sum_high), 1);
-            total = _mm256_add_ps(total, wide_sum);
+            for (int32_t k = 0; k < split; k++) p[k] = _mm256_setzero_ps();
+            if (start == 0)
+                memset(terms->carry, 0, (size_t)(LANES * ((int64_t)length + 1)) * sizeof(float));
+            else
+                carry_v3(terms, split, x, step, length, start);
         }
-        _mm256_storeu_ps(out + (ptrdiff_t)t * step, total);
+        for (int32_t t = start; t < stop; t++) {
+            const float *now = x + (ptrdiff_t)t * step;
+            const __m256 entering = _mm256_loadu_ps(now);
+            const __m256 leaving = tailed ? _mm256_loadu_ps(now - lag) : _mm256_setzero_ps();
+            __m256 even = _mm256_setzero_ps(), odd = _mm256_setzero_ps();
+            const float *carried = terms->carry + LANES * (int64_t)(t - start + 1);
+            __m256 rest = split ? _mm256_loadu_ps(carried) : _mm256_setzero_ps();
+            LENSEXP_UNROLL
+            for (int32_t k = 0; k < n_terms; k++) {
+                __m256 input =
+                    k < tailed ? _mm256_fnmadd_ps(_mm256_loadu_ps(terms->tail[k]), leaving, entering) : entering;
+                z[k] = _mm256_fmadd_ps(_mm256_loadu_ps(terms->rate[k]), z[k], input);
+                if (k & 1)
+                    odd = _mm256_fmadd_ps(_mm256_loadu_ps(terms->weight[k]), z[k], odd);
+                else
+                    even = _mm256_fmadd_ps(_mm256_loadu_ps(terms->weight[k]), z[k], even);
+            }
+            LENSEXP_UNROLL
+            for (int32_t k = 0; k < split; k++) {
+                p[k] = _mm256_fmadd_ps(_mm256_loadu_ps(terms->split_rate[k]), p[k], entering);
+                rest = _mm256_fmadd_ps(_mm256_loadu_ps(terms->split_weight[k]), p[k], rest);
+            }
+            _mm256_storeu_ps(out + (ptrdiff_t)t * step, _mm256_add_ps(_mm256_add_ps(even, odd), rest));
+        }
     }
 }
 #endif
 
-/* The recursion with its counts as constants (float32 tailed <= 3 and untailed <= 8, float64 <= 3: the fits of
- * smooth PSFs have a few slow terms in float64, a few with tails and several fast ones), else the counts at run time
- * (correct, slower: the state then lives in memory). */
+/* The recursion with its counts as constants (tailed <= 3, untailed <= 8, split <= 3: the fits of smooth PSFs have a
+ * few slow terms, split, a few with tails and several fast ones), else the counts at run time (correct, slower: the
+ * state then lives in memory). */
 #define LENSEXP_UNTAILED(RUN, W, T)                                                                                \
     switch (untailed) {                                                                                            \
     case 0: RUN(T, 0, W); return;                                                                                  \
@@ -194,18 +249,18 @@ LENSEXP_V3 LENSEXP_INLINE void recursion_v3(const lensexp_terms *terms, int32_t 
     default: break;                                                                                                \
     }
 #define LENSEXP_BODY(RUN)                                                                                          \
-    switch (wide) {                                                                                                \
+    switch (split) {                                                                                               \
     case 0: LENSEXP_TAILED(RUN, 0) break;                                                                          \
     case 1: LENSEXP_TAILED(RUN, 1) break;                                                                          \
     case 2: LENSEXP_TAILED(RUN, 2) break;                                                                          \
     case 3: LENSEXP_TAILED(RUN, 3) break;                                                                          \
     default: break;                                                                                                \
     }                                                                                                              \
-    RUN(tailed, untailed, wide);
+    RUN(tailed, untailed, split);
 
 #define LENSEXP_RUN_PLAIN(T, U, W) recursion(terms, T, U, W, x, step, length, out, count)
 
-static void recursion_plain(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t wide,
+static void recursion_plain(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t split,
                             const float *x, ptrdiff_t step, int32_t length, float *out, int32_t count) {
     LENSEXP_BODY(LENSEXP_RUN_PLAIN)
 }
@@ -214,7 +269,7 @@ static void recursion_plain(const lensexp_terms *terms, int32_t tailed, int32_t 
 #define LENSEXP_RUN_V3(T, U, W) recursion_v3(terms, T, U, W, x, step, length, out, count)
 
 LENSEXP_V3
-static void recursion_fma(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t wide, const float *x,
+static void recursion_fma(const lensexp_terms *terms, int32_t tailed, int32_t untailed, int32_t split, const float *x,
                           ptrdiff_t step, int32_t length, float *out, int32_t count) {
     LENSEXP_BODY(LENSEXP_RUN_V3)
 }
@@ -227,9 +282,9 @@ typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, int32_t,
  * columns for the recursion's input and output, and LANES rows of cols in row layout. */
 typedef struct {
     lensexp_terms terms;
-    int32_t tailed;   /* float32 terms [0, tailed) run with their tails */
-    int32_t untailed; /* float32 terms [tailed, tailed + untailed) without */
-    int32_t wide;     /* float64 terms [0, wide) */
+    int32_t tailed;   /* subtracting terms [0, tailed) run with their tails */
+    int32_t untailed; /* subtracting terms [tailed, tailed + untailed) without */
+    int32_t split;    /* split terms [0, split) */
     int32_t length;
     int32_t centre;
     int v3;         /* the AVX2+FMA kernels run (lensrl_use_v3(), decided once a call) */
@@ -243,6 +298,9 @@ typedef struct {
 } lensexp_filter;
 
 static void filter_free(lensexp_filter *filter) {
+    free(filter->terms.gather);
+    free(filter->terms.spread);
+    free(filter->terms.carry);
     free(filter->input);
     free(filter->output);
     free(filter->rows);
@@ -264,21 +322,34 @@ static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double
         for (int32_t i = 0; i < length; i++) tails[k] *= rate;
         mass += fabs(weights[k]) * (1.0 - tails[k]) / (1.0 - rate);
     }
-    /* the float64 terms, then the float32 ones with tails, then those without */
+    filter->terms.gather = calloc((size_t)n_terms * ((size_t)length + 1), sizeof(float));
+    filter->terms.spread = calloc((size_t)n_terms * ((size_t)length + 1), sizeof(float));
+    filter->terms.carry = calloc((size_t)LANES * ((size_t)length + 1), sizeof(float));
+    if (filter->terms.gather == NULL || filter->terms.spread == NULL || filter->terms.carry == NULL)
+        return LENSRL_NO_MEMORY;
+    /* the split terms, then the subtracting ones with tails, then those without */
     for (int pass = 0; pass < 3; pass++) {
         for (int32_t k = 0; k < n_terms; k++) {
             const double rate = rates[k], tail = tails[k];
-            const int wide = 1.0 / (1.0 - rate) > LENSEXP_FLOAT_MEMORY_TAPS;
+            const int split = 1.0 / (1.0 - rate) > LENSEXP_FLOAT_MEMORY_TAPS;
             const int negligible = fabs(weights[k]) * tail / (1.0 - rate) < LENSEXP_NEGLIGIBLE_MASS * mass;
-            const int kind = wide ? 0 : (negligible ? 2 : 1);
+            const int kind = split ? 0 : (negligible ? 2 : 1);
             if (kind != pass) continue;
-            if (wide) {
+            if (split) {
+                const int32_t slot = filter->split;
                 for (int j = 0; j < LANES; j++) {
-                    filter->terms.wide_rate[filter->wide][j] = rate;
-                    filter->terms.wide_tail[filter->wide][j] = tail;
-                    filter->terms.wide_weight[filter->wide][j] = weights[k];
+                    filter->terms.split_rate[slot][j] = (float)rate;
+                    filter->terms.split_weight[slot][j] = (float)weights[k];
                 }
-                filter->wide++;
+                float *gather = filter->terms.gather + (int64_t)slot * (length + 1);
+                float *spread = filter->terms.spread + (int64_t)slot * (length + 1);
+                double power = 1.0; /* rate^i, the product in float64 */
+                for (int32_t i = 0; i < length; i++) {
+                    if (i > 0) spread[i] = (float)(weights[k] * power);
+                    if (i < length - 1) gather[length - 1 - i] = (float)power;
+                    power *= rate;
+                }
+                filter->split++;
                 continue;
             }
             const int32_t slot = filter->tailed + filter->untailed;
@@ -498,7 +569,8 @@ static lensexp_update pick_update(const lensexp_filter *filter) {
 
 /* The filter over count columns from x (step +-LANES) into out. */
 static void run_filter(const lensexp_filter *filter, const float *x, ptrdiff_t step, float *out, int32_t count) {
-    filter->kernel(&filter->terms, filter->tailed, filter->untailed, filter->wide, x, step, filter->length, out, count);
+    filter->kernel(&filter->terms, filter->tailed, filter->untailed, filter->split, x, step, filter->length, out,
+                   count);
 }
 
 /* The causal convolution f[m] = sum_{i<L} h[i] in[m - i] for m in [first, m1), the input being zero before its first

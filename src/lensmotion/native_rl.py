@@ -198,8 +198,8 @@ def exp_blur(source, out, rates, weights, length, centre, *, adjoint=False):
 
     ``out[y, n] = sum_i h[i] source[y, n + centre - i]`` (``scipy.signal.convolve(row, h, 'same')`` for ``centre =
     (length - 1) // 2``), or with ``adjoint`` the transpose ``sum_i h[i] source[y, n - centre + i]``; the source is 0
-    outside the plane. O(K) operations a pixel, whatever the length (float32 states for the terms that forget within
-    32 taps, float64 for the slower ones).
+    outside the plane. O(K) operations a pixel, whatever the length (float32; the terms that remember more than 32
+    taps are split into blocks of ``length`` columns instead of subtracting what leaves their window).
 
     Parameters
     ----------
