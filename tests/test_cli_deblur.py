@@ -134,3 +134,31 @@ def test_a_colour_input_is_deblurred_as_its_luminance(tmp_path, capsys):
                     "--iterations", "3"]) == 0
     assert "Rec. 709 luminance" in capsys.readouterr().err
     np.testing.assert_array_equal(read_image(tmp_path / "rgb-out.tif")[0], read_image(tmp_path / "grey-out.tif")[0])
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--method", "tv"], "--device cuda goes with --method rl"),
+    (["--stop", "discrepancy"], "--stop discrepancy runs on the cpu"),
+    (["--accelerate"], "drop accelerate=True"),
+])
+def test_deblur_on_a_device_refuses_what_it_lacks(tmp_path, blurred_file, monkeypatch, options, message):
+    from lensmotion import gpu
+
+    # numpy stands in for CuPy, so that the refusals after the device check are reached on any machine
+    monkeypatch.setattr(gpu, "array_module", lambda device: np)
+    path, _ = blurred_file
+    with pytest.raises(CliError, match=message):
+        run([str(path), "--out", str(tmp_path / "out.tif"), "--psf-length", "15", "--device", "cuda", *options])
+    assert not (tmp_path / "out.tif").exists()
+
+
+def test_deblur_on_a_device_writes_the_device_result_and_says_so(tmp_path, blurred_file, monkeypatch):
+    from lensmotion import gpu
+
+    monkeypatch.setattr(gpu, "array_module", lambda device: np)
+    path, blurred = blurred_file
+    out = tmp_path / "out.tif"
+    assert run([str(path), "--out", str(out), "--psf-length", "15", "--iterations", "6", "--device", "cuda"]) == 0
+    image, metadata = read_image(out)
+    np.testing.assert_array_equal(image, gpu.richardson_lucy_on_device(blurred, sqrt_psf(15), 6, device="cpu"))
+    assert metadata["deblur"]["device"] == "cuda" and metadata["deblur"]["stop"] == "iterations"

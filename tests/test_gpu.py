@@ -84,3 +84,51 @@ def test_richardson_lucy_on_cuda_matches_the_cpu_engines(rng):
     theirs = restoration.richardson_lucy(image, kernel, 10)
     assert ours.dtype == np.float32 and calls == list(range(1, 11))
     np.testing.assert_allclose(ours, theirs, rtol=1e-4, atol=1e-4 * float(theirs.max()))
+
+
+def test_deconvolve_refuses_what_the_device_path_lacks(rng):
+    image = rng.random((20, 30)).astype(np.float32)
+    with pytest.raises(ValueError, match="method 'rl' only"):
+        restoration.deconvolve(image, psf.sqrt_psf(5), "tv", device="cuda")
+    with pytest.raises(ValueError, match="drop accelerate=True"):
+        restoration.deconvolve(image, psf.sqrt_psf(5), device="cuda", accelerate=True)
+    with pytest.raises(ValueError, match="unknown device"):
+        restoration.deconvolve(image, psf.sqrt_psf(5), device="tpu")
+
+
+def test_deconvolve_on_a_device_runs_the_device_code_and_records_it(rng, monkeypatch):
+    # numpy stands in for CuPy (the same array code; what a GPU runs is checked below where there is one)
+    original = gpu.array_module
+    monkeypatch.setattr(gpu, "array_module", lambda device: np if device == "cuda" else original(device))
+    kernel = psf.sqrt_psf(23)
+    image = blurred_scene(rng, (48, 71), kernel).astype(np.float32)
+    calls = []
+    run = restoration.deconvolve(image, kernel, num_iter=7, device="cuda", progress=lambda i, n: calls.append(i))
+    expected = gpu.richardson_lucy_on_device(image, kernel, 7, device="cpu")
+    np.testing.assert_array_equal(run.image, expected)
+    assert run.iterations == 7 and calls == list(range(1, 8))
+    assert run.parameters["device"] == "cuda" and run.parameters["engine"] == "fft"
+    assert run.parameters["boundary"] == "valid" and run.parameters["stop"] == "iterations"
+
+
+@pytest.mark.skipif(CUDA_ERROR is None, reason="a CUDA device is present: the refusal cannot be seen here")
+def test_deblur_cli_on_cuda_without_a_device_says_why_and_writes_nothing(rng, tmp_path, capsys):
+    from lensmotion.cli import main
+    from lensmotion.image_io import write_image
+
+    source = tmp_path / "in.tif"
+    write_image(source, rng.random((20, 30)).astype(np.float32))
+    out = tmp_path / "out.tif"
+    code = main(["deblur", str(source), "--out", str(out), "--psf-length", "5", "--device", "cuda"])
+    assert code != 0 and not out.exists()
+    assert "--device cuda: device='cuda'" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(CUDA_ERROR is not None, reason=f"no GPU path here: {CUDA_ERROR}")
+def test_deconvolve_on_cuda_matches_the_cpu_engines(rng):
+    kernel = psf.sqrt_psf(41)
+    image = blurred_scene(rng, (256, 300), kernel).astype(np.float32)
+    ours = restoration.deconvolve(image, kernel, num_iter=10, device="cuda")
+    theirs = restoration.deconvolve(image, kernel, num_iter=10)
+    assert ours.parameters["device"] == "cuda"
+    np.testing.assert_allclose(ours.image, theirs.image, rtol=1e-4, atol=1e-4 * float(theirs.image.max()))

@@ -1367,7 +1367,7 @@ class Restoration:
 
 def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerate=False, tol=None, balance=0.01,
                regularization=0.002, flux_preserving=True, workers=None, progress=None, engine="auto",
-               psf_tolerance=0.0, stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY):
+               psf_tolerance=0.0, stop="iterations", noise=None, discrepancy=DEFAULT_DISCREPANCY, device=None):
     """Deconvolve with one of :data:`METHODS` and say how it went.
 
     Parameters
@@ -1403,6 +1403,11 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
     stop, noise, discrepancy : optional
         Stopping rule of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters['discrepancy']`` is the last
         ``chi^2 / M`` when it is ``'discrepancy'``.
+    device : {None, 'cpu', 'cuda'}, optional
+        Where 'rl' runs (:func:`richardson_lucy`'s ``device``): ``'cuda'`` runs plain iterations of the ``'valid'``
+        model by FFTs through CuPy (the other methods and options raise ``ValueError``; a missing GPU raises
+        ``RuntimeError`` saying why); ``parameters['device']`` records it. None or ``'cpu'`` (default): the CPU
+        engines.
 
     Returns
     -------
@@ -1410,6 +1415,10 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if device not in (None, "cpu"):
+        return _deconvolve_on_device(image, psf, method, num_iter, device, boundary=boundary, accelerate=accelerate,
+                                     tol=tol, flux_preserving=flux_preserving, progress=progress, engine=engine,
+                                     psf_tolerance=psf_tolerance, stop=stop)
     if method == "wiener":
         if accelerate or tol is not None or stop != "iterations":
             raise ValueError("accelerate, tol and stop are options of the iterative methods, not of 'wiener'")
@@ -1433,3 +1442,18 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
         parameters.update({"discrepancy_target": discrepancy, "discrepancy": fit})
     parameters.update({"accelerate": accelerate} if method == "rl" else {"regularization": regularization})
     return Restoration(result, method, iterations, change, parameters)
+
+
+def _deconvolve_on_device(image, psf, method, num_iter, device, *, boundary, accelerate, tol, flux_preserving,
+                          progress, engine, psf_tolerance, stop):
+    """:func:`deconvolve` on a device: plain 'rl' of the 'valid' model (:func:`_richardson_lucy_on_device`)."""
+    if method != "rl":
+        raise ValueError(f"device={device!r} runs method 'rl' only, got {method!r}")
+    boundary = "valid" if boundary is None else boundary
+    result = _richardson_lucy_on_device(image, psf, num_iter, device, boundary=boundary, accelerate=accelerate,
+                                        tol=tol, flux_preserving=flux_preserving, initial=None, engine=engine,
+                                        psf_tolerance=psf_tolerance, stop=stop, clip=False, progress=progress)
+    parameters = {"boundary": boundary, "num_iter": int(num_iter), "tol": None, "engine": "fft",
+                  "engine_reason": f"device {device}: FFTs through CuPy",
+                  "psf_error": None, "stop": "iterations", "accelerate": False, "device": device}
+    return Restoration(result, method, int(num_iter), None, parameters)

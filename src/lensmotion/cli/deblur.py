@@ -73,6 +73,9 @@ def register(subparsers):
     parser.add_argument("--regularization", type=float, default=0.002, help="TV weight (default 0.002)")
     parser.add_argument("--dtype", choices=("float32", "uint16", "uint8"), default=None,
                         help="output file dtype (default float32; integer types round and refuse out-of-range)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where rl runs: cpu (default; every engine and option) or cuda (optional, CuPy: plain "
+                             "rl of the valid model for a fixed --iterations)")
     parser.add_argument("--json", action="store_true", help="print one JSON object describing the run")
     add_raw_option(parser)
     parser.set_defaults(handler=run)
@@ -184,6 +187,10 @@ def stopping_rule(args, metadata):
     noisy_capture = isinstance(sensor, dict) and metadata.get("noise", True) is not False
     if args.method == "wiener" or args.stop == "iterations":
         return "iterations", None, target, "asked for" if args.stop == "iterations" else "wiener is not iterative"
+    if args.device != "cpu":
+        if args.stop == "discrepancy":
+            raise CliError(f"--stop discrepancy runs on the cpu; --device {args.device} runs a fixed --iterations")
+        return "iterations", None, target, f"--device {args.device} runs a fixed --iterations"
     if not noisy_capture:
         if args.stop == "discrepancy":
             raise CliError("--stop discrepancy needs the sensor's noise model, and the input has none: it comes from "
@@ -207,16 +214,25 @@ def _deconvolve(args, image, psf, progress, metadata):
         raise CliError("--accelerate goes with --method rl")
     if args.method == "wiener" and args.stop == "discrepancy":
         raise CliError("--stop discrepancy goes with --method rl or tv")
+    device = args.device
+    if device != "cpu" and args.method != "rl":
+        raise CliError(f"--device {device} goes with --method rl")
     stop, noise, target, why = stopping_rule(args, metadata)
-    run = restoration.deconvolve(image, psf, args.method, num_iter=args.iterations, boundary=args.boundary,
-                                 accelerate=args.accelerate, tol=args.tol if args.method != "wiener" else None,
-                                 balance=args.balance, regularization=args.regularization, progress=progress,
-                                 stop=stop, noise=noise, discrepancy=target, workers=args.threads)
+    try:
+        run = restoration.deconvolve(image, psf, args.method, num_iter=args.iterations, boundary=args.boundary,
+                                     accelerate=args.accelerate, tol=args.tol if args.method != "wiener" else None,
+                                     balance=args.balance, regularization=args.regularization, progress=progress,
+                                     stop=stop, noise=noise, discrepancy=target, workers=args.threads,
+                                     device=None if device == "cpu" else device)
+    except (RuntimeError, ValueError) as error:
+        if device == "cpu":
+            raise
+        raise CliError(f"--device {device}: {error}") from None
     if args.method == "wiener":
         return run.image, {"balance": args.balance}
     details = {"iterations_requested": args.iterations, "iterations": run.iterations,
                "relative_change": run.relative_change, "stop": stop, "stop_reason": why,
-               "engine": run.parameters["engine"], "engine_reason": run.parameters["engine_reason"]}
+               "engine": run.parameters["engine"], "engine_reason": run.parameters["engine_reason"], "device": device}
     if stop == "discrepancy":
         details.update({"discrepancy_target": target, "discrepancy": run.parameters["discrepancy"]})
     details.update({"accelerate": args.accelerate} if args.method == "rl" else {"regularization": args.regularization})
@@ -227,6 +243,12 @@ def run(args):
     """Handler of ``lensmotion deblur``: read, deconvolve, write atomically with a sidecar (or a batch of them)."""
     if args.threads is not None and args.threads < 1:
         raise CliError(f"--threads must be >= 1, got {args.threads}")
+    if args.device != "cpu":
+        from lensmotion.gpu import device_error
+
+        why = device_error(args.device)
+        if why is not None:
+            raise CliError(f"--device {args.device}: {why}")
     if args.out_dir is not None:
         from lensmotion.cli.batch import run_deblur_batch
 
