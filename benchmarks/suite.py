@@ -36,6 +36,9 @@ Cases (``--cases`` picks some):
   ``sqrt_psf(178)`` shifted by 3 px, with noise); baseline an exhaustive least-squares search over integer N in
   [2, 400] (250 at ``--size small``) at the true shift, on the same rows; lensmotion searches the same N.
 
+Where both sides are timed ``--repeat`` times they alternate (lensmotion, baseline, lensmotion, ...), so that a slow
+or fast phase of a shared host does not fall on one side only.
+
 ``error`` is the max relative difference of lensmotion's result from a plain reference computed by another route:
 for RL, :func:`lensmotion.restoration.richardson_lucy_reference` (float64 ``fftconvolve``) on a 406x609 tile of the
 same case (for the exponential-sum engine it includes the approximation, whose bounded relative tap error the note
@@ -80,6 +83,24 @@ def median_time(function, repeat):
         result = function()
         times.append(time.perf_counter() - start)
     return statistics.median(times), result
+
+
+def paired_median_times(ours, baseline, repeat):
+    """Median wall times of ``ours`` and ``baseline``, timed alternately (ours, baseline, ours, ...).
+
+    Alternating keeps a slow or fast phase of a shared host from falling on one side only, which back-to-back
+    series let it do (this project's 2-core hosts moved by up to 1.8x within an hour). Returns ``(ours_s,
+    ours_result, baseline_s, baseline_result)`` with each side's last result.
+    """
+    ours_times, baseline_times, ours_result, baseline_result = [], [], None, None
+    for _ in range(repeat):
+        start = time.perf_counter()
+        ours_result = ours()
+        ours_times.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        baseline_result = baseline()
+        baseline_times.append(time.perf_counter() - start)
+    return statistics.median(ours_times), ours_result, statistics.median(baseline_times), baseline_result
 
 
 def traced_peak_mb(function):
@@ -138,8 +159,8 @@ def rl_case(name, shape, kernel, repeat, *, psf_tolerance=0.0):
     def ours():
         return deconvolve(image, kernel, num_iter=ITERATIONS, psf_tolerance=psf_tolerance)
 
-    ours_s, result = median_time(ours, repeat)
-    baseline_s, _ = median_time(lambda: skimage_rl(image, kernel32, ITERATIONS, clip=False), repeat)
+    ours_s, result, baseline_s, _ = paired_median_times(
+        ours, lambda: skimage_rl(image, kernel32, ITERATIONS, clip=False), repeat)
     tile = blurred_texture(TILE, kernel, seed=1)
     tile_result = deconvolve(tile, kernel, num_iter=ITERATIONS, psf_tolerance=psf_tolerance).image
     error = relative_difference(tile_result, richardson_lucy_reference(tile, kernel, ITERATIONS))
@@ -208,7 +229,7 @@ def capture_case(shape, repeat):
     def ours():
         return capture(head_scene(shape), lens_path, rng=0)
 
-    ours_s, result = median_time(ours, repeat)
+    result = ours()  # the kernels the baseline blurs with (and a warm-up)
     psf = result.kernels["background"]
     origin = tuple(int(v) for v in psf.origin_rc)
     rows, cols = psf.kernel.shape
@@ -222,7 +243,7 @@ def capture_case(shape, repeat):
         photons = np.maximum(blurred, 0) * np.float32(result.photons_per_unit)
         return blurred, expose(photons, lens_path.exposure_s, SensorParams(), rng=0)
 
-    baseline_s, (reference, _) = median_time(baseline, repeat)
+    ours_s, _, baseline_s, (reference, _) = paired_median_times(ours, baseline, repeat)
     ours_blur = apply_psf(head_scene(shape).background.astype(np.float32), psf)
     return {"case": "capture", "lensmotion_s": ours_s, "baseline_s": baseline_s,
             "baseline": "scene + 2D fftconvolve of the background + sensor", "peak_memory_mb": traced_peak_mb(ours),
@@ -348,14 +369,16 @@ def batch_deblur_case(shape, repeat):
         for index in range(count):
             write_image(folder / f"cap{index}.tif", blurred_texture(shape, kernel, seed=index))
         options = ["--psf-length", str(PSF_LENGTH_PX), "--iterations", "10"]
-        runs = {}
+        batches = {}
         for label, extra in (("one", ["--workers", "1"]), ("all", [])):
             def run(label=label, extra=extra):
                 out = Path(scratch) / label
                 status = cli_main(["deblur", str(folder), "--out-dir", str(out), "--force", *options, *extra])
                 if status != 0:
                     raise SystemExit(f"batch_deblur: the {label}-worker batch failed (exit {status})")
-            runs[label] = median_time(run, repeat)[0]
+            batches[label] = run
+        all_s, _, one_s, _ = paired_median_times(batches["all"], batches["one"], repeat)
+        runs = {"all": all_s, "one": one_s}
         error = max(relative_difference(read_image(Path(scratch) / "all" / f"cap{i}.tif")[0],
                                         read_image(Path(scratch) / "one" / f"cap{i}.tif")[0].astype(np.float64))
                     for i in range(count))
@@ -396,7 +419,7 @@ def batch_calibrate_case(shape, repeat):
             write_image(folder / f"cap{index}.tif", blurred + noise, metadata={"program": program})
             rows.append(f"still.tif,cap{index}.tif")
         (folder / "pairs.csv").write_text("\n".join(rows) + "\n")
-        runs, fits = {}, {}
+        runs, fits, batches = {}, {}, {}
         for label, extra in (("one", ["--workers", "1"]), ("all", [])):
             def run(label=label, extra=extra):
                 db_path = folder / f"{label}.sqlite"
@@ -407,7 +430,9 @@ def batch_calibrate_case(shape, repeat):
                     raise SystemExit(f"batch_calibrate: the {label}-worker batch failed (exit {status})")
                 with CalibrationDB(db_path) as db:
                     return sorted((row["n_px"], tuple(row["shift_px"])) for row in db.list())
-            runs[label], fits[label] = median_time(run, repeat)
+            batches[label] = run
+        runs["all"], fits["all"], runs["one"], fits["one"] = paired_median_times(batches["all"], batches["one"],
+                                                                                 repeat)
         if fits["one"] != fits["all"]:
             raise SystemExit("batch_calibrate: one worker and all workers fitted differently")
         item = {"reference": str(folder / "still.tif"), "capture": str(folder / "cap0.tif"), "axis": "x",
@@ -432,8 +457,8 @@ def rl_gpu_case(shape, repeat):
         return {"case": "rl_gpu", "skipped": reason}
     kernel = sqrt_kernel()
     image = blurred_texture(shape, kernel)
-    ours_s, _ = median_time(lambda: richardson_lucy(image, kernel, ITERATIONS, device="cuda"), repeat)
-    baseline_s, _ = median_time(lambda: richardson_lucy(image, kernel, ITERATIONS), repeat)
+    ours_s, _, baseline_s, _ = paired_median_times(lambda: richardson_lucy(image, kernel, ITERATIONS, device="cuda"),
+                                                   lambda: richardson_lucy(image, kernel, ITERATIONS), repeat)
     tile = blurred_texture(TILE, kernel, seed=1)
     error = relative_difference(richardson_lucy(tile, kernel, ITERATIONS, device="cuda"),
                                 richardson_lucy_reference(tile, kernel, ITERATIONS))
@@ -452,8 +477,9 @@ def capture_gpu_case(shape, repeat):
     if reason is not None:
         return {"case": "capture_gpu", "skipped": reason}
     lens_path = lens_path_from_program(designers.parabolic(0.3, 1000, 20), rng=1)
-    ours_s, ours = median_time(lambda: capture(head_scene(shape), lens_path, rng=0, device="cuda"), repeat)
-    baseline_s, _ = median_time(lambda: capture(head_scene(shape), lens_path, rng=0), repeat)
+    ours_s, ours, baseline_s, _ = paired_median_times(
+        lambda: capture(head_scene(shape), lens_path, rng=0, device="cuda"),
+        lambda: capture(head_scene(shape), lens_path, rng=0), repeat)
     scene = head_scene(shape)
     reference = capture(scene, lens_path, noise=False).irradiance
     error = relative_difference(capture(scene, lens_path, noise=False, device="cuda").irradiance, reference)
