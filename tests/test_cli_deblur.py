@@ -139,7 +139,7 @@ def test_a_colour_input_is_deblurred_as_its_luminance(tmp_path, capsys):
 @pytest.mark.parametrize("options, message", [
     (["--method", "tv"], "--device cuda goes with --method rl"),
     (["--stop", "discrepancy"], "--stop discrepancy runs on the cpu"),
-    (["--accelerate"], "drop accelerate=True"),
+    (["--tol", "0.001"], "drop tol=0.001"),
 ])
 def test_deblur_on_a_device_refuses_what_it_lacks(tmp_path, blurred_file, monkeypatch, options, message):
     from lensmotion import gpu

@@ -30,6 +30,19 @@ def test_device_code_on_numpy_is_the_reference_iteration(rng, kernel):
     np.testing.assert_allclose(single, reference, rtol=2e-5, atol=2e-5 * reference.max())
 
 
+@pytest.mark.parametrize("kernel", [psf.sqrt_psf(23), "random"], ids=["1/sqrt", "random"])
+def test_accelerated_device_code_on_numpy_is_the_cpu_engines_accelerated_iteration(rng, kernel):
+    # the same Biggs-Andrews rule (extrapolation from the previous estimate, alpha from the last two steps, clipped
+    # to [0, 1]) as restoration's FFT engine, run in float64 on both sides
+    kernel = rng.random((4, 6)) if isinstance(kernel, str) else kernel
+    image = blurred_scene(rng, (48, 71), kernel)
+    cpu = restoration.richardson_lucy(image, kernel, 15, accelerate=True, engine="fft")
+    ours = gpu.richardson_lucy_on_device(image, kernel, 15, device="cpu", dtype=np.float64, accelerate=True)
+    np.testing.assert_allclose(ours, cpu, rtol=1e-9, atol=1e-12)
+    plain = gpu.richardson_lucy_on_device(image, kernel, 15, device="cpu", dtype=np.float64)
+    assert np.max(np.abs(ours - plain)) > 1e-3 * float(plain.max())  # the extrapolation did move the estimate
+
+
 def test_device_code_refuses_bad_input(rng):
     image = rng.random((20, 30))
     with pytest.raises(ValueError, match="unknown device"):
@@ -61,8 +74,8 @@ def test_cuda_matches_the_reference(rng):
 
 def test_richardson_lucy_refuses_options_the_device_path_lacks(rng):
     image = rng.random((20, 30)).astype(np.float32)
-    with pytest.raises(ValueError, match=r"drop accelerate=True, stop='discrepancy'"):
-        restoration.richardson_lucy(image, psf.sqrt_psf(5), 5, device="cuda", accelerate=True, stop="discrepancy")
+    with pytest.raises(ValueError, match=r"drop tol=0.001, stop='discrepancy'"):
+        restoration.richardson_lucy(image, psf.sqrt_psf(5), 5, device="cuda", tol=1e-3, stop="discrepancy")
     with pytest.raises(ValueError, match="boundary='zero'"):
         restoration.richardson_lucy(image, psf.sqrt_psf(5), 5, device="cuda", boundary="zero")
     with pytest.raises(ValueError, match="one 2D image"):
@@ -90,8 +103,8 @@ def test_deconvolve_refuses_what_the_device_path_lacks(rng):
     image = rng.random((20, 30)).astype(np.float32)
     with pytest.raises(ValueError, match="method 'rl' only"):
         restoration.deconvolve(image, psf.sqrt_psf(5), "tv", device="cuda")
-    with pytest.raises(ValueError, match="drop accelerate=True"):
-        restoration.deconvolve(image, psf.sqrt_psf(5), device="cuda", accelerate=True)
+    with pytest.raises(ValueError, match="drop tol=0.01"):
+        restoration.deconvolve(image, psf.sqrt_psf(5), device="cuda", tol=0.01)
     with pytest.raises(ValueError, match="unknown device"):
         restoration.deconvolve(image, psf.sqrt_psf(5), device="tpu")
 
@@ -132,3 +145,12 @@ def test_deconvolve_on_cuda_matches_the_cpu_engines(rng):
     theirs = restoration.deconvolve(image, kernel, num_iter=10)
     assert ours.parameters["device"] == "cuda"
     np.testing.assert_allclose(ours.image, theirs.image, rtol=1e-4, atol=1e-4 * float(theirs.image.max()))
+
+
+@pytest.mark.skipif(CUDA_ERROR is not None, reason=f"no GPU path here: {CUDA_ERROR}")
+def test_accelerated_rl_on_cuda_matches_the_cpu_fft_engine(rng):
+    kernel = rng.random((5, 7))
+    image = blurred_scene(rng, (128, 150), kernel)
+    ours = gpu.richardson_lucy_on_device(image, kernel, 12, device="cuda", dtype=np.float64, accelerate=True)
+    cpu = restoration.richardson_lucy(image, kernel, 12, accelerate=True, engine="fft")
+    np.testing.assert_allclose(ours, cpu, rtol=1e-8, atol=1e-11)

@@ -53,8 +53,9 @@ def device_error(device):
     return None
 
 
-def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=np.float32, progress=None):
-    """Plain Richardson-Lucy for the ``'valid'`` model with FFTs on ``device``; the result comes back as numpy.
+def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=np.float32, progress=None,
+                              accelerate=False):
+    """Richardson-Lucy for the ``'valid'`` model with FFTs on ``device``; the result comes back as numpy.
 
     Parameters
     ----------
@@ -71,6 +72,10 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
         Working precision, float32 (default) or float64.
     progress : callable, optional
         Called as ``progress(iteration, num_iter)`` after every iteration.
+    accelerate : bool, optional
+        Biggs-Andrews extrapolation as in :func:`lensmotion.restoration.richardson_lucy` (each estimate moved along
+        the last step by ``alpha = <g_k, g_{k-1}> / <g_{k-1}, g_{k-1}>`` clipped to [0, 1], the sums in float64);
+        two more scene-sized buffers.
 
     Returns
     -------
@@ -129,10 +134,25 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
     seen = sensitivity > 1e-6
     inverse_sensitivity = xp.where(seen, 1 / xp.where(seen, sensitivity, 1), 0).astype(dtype)
     estimate = xp.where(seen, data.mean(), 0).astype(dtype)
+    previous = estimate.copy() if accelerate else None
+    gradient = xp.zeros_like(estimate) if accelerate else None
+    alpha = 0.0
     for iteration in range(int(num_iter)):
+        if accelerate:
+            moved = estimate + dtype.type(alpha) * (estimate - previous) if alpha > 0 else None
+            previous[...] = estimate
+            if moved is not None:
+                estimate = xp.maximum(moved, 0).astype(dtype, copy=False)
         blurred = inverse(spectrum(estimate) * transfer)[observed]
         ratio = data / xp.maximum(blurred, dtype.type(_DIVISION_EPS))
-        estimate *= adjoint(ratio) * inverse_sensitivity
+        correction = adjoint(ratio) * inverse_sensitivity
+        if accelerate:
+            step = estimate * (correction - 1)
+            along = float(xp.sum(step * gradient, dtype=xp.float64))
+            before = float(xp.sum(gradient * gradient, dtype=xp.float64))
+            gradient = step
+            alpha = min(max(along / before, 0.0), 1.0) if before > 0 else 0.0
+        estimate *= correction
         xp.maximum(estimate, 0, out=estimate)
         if progress is not None:
             progress(iteration + 1, int(num_iter))

@@ -1101,10 +1101,10 @@ def richardson_lucy(image, psf, num_iter=30, *, boundary="valid", clip=False, ac
         Target of ``chi^2 / M`` (default :data:`DEFAULT_DISCREPANCY`, 0.65; 1 is the value the true scene gives,
         which stops RL early).
     device : {None, 'cpu', 'cuda'}, optional
-        ``'cuda'``: plain iterations of the ``'valid'`` model by FFTs on a CUDA device through CuPy
-        (:func:`lensmotion.gpu.richardson_lucy_on_device`; optional, never required), for a single 2D image with
-        the default options (no ``accelerate``, ``tol``, ``initial``, discrepancy stop or other boundary: asking for
-        one raises ``ValueError``). None or ``'cpu'`` (default): the engines above.
+        ``'cuda'``: iterations of the ``'valid'`` model by FFTs on a CUDA device through CuPy, with or without
+        ``accelerate`` (:func:`lensmotion.gpu.richardson_lucy_on_device`; optional, never required), for a single
+        2D image with the other options at their defaults (no ``tol``, ``initial``, discrepancy stop or other
+        boundary: asking for one raises ``ValueError``). None or ``'cpu'`` (default): the engines above.
 
     Returns
     -------
@@ -1150,19 +1150,19 @@ def _richardson_lucy_on_device(image, psf, num_iter, device, *, boundary, accele
     """:func:`richardson_lucy` on a device (:mod:`lensmotion.gpu`), after refusing what that path does not do."""
     from lensmotion import gpu
 
-    unsupported = {"boundary": (boundary, "valid"), "accelerate": (accelerate, False), "tol": (tol, None),
+    unsupported = {"boundary": (boundary, "valid"), "tol": (tol, None),
                    "flux_preserving": (flux_preserving, True), "initial": (initial, None), "engine": (engine, "auto"),
                    "psf_tolerance": (psf_tolerance, 0.0), "stop": (stop, "iterations")}
     asked = [f"{name}={value!r}" for name, (value, default) in unsupported.items() if value != default]
     if asked:
-        raise ValueError(f"device={device!r} runs plain Richardson-Lucy of the 'valid' model only; drop "
+        raise ValueError(f"device={device!r} runs Richardson-Lucy of the 'valid' model for num_iter only; drop "
                          f"{', '.join(asked)}")
     image, float_type = _check_image(image)
     if image.ndim != 2:
         raise ValueError(f"device={device!r} takes one 2D image, got shape {image.shape}")
     psf = _check_psf(psf, np.float64, True)
     result = gpu.richardson_lucy_on_device(image, psf, _check_iterations(num_iter, None), device=device,
-                                           dtype=float_type, progress=progress)
+                                           dtype=float_type, progress=progress, accelerate=bool(accelerate))
     if clip:
         np.minimum(result, 1, out=result)
     return result
@@ -1404,8 +1404,8 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
         Stopping rule of 'rl' and 'tv' (:func:`richardson_lucy`); ``parameters['discrepancy']`` is the last
         ``chi^2 / M`` when it is ``'discrepancy'``.
     device : {None, 'cpu', 'cuda'}, optional
-        Where 'rl' runs (:func:`richardson_lucy`'s ``device``): ``'cuda'`` runs plain iterations of the ``'valid'``
-        model by FFTs through CuPy (the other methods and options raise ``ValueError``; a missing GPU raises
+        Where 'rl' runs (:func:`richardson_lucy`'s ``device``): ``'cuda'`` runs (accelerated) iterations of the
+        ``'valid'`` model by FFTs through CuPy (the other methods and options raise ``ValueError``; a missing GPU raises
         ``RuntimeError`` saying why); ``parameters['device']`` records it. None or ``'cpu'`` (default): the CPU
         engines.
 
@@ -1455,5 +1455,5 @@ def _deconvolve_on_device(image, psf, method, num_iter, device, *, boundary, acc
                                         psf_tolerance=psf_tolerance, stop=stop, clip=False, progress=progress)
     parameters = {"boundary": boundary, "num_iter": int(num_iter), "tol": None, "engine": "fft",
                   "engine_reason": f"device {device}: FFTs through CuPy",
-                  "psf_error": None, "stop": "iterations", "accelerate": False, "device": device}
+                  "psf_error": None, "stop": "iterations", "accelerate": bool(accelerate), "device": device}
     return Restoration(result, method, int(num_iter), None, parameters)

@@ -74,8 +74,8 @@ def register(subparsers):
     parser.add_argument("--dtype", choices=("float32", "uint16", "uint8"), default=None,
                         help="output file dtype (default float32; integer types round and refuse out-of-range)")
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
-                        help="where rl runs: cpu (default; every engine and option) or cuda (optional, CuPy: plain "
-                             "rl of the valid model for a fixed --iterations)")
+                        help="where rl runs: cpu (default; every engine and option) or cuda (optional, CuPy: rl "
+                             "of the valid model, --accelerate too, for a fixed --iterations)")
     parser.add_argument("--json", action="store_true", help="print one JSON object describing the run")
     add_raw_option(parser)
     parser.set_defaults(handler=run)
