@@ -214,17 +214,23 @@ def rl_time_to_psnr_case(shape, repeat):
                 lambda: accelerated(iterations)), "error": parameters["psf_error"], "note": note}
 
 
+def capture_lens_path():
+    """The capture cases' lens path: a parabola of 1000 positions in 20 segments over 300 ms, seed 1."""
+    from lensmotion import designers
+    from lensmotion.capture import lens_path_from_program
+
+    return lens_path_from_program(designers.parabolic(0.3, 1000, 20), rng=1)
+
+
 def capture_case(shape, repeat):
     """Scene build + full capture against scene build + one 2D fftconvolve + the same sensor model."""
     import scipy.signal
 
-    from lensmotion import designers
-    from lensmotion.capture import apply_psf, capture, lens_path_from_program
+    from lensmotion.capture import apply_psf, capture
     from lensmotion.scenes import head_scene
     from lensmotion.sensor import SensorParams, expose
 
-    program = designers.parabolic(0.3, 1000, 20)
-    lens_path = lens_path_from_program(program, rng=1)
+    lens_path = capture_lens_path()
 
     def ours():
         return capture(head_scene(shape), lens_path, rng=0)
@@ -469,15 +475,15 @@ def rl_gpu_case(shape, repeat):
 
 def capture_gpu_case(shape, repeat):
     """The capture case on the GPU against the CPU capture, or a skipped row saying why there is no GPU."""
-    from lensmotion import designers, gpu
-    from lensmotion.capture import capture, lens_path_from_program
+    from lensmotion import gpu
+    from lensmotion.capture import capture
     from lensmotion.scenes import head_scene
 
     reason = gpu.device_error("cuda")
     if reason is not None:
         return {"case": "capture_gpu", "skipped": reason}
-    lens_path = lens_path_from_program(designers.parabolic(0.3, 1000, 20), rng=1)
-    ours_s, ours, baseline_s, _ = paired_median_times(
+    lens_path = capture_lens_path()
+    ours_s, _, baseline_s, _ = paired_median_times(
         lambda: capture(head_scene(shape), lens_path, rng=0, device="cuda"),
         lambda: capture(head_scene(shape), lens_path, rng=0), repeat)
     scene = head_scene(shape)

@@ -365,3 +365,25 @@ def test_head_scene_background_is_the_scaled_wall_and_repeats():
     np.testing.assert_array_equal(again.background, scene.background)
     np.testing.assert_array_equal(again.layers[0].image, scene.layers[0].image)
     np.testing.assert_array_equal(again.layers[0].alpha, scene.layers[0].alpha)
+
+
+def test_the_wall_is_its_mortar_layout_filtered_by_scipys_gaussian(monkeypatch):
+    # The wall by another route: rendered without the anti-aliasing filter (a sigma whose radius is 0 leaves one
+    # tap), its mortar where a plain per-pixel rule of the running bond puts it, then filtered by
+    # scipy.ndimage.gaussian_filter in float64: the wall of head_scene to the float32 rendering's 4e-7.
+    from lensmotion import scenes
+
+    shape = (300, 480)
+    filtered = scenes._brick_wall32(shape, BRICK_WALL_SEED).astype(np.float64)
+    monkeypatch.setattr(scenes, "WALL_ANTIALIAS_SIGMA_PX", 1e-3)
+    raw = scenes._brick_wall32(shape, BRICK_WALL_SEED).astype(np.float64)
+    length = int(np.clip(round(shape[1] / scenes.BRICKS_PER_WIDTH), 6, 1024))
+    height = max(3, round(length / 3))
+    mortar_px = max(1, round(height * 2 / 15))
+    rows, cols = np.indices(shape)
+    course = rows // height
+    offset = np.where(course % 2 == 1, length // 2, 0)
+    mortar = (rows % height < mortar_px) | ((cols + offset) % length < mortar_px)
+    assert np.all(raw[mortar] == 1.5) and np.all(raw[~mortar] != 1.5)
+    expected = scipy.ndimage.gaussian_filter(raw, 1.0, mode="reflect")
+    np.testing.assert_allclose(filtered, expected, rtol=4e-7, atol=0)

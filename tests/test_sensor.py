@@ -94,6 +94,9 @@ def test_photons_per_unit_scales_the_input_like_a_scaled_copy():
     mean_signal_e = 0.25 * 40000.0 * params.quantum_efficiency
     assert scaled.mean() == pytest.approx(flat_field_dn_mean(mean_signal_e, EXPOSURE_S, params), rel=2e-3)
     assert scaled.var() == pytest.approx(flat_field_dn_variance(mean_signal_e, EXPOSURE_S, params), rel=0.05)
+    # ... and it is the frame of the scaled copy itself, draw for draw (0.25 * 40000 is exact)
+    copy = expose(irradiance * np.float32(40000.0), EXPOSURE_S, params, rng=4)
+    np.testing.assert_array_equal(scaled, copy)
     for bad in (0.0, -1.0, float("nan"), "2"):
         with pytest.raises(ValueError, match="photons_per_unit"):
             expose(irradiance, EXPOSURE_S, params, photons_per_unit=bad)

@@ -174,8 +174,7 @@ def decompose(kernel, *, tolerance=0.0):
         raise ValueError(f"kernel must be 1D or 2D and not empty, got shape {kernel.shape}")
     if not np.all(np.isfinite(kernel)) or np.any(kernel < 0):
         raise ValueError("kernel must be finite and non-negative")
-    mass = float(kernel.sum())
-    if mass <= 0:
+    if not kernel.sum() > 0:
         raise ValueError("kernel sums to zero")
     if not (0 <= tolerance < 1):
         raise ValueError(f"tolerance must be in [0, 1), got {tolerance!r}")

@@ -222,6 +222,14 @@ def _integer_origin(psf):
     return int(np.rint(origin[0])), int(np.rint(origin[1]))
 
 
+def _window_bounds(psf, rows, cols):
+    """The input window ``((r0, r1), (c0, c1))`` that the output ``rows`` x ``cols`` of a blur by ``psf`` reads."""
+    origin_r, origin_c = _integer_origin(psf)
+    kernel_rows, kernel_cols = psf.kernel.shape
+    return ((rows[0] + origin_r - (kernel_rows - 1), rows[1] + origin_r),
+            (cols[0] + origin_c - (kernel_cols - 1), cols[1] + origin_c))
+
+
 def _source_index(start, stop, size, mode):
     """Indices into an axis of ``size`` samples for the window positions ``start..stop - 1``.
 
@@ -254,7 +262,7 @@ class _Window:
     """
 
     def __init__(self, array, rows, cols, mode):
-        self.array, self.mode = array, mode
+        self.array = array
         self.shape = (rows[1] - rows[0], cols[1] - cols[0])
         self.row_index = _source_index(rows[0], rows[1], array.shape[0], mode)
         self.col_index = _source_index(cols[0], cols[1], array.shape[1], mode)
@@ -272,9 +280,8 @@ class _Window:
         if not np.any(valid):
             out[:, :self.shape[1]] = 0
             return
-        run_first, run_count = _inner_run(index)
-        if run_count == index.size:
-            source = self.array[index[0]:index[0] + run_count]
+        if valid.all() and np.all(np.diff(index) == 1):
+            source = self.array[index[0]:index[-1] + 1]
         else:
             source = self.array[np.where(valid, index, 0)]
         first, stop_col, source_col = self.inner
@@ -331,11 +338,9 @@ def _blur_region(array, psf, rows, cols, boundary, workers, dtype=np.float32, fi
 
     ``finish`` (kernels of few rows only; see :func:`_valid_lines`) sees each block of output rows as it is done.
     """
-    origin_r, origin_c = _integer_origin(psf)
     kernel = psf.kernel
     kernel_rows, kernel_cols = kernel.shape
-    window_rows = (rows[0] + origin_r - (kernel_rows - 1), rows[1] + origin_r)
-    window_cols = (cols[0] + origin_c - (kernel_cols - 1), cols[1] + origin_c)
+    window_rows, window_cols = _window_bounds(psf, rows, cols)
     if kernel_rows <= _FEW_LINES and kernel_rows <= kernel_cols and kernel_cols > 1:
         return _valid_lines(_Window(array, window_rows, window_cols, boundary), kernel, dtype, workers, finish)
     if kernel_rows > 1 and kernel_cols <= _FEW_LINES:
@@ -391,7 +396,7 @@ def _symmetric_taps(taps):
 def _filter_rows_block(source, taps, out):
     """``out = source`` filtered along axis 1 with symmetric ``taps`` (mirrored edges, scipy.ndimage 'reflect').
 
-    Sums of mirrored pairs of shifted slices; ``out`` must not overlap ``source``.
+    Sums of mirrored pairs of shifted slices from a padded copy of ``source`` (``out`` may be ``source``).
     """
     half = taps.size // 2
     cols = source.shape[1]
@@ -432,10 +437,7 @@ def _filter_columns_block(source, start, stop, taps, out):
     if start - half >= 0 and stop + half <= rows:
         _filter_shifted(source[start - half:stop + half], taps, out, axis=0)
         return
-    index = np.arange(start - half, stop + half)
-    folded = np.mod(index, 2 * rows)
-    index = np.where(folded >= rows, 2 * rows - 1 - folded, folded)
-    _filter_shifted(source[index], taps, out, axis=0)
+    _filter_shifted(source[_source_index(start - half, stop + half, rows, "reflect")], taps, out, axis=0)
 
 
 def _filter_rows(image, taps, *, out=None, workers=1, block_rows=64):
@@ -459,16 +461,8 @@ def _filter_rows(image, taps, *, out=None, workers=1, block_rows=64):
     ndarray, shape (rows, cols)
         ``scipy.ndimage.convolve1d(image, taps, axis=1, mode='reflect')`` up to rounding.
     """
-    taps = _symmetric_taps(taps)
-    out = np.empty_like(image) if out is None else out
-    starts = range(0, image.shape[0], block_rows)
-
-    def block(index):
-        rows = slice(starts[index], starts[index] + block_rows)
-        _filter_rows_block(image[rows], taps, out[rows])
-
-    run_blocks(block, len(starts), workers)
-    return out
+    return _filter_blocks(image, taps, out, workers, block_rows,
+                          lambda taps, start, stop, out: _filter_rows_block(image[start:stop], taps, out))
 
 
 def _filter_columns(image, taps, *, out=None, workers=1, block_rows=64):
@@ -477,6 +471,13 @@ def _filter_columns(image, taps, *, out=None, workers=1, block_rows=64):
     Parameters and result as for :func:`_filter_rows` (``scipy.ndimage.convolve1d(..., axis=0)`` up to rounding);
     blocks of output rows read their neighbours' rows, so ``out`` must not overlap ``image``.
     """
+    return _filter_blocks(image, taps, out, workers, block_rows,
+                          lambda taps, start, stop, out: _filter_columns_block(image, start, stop, taps, out))
+
+
+def _filter_blocks(image, taps, out, workers, block_rows, filter_block):
+    """The driver of :func:`_filter_rows` and :func:`_filter_columns`: ``filter_block(taps, start, stop,
+    out[start:stop])`` for blocks of ``block_rows`` output rows, on threads; returns ``out`` (new if None)."""
     taps = _symmetric_taps(taps)
     out = np.empty_like(image) if out is None else out
     starts = range(0, image.shape[0], block_rows)
@@ -484,7 +485,7 @@ def _filter_columns(image, taps, *, out=None, workers=1, block_rows=64):
     def block(index):
         start = starts[index]
         stop = min(image.shape[0], start + block_rows)
-        _filter_columns_block(image, start, stop, taps, out[start:stop])
+        filter_block(taps, start, stop, out[start:stop])
 
     run_blocks(block, len(starts), workers)
     return out
@@ -597,10 +598,7 @@ def _blur_layer(layer, psf, region, workers):
     float32), the matte is converted block by block as it is read.
     """
     rows, cols = region
-    origin_r, origin_c = _integer_origin(psf)
-    kernel_rows, kernel_cols = psf.kernel.shape
-    window_rows = (rows[0] + origin_r - (kernel_rows - 1), rows[1] + origin_r)
-    window_cols = (cols[0] + origin_c - (kernel_cols - 1), cols[1] + origin_c)
+    window_rows, window_cols = _window_bounds(psf, rows, cols)
     top, bottom = max(0, window_rows[0]), min(layer.alpha.shape[0], window_rows[1])
     left, right = max(0, window_cols[0]), min(layer.alpha.shape[1], window_cols[1])
     if top >= bottom or left >= right:
@@ -679,12 +677,12 @@ def capture(scene, lens_path, *, optics=None, sensor=None, optics_sigma_px=0.5, 
         raise ValueError(f"full_scale_photons_per_s must be positive, got {full_scale_photons_per_s!r}")
     if not (math.isfinite(optics_sigma_px) and optics_sigma_px >= 0):
         raise ValueError(f"optics_sigma_px must be a finite number >= 0, got {optics_sigma_px!r}")
-    if device not in (None, "cpu", "cuda"):
-        raise ValueError(f"unknown device {device!r}; choose None, 'cpu' or 'cuda'")
+    from lensmotion import gpu
+
+    if device not in (None, *gpu.DEVICES):
+        raise ValueError(f"unknown device {device!r}; choose None, {', '.join(map(repr, gpu.DEVICES))}")
     on_device = device == "cuda"
     if on_device:
-        from lensmotion import gpu
-
         gpu.array_module(device)  # fails now, saying why, rather than after the kernels
     optics = optics or units.Optics()
     sensor = sensor or SensorParams()
@@ -784,7 +782,7 @@ def _render(scene, kernels, taps, workers, bar):
                 target += np.maximum(colour[top - rows[0]:bottom - rows[0]], 0)
         np.maximum(lines, 0, out=lines)
         if taps.size > 1:
-            _filter_rows_block(lines.copy(), taps, lines)
+            _filter_rows_block(lines, taps, lines)
 
     image = _blur_region(scene.background, kernels["background"], (0, shape[0]), (0, shape[1]), "reflect", workers,
                          np.float32, composite_rows)

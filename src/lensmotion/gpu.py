@@ -134,15 +134,16 @@ def richardson_lucy_on_device(image, psf, num_iter=30, *, device="cuda", dtype=n
     seen = sensitivity > 1e-6
     inverse_sensitivity = xp.where(seen, 1 / xp.where(seen, sensitivity, 1), 0).astype(dtype)
     estimate = xp.where(seen, data.mean(), 0).astype(dtype)
-    previous = estimate.copy() if accelerate else None
+    previous = xp.empty_like(estimate) if accelerate else None  # set from the estimate before it is read
     gradient = xp.zeros_like(estimate) if accelerate else None
     alpha = 0.0
     for iteration in range(int(num_iter)):
-        if accelerate:
-            moved = estimate + dtype.type(alpha) * (estimate - previous) if alpha > 0 else None
+        if accelerate and alpha > 0:
+            moved = xp.maximum(estimate + dtype.type(alpha) * (estimate - previous), 0).astype(dtype, copy=False)
             previous[...] = estimate
-            if moved is not None:
-                estimate = xp.maximum(moved, 0).astype(dtype, copy=False)
+            estimate = moved
+        elif accelerate:
+            previous[...] = estimate
         blurred = inverse(spectrum(estimate) * transfer)[observed]
         ratio = data / xp.maximum(blurred, dtype.type(_DIVISION_EPS))
         correction = adjoint(ratio) * inverse_sensitivity

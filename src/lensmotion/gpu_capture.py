@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-from lensmotion.capture import _filter_shifted, _source_index
+from lensmotion.capture import _filter_shifted, _source_index, _window_bounds
 from lensmotion.gpu import array_module
 from lensmotion.sensor import electrons_to_dn
 
@@ -40,11 +40,11 @@ def _blur(xp, frame, psf, mode, dtype):
     array, shape (rows, cols), ``dtype``, on the device
     """
     kernel = np.asarray(psf.kernel, dtype=np.float64)
-    origin = [int(np.rint(value)) for value in psf.origin_rc]
     rows, cols = frame.shape
     k_rows, k_cols = kernel.shape
-    row_index = _source_index(origin[0] - (k_rows - 1), rows + origin[0], rows, mode)
-    col_index = _source_index(origin[1] - (k_cols - 1), cols + origin[1], cols, mode)
+    window_rows, window_cols = _window_bounds(psf, (0, rows), (0, cols))
+    row_index = _source_index(*window_rows, rows, mode)
+    col_index = _source_index(*window_cols, cols, mode)
     window = frame[xp.asarray(np.maximum(row_index, 0))][:, xp.asarray(np.maximum(col_index, 0))]
     if np.any(row_index < 0) or np.any(col_index < 0):  # 'constant': positions outside the frame are zero
         window *= xp.asarray((row_index >= 0)[:, np.newaxis] & (col_index >= 0)[np.newaxis, :], dtype=dtype)

@@ -117,6 +117,17 @@ class LazyLibrary:
         self._library = lib
         return lib
 
+    def available(self):
+        """Whether the library loads; with ``LENSMOTION_REQUIRE_NATIVE=1`` a library that does not raises instead
+        (the CI's way of making sure no native path silently falls back)."""
+        try:
+            self.get()
+        except self._error:
+            if os.environ.get("LENSMOTION_REQUIRE_NATIVE") == "1":
+                raise
+            return False
+        return True
+
     def load_error(self):
         """Why the library cannot be used (a message), or None when it loads."""
         try:

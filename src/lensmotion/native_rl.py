@@ -9,7 +9,6 @@ turns the absence into an error (CI sets it, so a broken build cannot pass as a 
 from __future__ import annotations
 
 import ctypes
-import os
 
 import numpy as np
 
@@ -55,13 +54,7 @@ _load = _LIBRARY.get
 
 def available():
     """Whether the native library loads (raises instead when ``LENSMOTION_REQUIRE_NATIVE=1``)."""
-    try:
-        _load()
-    except NativeUnavailableError:
-        if os.environ.get("LENSMOTION_REQUIRE_NATIVE") == "1":
-            raise
-        return False
-    return True
+    return _LIBRARY.available()
 
 
 def _pointer(array, dtype=np.float32):

@@ -9,14 +9,13 @@ an error. The calls release the GIL (ctypes does), so threads over blocks of row
 from __future__ import annotations
 
 import ctypes
-import os
 
 import numpy as np
 
 from lensmotion import native_library
 
-__all__ = ["ABI_VERSION", "MAX_MEAN_E", "NativeSensorUnavailableError", "available", "load_error", "expose_rows",
-           "poisson", "standard_normal"]
+__all__ = ["ABI_VERSION", "MAX_MEAN_E", "NativeSensorUnavailableError", "as_plane", "available", "load_error",
+           "expose_rows", "poisson", "standard_normal"]
 
 #: The ABI this binding speaks (``LENSSENSOR_ABI_VERSION`` in native/include/lenssensor.h).
 ABI_VERSION = 1
@@ -52,13 +51,7 @@ _load = _LIBRARY.get
 
 def available():
     """Whether the native sensor kernel loads (raises instead when ``LENSMOTION_REQUIRE_NATIVE=1``)."""
-    try:
-        _load()
-    except NativeSensorUnavailableError:
-        if os.environ.get("LENSMOTION_REQUIRE_NATIVE") == "1":
-            raise
-        return False
-    return True
+    return _LIBRARY.available()
 
 
 def load_error():
@@ -73,16 +66,33 @@ def _seed_words(seed):
     return words
 
 
+def as_plane(array):
+    """``array`` (2D) as the kernel reads a plane: float32 or float64 rows of unit column stride and a non-negative
+    row stride of whole elements; copied (other dtypes to float64) only where it is not one already."""
+    if array.dtype not in _TYPES:
+        return np.ascontiguousarray(array, dtype=np.float64)
+    if _layout_problem(array) is not None:
+        return np.ascontiguousarray(array)
+    return array
+
+
+def _layout_problem(array):
+    if array.shape[1] > 1 and array.strides[1] != array.itemsize:
+        return "must have contiguous rows"
+    if array.shape[0] > 1 and (array.strides[0] < 0 or array.strides[0] % array.itemsize):
+        return "must have a non-negative row stride that is a whole number of elements"
+    return None
+
+
 def _plane(array, name):
     """Pointer, type code and row pitch (elements) of a 2D float32/float64 plane with unit column stride."""
     if array.ndim != 2:
         raise ValueError(f"{name} must be a 2D array, got shape {array.shape}")
     if array.dtype not in _TYPES:
         raise ValueError(f"{name} must be float32 or float64, got {array.dtype}")
-    if array.shape[1] > 1 and array.strides[1] != array.itemsize:
-        raise ValueError(f"{name} must have contiguous rows")
-    if array.shape[0] > 1 and (array.strides[0] < 0 or array.strides[0] % array.itemsize):
-        raise ValueError(f"{name} must have a non-negative row stride that is a whole number of elements")
+    problem = _layout_problem(array)
+    if problem is not None:
+        raise ValueError(f"{name} {problem}")
     pitch = array.strides[0] // array.itemsize if array.shape[0] > 1 else array.shape[1]
     return array.ctypes.data, _TYPES[array.dtype], pitch
 

@@ -1446,7 +1446,8 @@ def deconvolve(image, psf, method="rl", *, num_iter=30, boundary=None, accelerat
 
 def _deconvolve_on_device(image, psf, method, num_iter, device, *, boundary, accelerate, tol, flux_preserving,
                           progress, engine, psf_tolerance, stop):
-    """:func:`deconvolve` on a device: plain 'rl' of the 'valid' model (:func:`_richardson_lucy_on_device`)."""
+    """:func:`deconvolve` on a device: 'rl' of the 'valid' model, plain or accelerated
+    (:func:`_richardson_lucy_on_device`)."""
     if method != "rl":
         raise ValueError(f"device={device!r} runs method 'rl' only, got {method!r}")
     boundary = "valid" if boundary is None else boundary

@@ -431,7 +431,7 @@ def brick_wall(shape, *, seed=BRICK_WALL_SEED):
     -------
     ndarray, shape (rows, cols), float64
         Relative radiance (positive, mean about 1). Rendered and filtered in float32 (the values are float32
-        numbers, within 2e-7 relative of a float64 rendering).
+        numbers, within 4e-7 relative of a float64 rendering: measured 3.7e-7 at full size).
     """
     return _brick_wall32(_check_shape(shape), seed).astype(np.float64)
 

@@ -166,15 +166,6 @@ def noise_engine():
     return "native" if native_sensor.available() else "numpy"
 
 
-def _native_plane(block):
-    """A block of rows as the native kernel reads it: float32 or float64 with contiguous rows (copied otherwise)."""
-    if block.dtype not in (np.float32, np.float64):
-        return np.ascontiguousarray(block, dtype=np.float64)
-    if block.shape[1] > 1 and block.strides[1] != block.itemsize:
-        return np.ascontiguousarray(block)
-    return block
-
-
 def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=None, photons_per_unit=1.0):
     """Turn the mean photon count per pixel of one exposure into a noisy DN frame.
 
@@ -239,7 +230,7 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=Non
     def native_block(index):
         rows = slice(starts[index], starts[index] + _BLOCK_ROWS)
         seed = children[index].bit_generator.random_raw(4)
-        native_sensor.expose_rows(_native_plane(photons[rows]), _native_plane(prnu[rows]), out[rows], params, seed,
+        native_sensor.expose_rows(native_sensor.as_plane(photons[rows]), native_sensor.as_plane(prnu[rows]), out[rows], params, seed,
                                   photons_scale=photons_per_unit, dark_e=dark_e)
 
     def numpy_block(index):
