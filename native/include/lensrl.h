@@ -74,8 +74,9 @@ int32_t lensrl_finish_rows(int32_t mode, const float *blurred, int64_t blurred_p
  * Rows of a 1D blur by the taps h[i] = sum_k weights[k] * rates[k]^i, 0 <= i < length (0 < rates[k] < 1), centred as
  * scipy.signal.convolve(mode='same'): out[y][n] = sum_i h[i] in[y][n + centre - i] (adjoint 0) or
  * sum_i h[i] in[y][n - centre + i] (adjoint nonzero, the transpose), in taken as 0 outside [0, cols). Each term is a
- * first-order recursion with its exact truncation at length (a float32 state for a term that forgets within 32 taps,
- * float64 for a slower one), so a pixel costs O(n_terms) whatever the length. LENSRL_PORTABLE=1 in the environment
+ * first-order recursion with its exact truncation at length, in float32 (a term that forgets within 32 taps subtracts
+ * what leaves its window, a slower one is split at blocks of length columns), so a pixel costs O(n_terms) whatever
+ * the length. LENSRL_PORTABLE=1 in the environment
  * selects the plain C kernels over the AVX2+FMA ones. rows x cols float32 planes with the given pitches; in and out must not overlap. Returns LENSRL_OK or a
  * negative error.
  */

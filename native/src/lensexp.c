@@ -33,26 +33,27 @@
  * its tail by subtraction. A value leaving the window by subtraction leaves its rounding (about 2^-24 of the state)
  * behind for as long as the term remembers; for the slow terms beside a bright region that residue would be large
  * against a dark one (measured: 5 % of a value 60000 times darker than its neighbour with every term subtracting in
- * float32). A split term adds only non-negative parts for a non-negative input (below), so it keeps float32's
- * relative precision; the faster terms forget their residue within a few dozen taps.
+ * float32). A split term's state only adds non-negative parts for a non-negative input (below), so it keeps
+ * float32's relative precision; the faster terms forget their residue within a few dozen taps.
  */
 #define LENSEXP_FLOAT_MEMORY_TAPS 32.0
 
-/* A float32 term's tail is dropped when the mass it would remove, weight rate^L / (1 - rate), is under this fraction
- * of the filter's mass (a quarter of float32 resolution): its input is then the entering value alone. */
+/* A subtracting term's tail is dropped when the mass it would remove, weight rate^L / (1 - rate), is under this
+ * fraction of the filter's mass (a quarter of float32 resolution): its input is then the entering value alone. */
 #define LENSEXP_NEGLIGIBLE_MASS 1.4901161193847656e-08
 
 /*
  * The terms of one filter. A subtracting term: z_k[t] = rate_k z_k[t-1] + x[t] - tail_k x[t-L] and out[t] +=
- * weight_k z_k[t], with tail_k = rate_k^L: exact for the truncated exponential sum_{i<L} weight_k rate_k^i. The float32
- * terms: [0, tailed) with their tails, then [tailed, tailed + untailed) without.
+ * weight_k z_k[t], with tail_k = rate_k^L: exact for the truncated exponential sum_{i<L} weight_k rate_k^i. The
+ * subtracting terms: [0, tailed) with their tails, then [tailed, tailed + untailed) without.
  *
  * A split term [0, split): the recursion's columns are cut into blocks of L, and for t in the block that starts at s,
  * sum_{i<L} r^i x[t-i] = p[t] + r^(t-s+1) q[t-L+1], where p[t] = sum_{s<=j<=t} r^(t-j) x[j] restarts at 0 on each
  * block (a recursion with no tail) and q[m] = sum_{m<=j<s} r^(s-1-j) x[j] sums the previous block backwards from its
  * end. With the block positions i = m - (s - L) of m, q accumulates gather_k[i] = r_k^(L-1-i) and the output adds
  * carry[i] = sum_k spread_k[i] q_k[m] with spread_k[i] = weight_k r_k^i (i in [1, L); carry[L] = 0: a window inside
- * one block). Every part is a sum of non-negative values for a non-negative input: no cancellation.
+ * one block). For a non-negative input each term's p and q are sums of non-negative values: nothing cancels in a
+ * term's state (the weights, and so carry, may mix signs, as the fit's do).
  *
  * The per-lane constants are stored once per lane, so that the vector operations read them straight from memory;
  * gather and spread (length + 1 floats a split term) and carry (LANES (length + 1) floats) are the filter's.
@@ -65,7 +66,8 @@ typedef struct {
     float split_weight[LENSRL_EXP_MAX_TERMS][LANES];
     float *gather; /* gather[k (length + 1) + i] = r_k^(length - 1 - i) */
     float *spread; /* spread[k (length + 1) + i] = weight_k r_k^i */
-    float *carry;  /* carry[LANES i + j]: what the previous block adds at position i of the current one */
+    float *carry;  /* carry[LANES i + j]: what the previous block adds at position i of the current one (scratch
+                    * the recursion writes, through the pointer, while the constants above stay read-only) */
 } lensexp_terms;
 
 #if defined(__GNUC__) && !defined(__clang__)
@@ -113,16 +115,13 @@ LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_
     float p[LENSRL_EXP_MAX_TERMS][LANES] = {{0.0f}};
     const int32_t n_terms = tailed + untailed;
     const ptrdiff_t lag = step * (ptrdiff_t)length;
-    for (int32_t start = 0; start < count; start += length) {
+    for (int32_t start = 0; start < count; start = count - start < length ? count : start + length) {
         const int32_t stop = count - start < length ? count : start + length;
         if (split) {
             LENSEXP_UNROLL
             for (int32_t k = 0; k < split; k++)
                 for (int j = 0; j < LANES; j++) p[k][j] = 0.0f;
-            if (start == 0)
-                memset(terms->carry, 0, (size_t)(LANES * ((int64_t)length + 1)) * sizeof(float));
-            else
-                carry_plain(terms, split, x, step, length, start);
+            if (start > 0) carry_plain(terms, split, x, step, length, start); /* the first block carries nothing */
         }
         for (int32_t t = start; t < stop; t++) {
             const float *now = x + (ptrdiff_t)t * step;
@@ -131,7 +130,7 @@ LENSEXP_INLINE void recursion(const lensexp_terms *terms, int32_t tailed, int32_
             float even[LANES], odd[LANES], rest[LANES];
             for (int j = 0; j < LANES; j++) {
                 even[j] = odd[j] = 0.0f;
-                rest[j] = split ? carried[j] : 0.0f;
+                rest[j] = split && start > 0 ? carried[j] : 0.0f;
             }
             LENSEXP_UNROLL
             for (int32_t k = 0; k < n_terms; k++) {
@@ -186,15 +185,12 @@ LENSEXP_V3 LENSEXP_INLINE void recursion_v3(const lensexp_terms *terms, int32_t 
     LENSEXP_UNROLL
     for (int32_t k = 0; k < LENSRL_EXP_MAX_TERMS; k++) z[k] = p[k] = _mm256_setzero_ps();
     const ptrdiff_t lag = step * (ptrdiff_t)length;
-    for (int32_t start = 0; start < count; start += length) {
+    for (int32_t start = 0; start < count; start = count - start < length ? count : start + length) {
         const int32_t stop = count - start < length ? count : start + length;
         if (split) {
             LENSEXP_UNROLL
             for (int32_t k = 0; k < split; k++) p[k] = _mm256_setzero_ps();
-            if (start == 0)
-                memset(terms->carry, 0, (size_t)(LANES * ((int64_t)length + 1)) * sizeof(float));
-            else
-                carry_v3(terms, split, x, step, length, start);
+            if (start > 0) carry_v3(terms, split, x, step, length, start); /* the first block carries nothing */
         }
         for (int32_t t = start; t < stop; t++) {
             const float *now = x + (ptrdiff_t)t * step;
@@ -202,7 +198,7 @@ LENSEXP_V3 LENSEXP_INLINE void recursion_v3(const lensexp_terms *terms, int32_t 
             const __m256 leaving = tailed ? _mm256_loadu_ps(now - lag) : _mm256_setzero_ps();
             __m256 even = _mm256_setzero_ps(), odd = _mm256_setzero_ps();
             const float *carried = terms->carry + LANES * (int64_t)(t - start + 1);
-            __m256 rest = split ? _mm256_loadu_ps(carried) : _mm256_setzero_ps();
+            __m256 rest = split && start > 0 ? _mm256_loadu_ps(carried) : _mm256_setzero_ps();
             LENSEXP_UNROLL
             for (int32_t k = 0; k < n_terms; k++) {
                 __m256 input =
@@ -279,7 +275,8 @@ typedef void (*lensexp_kernel)(const lensexp_terms *, int32_t, int32_t, int32_t,
                                float *, int32_t);
 
 /* A filter with its per-call scratch, allocated once a call (not a row block): interleaved float buffers of `span`
- * columns for the recursion's input and output, and LANES rows of cols in row layout. */
+ * columns for the recursion's input and output, LANES rows of cols in row layout, and (with split terms) the
+ * terms' gather, spread and carry. */
 typedef struct {
     lensexp_terms terms;
     int32_t tailed;   /* subtracting terms [0, tailed) run with their tails */
@@ -315,18 +312,22 @@ static int32_t filter_init(lensexp_filter *filter, int32_t n_terms, const double
         centre < 0 || centre >= length || cols < 1)
         return LENSRL_BAD_ARGUMENT;
     double tails[LENSRL_EXP_MAX_TERMS], mass = 0.0;
+    int32_t slow = 0;
     for (int32_t k = 0; k < n_terms; k++) {
         double rate = rates[k];
         if (!(rate > 0.0 && rate < 1.0) || !(weights[k] - weights[k] == 0.0)) return LENSRL_BAD_ARGUMENT;
         tails[k] = 1.0;
         for (int32_t i = 0; i < length; i++) tails[k] *= rate;
         mass += fabs(weights[k]) * (1.0 - tails[k]) / (1.0 - rate);
+        slow += 1.0 / (1.0 - rate) > LENSEXP_FLOAT_MEMORY_TAPS;
     }
-    filter->terms.gather = calloc((size_t)n_terms * ((size_t)length + 1), sizeof(float));
-    filter->terms.spread = calloc((size_t)n_terms * ((size_t)length + 1), sizeof(float));
-    filter->terms.carry = calloc((size_t)LANES * ((size_t)length + 1), sizeof(float));
-    if (filter->terms.gather == NULL || filter->terms.spread == NULL || filter->terms.carry == NULL)
-        return LENSRL_NO_MEMORY;
+    if (slow > 0) { /* the split terms' tables and carry (carry[L] stays 0) */
+        filter->terms.gather = calloc((size_t)slow * ((size_t)length + 1), sizeof(float));
+        filter->terms.spread = calloc((size_t)slow * ((size_t)length + 1), sizeof(float));
+        filter->terms.carry = calloc((size_t)LANES * ((size_t)length + 1), sizeof(float));
+        if (filter->terms.gather == NULL || filter->terms.spread == NULL || filter->terms.carry == NULL)
+            return LENSRL_NO_MEMORY;
+    }
     /* the split terms, then the subtracting ones with tails, then those without */
     for (int pass = 0; pass < 3; pass++) {
         for (int32_t k = 0; k < n_terms; k++) {

@@ -139,6 +139,29 @@ static void ziggurat_init(struct ziggurat *z)
     (void)ziggurat_layers(high, z);
 }
 
+/* The layers depend on nothing: with GCC or Clang they are solved once, when the library loads (before any thread
+ * can call in), instead of once a call; elsewhere each call solves them into its own copy. */
+#if defined(__GNUC__)
+static struct ziggurat ziggurat_table;
+
+__attribute__((constructor)) static void ziggurat_table_init(void)
+{
+    ziggurat_init(&ziggurat_table);
+}
+
+static const struct ziggurat *ziggurat_layers_for(struct ziggurat *scratch)
+{
+    (void)scratch;
+    return &ziggurat_table;
+}
+#else
+static const struct ziggurat *ziggurat_layers_for(struct ziggurat *scratch)
+{
+    ziggurat_init(scratch);
+    return scratch;
+}
+#endif
+
 /* The layer test failed for the draw `bits` (x = its abscissa): finish it (wedge or tail test), drawing anew from
  * the start when that rejects. */
 static double normal_rest(struct rng *rng, const struct ziggurat *z, uint64_t bits)
@@ -243,6 +266,12 @@ static inline struct ptrs ptrs_constants(double mean)
     return p;
 }
 
+/* The candidate count floor((2 a / us + b) u + mean + 0.43) of the uniform u (us = 1/2 - |u|). */
+static inline double ptrs_candidate(const struct ptrs *p, double mean, double u, double us)
+{
+    return floor((2.0 * p->a / us + p->b) * u + mean + 0.43);
+}
+
 /* The acceptance test for a draw the accepting squeeze left open. With n = k + 1 and Stirling's series
  * log k! = (n - 1/2) log n - n + log(2 pi) / 2 + S(n), the test
  *     log(V alpha^-1 / (a / us^2 + b)) <= -mean + k log(mean) - log k!
@@ -280,7 +309,7 @@ static double poisson_ptrs(struct rng *rng, double mean, const struct ptrs *p)
         const double u = rng_centred(rng);
         const double v = rng_uniform(rng);
         const double us = 0.5 - fabs(u);
-        const double k = floor((2.0 * p->a / us + p->b) * u + mean + 0.43);
+        const double k = ptrs_candidate(p, mean, u, us);
         if ((us >= 0.07 && v <= p->v_r) || ptrs_accepts(mean, p, us, v, k)) {
             return k;
         }
@@ -298,11 +327,9 @@ static double poisson_ptrs(struct rng *rng, double mean, const struct ptrs *p)
             const double mean = means[i];                                                                             \
             const double u = u_draw[i];                                                                               \
             const double us = 0.5 - fabs(u);                                                                          \
-            const double b = 0.931 + 2.53 * sqrt(mean);                                                               \
-            const double a = -0.059 + 0.02483 * b;                                                                    \
-            const double v_r = 0.9277 - 3.6224 / (b - 2.0);                                                           \
-            counts[i] = floor((2.0 * a / us + b) * u + mean + 0.43);                                                  \
-            accept[i] = (us >= 0.07) & (v_draw[i] <= v_r) & (mean >= PTRS_MIN_MEAN);                                  \
+            const struct ptrs p = ptrs_constants(mean);                                                               \
+            counts[i] = ptrs_candidate(&p, mean, u, us);                                                              \
+            accept[i] = (us >= 0.07) & (v_draw[i] <= p.v_r) & (mean >= PTRS_MIN_MEAN);                                \
         }                                                                                                             \
     }
 
@@ -395,7 +422,8 @@ int32_t lenssensor_expose_rows(const void *photons, int32_t photons_type, int64_
                                int32_t max_dn, const uint64_t seed[4])
 {
     struct rng rng;
-    struct ziggurat zig;
+    struct ziggurat scratch;
+    const struct ziggurat *zig = NULL;
     double means[CHUNK], counts[CHUNK], normals[CHUNK];
     const ptrs_candidates_fn candidates = pick_ptrs_candidates();
     const double max_dn_value = (double)max_dn;
@@ -419,7 +447,7 @@ int32_t lenssensor_expose_rows(const void *photons, int32_t photons_type, int64_
     }
     rng_seed(&rng, seed);
     if (read_noise_e > 0.0) {
-        ziggurat_init(&zig);
+        zig = ziggurat_layers_for(&scratch);
     }
     scale = photons_scale * quantum_efficiency;
     for (r = 0; r < rows; ++r) {
@@ -439,7 +467,7 @@ int32_t lenssensor_expose_rows(const void *photons, int32_t photons_type, int64_
             }
             poisson_chunk(&rng, candidates, means, n, counts);
             if (read_noise_e > 0.0) {
-                normal_chunk(&rng, &zig, n, normals);
+                normal_chunk(&rng, zig, n, normals);
             }
             for (i = 0; i < n; ++i) {
                 double electrons = counts[i], level;
@@ -489,15 +517,16 @@ int32_t lenssensor_poisson(const double *means, int64_t n, int64_t *counts, cons
 int32_t lenssensor_standard_normal(int64_t n, double *out, const uint64_t seed[4])
 {
     struct rng rng;
-    struct ziggurat zig;
+    struct ziggurat scratch;
+    const struct ziggurat *zig;
     int64_t i;
     if (out == NULL || seed == NULL || n < 0) {
         return LENSSENSOR_BAD_ARGUMENT;
     }
     rng_seed(&rng, seed);
-    ziggurat_init(&zig);
+    zig = ziggurat_layers_for(&scratch);
     for (i = 0; i < n; i += CHUNK) {
-        normal_chunk(&rng, &zig, (int)(n - i < CHUNK ? n - i : CHUNK), out + i);
+        normal_chunk(&rng, zig, (int)(n - i < CHUNK ? n - i : CHUNK), out + i);
     }
     return LENSSENSOR_OK;
 }
