@@ -67,8 +67,19 @@ def _seed_words(seed):
 
 
 def as_plane(array):
-    """``array`` (2D) as the kernel reads a plane: float32 or float64 rows of unit column stride and a non-negative
-    row stride of whole elements; copied (other dtypes to float64) only where it is not one already."""
+    """``array`` as the kernel reads a plane, copied only where it is not one already.
+
+    Parameters
+    ----------
+    array : (M, N) ndarray
+        Real values.
+
+    Returns
+    -------
+    (M, N) ndarray
+        ``array`` itself when it is float32 or float64 with rows of unit column stride and a non-negative row
+        stride of whole elements; else a contiguous copy (float64 for other dtypes).
+    """
     if array.dtype not in _TYPES:
         return np.ascontiguousarray(array, dtype=np.float64)
     if _layout_problem(array) is not None:
