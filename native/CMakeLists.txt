@@ -1,4 +1,5 @@
-# lensrl: the native Richardson-Lucy kernels (src/lensmotion/native_rl.py binds them); lenssim: the lens model's tick.
+# lensrl: the native Richardson-Lucy kernels (src/lensmotion/native_rl.py binds them) and the FIR filters
+# (native_filter.py); lenssim: the lens model's tick.
 cmake_minimum_required(VERSION 3.20)
 project(lensrl C)
 
@@ -25,12 +26,15 @@ function(native_library target)
   endif()
 endfunction()
 
-add_library(lensrl SHARED src/lensrl.c src/lensexp.c)
+add_library(lensrl SHARED src/lensrl.c src/lensexp.c src/lensfilter.c)
 native_library(lensrl)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   # -fopenmp-simd: the `omp simd` reductions vectorise without an OpenMP runtime; no -ffast-math, so every other
   # loop keeps IEEE semantics.
   target_compile_options(lensrl PRIVATE -O3 -fopenmp-simd -fno-math-errno ${NATIVE_WARNINGS})
+  # The FIR filters give numpy's bits (src/lensmotion/native_filter.py): no multiply-add contraction in their
+  # portable kernel.
+  set_source_files_properties(src/lensfilter.c PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
 endif()
 
 # lenssim: the lens model's tick and the firmware-in-the-loop tick loop (src/lensmotion/native_lens.py binds it). No

@@ -1,4 +1,4 @@
-"""Block-wise capture and scene code (windows, line blurs, separable filters, mattes, resizing) against plain references."""
+"""Block-wise capture and scene code (windows, line blurs, mattes, resizing) against plain references."""
 
 import numpy as np
 import pytest
@@ -9,8 +9,6 @@ from lensmotion import designers
 from lensmotion.capture import (
     _BLOCK_LINES,
     LensPath,
-    _filter_columns,
-    _filter_rows,
     _Window,
     apply_psf,
     capture,
@@ -93,52 +91,6 @@ def test_window_in_constant_mode_may_lie_outside_and_is_zero(rng):
 def test_window_entirely_outside_the_frame_is_refused_when_mirroring(rng, rows, cols):
     with pytest.raises(ValueError, match="entirely outside"):
         _Window(rng.random((11, 13)), rows, cols, "reflect")
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Separable symmetric filters against scipy.ndimage.convolve1d(mode='reflect')
-
-
-def _symmetric(rng, size):
-    taps = rng.random(size) + 0.1
-    taps = taps + taps[::-1]
-    return taps / taps.sum()
-
-
-@pytest.mark.parametrize("dtype, rtol", [(np.float64, 1e-12), (np.float32, 1e-6)])
-@pytest.mark.parametrize("size", [1, 3, 5, 9, 21])
-@pytest.mark.parametrize("shape", [(37, 50), (37, 7), (6, 11), (37, 11), (70, 10)])
-def test_filters_are_convolve1d_reflect(rng, dtype, rtol, size, shape):
-    image = (rng.random(shape) + 0.5).astype(dtype)
-    taps = _symmetric(rng, size)
-    for function, axis in [(_filter_rows, 1), (_filter_columns, 0)]:
-        expected = scipy.ndimage.convolve1d(image.astype(np.float64), taps, axis=axis, mode="reflect")
-        results = [function(image, taps, workers=workers, block_rows=block_rows)
-                   for workers in (1, 2) for block_rows in (64, 16, 5, 1)]
-        for result in results:
-            assert result.dtype == dtype and result.shape == shape
-            np.testing.assert_allclose(result, expected, rtol=rtol, atol=0)
-        np.testing.assert_array_equal(results[0], results[4])  # workers 1 and 2, one block size
-        np.testing.assert_array_equal(results[2], results[6])
-
-
-def test_filters_write_into_the_given_output_and_leave_the_input(rng):
-    image = rng.random((40, 30))
-    copy = image.copy()
-    taps = _symmetric(rng, 7)
-    for function, axis in [(_filter_rows, 1), (_filter_columns, 0)]:
-        out = np.empty_like(image)
-        assert function(image, taps, out=out, block_rows=9, workers=2) is out
-        np.testing.assert_allclose(out, scipy.ndimage.convolve1d(image, taps, axis=axis, mode="reflect"),
-                                   rtol=1e-12)
-        np.testing.assert_array_equal(image, copy)
-
-
-@pytest.mark.parametrize("taps", [[0.5, 0.5], [0.2, 0.3, 0.5], [0.25, 0.25, 0.25, 0.25], np.ones((3, 1)) / 3])
-def test_filters_refuse_taps_that_are_not_odd_and_symmetric(taps):
-    for function in (_filter_rows, _filter_columns):
-        with pytest.raises(ValueError, match="odd, symmetric"):
-            function(np.ones((10, 10)), taps)
 
 
 # ---------------------------------------------------------------------------------------------------------------

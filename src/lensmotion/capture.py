@@ -27,11 +27,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.fft
-import scipy.ndimage
 import scipy.signal
 from scipy.special import ndtr
 
 from lensmotion import units
+from lensmotion.filters import filter_columns, filter_rows_block, source_index
 from lensmotion.psf import PathPSF, path_psf
 from lensmotion.seeding import recordable_seed, resolve_seed
 from lensmotion.sensor import SensorParams, electrons_to_dn, expose, noise_engine, prnu_pattern
@@ -230,19 +230,6 @@ def _window_bounds(psf, rows, cols):
             (cols[0] + origin_c - (kernel_cols - 1), cols[1] + origin_c))
 
 
-def _source_index(start, stop, size, mode):
-    """Indices into an axis of ``size`` samples for the window positions ``start..stop - 1``.
-
-    'reflect' mirrors with the edge sample repeated (``numpy.pad``'s 'symmetric', periodic beyond one reflection);
-    'constant' marks positions outside the axis with -1 (zero).
-    """
-    positions = np.arange(start, stop)
-    if mode == "constant":
-        return np.where((positions >= 0) & (positions < size), positions, -1)
-    folded = np.mod(positions, 2 * size)
-    return np.where(folded >= size, 2 * size - 1 - folded, folded)
-
-
 def _inner_run(index):
     """``(first, count)`` of the longest stretch where ``index`` counts up by one, or ``(0, 0)``."""
     steps = np.flatnonzero(np.diff(index) != 1) + 1
@@ -264,8 +251,8 @@ class _Window:
     def __init__(self, array, rows, cols, mode):
         self.array = array
         self.shape = (rows[1] - rows[0], cols[1] - cols[0])
-        self.row_index = _source_index(rows[0], rows[1], array.shape[0], mode)
-        self.col_index = _source_index(cols[0], cols[1], array.shape[1], mode)
+        self.row_index = source_index(rows[0], rows[1], array.shape[0], mode)
+        self.col_index = source_index(cols[0], cols[1], array.shape[1], mode)
         if mode != "constant" and (rows[1] <= 0 or rows[0] >= array.shape[0] or cols[1] <= 0
                                    or cols[0] >= array.shape[1]):
             raise ValueError("the kernel shifts the output window entirely outside the frame")
@@ -384,111 +371,6 @@ def apply_psf(image, psf, *, boundary="reflect", workers=None):
     dtype = np.float32 if image.dtype == np.float32 else np.float64
     workers = workers or cpu_count()
     return _blur_region(image, psf, (0, image.shape[0]), (0, image.shape[1]), boundary, workers, dtype)
-
-
-def _symmetric_taps(taps):
-    taps = np.asarray(taps, dtype=np.float64)
-    if taps.ndim != 1 or taps.size % 2 != 1 or not np.allclose(taps, taps[::-1], rtol=0, atol=1e-15):
-        raise ValueError(f"a symmetric filter needs an odd, symmetric set of taps, got {taps!r}")
-    return taps
-
-
-def _filter_rows_block(source, taps, out):
-    """``out = source`` filtered along axis 1 with symmetric ``taps`` (mirrored edges, scipy.ndimage 'reflect').
-
-    Sums of mirrored pairs of shifted slices from a padded copy of ``source`` (``out`` may be ``source``).
-    """
-    half = taps.size // 2
-    cols = source.shape[1]
-    if half == 0:
-        np.multiply(source, out.dtype.type(taps[0]), out=out)
-        return
-    if cols <= half:
-        scipy.ndimage.convolve1d(source, taps.astype(out.dtype), axis=1, mode="reflect", output=out)
-        return
-    padded = np.empty((source.shape[0], cols + 2 * half), dtype=out.dtype)
-    padded[:, half:half + cols] = source
-    padded[:, :half] = source[:, half - 1::-1]
-    padded[:, half + cols:] = source[:, :cols - half - 1:-1]
-    _filter_shifted(padded, taps, out, axis=1)
-
-
-def _filter_shifted(padded, taps, out, axis):
-    """``out[i] = sum_j taps[j] padded[i + j]`` along ``axis`` for symmetric taps, as slices (no data gathered)."""
-    half = taps.size // 2
-    length = out.shape[axis]
-
-    def part(offset):
-        return padded[:, offset:offset + length] if axis == 1 else padded[offset:offset + length]
-
-    dtype = out.dtype.type
-    np.multiply(part(half), dtype(taps[half]), out=out)
-    pair = np.empty_like(out)
-    for j in range(1, half + 1):
-        np.add(part(half - j), part(half + j), out=pair)
-        pair *= dtype(taps[half + j])
-        out += pair
-
-
-def _filter_columns_block(source, start, stop, taps, out):
-    """Rows ``start..stop - 1`` of ``source`` filtered along axis 0 with symmetric ``taps`` (mirrored edges)."""
-    half = taps.size // 2
-    rows = source.shape[0]
-    if start - half >= 0 and stop + half <= rows:
-        _filter_shifted(source[start - half:stop + half], taps, out, axis=0)
-        return
-    _filter_shifted(source[_source_index(start - half, stop + half, rows, "reflect")], taps, out, axis=0)
-
-
-def _filter_rows(image, taps, *, out=None, workers=1, block_rows=64):
-    """Filter along axis 1 with symmetric ``taps``, mirrored edges (scipy.ndimage's 'reflect' mode), on threads.
-
-    Parameters
-    ----------
-    image : ndarray, shape (rows, cols)
-        Float image (not modified).
-    taps : ndarray, shape (2 r + 1,)
-        Symmetric taps.
-    out : ndarray, shape (rows, cols), optional
-        Result (default a new array of ``image``'s dtype); must not overlap ``image``.
-    workers : int, optional
-        Threads over blocks of rows.
-    block_rows : int, optional
-        Rows per block (a block and its temporaries stay in cache).
-
-    Returns
-    -------
-    ndarray, shape (rows, cols)
-        ``scipy.ndimage.convolve1d(image, taps, axis=1, mode='reflect')`` up to rounding.
-    """
-    return _filter_blocks(image, taps, out, workers, block_rows,
-                          lambda taps, start, stop, out: _filter_rows_block(image[start:stop], taps, out))
-
-
-def _filter_columns(image, taps, *, out=None, workers=1, block_rows=64):
-    """Filter along axis 0 with symmetric ``taps``, mirrored edges (scipy.ndimage's 'reflect' mode), on threads.
-
-    Parameters and result as for :func:`_filter_rows` (``scipy.ndimage.convolve1d(..., axis=0)`` up to rounding);
-    blocks of output rows read their neighbours' rows, so ``out`` must not overlap ``image``.
-    """
-    return _filter_blocks(image, taps, out, workers, block_rows,
-                          lambda taps, start, stop, out: _filter_columns_block(image, start, stop, taps, out))
-
-
-def _filter_blocks(image, taps, out, workers, block_rows, filter_block):
-    """The driver of :func:`_filter_rows` and :func:`_filter_columns`: ``filter_block(taps, start, stop,
-    out[start:stop])`` for blocks of ``block_rows`` output rows, on threads; returns ``out`` (new if None)."""
-    taps = _symmetric_taps(taps)
-    out = np.empty_like(image) if out is None else out
-    starts = range(0, image.shape[0], block_rows)
-
-    def block(index):
-        start = starts[index]
-        stop = min(image.shape[0], start + block_rows)
-        filter_block(taps, start, stop, out[start:stop])
-
-    run_blocks(block, len(starts), workers)
-    return out
 
 
 def optics_kernel(sigma_px=0.5, fill_factor=1.0):
@@ -782,14 +664,14 @@ def _render(scene, kernels, taps, workers, bar):
                 target += np.maximum(colour[top - rows[0]:bottom - rows[0]], 0)
         np.maximum(lines, 0, out=lines)
         if taps.size > 1:
-            _filter_rows_block(lines, taps, lines)
+            filter_rows_block(lines, taps, lines)
 
     image = _blur_region(scene.background, kernels["background"], (0, shape[0]), (0, shape[1]), "reflect", workers,
                          np.float32, composite_rows)
     if bar:
         bar.update()
     if taps.size > 1:
-        image = _filter_columns(image, taps, workers=workers)
+        image = filter_columns(image, taps, workers=workers)
     if bar:
         bar.update()
     return image

@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 
-from lensmotion.capture import _filter_shifted, _source_index, _window_bounds
+from lensmotion.capture import _window_bounds
+from lensmotion.filters import filter_shifted, source_index
 from lensmotion.gpu import array_module
 from lensmotion.sensor import electrons_to_dn
 
@@ -43,8 +44,8 @@ def _blur(xp, frame, psf, mode, dtype):
     rows, cols = frame.shape
     k_rows, k_cols = kernel.shape
     window_rows, window_cols = _window_bounds(psf, (0, rows), (0, cols))
-    row_index = _source_index(*window_rows, rows, mode)
-    col_index = _source_index(*window_cols, cols, mode)
+    row_index = source_index(*window_rows, rows, mode)
+    col_index = source_index(*window_cols, cols, mode)
     window = frame[xp.asarray(np.maximum(row_index, 0))][:, xp.asarray(np.maximum(col_index, 0))]
     if np.any(row_index < 0) or np.any(col_index < 0):  # 'constant': positions outside the frame are zero
         window *= xp.asarray((row_index >= 0)[:, np.newaxis] & (col_index >= 0)[np.newaxis, :], dtype=dtype)
@@ -57,12 +58,12 @@ def _blur(xp, frame, psf, mode, dtype):
 
 def _filter_axis(xp, image, taps, axis):
     """``image`` filtered along ``axis`` with symmetric odd ``taps`` (mirrored edges, scipy.ndimage 'reflect'): the
-    CPU capture's sums of shifted slices (:func:`lensmotion.capture._filter_shifted`, whose numpy calls dispatch to
+    CPU capture's sums of shifted slices (:func:`lensmotion.filters.filter_shifted`, whose numpy calls dispatch to
     CuPy for device arrays) over the image extended by mirrored indices."""
     half = taps.size // 2
-    index = _source_index(-half, image.shape[axis] + half, image.shape[axis], "reflect")
+    index = source_index(-half, image.shape[axis] + half, image.shape[axis], "reflect")
     out = xp.empty_like(image)
-    _filter_shifted(xp.take(image, xp.asarray(index), axis=axis), taps, out, axis)
+    filter_shifted(xp.take(image, xp.asarray(index), axis=axis), taps, out, axis)
     return out
 
 

@@ -449,7 +449,7 @@ def _brick_wall32(shape, seed):
     anti-aliasing Gaussian as two 1D passes of shifted float32 slices (scipy.ndimage's 'reflect' edges)."""
     from skimage import data
 
-    from lensmotion.capture import _filter_columns, _filter_rows
+    from lensmotion.filters import filter_columns, filter_rows
 
     rows, cols = shape
     rng = np.random.default_rng(seed)
@@ -490,8 +490,8 @@ def _brick_wall32(shape, seed):
 
     run_blocks(render, len(courses), cpu_count())
     taps = _gaussian_taps(WALL_ANTIALIAS_SIGMA_PX)
-    across = _filter_rows(wall, taps, workers=cpu_count())
-    return _filter_columns(across, taps, out=wall, workers=cpu_count())
+    across = filter_rows(wall, taps, workers=cpu_count())
+    return filter_columns(across, taps, out=wall, workers=cpu_count())
 
 
 def head_scene(shape=DEFAULT_SHAPE, *, velocity_px_per_s=None, velocity_m_per_s=None, optics=None,
