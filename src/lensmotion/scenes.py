@@ -88,6 +88,35 @@ def _value_range(array):
     return float(ranges[:, 0].min()), float(ranges[:, 1].max())
 
 
+#: Rows a matte's summary reads at a time within a block: the four reductions of a chunk read it from cache.
+_SUMMARY_CHUNK_ROWS = 64
+
+
+def _matte_summary(alpha):
+    """``(min, max, bounding box)`` of a matte in one sweep (the box as :attr:`Layer.bounding_box`, None if empty)."""
+    cols = alpha.shape[1]
+
+    def summarise(block):
+        low, high = np.inf, -np.inf
+        rows_hit = np.zeros(block.shape[0], dtype=bool)
+        cols_hit = np.zeros(cols, dtype=bool)
+        for start in range(0, block.shape[0], _SUMMARY_CHUNK_ROWS):
+            chunk = block[start:start + _SUMMARY_CHUNK_ROWS]
+            low, high = np.minimum(low, chunk.min()), np.maximum(high, chunk.max())  # NaN propagates
+            np.any(chunk, axis=1, out=rows_hit[start:start + _SUMMARY_CHUNK_ROWS])
+            cols_hit |= np.any(chunk, axis=0)
+        return [(low, high, rows_hit, cols_hit)]
+
+    parts = _row_blocks(lambda block: np.array(summarise(block), dtype=object), alpha)
+    low = np.min([part[0] for part in parts])
+    high = np.max([part[1] for part in parts])
+    rows = np.flatnonzero(np.concatenate([part[2] for part in parts]))
+    if rows.size == 0:
+        return float(low), float(high), None
+    cols_found = np.flatnonzero(np.logical_or.reduce([part[3] for part in parts]))
+    return float(low), float(high), (int(rows[0]), int(rows[-1]) + 1, int(cols_found[0]), int(cols_found[-1]) + 1)
+
+
 @dataclass(frozen=True)
 class Layer:
     """A moving scene layer: radiance, alpha matte and constant image velocity.
@@ -108,6 +137,7 @@ class Layer:
     alpha: np.ndarray
     velocity_px_per_s: tuple = (0.0, 0.0)
     name: str = "layer"
+    _bounding_box: tuple = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         image = np.asarray(self.image, dtype=np.float64)
@@ -119,11 +149,12 @@ class Layer:
         low, high = _value_range(image)
         if not (low >= 0 and math.isfinite(high)):
             raise ValueError(f"layer {self.name!r}: image must be finite and non-negative")
-        low, high = _value_range(alpha)
+        low, high, box = _matte_summary(alpha)
         if not (low >= 0 and high <= 1):
             raise ValueError(f"layer {self.name!r}: alpha must lie in [0, 1]")
         object.__setattr__(self, "image", image)
         object.__setattr__(self, "alpha", alpha)
+        object.__setattr__(self, "_bounding_box", box)
         object.__setattr__(self, "velocity_px_per_s", _as_velocity(self.velocity_px_per_s))
 
     @classmethod
@@ -146,13 +177,9 @@ class Layer:
 
     @property
     def bounding_box(self):
-        """``(row_start, row_stop, col_start, col_stop)`` of the non-zero matte, or None when it is empty."""
-        rows = np.flatnonzero(_row_blocks(lambda block: block.any(axis=1), self.alpha))
-        if rows.size == 0:
-            return None
-        covered = self.alpha[rows[0]:rows[-1] + 1]
-        cols = np.flatnonzero(np.logical_or.reduce(_row_blocks(lambda block: block.any(axis=0)[np.newaxis], covered)))
-        return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        """``(row_start, row_stop, col_start, col_stop)`` of the non-zero matte, or None when it is empty (found
+        at construction, in the pass that checks the matte's range: a layer's arrays are not to change after it)."""
+        return self._bounding_box
 
     def describe(self):
         """JSON-ready description (no arrays)."""
