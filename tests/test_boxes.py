@@ -274,11 +274,18 @@ def test_the_separable_sensitivity_is_the_native_blur_of_the_data_indicator(boun
     norm = blurred.reshape(problem.grid_shape)[support]
     np.divide(1, norm, out=expected[support], where=norm > 1e-6)
     assert problem.inverse_norm.shape == expected.shape and problem.inverse_norm.dtype == np.float32
-    np.testing.assert_allclose(problem.inverse_norm, expected, rtol=2e-6, atol=0)
-    assert problem.uniform_norm_rows == _uniform_rows(problem.inverse_norm)
-    if not problem.one_d:
-        r0, r1 = problem.uniform_norm_rows
-        assert r1 - r0 >= image.shape[0] - 2 * kernel.shape[0]
+    assert problem.uniform_norm_rows == _uniform_rows(expected)
+    if problem.one_d:
+        np.testing.assert_allclose(problem.inverse_norm, expected, rtol=2e-6, atol=0)
+        return
+    # a 2D problem stores the rows outside its uniform run and the run's first row, which stands for the run
+    r0, r1 = problem.uniform_norm_rows
+    assert r1 - r0 >= image.shape[0] - 2 * kernel.shape[0]
+    stored = np.r_[0:r0 + 1, r1:expected.shape[0]]
+    np.testing.assert_allclose(problem.inverse_norm[stored], expected[stored], rtol=2e-6, atol=0)
+    np.testing.assert_allclose(np.broadcast_to(problem.inverse_norm[r0], expected[r0:r1].shape), expected[r0:r1],
+                               rtol=2e-6, atol=0)
+    np.testing.assert_array_equal(problem.inverse_norm[r0 + 1:r1], 0)
 
 
 @needs_native

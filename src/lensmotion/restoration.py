@@ -400,12 +400,16 @@ class _Problem:
         The data indicator is separable, ``1_D = a b^T``, so each rectangle's blur of it is the outer product of
         the row counts and the column counts its window sees (prefix sums of ``a`` and ``b``): ``H^T 1_D = sum_r
         w_r u_r v_r^T``. Rows with the same counts (every interior row) are one row of the plane, computed once in
-        float64 with its inverse and copied: the set-up costs about the copy instead of a blur of the whole grid,
-        and the rows that share a value are known exactly (:func:`_uniform_rows` without comparing the plane).
+        float64 with its inverse, and the rows that share a value are known exactly (:func:`_uniform_rows` without
+        comparing the plane). Of a 2D problem's run of uniform rows only the first is stored: the update passes
+        read that row for the whole run (:func:`_box_iteration`), and the others stay zero, never written, so the
+        set-up writes the edge rows only instead of a grid-sized copy.
 
         Returns
         -------
         inverse : ndarray, shape ``grid_shape``, float_type
+            ``1 / H^T 1`` where stored (every row of a 1D problem; the rows outside the uniform run and its first
+            row for a 2D one).
         uniform_rows : (int, int) or None
             As :func:`_uniform_rows`.
         """
@@ -426,15 +430,25 @@ class _Problem:
         # rows outside the support see nothing (their inverse is 0 like the columns' outside it)
         row_counts[:inside[0].start] = 0
         row_counts[inside[0].stop:] = 0
-        distinct, index = np.unique(row_counts, axis=0, return_inverse=True)
+        # Rows as byte strings: np.unique sorts those far faster than rows of floats (the order does not matter).
+        row_counts = np.ascontiguousarray(row_counts)
+        keys = row_counts.view(np.dtype((np.void, row_counts.itemsize * row_counts.shape[1]))).reshape(-1)
+        _, first, index = np.unique(keys, return_index=True, return_inverse=True)
+        distinct = row_counts[first]
         index = index.reshape(-1)
         rows = (distinct * self.box_weights.astype(np.float64)) @ column_counts.T
         inverse_rows = np.zeros(rows.shape, dtype=self.float_type)
         columns = inside[1]
         np.divide(1, rows[:, columns], out=inverse_rows[:, columns], where=rows[:, columns] > 1e-6)
-        inverse = inverse_rows[index]
-        uniform = _uniform_runs(index) if not self.one_d else None
-        return inverse.reshape(self.grid_shape), uniform
+        if self.one_d:
+            return inverse_rows[index].reshape(self.grid_shape), None
+        uniform = _uniform_runs(index)
+        if uniform is None:
+            return inverse_rows[index], None
+        inverse = np.zeros(self.grid_shape, dtype=self.float_type)
+        for start, stop in ((0, uniform[0] + 1), (uniform[1], self.grid_shape[0])):
+            inverse[start:stop] = inverse_rows[index[start:stop]]
+        return inverse, uniform
 
     def native_region(self, rows):
         """The data region ``(row0, row1, col0, col1)`` of a plane as the native kernel sees it.
