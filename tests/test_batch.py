@@ -150,6 +150,26 @@ def test_worker_count_follows_cores_memory_and_items():
     assert batch.worker_count(100, shape, 5) == (5, "5 asked for")
 
 
+def test_worker_count_keeps_a_batch_of_little_work_in_this_process():
+    small = (406, 609)
+    workers, why = batch.worker_count(8, small, memory_bytes=64 << 30, cpus=2)
+    assert workers == 1 and "2.0 Mpixel in all, less work than starting worker processes" in why
+    assert batch.worker_count(8, small, 2, memory_bytes=64 << 30, cpus=2) == (2, "2 asked for")
+    # just enough pixels for the pool
+    rows = batch.IN_PROCESS_PIXELS // (8 * 1000) + 1
+    assert batch.worker_count(8, (rows, 1000), memory_bytes=64 << 30, cpus=2) == (2, "2 cores")
+
+
+def test_a_small_batch_says_it_runs_in_this_process(tmp_path, capsys):
+    make_captures(tmp_path / "in", 3)
+    assert main(["deblur", str(tmp_path / "in"), "--out-dir", str(tmp_path / "out"), "--psf-length", "9",
+                 "--iterations", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "3 to do on 1 worker process (3 items of at most 48x96: 0.0 Mpixel in all, less work than starting " \
+           "worker processes)" in err
+    assert len(list((tmp_path / "out").glob("*.tif"))) == 3
+
+
 def test_outputs_keep_their_names_and_png_becomes_tif_for_floats(tmp_path):
     items = batch.plan([tmp_path / "a.png", tmp_path / "b.tif"], tmp_path / "out", "float32")
     assert [item.output.name for item in items] == ["a.tif", "b.tif"]

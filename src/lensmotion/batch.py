@@ -31,6 +31,11 @@ MANIFEST_NAME = "manifest.json"
 RL_BUFFERS_PER_ITEM = 6
 #: Memory kept free for the rest of the machine when choosing the worker count.
 RESERVED_BYTES = 1 << 30
+#: A batch of fewer pixels than this in all (items times the largest input's pixels, about one sensor frame) runs
+#: in this process when the worker count is chosen: a worker process is a fresh interpreter importing numpy, SciPy
+#: and lensmotion (1.5-3.7 s on the 2-core development machine), more than such a batch's whole work
+#: (docs/batches.md).
+IN_PROCESS_PIXELS = 16_000_000
 
 
 @dataclass(frozen=True)
@@ -178,7 +183,8 @@ def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpu
     largest_shape : (int, int)
         Shape of the largest input.
     requested : int, optional
-        ``--workers``; None chooses: all cores, as many as the memory holds, no more than the items.
+        ``--workers``; None chooses: all cores, as many as the memory holds, no more than the items, and one
+        (this process) for a batch of under :data:`IN_PROCESS_PIXELS` in all.
     memory_bytes, cpus : int, optional
         Available memory and cores (default: read from the machine).
     buffers_per_item : int, optional
@@ -203,6 +209,11 @@ def worker_count(items, largest_shape, requested=None, *, memory_bytes=None, cpu
                       f"({largest_shape[0]}x{largest_shape[1]}, {buffers_per_item} float32 buffers each)")
     if items <= count and items < cpus:
         count, reason = max(1, items), f"{items} item{'s' if items != 1 else ''}"
+    total_pixels = max(1, items) * largest_shape[0] * largest_shape[1]
+    if count > 1 and total_pixels < IN_PROCESS_PIXELS:
+        count = 1
+        reason = (f"{items} items of at most {largest_shape[0]}x{largest_shape[1]}: {total_pixels / 1e6:.1f} Mpixel "
+                  f"in all, less work than starting worker processes")
     return max(1, count), reason
 
 
