@@ -145,3 +145,15 @@ def test_ellipse_matte_on_its_bounding_box_equals_the_full_grid_formula(centre_r
     radius = np.hypot((rows - centre_rc[0]) / semi_axes_rc[0], (cols - centre_rc[1]) / semi_axes_rc[1])
     expected = np.clip(0.5 + (1.0 - radius) * min(semi_axes_rc) / 3.0, 0.0, 1.0)
     np.testing.assert_array_equal(_ellipse_matte(shape, centre_rc, semi_axes_rc), expected)
+
+
+def test_the_brick_texture_is_made_once_and_cannot_be_changed():
+    from lensmotion import scenes
+
+    texture = scenes._brick_texture(40)
+    assert scenes._brick_texture(40) is texture and not texture.flags.writeable
+    np.testing.assert_array_equal(texture, scenes._brick_texture.__wrapped__(40))
+    assert texture.dtype == np.float32 and texture.shape == (round(512 * 40 / 120),) * 2
+    np.testing.assert_allclose(texture.mean(dtype=np.float64), 1.0, rtol=1e-6)
+    with pytest.raises(ValueError, match="read-only"):
+        texture[0, 0] = 0

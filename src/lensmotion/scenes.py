@@ -18,6 +18,7 @@ Built-ins (each takes a ``shape`` so tests can use small frames and the demo the
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -471,11 +472,25 @@ def _gaussian_taps(sigma_px):
     return taps / taps.sum()
 
 
-def _brick_wall32(shape, seed):
-    """:func:`brick_wall` as float32: rendered brick by brick (slices of the grain, no gathers) on threads, then the
-    anti-aliasing Gaussian as two 1D passes of shifted float32 slices (scipy.ndimage's 'reflect' edges)."""
+@functools.lru_cache(maxsize=4)
+def _brick_texture(brick_length_px):
+    """The brick faces' texture for bricks of ``brick_length_px``, albedo aside: ``skimage.data.gravel`` linearised
+    and resized so that a brick spans 120 of its pixels, mean 1, contrast 0.6, float32 (a brick face is a crop of it
+    times the albedo). Made once a process per brick length, like the sensor's PRNU pattern (read-only)."""
     from skimage import data
 
+    grain = _srgb_to_linear(_grey(data.gravel()))
+    grain_size_px = max(brick_length_px, round(grain.shape[0] * brick_length_px / 120))
+    grain = _resize(grain, (grain_size_px, grain_size_px))
+    grain /= grain.mean()
+    texture = (1.0 + 0.6 * (grain - 1.0)).astype(np.float32)
+    texture.flags.writeable = False
+    return texture
+
+
+def _brick_wall32(shape, seed):
+    """:func:`brick_wall` as float32: rendered brick by brick (slices of the texture, no gathers) on threads, then
+    the anti-aliasing Gaussian as two 1D float32 passes (:mod:`lensmotion.filters`, scipy.ndimage's 'reflect')."""
     from lensmotion.filters import filter_columns, filter_rows
 
     rows, cols = shape
@@ -483,12 +498,8 @@ def _brick_wall32(shape, seed):
     brick_length_px = int(np.clip(round(cols / BRICKS_PER_WIDTH), 6, 1024))
     course_height_px = max(3, round(brick_length_px / 3))
     mortar_px = max(1, round(course_height_px * 2 / 15))
-    grain = _srgb_to_linear(_grey(data.gravel()))
-    grain_size_px = max(brick_length_px, round(grain.shape[0] * brick_length_px / 120))
-    grain = _resize(grain, (grain_size_px, grain_size_px))
-    grain /= grain.mean()
-    # The faces' texture, albedo aside, in float32 like the wall (a brick face is its crop times the albedo).
-    texture = (1.0 + 0.6 * (grain - 1.0)).astype(np.float32)
+    texture = _brick_texture(brick_length_px)
+    grain_size_px = texture.shape[0]
     # Every course's random numbers first, in the order of a course-by-course loop: the wall does not depend on
     # how the courses are then shared out.
     courses = []
