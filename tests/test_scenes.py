@@ -157,3 +157,18 @@ def test_the_brick_texture_is_made_once_and_cannot_be_changed():
     np.testing.assert_allclose(texture.mean(dtype=np.float64), 1.0, rtol=1e-6)
     with pytest.raises(ValueError, match="read-only"):
         texture[0, 0] = 0
+
+
+@pytest.mark.parametrize("shape", [(700, 300), (256, 256), (3, 5)])
+def test_a_layers_bounding_box_is_that_of_its_nonzero_matte(rng, shape):
+    alpha = np.zeros(shape)
+    r0, c0 = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+    r1, c1 = rng.integers(r0 + 1, shape[0] + 1), rng.integers(c0 + 1, shape[1] + 1)
+    alpha[r0:r1, c0:c1] = rng.random((r1 - r0, c1 - c0)) * 0.9 + 0.1
+    rows, cols = np.nonzero(alpha)
+    layer = Layer(np.ones(shape), alpha, (1.0, 0.0))
+    assert layer.bounding_box == (rows.min(), rows.max() + 1, cols.min(), cols.max() + 1)
+    assert Layer(np.ones(shape), np.zeros(shape)).bounding_box is None
+    alpha[r0, c0] = np.nan
+    with pytest.raises(ValueError, match=r"alpha must lie in \[0, 1\]"):
+        Layer(np.ones(shape), alpha)

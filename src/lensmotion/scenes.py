@@ -106,9 +106,11 @@ def _matte_summary(alpha):
             low, high = np.minimum(low, chunk.min()), np.maximum(high, chunk.max())  # NaN propagates
             np.any(chunk, axis=1, out=rows_hit[start:start + _SUMMARY_CHUNK_ROWS])
             cols_hit |= np.any(chunk, axis=0)
-        return [(low, high, rows_hit, cols_hit)]
+        return low, high, rows_hit, cols_hit
 
-    parts = _row_blocks(lambda block: np.array(summarise(block), dtype=object), alpha)
+    starts = range(0, alpha.shape[0], _BLOCK_ROWS)
+    parts = run_blocks(lambda index: summarise(alpha[starts[index]:starts[index] + _BLOCK_ROWS]), len(starts),
+                       cpu_count())
     low = np.min([part[0] for part in parts])
     high = np.max([part[1] for part in parts])
     rows = np.flatnonzero(np.concatenate([part[2] for part in parts]))
