@@ -66,11 +66,7 @@ def plane_problem(array):
         return "must be a 2D array"
     if array.dtype != np.float32:
         return f"must be float32, got {array.dtype}"
-    if array.shape[1] > 1 and array.strides[1] != array.itemsize:
-        return "must have contiguous rows"
-    if array.shape[0] > 1 and (array.strides[0] < 0 or array.strides[0] % array.itemsize):
-        return "must have a non-negative row stride that is a whole number of elements"
-    return None
+    return native_library.row_layout_problem(array)
 
 
 def _plane(array, name, writeable=False):

@@ -8,7 +8,27 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["LazyLibrary", "library_file_names", "locate"]
+__all__ = ["LazyLibrary", "library_file_names", "locate", "row_layout_problem"]
+
+
+def row_layout_problem(array):
+    """Why a 2D array's layout is not a plane the native kernels read by row pitch (a message), or None.
+
+    Parameters
+    ----------
+    array : ndarray, shape (M, N)
+        Candidate plane.
+
+    Returns
+    -------
+    str or None
+        None when its rows have unit column stride and its row stride is a non-negative whole number of elements.
+    """
+    if array.shape[1] > 1 and array.strides[1] != array.itemsize:
+        return "must have contiguous rows"
+    if array.shape[0] > 1 and (array.strides[0] < 0 or array.strides[0] % array.itemsize):
+        return "must have a non-negative row stride that is a whole number of elements"
+    return None
 
 
 def library_file_names(stem):

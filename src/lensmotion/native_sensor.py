@@ -82,17 +82,9 @@ def as_plane(array):
     """
     if array.dtype not in _TYPES:
         return np.ascontiguousarray(array, dtype=np.float64)
-    if _layout_problem(array) is not None:
+    if native_library.row_layout_problem(array) is not None:
         return np.ascontiguousarray(array)
     return array
-
-
-def _layout_problem(array):
-    if array.shape[1] > 1 and array.strides[1] != array.itemsize:
-        return "must have contiguous rows"
-    if array.shape[0] > 1 and (array.strides[0] < 0 or array.strides[0] % array.itemsize):
-        return "must have a non-negative row stride that is a whole number of elements"
-    return None
 
 
 def _plane(array, name):
@@ -101,7 +93,7 @@ def _plane(array, name):
         raise ValueError(f"{name} must be a 2D array, got shape {array.shape}")
     if array.dtype not in _TYPES:
         raise ValueError(f"{name} must be float32 or float64, got {array.dtype}")
-    problem = _layout_problem(array)
+    problem = native_library.row_layout_problem(array)
     if problem is not None:
         raise ValueError(f"{name} {problem}")
     pitch = array.strides[0] // array.itemsize if array.shape[0] > 1 else array.shape[1]
