@@ -116,8 +116,19 @@ def test_the_native_kernels_refuse_what_they_cannot_read(rng):
 
 
 def test_the_numpy_engine_runs_where_the_native_one_is_missing(rng, monkeypatch):
-    monkeypatch.setattr(native_filter, "available", lambda: False)
     image = rng.random((20, 30)).astype(np.float32)
     taps = _symmetric(rng, 5)
-    np.testing.assert_array_equal(filter_rows(image, taps), filter_rows(image, taps, engine="numpy"))
+    expected = {function: function(image, taps, engine="numpy") for function, _ in FUNCTIONS}
+
+    def refuse(*args):
+        raise AssertionError("the native kernel was called although the library is missing")
+
+    monkeypatch.setattr(native_filter, "available", lambda: False)
+    monkeypatch.setattr(native_filter, "filter_rows", refuse)
+    monkeypatch.setattr(native_filter, "filter_columns", refuse)
     assert filters._native_applies("auto", image) is False
+    for function, _ in FUNCTIONS:
+        np.testing.assert_array_equal(function(image, taps), expected[function])
+    out = np.empty_like(image)
+    filter_rows_block(image, taps, out)
+    np.testing.assert_array_equal(out, expected[filter_rows])

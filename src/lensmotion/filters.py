@@ -129,9 +129,13 @@ def filter_rows_block(source, taps, out, *, engine="auto"):
         'auto' (default) takes the C kernel for float32 planes where it loads.
     """
     taps = symmetric_taps(taps)
+    _filter_rows_block(source, taps, out, _native_applies(engine, source, out))
+
+
+def _filter_rows_block(source, taps, out, native):
+    """:func:`filter_rows_block` for checked ``taps``, the engine decided (``native``: the C kernel)."""
     half = taps.size // 2
     cols = source.shape[1]
-    native = _native_applies(engine, source, out)
     if half == 0:
         np.multiply(source, out.dtype.type(taps[0]), out=out)
         return
@@ -184,8 +188,8 @@ def filter_rows(image, taps, *, out=None, workers=1, block_rows=64, engine="auto
         ``scipy.ndimage.convolve1d(image, taps, axis=1, mode='reflect')`` up to rounding.
     """
     return _filter_blocks(image, taps, out, workers, block_rows, engine,
-                          lambda taps, start, stop, out, native: filter_rows_block(
-                              image[start:stop], taps, out, engine="native" if native else "numpy"))
+                          lambda taps, start, stop, out, native: _filter_rows_block(image[start:stop], taps, out,
+                                                                                    native))
 
 
 def filter_columns(image, taps, *, out=None, workers=1, block_rows=64, engine="auto"):

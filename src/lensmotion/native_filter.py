@@ -75,8 +75,7 @@ def _plane(array, name, writeable=False):
         raise ValueError(f"{name} {problem}")
     if writeable and not array.flags.writeable:
         raise ValueError(f"{name} must be writeable")
-    pitch = array.strides[0] // array.itemsize if array.shape[0] > 1 else array.shape[1]
-    return array.ctypes.data, pitch
+    return array.ctypes.data, native_library.row_pitch(array)
 
 
 def _half_taps(taps):

@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["LazyLibrary", "library_file_names", "locate", "row_layout_problem"]
+__all__ = ["LazyLibrary", "library_file_names", "locate", "row_layout_problem", "row_pitch"]
 
 
 def row_layout_problem(array):
@@ -29,6 +29,24 @@ def row_layout_problem(array):
     if array.shape[0] > 1 and (array.strides[0] < 0 or array.strides[0] % array.itemsize):
         return "must have a non-negative row stride that is a whole number of elements"
     return None
+
+
+def row_pitch(array):
+    """The row pitch (elements) a native kernel is given for a plane: its row stride, or its row length when it
+    has one row (or one dimension), whose stride says nothing.
+
+    Parameters
+    ----------
+    array : ndarray, shape (M, N) or (N,)
+        A plane that passes :func:`row_layout_problem`.
+
+    Returns
+    -------
+    int
+    """
+    if array.ndim == 1 or array.shape[0] <= 1:
+        return array.shape[-1]
+    return array.strides[0] // array.itemsize
 
 
 def library_file_names(stem):

@@ -66,11 +66,7 @@ def _pointer(array, dtype=np.float32):
 
 
 def _pitch(array):
-    if array is None:
-        return 0
-    if array.ndim == 1 or array.shape[0] == 1:
-        return array.shape[-1]
-    return array.strides[0] // array.itemsize
+    return 0 if array is None else native_library.row_pitch(array)
 
 
 def box_step(mode, source, out, offsets, weights, *, rows=None, data=None, inverse_variance=None, inverse_norm=None,

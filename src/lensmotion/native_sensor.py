@@ -96,8 +96,7 @@ def _plane(array, name):
     problem = native_library.row_layout_problem(array)
     if problem is not None:
         raise ValueError(f"{name} {problem}")
-    pitch = array.strides[0] // array.itemsize if array.shape[0] > 1 else array.shape[1]
-    return array.ctypes.data, _TYPES[array.dtype], pitch
+    return array.ctypes.data, _TYPES[array.dtype], native_library.row_pitch(array)
 
 
 def _check(status):
@@ -145,7 +144,7 @@ def expose_rows(photons, prnu, out, params, seed, *, photons_scale=1.0, dark_e=0
         raise ValueError("out must have contiguous rows")
     if not out.flags.writeable:
         raise ValueError("out must be writeable")
-    out_pitch = out.strides[0] // out.itemsize if out.shape[0] > 1 else out.shape[1]
+    out_pitch = native_library.row_pitch(out)
     words = _seed_words(seed)
     _check(_load().lenssensor_expose_rows(
         photons_address, photons_type, photons_pitch, prnu_address, prnu_type, prnu_pitch, out.ctypes.data, out_pitch,

@@ -230,8 +230,8 @@ def expose(photons, exposure_s, params=None, *, rng=None, prnu=None, workers=Non
     def native_block(index):
         rows = slice(starts[index], starts[index] + _BLOCK_ROWS)
         seed = children[index].bit_generator.random_raw(4)
-        native_sensor.expose_rows(native_sensor.as_plane(photons[rows]), native_sensor.as_plane(prnu[rows]), out[rows], params, seed,
-                                  photons_scale=photons_per_unit, dark_e=dark_e)
+        native_sensor.expose_rows(native_sensor.as_plane(photons[rows]), native_sensor.as_plane(prnu[rows]), out[rows],
+                                  params, seed, photons_scale=photons_per_unit, dark_e=dark_e)
 
     def numpy_block(index):
         rows = slice(starts[index], starts[index] + _BLOCK_ROWS)
